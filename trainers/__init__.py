@@ -1,0 +1,1 @@
+"""(package docstring replaced by its owner)."""
