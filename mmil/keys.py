@@ -56,3 +56,15 @@ def robot_mask_key(camera: str) -> tuple[str, str, str]:
 def attention_key(camera: str) -> tuple[str, str, str]:
     """Key of a camera's spatial-attention map output by the policy, float [1, h, w] in [0, 1]."""
     return ("attention", camera, "map")
+
+
+#: Per-episode facts the env reports beside the observation (never policy inputs).
+INFO = "info"
+#: float32 [] robot-to-target distance at reset (the paper stratifies place results at 0.7 m).
+INITIAL_DISTANCE = (INFO, "initial_distance")
+#: bool [] the physics diverged this step; the episode ends as a failure.
+DIVERGED = (INFO, "diverged")
+#: bool [] the IK controller clipped or held the commanded motion this step.
+IK_CLIPPED = (INFO, "ik_clipped")
+#: int64 [] the seed that generated the current episode.
+EPISODE_SEED = (INFO, "seed")
