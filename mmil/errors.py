@@ -51,6 +51,10 @@ class TransformInputError(MmilError, ValueError):
     """A transform received tensors of the wrong shape, dtype or keys."""
 
 
+class PolicyInputError(MmilError, ValueError):
+    """A policy received observations or actions of the wrong keys, shape or dtype."""
+
+
 class TrainingError(MmilError, RuntimeError):
     """Training cannot continue (e.g. a NaN/inf loss)."""
 
