@@ -43,6 +43,10 @@ class DatasetError(MmilError, ValueError):
     """A demonstration dataset is missing, empty, corrupt or inconsistent."""
 
 
+class ExpertError(MmilError, RuntimeError):
+    """A scripted expert failed an episode on every allowed attempt."""
+
+
 class CheckpointError(MmilError, ValueError):
     """A checkpoint is missing, corrupt, or was written by an incompatible configuration."""
 
