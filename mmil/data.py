@@ -290,7 +290,7 @@ class DemoWriter:
         _recover_storage(self.directory)
         if (self.directory / META_FILE).is_file():
             self.meta = read_meta(self.directory)
-            _check_same_dataset(self.directory, self.meta, meta)
+            check_same_dataset(self.directory, self.meta, meta)
         else:
             self.meta = DemoMeta(
                 meta.task, meta.variant, tuple(meta.image_size), meta.control_hz, meta.seed,
@@ -353,6 +353,12 @@ class DemoWriter:
         write_meta_atomic(self.directory, self.meta)
         return record
 
+    def record_failure(self, *, index: int, attempt: int, seed: int) -> None:
+        """Note in ``meta.extra["failed_attempts"]`` that a try of episode ``index`` failed."""
+        failures = self.meta.extra.setdefault("failed_attempts", [])
+        failures.append({"episode": int(index), "attempt": int(attempt), "seed": int(seed)})
+        write_meta_atomic(self.directory, self.meta)
+
     def close(self) -> None:
         """Compact the storage to the stored steps and release the directory lock."""
         if self._lock.closed:
@@ -394,7 +400,8 @@ class DemoWriter:
         return steps
 
 
-def _check_same_dataset(directory: Path, found: DemoMeta, wanted: DemoMeta) -> None:
+def check_same_dataset(directory: str | Path, found: DemoMeta, wanted: DemoMeta) -> None:
+    """Raise :class:`DatasetError` naming each of task, variant, image_size that differs."""
     mismatches = [
         f"{name} {getattr(found, name)!r} (requested {getattr(wanted, name)!r})"
         for name in ("task", "variant", "image_size")
