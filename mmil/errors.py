@@ -83,3 +83,7 @@ def check_choice(
     choices = list(choices)
     if value not in choices:
         raise error(f"unknown {what} {value!r}. Valid choices: {format_choices(choices)}")
+
+
+class CheckpointConfigError(CheckpointError):
+    """A checkpoint or run directory was written under a different configuration."""
