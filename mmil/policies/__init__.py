@@ -1,1 +1,46 @@
-"""(package docstring replaced by its owner)."""
+"""Networks of mmil: the multi-view diffusion policy with spatial attention and VIB variants.
+
+Plain ``nn.Module`` cores (encoders, attention, VIB, UNet1D, scheduler, normalizer, policy),
+wrapped at the edge for TorchRL: :class:`DiffusionLoss` (a ``LossModule``),
+:func:`make_chunk_module` (a ``TensorDictModule``) and :class:`ChunkedActor` (a collector policy).
+
+Examples:
+    >>> from mmil.policies import PolicyConfig, DiffusionPolicy, ChunkedActor
+    >>> policy = DiffusionPolicy(PolicyConfig.preset("smoke", method="am")).eval()
+    >>> actor = ChunkedActor(policy, seed=0)
+"""
+
+from mmil.policies.actor import ChunkedActor
+from mmil.policies.attention import SpatialAttention
+from mmil.policies.checkpoint import load_policy, save_policy
+from mmil.policies.config import METHODS, PRESETS, PolicyConfig
+from mmil.policies.encoders import SmallCNN, SpatialSoftmax, ViewEncoder, resnet18_gn_trunk
+from mmil.policies.loss import DiffusionLoss
+from mmil.policies.modules import make_chunk_module
+from mmil.policies.normalizer import Normalizer
+from mmil.policies.policy import DiffusionPolicy, Encoded
+from mmil.policies.scheduler import NoiseScheduler
+from mmil.policies.unet import ConditionalUnet1D
+from mmil.policies.vib import VariationalBottleneck
+
+__all__ = [
+    "METHODS",
+    "PRESETS",
+    "ChunkedActor",
+    "ConditionalUnet1D",
+    "DiffusionLoss",
+    "DiffusionPolicy",
+    "Encoded",
+    "NoiseScheduler",
+    "Normalizer",
+    "PolicyConfig",
+    "SmallCNN",
+    "SpatialAttention",
+    "SpatialSoftmax",
+    "VariationalBottleneck",
+    "ViewEncoder",
+    "load_policy",
+    "make_chunk_module",
+    "resnet18_gn_trunk",
+    "save_policy",
+]

@@ -1,0 +1,281 @@
+"""Configuration of the multi-view diffusion policy: one validated, JSON-able dataclass.
+
+The presets encode the three scales the project runs at:
+
+- ``"smoke"``: a few thousand parameters, for unit tests (seconds on CPU).
+- ``"cpu"``: the calibrated CPU model of REFERENCE.md (4-conv small CNN 16-32-64-64, strides
+  2-2-2-1, GroupNorm, spatial softmax with 32 keypoints -> 64-d, UNet (64, 128, 256)). Cameras
+  record 96x128 and training takes ~90 % random crops, so the policy input is 88x116.
+- ``"paper"``: the paper's Table I: ResNet18-GN trunk per camera, 288x216 crops of 320x240 frames
+  (``image_shape=(216, 288)``), UNet [256, 512, 1024], kernel 5, 8 groups, step embedding 128.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+from mmil.errors import ConfigError, check_choice
+from mmil.keys import ACTION_DIM, CAMERAS, HEAD, IN_HAND
+
+#: Policy variants of the paper: original DP, VIB on z_h / z_f / both, spatial attention (AM).
+METHODS: tuple[str, ...] = ("original", "vib_h", "vib_f", "vib_hf", "am")
+ENCODERS: tuple[str, ...] = ("small_cnn", "resnet18_gn")
+POOLINGS: tuple[str, ...] = ("spatial_softmax", "avgpool")
+BETA_SCHEDULES: tuple[str, ...] = ("squaredcos_cap_v2", "linear")
+PRESETS: tuple[str, ...] = ("smoke", "cpu", "paper")
+
+# Which cameras carry a VIB for each VIB method (o_h is the in-hand camera, o_f the head camera).
+_VIB_VIEWS: dict[str, tuple[str, ...]] = {
+    "vib_h": (IN_HAND,),
+    "vib_f": (HEAD,),
+    "vib_hf": (HEAD, IN_HAND),
+}
+
+_TUPLE_FIELDS = ("views", "image_shape", "down_dims", "cnn_channels", "cnn_strides")
+
+
+@dataclass
+class PolicyConfig:
+    """Every hyperparameter of :class:`~mmil.policies.DiffusionPolicy`.
+
+    Examples:
+        >>> cfg = PolicyConfig.preset("cpu", method="am", proprio_dim=10)
+        >>> cfg.image_shape, cfg.down_dims
+        ((88, 116), (64, 128, 256))
+        >>> PolicyConfig.from_dict(cfg.to_dict()) == cfg
+        True
+    """
+
+    method: str = "am"
+    """One of :data:`METHODS`."""
+    views: tuple[str, ...] = CAMERAS
+    """Cameras the policy sees (non-empty subset of ``mmil.keys.CAMERAS``); proprio always joins."""
+    encoder: str = "small_cnn"
+    """Per-camera trunk: ``"small_cnn"`` (CPU calibration) or ``"resnet18_gn"`` (paper)."""
+    pooling: str = "spatial_softmax"
+    """``"spatial_softmax"`` (keypoints -> Linear -> feature_dim) or ``"avgpool"``."""
+    image_shape: tuple[int, int] = (88, 116)
+    """(h, w) of the policy's input images, already cropped."""
+    proprio_dim: int = 8
+    """Size P of ``("observation", "proprio")``; set it from the dataset."""
+    action_dim: int = ACTION_DIM
+    """Size of one action (7: dx, dy, dz, droll, dpitch, dyaw, gripper)."""
+    n_obs_steps: int = 2
+    """To: observation steps the policy conditions on (1 is supported)."""
+    n_action_steps: int = 8
+    """Ta: actions executed per chunk, taken from index To - 1 of the prediction."""
+    horizon: int = 16
+    """Tp: predicted actions per chunk; divisible by 2 ** (len(down_dims) - 1)."""
+    feature_dim: int = 64
+    """Per-camera feature size after pooling (and the VIB's input/output size)."""
+    num_keypoints: int = 32
+    """Spatial-softmax keypoints (2 coordinates each) before the Linear to ``feature_dim``."""
+    cnn_channels: tuple[int, ...] = (16, 32, 64, 64)
+    """Small-CNN channels per 3x3 conv layer."""
+    cnn_strides: tuple[int, ...] = (2, 2, 2, 1)
+    """Small-CNN stride per conv layer."""
+    cnn_groups: int = 8
+    """GroupNorm groups in the small CNN (must divide every channel count)."""
+    attention_kernel_size: int = 3
+    """Kernel of the attention block's first Conv2d (c -> c); the second (c -> 1) is 1x1."""
+    down_dims: tuple[int, ...] = (64, 128, 256)
+    """Channels per UNet1D level."""
+    kernel_size: int = 5
+    """Temporal kernel of the UNet1D convolutions."""
+    n_groups: int = 8
+    """GroupNorm groups in the UNet1D."""
+    diffusion_step_embed_dim: int = 128
+    """Size of the sinusoidal diffusion-step embedding."""
+    num_train_timesteps: int = 100
+    """DDPM steps in training."""
+    num_inference_steps: int = 8
+    """DDIM steps at inference."""
+    beta_schedule: str = "squaredcos_cap_v2"
+    """One of :data:`BETA_SCHEDULES`."""
+    clip_sample: bool = True
+    """Clip the predicted clean sample to [-clip_sample_range, clip_sample_range] when sampling."""
+    clip_sample_range: float = 1.0
+    """Bound used by ``clip_sample``."""
+    vib_beta: float = 1.0
+    """Weight of the VIB's KL term in the loss (paper: 1.0)."""
+    vib_hidden_dim: int = 256
+    """VIB encoder width (paper table: 256)."""
+    vib_latent_dim: int = 128
+    """VIB latent size (paper table: 128)."""
+    extra: dict[str, Any] = field(default_factory=dict)
+    """Free-form JSON-able notes (e.g. crop settings the trainer used); never read by the policy."""
+
+    def __post_init__(self) -> None:
+        for name in _TUPLE_FIELDS:
+            value = getattr(self, name)
+            if isinstance(value, (list, tuple)):
+                setattr(self, name, tuple(value))
+            else:
+                raise ConfigError(f"{name} must be a sequence, got {value!r}")
+        check_choice("method", self.method, METHODS)
+        check_choice("encoder", self.encoder, ENCODERS)
+        check_choice("pooling", self.pooling, POOLINGS)
+        check_choice("beta_schedule", self.beta_schedule, BETA_SCHEDULES)
+        if not self.views:
+            raise ConfigError(f"views must name at least one camera of {CAMERAS}, got ()")
+        for cam in self.views:
+            check_choice("camera in views", cam, CAMERAS)
+        if len(set(self.views)) != len(self.views):
+            raise ConfigError(f"views must not repeat a camera, got {self.views}")
+        for cam in self.vib_views:
+            if cam not in self.views:
+                raise ConfigError(
+                    f"method {self.method!r} puts a VIB on camera {cam!r}, which is not in "
+                    f"views {self.views}. Valid views for it include {cam!r}"
+                )
+        if len(self.image_shape) != 2 or min(self.image_shape) < 8:
+            raise ConfigError(f"image_shape must be (h, w) with h, w >= 8, got {self.image_shape}")
+        for name in (
+            "proprio_dim",
+            "action_dim",
+            "n_obs_steps",
+            "n_action_steps",
+            "horizon",
+            "feature_dim",
+            "num_keypoints",
+            "cnn_groups",
+            "attention_kernel_size",
+            "kernel_size",
+            "n_groups",
+            "diffusion_step_embed_dim",
+            "num_train_timesteps",
+            "num_inference_steps",
+            "vib_hidden_dim",
+            "vib_latent_dim",
+        ):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise ConfigError(f"{name} must be a positive integer, got {value!r}")
+        self._check_horizon()
+        self._check_networks()
+        if self.num_inference_steps > self.num_train_timesteps:
+            raise ConfigError(
+                f"num_inference_steps={self.num_inference_steps} exceeds "
+                f"num_train_timesteps={self.num_train_timesteps}"
+            )
+        if self.vib_beta < 0:
+            raise ConfigError(f"vib_beta must be >= 0, got {self.vib_beta}")
+        if self.clip_sample_range <= 0:
+            raise ConfigError(f"clip_sample_range must be > 0, got {self.clip_sample_range}")
+
+    def _check_horizon(self) -> None:
+        factor = 2 ** (len(self.down_dims) - 1)
+        if self.horizon % factor:
+            valid = [factor * k for k in range(1, 5)]
+            raise ConfigError(
+                f"horizon={self.horizon} is not divisible by {factor} as the UNet with "
+                f"down_dims {self.down_dims} needs. Valid horizons include {valid}"
+            )
+        if self.n_obs_steps > self.horizon:
+            raise ConfigError(f"n_obs_steps={self.n_obs_steps} exceeds horizon={self.horizon}")
+        max_ta = self.horizon - self.n_obs_steps + 1
+        if self.n_action_steps > max_ta:
+            raise ConfigError(
+                f"n_action_steps={self.n_action_steps} exceeds horizon - n_obs_steps + 1 = "
+                f"{max_ta} (horizon={self.horizon}, n_obs_steps={self.n_obs_steps}). "
+                f"Valid values: 1..{max_ta}"
+            )
+
+    def _check_networks(self) -> None:
+        if not self.down_dims or any(d < 1 or d % self.n_groups for d in self.down_dims):
+            raise ConfigError(
+                f"down_dims {self.down_dims} must be non-empty and each divisible by "
+                f"n_groups={self.n_groups}"
+            )
+        if self.kernel_size % 2 == 0:
+            raise ConfigError(f"kernel_size must be odd, got {self.kernel_size}")
+        if self.attention_kernel_size % 2 == 0:
+            raise ConfigError(
+                f"attention_kernel_size must be odd, got {self.attention_kernel_size}"
+            )
+        if len(self.cnn_channels) != len(self.cnn_strides) or not self.cnn_channels:
+            raise ConfigError(
+                f"cnn_channels {self.cnn_channels} and cnn_strides {self.cnn_strides} must be "
+                "non-empty and of equal length"
+            )
+        if any(c < 1 or c % self.cnn_groups for c in self.cnn_channels):
+            raise ConfigError(
+                f"cnn_channels {self.cnn_channels} must each be divisible by "
+                f"cnn_groups={self.cnn_groups}"
+            )
+        if any(s not in (1, 2) for s in self.cnn_strides):
+            raise ConfigError(f"cnn_strides must be 1 or 2, got {self.cnn_strides}")
+
+    @property
+    def vib_views(self) -> tuple[str, ...]:
+        """Cameras whose feature passes through a VIB (empty unless the method is a VIB one)."""
+        return _VIB_VIEWS.get(self.method, ())
+
+    @property
+    def attention_views(self) -> tuple[str, ...]:
+        """Cameras whose encoder holds a spatial-attention block (all views for ``am``)."""
+        return self.views if self.method == "am" else ()
+
+    @property
+    def global_cond_dim(self) -> int:
+        """Size of the UNet's global condition: To x (features of every view + proprio)."""
+        return self.n_obs_steps * (len(self.views) * self.feature_dim + self.proprio_dim)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able dict (tuples become lists); inverse of :meth:`from_dict`."""
+        out = dataclasses.asdict(self)
+        for name in _TUPLE_FIELDS:
+            out[name] = list(out[name])
+        return out
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> PolicyConfig:
+        """Build a config from :meth:`to_dict`'s output; unknown fields raise ConfigError."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise ConfigError(
+                f"unknown PolicyConfig fields {unknown}. Valid fields: {', '.join(sorted(names))}"
+            )
+        return cls(**data)
+
+    @classmethod
+    def preset(cls, name: str, **overrides: Any) -> PolicyConfig:
+        """A named preset (one of :data:`PRESETS`) with field overrides applied on top."""
+        check_choice("preset", name, PRESETS)
+        base: dict[str, Any]
+        if name == "smoke":
+            base = dict(
+                image_shape=(24, 32),
+                cnn_channels=(8, 8, 16, 16),
+                cnn_groups=4,
+                num_keypoints=8,
+                feature_dim=16,
+                n_obs_steps=2,
+                n_action_steps=4,
+                horizon=8,
+                down_dims=(16, 32),
+                kernel_size=3,
+                n_groups=4,
+                diffusion_step_embed_dim=16,
+                vib_hidden_dim=32,
+                vib_latent_dim=16,
+            )
+        elif name == "cpu":
+            base = dict(image_shape=(88, 116))
+        else:
+            base = dict(
+                encoder="resnet18_gn",
+                image_shape=(216, 288),
+                down_dims=(256, 512, 1024),
+                kernel_size=5,
+                n_groups=8,
+                diffusion_step_embed_dim=128,
+                # A 3x3 c -> c conv at 512 channels would add 2.4M weights per camera; 1x1 keeps
+                # the vision side near the paper's 22M.
+                attention_kernel_size=1,
+            )
+        base.update(overrides)
+        return cls(**base)

@@ -1,0 +1,219 @@
+"""The multi-view diffusion policy: per-camera encoders + FiLM UNet1D + DDPM/DDIM.
+
+Batch contract (docs/ARCHITECTURE.md), batch size [B]::
+
+    ("observation", cam, "rgb")   uint8   [B, To, 3, h, w]   cam in config.views, already cropped
+    ("observation", "proprio")    float32 [B, To, P]          physical units
+    "action"                      float32 [B, Tp, 7]          physical units (training only)
+
+Observations may carry more than To steps; the last To are used.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torch import Tensor, nn
+from torch.nn import functional as F
+
+from mmil.errors import ConfigError, PolicyInputError
+from mmil.keys import ACTION, PROPRIO, rgb_key
+from mmil.policies.config import PolicyConfig
+from mmil.policies.encoders import ViewEncoder
+from mmil.policies.normalizer import Normalizer
+from mmil.policies.scheduler import NoiseScheduler, randn
+from mmil.policies.unet import ConditionalUnet1D
+
+SAMPLERS: tuple[str, ...] = ("ddim", "ddpm")
+
+
+class Encoded(NamedTuple):
+    """The observation side of the policy for a batch."""
+
+    global_cond: Tensor
+    """[B, To * (n_views * feature_dim + P)]"""
+    kl: Tensor
+    """[] mean KL per image, summed over the cameras with a VIB (0 without)."""
+    attention: dict[str, Tensor]
+    """camera -> [B, 1, h', w'] attention weights of the last observation step (``am`` only)."""
+
+
+class DiffusionPolicy(nn.Module):
+    """Diffusion Policy over several cameras, with the paper's attention / VIB variants.
+
+    Args:
+        config: the hyperparameters.
+        normalizer: fitted statistics; defaults to an identity :class:`Normalizer`.
+
+    Examples:
+        >>> cfg = PolicyConfig.preset("smoke", proprio_dim=4)
+        >>> policy = DiffusionPolicy(cfg)
+        >>> obs = TensorDict({
+        ...     rgb_key("head"): torch.zeros(2, 2, 3, 24, 32, dtype=torch.uint8),
+        ...     rgb_key("in_hand"): torch.zeros(2, 2, 3, 24, 32, dtype=torch.uint8),
+        ...     PROPRIO: torch.zeros(2, 2, 4)}, batch_size=[2])
+        >>> policy.predict_action_chunk(obs).shape
+        torch.Size([2, 8, 7])
+    """
+
+    def __init__(self, config: PolicyConfig, normalizer: Normalizer | None = None) -> None:
+        super().__init__()
+        if normalizer is None:
+            normalizer = Normalizer(config.action_dim, config.proprio_dim)
+        if (normalizer.action_dim, normalizer.proprio_dim) != (
+            config.action_dim,
+            config.proprio_dim,
+        ):
+            raise ConfigError(
+                f"normalizer dims (action {normalizer.action_dim}, proprio "
+                f"{normalizer.proprio_dim}) differ from config (action {config.action_dim}, "
+                f"proprio {config.proprio_dim})"
+            )
+        self.config = config
+        self.normalizer = normalizer
+        self.encoders = nn.ModuleDict(
+            {
+                cam: ViewEncoder(
+                    config,
+                    attention=cam in config.attention_views,
+                    vib=cam in config.vib_views,
+                )
+                for cam in config.views
+            }
+        )
+        self.unet = ConditionalUnet1D(
+            config.action_dim,
+            config.global_cond_dim,
+            config.down_dims,
+            config.kernel_size,
+            config.n_groups,
+            config.diffusion_step_embed_dim,
+        )
+        self.scheduler = NoiseScheduler(
+            config.num_train_timesteps,
+            config.beta_schedule,
+            config.clip_sample,
+            config.clip_sample_range,
+        )
+        self.last_attention: dict[str, Tensor] = {}
+
+    @property
+    def device(self) -> torch.device:
+        return next(self.parameters()).device
+
+    def _steps(self, value: Tensor, name: object, tail: tuple[int, ...]) -> Tensor:
+        """Check [B, T>=To, *tail] and keep the last To steps."""
+        to = self.config.n_obs_steps
+        if value.ndim != 2 + len(tail) or value.shape[1] < to or tuple(value.shape[2:]) != tail:
+            raise PolicyInputError(
+                f"{name} must have shape [B, >= {to}, {', '.join(map(str, tail))}], "
+                f"got {tuple(value.shape)}"
+            )
+        return value[:, -to:]
+
+    def encode(self, obs: TensorDictBase) -> Encoded:
+        """Images and proprio of the last To steps -> global condition, KL, attention maps."""
+        cfg = self.config
+        missing = [k for k in (*map(rgb_key, cfg.views), PROPRIO) if k not in obs.keys(True)]
+        if missing:
+            raise PolicyInputError(f"observation lacks keys {missing} needed by views {cfg.views}")
+        proprio = self._steps(obs[PROPRIO], PROPRIO, (cfg.proprio_dim,)).float()
+        batch = proprio.shape[0]
+        parts = []
+        kl = proprio.new_zeros(())
+        attention = {}
+        for cam, encoder in self.encoders.items():
+            images = self._steps(obs[rgb_key(cam)], rgb_key(cam), (3, *cfg.image_shape))
+            flat = Normalizer.normalize_image(images.flatten(0, 1))
+            out = encoder(flat)
+            parts.append(out.feature.view(batch, cfg.n_obs_steps, -1))
+            if out.kl is not None:
+                kl = kl + out.kl.mean()
+            if out.attention is not None:
+                attention[cam] = out.attention.unflatten(0, (batch, cfg.n_obs_steps))[:, -1]
+        parts.append(self.normalizer.normalize_proprio(proprio))
+        global_cond = torch.cat(parts, -1).flatten(1)
+        return Encoded(global_cond, kl, attention)
+
+    def compute_loss(
+        self, batch: TensorDictBase, generator: torch.Generator | None = None
+    ) -> TensorDict:
+        """Epsilon MSE over the horizon + vib_beta * KL.
+
+        Returns:
+            TensorDict (batch size []) with ``"loss"``, ``"loss_diffusion"``, ``"loss_kl"``.
+        """
+        cfg = self.config
+        action = batch[ACTION]
+        if action.ndim != 3 or tuple(action.shape[1:]) != (cfg.horizon, cfg.action_dim):
+            raise PolicyInputError(
+                f"{ACTION!r} must have shape [B, {cfg.horizon}, {cfg.action_dim}], "
+                f"got {tuple(action.shape)}"
+            )
+        encoded = self.encode(batch)
+        target = self.normalizer.normalize_action(action.float())
+        noise = randn(target.shape, generator, target.device)
+        steps = torch.randint(
+            0,
+            cfg.num_train_timesteps,
+            (target.shape[0],),
+            generator=generator,
+            device=generator.device if generator is not None else target.device,
+        ).to(target.device)
+        noisy = self.scheduler.add_noise(target, noise, steps)
+        loss_diffusion = F.mse_loss(self.unet(noisy, steps, encoded.global_cond), noise)
+        loss = loss_diffusion + cfg.vib_beta * encoded.kl
+        return TensorDict(
+            {"loss": loss, "loss_diffusion": loss_diffusion, "loss_kl": encoded.kl},
+            batch_size=[],
+        )
+
+    def sample(
+        self,
+        global_cond: Tensor,
+        generator: torch.Generator | None = None,
+        sampler: str = "ddim",
+        num_steps: int | None = None,
+    ) -> Tensor:
+        """Denoise pure noise into normalised actions [B, Tp, A].
+
+        ``sampler="ddim"`` runs ``num_steps`` (default ``config.num_inference_steps``)
+        deterministic DDIM steps; ``"ddpm"`` runs all training steps ancestrally (the slow
+        reference the benchmark compares against).
+        """
+        if sampler not in SAMPLERS:
+            raise ConfigError(f"unknown sampler {sampler!r}. Valid choices: {', '.join(SAMPLERS)}")
+        cfg = self.config
+        shape = (global_cond.shape[0], cfg.horizon, cfg.action_dim)
+        x = randn(shape, generator, global_cond.device, global_cond.dtype)
+        if sampler == "ddpm":
+            for t in range(cfg.num_train_timesteps - 1, -1, -1):
+                eps = self.unet(x, torch.tensor(t, device=x.device), global_cond)
+                x = self.scheduler.ddpm_step(eps, t, x, generator)
+            return x
+        steps = self.scheduler.ddim_timesteps(num_steps or cfg.num_inference_steps).tolist()
+        for t, prev_t in zip(steps, [*steps[1:], -1]):
+            eps = self.unet(x, torch.tensor(t, device=x.device), global_cond)
+            x = self.scheduler.ddim_step(eps, t, prev_t, x)
+        return x
+
+    @torch.no_grad()
+    def predict_action_chunk(
+        self,
+        obs: TensorDictBase,
+        generator: torch.Generator | None = None,
+        sampler: str = "ddim",
+        num_steps: int | None = None,
+    ) -> Tensor:
+        """Observations (last To steps used) -> unnormalised actions [B, Tp, A].
+
+        Also stores the attention maps of this call in :attr:`last_attention`
+        (camera -> [B, 1, h', w'], empty unless the method is ``am``). Call ``eval()`` first for
+        rollouts: a VIB then uses its mean instead of a sample.
+        """
+        encoded = self.encode(obs)
+        self.last_attention = encoded.attention
+        chunk = self.sample(encoded.global_cond, generator, sampler, num_steps)
+        return self.normalizer.unnormalize_action(chunk)

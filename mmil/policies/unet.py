@@ -1,0 +1,141 @@
+"""1-D temporal UNet that predicts the noise of an action sequence, FiLM-conditioned.
+
+Layout (as described in the Diffusion Policy paper, written from that description): a sinusoidal
+embedding of the diffusion step (then an MLP) is concatenated with the global condition (the
+observation features of the To steps); every residual block applies that condition as a per-channel
+scale and bias (FiLM) between its two convolutions. Down path: two residual blocks per level and a
+stride-2 convolution between levels; a two-block middle; an up path mirroring it with skip
+connections and transposed convolutions.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor, nn
+
+
+class SinusoidalStepEmbedding(nn.Module):
+    """Integer/float diffusion steps [B] -> [B, dim] sin/cos features (Transformer style)."""
+
+    def __init__(self, dim: int) -> None:
+        super().__init__()
+        self.dim = dim
+
+    def forward(self, steps: Tensor) -> Tensor:
+        half = self.dim // 2
+        freqs = torch.exp(
+            -math.log(10000.0) * torch.arange(half, device=steps.device) / max(half - 1, 1)
+        )
+        angles = steps.float()[:, None] * freqs[None]
+        emb = torch.cat([angles.sin(), angles.cos()], -1)
+        if self.dim % 2:
+            emb = nn.functional.pad(emb, (0, 1))
+        return emb
+
+
+def conv_block(in_ch: int, out_ch: int, kernel_size: int, n_groups: int) -> nn.Sequential:
+    """Conv1d ('same' padding) -> GroupNorm -> Mish."""
+    return nn.Sequential(
+        nn.Conv1d(in_ch, out_ch, kernel_size, padding=kernel_size // 2),
+        nn.GroupNorm(n_groups, out_ch),
+        nn.Mish(),
+    )
+
+
+class FiLMResidualBlock(nn.Module):
+    """Two conv blocks; the condition scales and shifts the channels between them."""
+
+    def __init__(
+        self, in_ch: int, out_ch: int, cond_dim: int, kernel_size: int, n_groups: int
+    ) -> None:
+        super().__init__()
+        self.block1 = conv_block(in_ch, out_ch, kernel_size, n_groups)
+        self.block2 = conv_block(out_ch, out_ch, kernel_size, n_groups)
+        self.film = nn.Sequential(nn.Mish(), nn.Linear(cond_dim, 2 * out_ch))
+        self.skip = nn.Conv1d(in_ch, out_ch, 1) if in_ch != out_ch else nn.Identity()
+
+    def forward(self, x: Tensor, cond: Tensor) -> Tensor:
+        """x [B, in_ch, T], cond [B, cond_dim] -> [B, out_ch, T]."""
+        scale, bias = self.film(cond).unsqueeze(-1).chunk(2, dim=1)
+        h = self.block1(x) * scale + bias
+        return self.block2(h) + self.skip(x)
+
+
+class ConditionalUnet1D(nn.Module):
+    """Noise predictor eps(x_t, t | cond) over an action sequence.
+
+    Args:
+        input_dim: action size (channels of the sequence).
+        global_cond_dim: size of the global condition.
+        down_dims: channels per level; the horizon must be divisible by
+            ``2 ** (len(down_dims) - 1)``.
+        kernel_size: temporal kernel (odd).
+        n_groups: GroupNorm groups.
+        step_embed_dim: size of the diffusion-step embedding.
+
+    Examples:
+        >>> net = ConditionalUnet1D(7, 32, down_dims=(16, 32), kernel_size=3, n_groups=4,
+        ...                         step_embed_dim=16)
+        >>> net(torch.randn(2, 8, 7), torch.tensor([3, 50]), torch.randn(2, 32)).shape
+        torch.Size([2, 8, 7])
+    """
+
+    def __init__(
+        self,
+        input_dim: int,
+        global_cond_dim: int,
+        down_dims: tuple[int, ...] = (256, 512, 1024),
+        kernel_size: int = 5,
+        n_groups: int = 8,
+        step_embed_dim: int = 128,
+    ) -> None:
+        super().__init__()
+        self.step_encoder = nn.Sequential(
+            SinusoidalStepEmbedding(step_embed_dim),
+            nn.Linear(step_embed_dim, 4 * step_embed_dim),
+            nn.Mish(),
+            nn.Linear(4 * step_embed_dim, step_embed_dim),
+        )
+        cond_dim = step_embed_dim + global_cond_dim
+        dims = (input_dim, *down_dims)
+        pairs = list(zip(dims[:-1], dims[1:]))
+
+        def block(i: int, o: int) -> FiLMResidualBlock:
+            return FiLMResidualBlock(i, o, cond_dim, kernel_size, n_groups)
+
+        self.down = nn.ModuleList()
+        for level, (i, o) in enumerate(pairs):
+            last = level == len(pairs) - 1
+            resample = nn.Identity() if last else nn.Conv1d(o, o, 3, stride=2, padding=1)
+            self.down.append(nn.ModuleList([block(i, o), block(o, o), resample]))
+        mid = down_dims[-1]
+        self.mid = nn.ModuleList([block(mid, mid), block(mid, mid)])
+        self.up = nn.ModuleList()
+        # Every up level doubles the length back: len(down_dims) - 1 upsamplings in total.
+        for i, o in reversed(pairs[1:]):
+            upsample = nn.ConvTranspose1d(i, i, 4, stride=2, padding=1)
+            self.up.append(nn.ModuleList([block(2 * o, i), block(i, i), upsample]))
+        start = down_dims[0]
+        self.head = nn.Sequential(
+            conv_block(start, start, kernel_size, n_groups), nn.Conv1d(start, input_dim, 1)
+        )
+
+    def forward(self, sample: Tensor, timesteps: Tensor, global_cond: Tensor) -> Tensor:
+        """sample [B, Tp, A], timesteps [B] (or scalar), global_cond [B, G] -> eps [B, Tp, A]."""
+        if timesteps.ndim == 0:
+            timesteps = timesteps.expand(sample.shape[0])
+        cond = torch.cat([self.step_encoder(timesteps), global_cond], -1)
+        x = sample.transpose(1, 2)
+        skips = []
+        for block1, block2, downsample in self.down:
+            x = block2(block1(x, cond), cond)
+            skips.append(x)
+            x = downsample(x)
+        for mid_block in self.mid:
+            x = mid_block(x, cond)
+        for block1, block2, upsample in self.up:
+            x = torch.cat([x, skips.pop()], 1)
+            x = upsample(block2(block1(x, cond), cond))
+        return self.head(x).transpose(1, 2)
