@@ -1,0 +1,129 @@
+"""Human-readable evaluation output: Markdown tables in the paper's layout and a bar chart.
+
+One row per method, one column per variant, each cell ``rate % [lo, hi]`` (Wilson 95 %). For
+``place_banana_on_plate`` a second table stratifies by initial robot-plate distance, as the paper
+does (< 0.7 m vs >= 0.7 m).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+from .paper import PLACE, ROW_TITLES, VARIANT_TITLES
+from .results import DISTANCE_THRESHOLD, EvalResult, VariantResult
+
+
+def format_cell(result: VariantResult) -> str:
+    """``"86.7 [62.1, 96.3] (13/15)"``: rate and Wilson interval in percent, then the counts."""
+    if not result.episodes:
+        return "-"
+    lo, hi = result.interval
+    return f"{100 * result.rate:.1f} [{100 * lo:.1f}, {100 * hi:.1f}] ({result.successes}/{result.episodes})"
+
+
+def _markdown(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(row) + " |" for row in rows]
+    return "\n".join(lines) + "\n"
+
+
+def results_table(results: Sequence[EvalResult]) -> str:
+    """Success-rate table, one row per result (method), columns = union of their variants."""
+    variants: list[str] = []
+    for res in results:
+        variants += [v.name for v in res.variants if v.name not in variants]
+    header = ["method", *(VARIANT_TITLES.get(v, v) for v in variants), "mean length"]
+    rows = []
+    for res in results:
+        by_name = {v.name: v for v in res.variants}
+        lengths = [r.length for v in res.variants for r in v.records]
+        mean_len = f"{sum(lengths) / len(lengths):.1f}" if lengths else "-"
+        cells = [format_cell(by_name[v]) if v in by_name else "-" for v in variants]
+        rows.append([ROW_TITLES.get(res.method, res.method), *cells, mean_len])
+    return _markdown(header, rows)
+
+
+def distance_table(results: Sequence[EvalResult], threshold: float = DISTANCE_THRESHOLD) -> str:
+    """Success pooled over each result's variants, split at ``threshold`` metres of initial
+    distance (the paper's place-banana-on-plate stratification)."""
+    header = ["method", f"< {threshold} m", f">= {threshold} m"]
+    rows = []
+    for res in results:
+        pooled = VariantResult("all", [r for v in res.variants for r in v.records])
+        near, far = pooled.stratified(threshold)
+        rows.append([ROW_TITLES.get(res.method, res.method), format_cell(near), format_cell(far)])
+    return _markdown(header, rows)
+
+
+def markdown_report(results: Sequence[EvalResult]) -> str:
+    """The full Markdown report: title, main table, and the distance table for the place task."""
+    task = results[0].task if results else ""
+    text = f"# Evaluation: {task}\n\nSuccess rate % [Wilson 95 % interval] (successes/episodes)\n\n"
+    text += results_table(results)
+    if task == PLACE:
+        text += "\n## By initial robot-plate distance\n\n" + distance_table(results)
+    failures: dict[str, int] = {}
+    for res in results:
+        for v in res.variants:
+            for r in v.records:
+                if r.reason is not None:
+                    failures[r.reason] = failures.get(r.reason, 0) + 1
+    if failures:
+        text += (
+            "\nFailure reasons: "
+            + ", ".join(f"{k} {n}" for k, n in sorted(failures.items()))
+            + "\n"
+        )
+    return text
+
+
+def bar_chart(results: Sequence[EvalResult], path: Path) -> Path:
+    """PNG bar chart of success rate per variant (groups) and method (bars), Wilson error bars."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    variants: list[str] = []
+    for res in results:
+        variants += [v.name for v in res.variants if v.name not in variants]
+    width = 0.8 / max(1, len(results))
+    fig, ax = plt.subplots(figsize=(1.6 + 1.4 * len(variants) * max(1, len(results)) ** 0.5, 3.6))
+    for i, res in enumerate(results):
+        by_name = {v.name: v for v in res.variants}
+        xs, rates, errs = [], [], [[], []]
+        for j, name in enumerate(variants):
+            v = by_name.get(name)
+            if v is None or not v.episodes:
+                continue
+            lo, hi = v.interval
+            xs.append(j - 0.4 + width * (i + 0.5))
+            rates.append(100 * v.rate)
+            errs[0].append(100 * (v.rate - lo))
+            errs[1].append(100 * (hi - v.rate))
+        ax.bar(xs, rates, width, yerr=errs, capsize=3, label=ROW_TITLES.get(res.method, res.method))
+    ax.set_xticks(range(len(variants)), [VARIANT_TITLES.get(v, v) for v in variants])
+    ax.set_ylim(0, 105)
+    ax.set_ylabel("success rate [%]")
+    ax.set_title(results[0].task if results else "")
+    ax.legend(fontsize=8, loc="lower left")
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def write_report(result: EvalResult, out_dir: Path) -> dict[str, Path]:
+    """Write ``results.json``, ``results.md`` and ``results.png`` into ``out_dir``."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    md = out_dir / "results.md"
+    md.write_text(markdown_report([result]))
+    return {
+        "json": result.save_json(out_dir / "results.json"),
+        "markdown": md,
+        "chart": bar_chart([result], out_dir / "results.png"),
+    }

@@ -1,0 +1,198 @@
+"""Evaluation records: one per episode, aggregated per variant, saved as ``results.json``.
+
+``results.json`` layout (``EvalResult.to_dict``)::
+
+    {"format": 1, "task": ..., "method": ..., "checkpoint": ..., "seed": ...,
+     "variants": [{"name", "episodes", "successes", "rate", "interval": [lo, hi],
+                   "mean_length", "records": [{"trial", "seed", "success", "length",
+                                               "initial_distance", "reason"}, ...]}, ...]}
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from mmil.errors import CheckpointError
+
+from .stats import wilson_interval
+
+FORMAT_VERSION = 1
+
+# Why an episode failed; ``None`` for a success.
+DIVERGED = "diverged"
+IK = "ik"
+TIMEOUT = "timeout"
+TERMINATED = "terminated"
+WORKER_DIED = "worker_died"
+ENV_ERROR = "env_error"
+FAILURE_REASONS: tuple[str, ...] = (DIVERGED, IK, TIMEOUT, TERMINATED, WORKER_DIED, ENV_ERROR)
+
+#: The paper stratifies place-banana-on-plate results at this robot-plate distance (m).
+DISTANCE_THRESHOLD = 0.7
+
+
+@dataclass(frozen=True)
+class EpisodeRecord:
+    """Outcome of one evaluation episode (trial ``trial`` of a variant).
+
+    Attributes:
+        trial: index of the trial within its variant; the same index always starts from the same
+            initial state.
+        seed: the per-episode seed passed to the env's reset.
+        success: whether the task succeeded.
+        length: number of env steps taken.
+        initial_distance: robot-target distance at reset (m), ``None`` if the env did not say.
+        reason: ``None`` on success, else one of :data:`FAILURE_REASONS`.
+    """
+
+    trial: int
+    seed: int
+    success: bool
+    length: int
+    initial_distance: float | None = None
+    reason: str | None = None
+
+
+@dataclass
+class VariantResult:
+    """Episodes of one variant and their summary (rate, Wilson 95 % interval, mean length).
+
+    Examples:
+        >>> r = VariantResult("id", [EpisodeRecord(0, 7, True, 40), EpisodeRecord(1, 8, False, 90, reason="timeout")])
+        >>> r.successes, r.rate, r.mean_length
+        (1, 0.5, 65.0)
+    """
+
+    name: str
+    records: list[EpisodeRecord] = field(default_factory=list)
+
+    @property
+    def episodes(self) -> int:
+        return len(self.records)
+
+    @property
+    def successes(self) -> int:
+        return sum(r.success for r in self.records)
+
+    @property
+    def rate(self) -> float:
+        return self.successes / self.episodes if self.records else math.nan
+
+    @property
+    def interval(self) -> tuple[float, float]:
+        return wilson_interval(self.successes, self.episodes)
+
+    @property
+    def mean_length(self) -> float:
+        return sum(r.length for r in self.records) / self.episodes if self.records else math.nan
+
+    def stratified(
+        self, threshold: float = DISTANCE_THRESHOLD
+    ) -> tuple[VariantResult, VariantResult]:
+        """Split by initial distance: ``(< threshold, >= threshold)``; unknown distances drop."""
+        near = [
+            r
+            for r in self.records
+            if r.initial_distance is not None and r.initial_distance < threshold
+        ]
+        far = [
+            r
+            for r in self.records
+            if r.initial_distance is not None and r.initial_distance >= threshold
+        ]
+        return VariantResult(f"{self.name}<{threshold}", near), VariantResult(
+            f"{self.name}>={threshold}", far
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        lo, hi = self.interval
+        return {
+            "name": self.name,
+            "episodes": self.episodes,
+            "successes": self.successes,
+            "rate": _json_float(self.rate),
+            "interval": [lo, hi],
+            "mean_length": _json_float(self.mean_length),
+            "records": [asdict(r) for r in sorted(self.records, key=lambda r: r.trial)],
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> VariantResult:
+        return cls(data["name"], [EpisodeRecord(**r) for r in data["records"]])
+
+
+@dataclass
+class EvalResult:
+    """All variants of one checkpoint's evaluation.
+
+    Examples:
+        >>> res = EvalResult("pick_bottle_from_shelf", "am+aug", [VariantResult("id")])
+        >>> EvalResult.from_dict(res.to_dict()).variants[0].name
+        'id'
+    """
+
+    task: str
+    method: str
+    variants: list[VariantResult] = field(default_factory=list)
+    checkpoint: str = ""
+    seed: int = 0
+
+    def variant(self, name: str) -> VariantResult:
+        """The result of variant ``name`` (KeyError-compatible ``CheckpointError`` if absent)."""
+        for v in self.variants:
+            if v.name == name:
+                return v
+        raise CheckpointError(
+            f"no result for variant {name!r}. Valid choices: {', '.join(v.name for v in self.variants)}"
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "format": FORMAT_VERSION,
+            "task": self.task,
+            "method": self.method,
+            "checkpoint": self.checkpoint,
+            "seed": self.seed,
+            "variants": [v.to_dict() for v in self.variants],
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> EvalResult:
+        return cls(
+            task=data["task"],
+            method=data["method"],
+            variants=[VariantResult.from_dict(v) for v in data["variants"]],
+            checkpoint=data.get("checkpoint", ""),
+            seed=data.get("seed", 0),
+        )
+
+    def save_json(self, path: Path) -> Path:
+        """Write ``to_dict()`` to ``path`` atomically (temp file in the same folder + rename)."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+        with os.fdopen(fd, "w") as f:
+            json.dump(self.to_dict(), f, indent=2)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+        return path
+
+    @classmethod
+    def load_json(cls, path: Path) -> EvalResult:
+        """Read a ``results.json`` written by :meth:`save_json`."""
+        try:
+            return cls.from_dict(json.loads(Path(path).read_text()))
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise CheckpointError(f"cannot read evaluation results {str(path)!r}: {exc}") from exc
+
+
+def _json_float(x: float) -> float | None:
+    # JSON has no NaN; an empty variant reports null.
+    return None if math.isnan(x) else x

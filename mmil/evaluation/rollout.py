@@ -1,0 +1,244 @@
+"""Collector-driven evaluation rollouts of one variant, robust to diverging or dying workers.
+
+Each worker env is ``TransformedEnv(base_env, Compose(TrialSeeds(its trials), CenterCrop))``;
+``K`` of them run in a ``SerialEnv`` or a ``ParallelEnv`` (spawn start method, metadata from the
+workers, so the parent never creates an EGL context that a child could inherit), and an
+``InitTracker`` on top gives the policy its ``is_init`` flag. A ``torchrl.collectors.Collector``
+drives the policy (RANDOM exploration: diffusion sampling is the policy) until every trial ended.
+
+If a worker dies, hangs past ``worker_timeout_s`` or raises, the trials then in flight are retried
+on fresh workers; a trial in flight at ``max_attempts`` crashes is recorded as a failure (reason
+``worker_died``, ``diverged`` for a ``SimulationError``, ``ik`` for an ``IKError``, else
+``env_error``) and the evaluation goes on.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from tensordict import TensorDictBase
+from torchrl.collectors import Collector
+from torchrl.envs import (
+    CenterCrop,
+    Compose,
+    EnvBase,
+    InitTracker,
+    ParallelEnv,
+    SerialEnv,
+    TransformedEnv,
+)
+from torchrl.envs.utils import ExplorationType
+
+from mmil.errors import ConfigError, IKError, MmilError, SimulationError, check_choice
+from mmil.keys import rgb_key
+
+from .episodes import EpisodeTrace, EpisodeTracker
+from .results import DIVERGED, ENV_ERROR, IK, WORKER_DIED, EpisodeRecord
+from .seeds import trial_seed
+from .trial_seeds import TrialSeeds
+
+log = logging.getLogger(__name__)
+
+BACKENDS: tuple[str, ...] = ("auto", "serial", "parallel")
+
+
+@dataclass
+class RolloutConfig:
+    """How to run the episodes of one variant.
+
+    Attributes:
+        episodes: trials per variant (the paper: 15).
+        num_envs: envs stepped together (workers for ``parallel``).
+        backend: ``serial`` (one process), ``parallel`` (one process per env) or ``auto``
+            (``parallel`` when ``num_envs > 1``).
+        seed: base seed; trial i of variant v starts from ``trial_seed(seed, v, i)``.
+        steps_per_batch: collector frames per env per batch.
+        videos: record frames of trials ``0 .. videos - 1``.
+        worker_timeout_s: a parallel step that takes longer than this counts as a dead worker.
+        max_attempts: crashes a trial may be in flight for before it is recorded as failed.
+        device: device of the policy.
+    """
+
+    episodes: int = 15
+    num_envs: int = 1
+    backend: str = "auto"
+    seed: int = 0
+    steps_per_batch: int = 16
+    videos: int = 0
+    worker_timeout_s: float = 300.0
+    max_attempts: int = 2
+    device: str = "cpu"
+
+    def __post_init__(self) -> None:
+        check_choice("backend", self.backend, BACKENDS)
+        for name in ("episodes", "num_envs", "steps_per_batch", "max_attempts"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.videos < 0 or self.worker_timeout_s <= 0:
+            raise ConfigError(
+                f"videos must be >= 0 and worker_timeout_s > 0, got {self.videos}, "
+                f"{self.worker_timeout_s}"
+            )
+
+
+def worker_env(
+    base_fn: Callable[..., EnvBase],
+    base_kwargs: dict[str, Any],
+    seeds: Sequence[int],
+    spare_tag: str,
+    crop: tuple[int, int] | None,
+    cameras: Sequence[str],
+) -> EnvBase:
+    """One worker's env: ``base_fn(**base_kwargs)`` + trial seeds + centre crop to ``(h, w)``.
+
+    A module-level function so that ``ParallelEnv`` can pickle it under the spawn start method.
+    """
+    transforms = [TrialSeeds(seeds, spare_tag)]
+    if crop is not None:
+        transforms.append(CenterCrop(crop[1], crop[0], in_keys=[rgb_key(c) for c in cameras]))
+    return TransformedEnv(base_fn(**base_kwargs), Compose(*transforms))
+
+
+def _batched_env(cfg: RolloutConfig, worker_kwargs: list[dict[str, Any]]) -> EnvBase:
+    n = len(worker_kwargs)
+    parallel = cfg.backend == "parallel" or (cfg.backend == "auto" and n > 1)
+    if parallel:
+        env = ParallelEnv(
+            n,
+            worker_env,
+            create_env_kwargs=worker_kwargs,
+            mp_start_method="spawn",
+            metadata_from_workers=True,
+        )
+        # ParallelEnv reads its pipe timeout per instance; a hung worker then raises, not blocks.
+        env.BATCHED_PIPE_TIMEOUT = cfg.worker_timeout_s
+    else:
+        env = SerialEnv(n, worker_env, create_env_kwargs=worker_kwargs)
+    return TransformedEnv(env, InitTracker())
+
+
+def _crash_reason(exc: BaseException) -> str:
+    if isinstance(exc, SimulationError):
+        return DIVERGED
+    if isinstance(exc, IKError):
+        return IK
+    if isinstance(exc, MmilError):
+        return ENV_ERROR
+    return WORKER_DIED
+
+
+def run_variant(
+    variant: str,
+    base_fn: Callable[..., EnvBase],
+    base_kwargs: dict[str, Any],
+    policy: Callable[[TensorDictBase], TensorDictBase],
+    cfg: RolloutConfig,
+    *,
+    crop: tuple[int, int] | None = None,
+    cameras: Sequence[str] = (),
+    on_record: Callable[[EpisodeRecord, EpisodeTrace | None], None] | None = None,
+) -> tuple[list[EpisodeRecord], dict[int, EpisodeTrace]]:
+    """Run ``cfg.episodes`` trials of ``variant`` and return their records (by trial) and traces.
+
+    Args:
+        variant: variant name (enters the trial seeds).
+        base_fn: picklable factory of the batch-less base env (e.g. ``mmil.envs.make_env``).
+        base_kwargs: its keyword arguments (task, variant, image size...).
+        policy: collector policy over a ``[num_envs]`` batch (e.g. a ``ChunkedActor``).
+        cfg: rollout settings.
+        crop: ``(h, w)`` centre crop of every camera in ``cameras``; ``None`` keeps full frames.
+        cameras: cameras to crop and to record for videos.
+        on_record: progress callback, called once per finished trial.
+
+    Returns:
+        ``(records sorted by trial, {trial: EpisodeTrace} for the recorded trials)``.
+    """
+    seed_of = {i: trial_seed(cfg.seed, variant, i) for i in range(cfg.episodes)}
+    finished: dict[int, EpisodeRecord] = {}
+    traces: dict[int, EpisodeTrace] = {}
+    attempts = dict.fromkeys(seed_of, 0)
+    # After a crash the batch in flight is lost and so is the knowledge of which trial caused it,
+    # so the remaining trials run one per round: a further crash then has exactly one suspect.
+    isolated = False
+    round_ = 0
+    while len(finished) < cfg.episodes:
+        pending = [i for i in seed_of if i not in finished]
+        queues = [pending[:1]] if isolated else _split(pending, cfg.num_envs)
+        tracker = EpisodeTracker(
+            {seed_of[i]: i for q in queues for i in q},
+            tuple(cameras),
+            {i for i in pending if i < cfg.videos},
+            on_record=on_record,
+        )
+        worker_kwargs = [
+            {
+                "base_fn": base_fn,
+                "base_kwargs": base_kwargs,
+                "seeds": [seed_of[i] for i in q],
+                "spare_tag": f"{variant}/{round_}/{w}",
+                "crop": crop,
+                "cameras": tuple(cameras),
+            }
+            for w, q in enumerate(queues)
+        ]
+        failure: str | None = None
+        try:
+            _collect(cfg, worker_kwargs, policy, tracker)
+        except (RuntimeError, MmilError, EOFError, OSError) as exc:
+            log.warning("variant %s: env workers failed: %s", variant, exc)
+            failure = _crash_reason(exc)
+        suspects = [i for q in queues for i in q if i not in tracker.finished]
+        if failure is not None and not isolated:
+            isolated = True
+        elif suspects:
+            # Isolated crash, or a clean round that skipped a trial (its seed consumed by an
+            # extra reset): retry, but not forever.
+            for i in suspects:
+                attempts[i] += 1
+                if attempts[i] >= cfg.max_attempts:
+                    record = EpisodeRecord(i, seed_of[i], False, 0, reason=failure or ENV_ERROR)
+                    tracker.finished[i] = record
+                    if on_record is not None:
+                        on_record(record, None)
+        finished.update(tracker.finished)
+        traces.update(tracker.traces)
+        round_ += 1
+    return [finished[i] for i in sorted(finished)], traces
+
+
+def _split(trials: list[int], num_envs: int) -> list[list[int]]:
+    n = min(num_envs, len(trials))
+    return [trials[w::n] for w in range(n)]
+
+
+def _collect(
+    cfg: RolloutConfig,
+    worker_kwargs: list[dict[str, Any]],
+    policy: Callable[[TensorDictBase], TensorDictBase],
+    tracker: EpisodeTracker,
+) -> None:
+    env = _batched_env(cfg, worker_kwargs)
+    collector = None
+    try:
+        collector = Collector(
+            env,
+            policy,
+            frames_per_batch=cfg.steps_per_batch * len(worker_kwargs),
+            total_frames=-1,
+            exploration_type=ExplorationType.RANDOM,
+            device=cfg.device,
+            trust_policy=True,
+        )
+        for batch in collector:
+            tracker.update(batch)
+            # Every env is now past its queue (or its trials ended): nothing left to collect.
+            if tracker.all_spare() or len(tracker.finished) == len(tracker.seed_to_trial):
+                break
+    finally:
+        if collector is not None:
+            collector.shutdown()
+        if not env.is_closed:
+            env.close()

@@ -1,0 +1,74 @@
+"""Binomial confidence intervals for success rates.
+
+Fifteen trials per environment (the paper's protocol) leave a wide uncertainty; the Wilson score
+interval is used because, unlike the normal (Wald) interval, it stays inside [0, 1] and does not
+collapse to a point at 0/n or n/n.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+from mmil.errors import ConfigError
+
+#: Two-sided 95 % standard-normal quantile.
+Z_95 = 1.959963984540054
+
+
+def wilson_interval(successes: int, trials: int, z: float = Z_95) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion.
+
+    Args:
+        successes: number of successful trials, ``0 <= successes <= trials``.
+        trials: number of trials; 0 gives the uninformative interval (0, 1).
+        z: standard-normal quantile of the confidence level (1.96 for 95 %).
+
+    Returns:
+        ``(lo, hi)`` with ``0 <= lo <= successes / trials <= hi <= 1``.
+
+    Raises:
+        ConfigError: negative counts, more successes than trials, or ``z <= 0``.
+
+    Examples:
+        >>> lo, hi = wilson_interval(0, 15)
+        >>> round(lo, 4), round(hi, 4)
+        (0.0, 0.2039)
+    """
+    if trials < 0 or successes < 0 or successes > trials:
+        raise ConfigError(
+            f"need 0 <= successes <= trials, got successes={successes}, trials={trials}"
+        )
+    if z <= 0:
+        raise ConfigError(f"z must be positive, got {z}")
+    if trials == 0:
+        return 0.0, 1.0
+    p = successes / trials
+    z2 = z * z
+    denom = 1.0 + z2 / trials
+    centre = (p + z2 / (2 * trials)) / denom
+    half = z / denom * math.sqrt(p * (1 - p) / trials + z2 / (4 * trials * trials))
+    # The closed form is exact at 0/n and n/n, but rounding can leave 1e-17 outside [0, 1].
+    lo = 0.0 if successes == 0 else max(0.0, centre - half)
+    hi = 1.0 if successes == trials else min(1.0, centre + half)
+    return lo, hi
+
+
+def mean_and_spread(values: Sequence[float]) -> tuple[float, float]:
+    """Mean and sample standard deviation (0 for fewer than two values) of ``values``.
+
+    Raises:
+        ConfigError: ``values`` is empty.
+
+    Examples:
+        >>> mean, spread = mean_and_spread([0.8, 1.0])
+        >>> round(mean, 3), round(spread, 3)
+        (0.9, 0.141)
+    """
+    if not values:
+        raise ConfigError("mean_and_spread needs at least one value, got none")
+    mean = sum(values) / len(values)
+    if len(values) < 2:
+        return mean, 0.0
+    var = sum((v - mean) ** 2 for v in values) / (len(values) - 1)
+    return mean, math.sqrt(var)

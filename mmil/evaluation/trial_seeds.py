@@ -1,0 +1,62 @@
+"""A TorchRL transform that hands the env the seed of the next trial at every reset.
+
+The collector resets sub-envs on its own when an episode ends, so the seed cannot be passed as an
+argument of ``reset``; instead each worker's env carries this transform, which writes the seed of
+its next queued trial into the reset input under :data:`mmil.keys.EPISODE_SEED` (the sim's
+contract) before the base env resets. After the queue runs out it keeps the worker busy with
+"spare" seeds whose episodes the rollout discards.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.envs import Transform
+
+from mmil.keys import EPISODE_SEED
+
+from .seeds import trial_seed
+
+
+class TrialSeeds(Transform):
+    """Feed ``seeds[0], seeds[1], ...`` to successive resets, then spare seeds.
+
+    The seed is chosen in ``_reset_env_preprocess`` but only consumed in ``_reset`` (after the
+    base env reset), because TorchRL may call the preprocess hook more than once per reset.
+
+    Args:
+        seeds: per-episode seeds in the order this worker should run them.
+        spare_tag: distinguishes this worker's spare seeds from every trial seed.
+
+    Examples:
+        >>> t = TrialSeeds([11, 12], spare_tag="id/w0")
+        >>> int(t._reset_env_preprocess(None).get(EPISODE_SEED))
+        11
+    """
+
+    def __init__(self, seeds: Sequence[int], spare_tag: str) -> None:
+        super().__init__(in_keys=[], out_keys=[])
+        self.seeds = [int(s) for s in seeds]
+        self.spare_tag = spare_tag
+        self.count = 0
+
+    def current_seed(self) -> int:
+        """The seed the next (or current, before it is consumed) reset uses."""
+        if self.count < len(self.seeds):
+            return self.seeds[self.count]
+        return trial_seed(0, f"spare/{self.spare_tag}", self.count)
+
+    def _reset_env_preprocess(self, tensordict: TensorDictBase | None) -> TensorDictBase:
+        if tensordict is None:
+            batch_size = self.parent.batch_size if self.parent is not None else torch.Size([])
+            tensordict = TensorDict(batch_size=batch_size)
+        tensordict.set(EPISODE_SEED, torch.tensor(self.current_seed(), dtype=torch.int64))
+        return tensordict
+
+    def _reset(
+        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
+    ) -> TensorDictBase:
+        self.count += 1
+        return tensordict_reset
