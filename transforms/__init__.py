@@ -1,1 +1,14 @@
 """(package docstring replaced by its owner)."""
+
+# Task-region masks (detectors, trackers, MaskTracker): owned by the "masks" engineer.
+from .detectors import (  # noqa: F401
+    COLOR_PRIORS,
+    TASK_PROMPTS,
+    CameraFrame,
+    ColorPromptDetector,
+    Detector,
+    GroundTruthDetector,
+)
+from .mask_cache import compute_masks, load_masks, mask_episodes  # noqa: F401
+from .mask_tracker import MaskTracker  # noqa: F401
+from .trackers import FlowColorTracker, Tracker  # noqa: F401

@@ -1,0 +1,77 @@
+import numpy as np
+import pytest
+from _mask_scenes import blob_episode, iou
+from mmil.transforms import (
+    COLOR_PRIORS,
+    TASK_PROMPTS,
+    CameraFrame,
+    ColorPromptDetector,
+    Detector,
+    GroundTruthDetector,
+)
+
+from mmil.errors import TransformInputError
+
+
+def _frame(ep, t=0, with_gt=True):
+    return CameraFrame(ep["rgb"][t], ep["robot"][t], ep["gt"][t] if with_gt else None)
+
+
+def test_detector_interface_requires_detect():
+    with pytest.raises(TypeError):
+        Detector()
+
+
+def test_ground_truth_detector_returns_a_copy_of_the_gt_mask():
+    ep = blob_episode()
+    frame = _frame(ep)
+    masks = GroundTruthDetector().detect({"head": frame, "in_hand": frame})
+    assert set(masks) == {"head", "in_hand"}
+    assert (masks["head"] == ep["gt"][0]).all()
+    masks["head"][:] = False
+    assert frame.gt_mask.any()
+
+
+def test_ground_truth_detector_raises_without_gt_mask():
+    with pytest.raises(TransformInputError, match="ground-truth"):
+        GroundTruthDetector().detect({"head": _frame(blob_episode(), with_gt=False)})
+
+
+def test_color_prompt_detector_finds_the_blue_blob_without_gt():
+    ep = blob_episode()
+    mask = ColorPromptDetector(["blue bottle"]).detect({"head": _frame(ep, with_gt=False)})["head"]
+    assert mask.dtype == bool and mask.shape == ep["gt"][0].shape
+    assert iou(mask, ep["gt"][0]) > 0.95
+
+
+def test_color_prompt_detector_gives_empty_mask_when_colour_absent():
+    ep = blob_episode()
+    mask = ColorPromptDetector(["red box"]).detect({"head": _frame(ep)})["head"]
+    assert not mask.any()
+
+
+def test_color_prompt_detector_never_marks_robot_pixels():
+    ep = blob_episode()
+    rgb = ep["rgb"][0].copy()
+    robot = np.zeros(rgb.shape[:2], bool)
+    robot[:, :16] = True
+    rgb[robot] = (25, 90, 210)  # a blue robot part
+    mask = ColorPromptDetector(["blue bottle"]).detect({"head": CameraFrame(rgb, robot)})["head"]
+    assert mask.any() and not (mask & robot).any()
+
+
+def test_color_prompt_detector_accepts_task_names():
+    for task in TASK_PROMPTS:
+        assert ColorPromptDetector(task).prompts == TASK_PROMPTS[task]
+
+
+def test_color_prompt_detector_rejects_unknown_task_and_colourless_prompt():
+    with pytest.raises(TransformInputError, match="pick_bottle_from_shelf"):
+        ColorPromptDetector("stack_cups")
+    with pytest.raises(TransformInputError, match=next(iter(COLOR_PRIORS))):
+        ColorPromptDetector(["shiny bottle"])
+
+
+def test_color_prompt_detector_reads_the_colour_word_of_hyphenated_prompts():
+    detector = ColorPromptDetector(["dark-blue bottle", "white plate"])
+    assert detector.boxes == [COLOR_PRIORS["blue"], COLOR_PRIORS["white"]]

@@ -1,0 +1,191 @@
+import numpy as np
+import pytest
+import torch
+from _mask_scenes import blob_episode, blob_tensordict, iou
+from mmil.transforms import GroundTruthDetector, MaskTracker
+from tensordict import TensorDict
+from torchrl.data import Bounded, Composite, LazyTensorStorage, ReplayBuffer, Unbounded
+from torchrl.envs import Compose, EnvBase, TransformedEnv
+from torchrl.envs.transforms import RenameTransform
+from torchrl.envs.utils import check_env_specs
+
+from mmil.errors import TransformInputError
+from mmil.keys import gt_mask_key, mask_key, rgb_key, robot_mask_key
+
+CAMS = ("head", "in_hand")
+
+
+class BlobEnv(EnvBase):
+    """A tiny env replaying the synthetic blob episode with the mmil observation layout."""
+
+    def __init__(self, batch_size=()):
+        super().__init__(batch_size=torch.Size(batch_size))
+        self.ep = blob_episode(steps=12, occlude=(4, 7))
+        h, w = self.ep["gt"].shape[1:]
+        b = tuple(batch_size)
+        cams = {}
+        for cam in CAMS:
+            cams[cam] = Composite(
+                rgb=Bounded(0, 255, (*b, 3, h, w), dtype=torch.uint8),
+                gt_mask=Bounded(0, 1, (*b, 1, h, w), dtype=torch.bool),
+                robot_mask=Bounded(0, 1, (*b, 1, h, w), dtype=torch.bool),
+                shape=b,
+            )
+        self.observation_spec = Composite(observation=Composite(**cams, shape=b), shape=b)
+        self.action_spec = Bounded(-1, 1, (*b, 1))
+        self.reward_spec = Unbounded((*b, 1))
+        self.t = 0
+
+    def _obs(self):
+        t = min(self.t, len(self.ep["rgb"]) - 1)
+        shape = self.batch_size
+        out = TensorDict({}, shape)
+        for cam in CAMS:
+            out[rgb_key(cam)] = (
+                torch.from_numpy(self.ep["rgb"][t])
+                .permute(2, 0, 1)
+                .expand(*shape, 3, -1, -1)
+                .clone()
+            )
+            out[gt_mask_key(cam)] = (
+                torch.from_numpy(self.ep["gt"][t])[None].expand(*shape, 1, -1, -1).clone()
+            )
+            out[robot_mask_key(cam)] = (
+                torch.from_numpy(self.ep["robot"][t])[None].expand(*shape, 1, -1, -1).clone()
+            )
+        return out
+
+    def _reset(self, td=None, **kwargs):
+        self.t = 0
+        return self._obs()
+
+    def _step(self, td):
+        self.t += 1
+        out = self._obs()
+        out["reward"] = torch.zeros(*self.batch_size, 1)
+        out["done"] = torch.zeros(*self.batch_size, 1, dtype=torch.bool)
+        out["terminated"] = out["done"].clone()
+        return out
+
+    def _set_seed(self, seed):
+        return seed
+
+
+def test_fills_mask_for_every_step_of_an_episode_from_gt_detection():
+    td = blob_tensordict(CAMS, occlude=(8, 13))
+    out = MaskTracker(detector=GroundTruthDetector())(td.clone())
+    for cam in CAMS:
+        mask = out[mask_key(cam)]
+        assert mask.dtype == torch.bool and mask.shape == td[robot_mask_key(cam)].shape
+        gt = td[gt_mask_key(cam)].numpy()
+        assert (mask[0].numpy() == gt[0]).all()
+        assert np.mean([iou(m, g) for m, g in zip(mask.numpy(), gt)]) > 0.85
+
+
+def test_default_detector_needs_no_ground_truth():
+    td = blob_tensordict(CAMS).exclude(*[gt_mask_key(c) for c in CAMS])
+    out = MaskTracker()(td)
+    assert out[mask_key("head")][0].sum() > 50
+
+
+def test_tracker_never_sees_ground_truth_after_t0():
+    td = blob_tensordict(CAMS)
+    poisoned = td.clone()
+    poisoned[gt_mask_key("head")][1:] = True  # a tracker that peeked would change its output
+    a = MaskTracker(detector=GroundTruthDetector())(td)
+    b = MaskTracker(detector=GroundTruthDetector())(poisoned)
+    assert (a[mask_key("head")] == b[mask_key("head")]).all()
+
+
+@pytest.mark.parametrize("lead", [(), (2,), (2, 1)])
+def test_leading_batch_dims_are_independent_episodes(lead):
+    ep = blob_tensordict(("head",))
+    td = ep.expand(*lead, *ep.batch_size).clone()
+    out = MaskTracker(cameras=["head"])(td)
+    ref = MaskTracker(cameras=["head"])(ep.clone())[mask_key("head")]
+    assert out[mask_key("head")].shape == (*lead, *ref.shape)
+    assert (out[mask_key("head")] == ref.expand(*lead, *ref.shape)).all()
+
+
+def test_untouched_keys_stay_identical_and_inside_compose():
+    td = blob_tensordict(CAMS)
+    td["other"] = torch.arange(td.batch_size[0])
+    before = td.clone()
+    out = Compose(MaskTracker(), RenameTransform(["other"], ["renamed"]))(td)
+    assert (out["renamed"] == before["other"]).all()
+    for key in before.keys(True, True):
+        if key != "other":
+            assert (out[key] == before[key]).all()
+
+
+@pytest.mark.parametrize("batch", [(), (2,)])
+def test_online_on_transformed_env_passes_check_env_specs(batch):
+    env = TransformedEnv(BlobEnv(batch), MaskTracker(detector=GroundTruthDetector()))
+    check_env_specs(env)
+    rollout = env.rollout(10, break_when_any_done=False)
+    mask = rollout[mask_key("head")]
+    gt = rollout[gt_mask_key("head")]
+    assert mask.shape == gt.shape and mask.dtype == torch.bool
+    assert (mask[..., 0, :, :, :] == gt[..., 0, :, :, :]).all()
+    assert mask.reshape(-1, *mask.shape[-3:])[-1].sum() > 50  # recovered after the occlusion
+
+
+def test_online_matches_offline_on_the_same_episode():
+    env = TransformedEnv(BlobEnv(), MaskTracker(detector=GroundTruthDetector()))
+    rollout = env.rollout(11, break_when_any_done=False)
+    steps = TensorDict(
+        {k: rollout[k] for k in rollout.keys(True, True) if k[0] == "observation"}, [11]
+    )
+    offline = MaskTracker(detector=GroundTruthDetector())(
+        steps.exclude(mask_key("head"), mask_key("in_hand"))
+    )
+    assert (offline[mask_key("head")] == rollout[mask_key("head")]).all()
+
+
+def test_replay_buffer_episode_application_leaves_the_source_unchanged():
+    from mmil.transforms import mask_episodes
+
+    ep = blob_tensordict(CAMS)
+    steps = torch.cat([ep, ep])
+    steps["episode"] = torch.repeat_interleave(torch.arange(2), ep.batch_size[0])
+    rb = ReplayBuffer(storage=LazyTensorStorage(len(steps)))
+    rb.extend(steps)
+    source = rb.storage.get(range(len(rb))).clone()
+    masks = mask_episodes(rb.storage.get(range(len(rb))), MaskTracker(), progress=False)
+    assert masks.batch_size == steps.batch_size
+    assert set(masks.keys(True, True)) >= {mask_key(c) for c in CAMS}
+    assert (rb.storage.get(range(len(rb))) == source).all()
+    half = ep.batch_size[0]
+    assert (masks[mask_key("head")][:half] == masks[mask_key("head")][half:]).all()
+
+
+def test_raises_if_robot_mask_is_missing():
+    td = blob_tensordict(("head",)).exclude(robot_mask_key("head"))
+    with pytest.raises(TransformInputError, match="robot_mask"):
+        MaskTracker(cameras=["head"])(td)
+
+
+def test_raises_if_rgb_is_missing():
+    td = blob_tensordict(("head",))
+    with pytest.raises(TransformInputError, match="in_hand"):
+        MaskTracker()(td)
+
+
+def test_raises_if_image_is_float():
+    td = blob_tensordict(("head",))
+    td[rgb_key("head")] = td[rgb_key("head")].float()
+    with pytest.raises(TransformInputError, match="uint8"):
+        MaskTracker(cameras=["head"])(td)
+
+
+def test_raises_if_robot_mask_shape_differs_from_image():
+    td = blob_tensordict(("head",))
+    td[robot_mask_key("head")] = td[robot_mask_key("head")][..., :-1]
+    with pytest.raises(TransformInputError, match="like its image"):
+        MaskTracker(cameras=["head"])(td)
+
+
+def test_raises_without_time_dimension():
+    td = blob_tensordict(("head",))[0]
+    with pytest.raises(TransformInputError, match="time dimension"):
+        MaskTracker(cameras=["head"])(td)

@@ -1,0 +1,84 @@
+import copy
+
+import numpy as np
+import pytest
+from _mask_scenes import blob_episode, iou
+from mmil.transforms import CameraFrame, FlowColorTracker, Tracker
+
+from mmil.errors import ConfigError
+
+
+def _run(tracker, ep):
+    frames = lambda t: {"head": CameraFrame(ep["rgb"][t], ep["robot"][t])}  # noqa: E731
+    tracker.start(frames(0), {"head": ep["gt"][0]})
+    return [ep["gt"][0]] + [tracker.track(frames(t))["head"] for t in range(1, len(ep["rgb"]))]
+
+
+def test_tracker_interface_requires_all_methods():
+    with pytest.raises(TypeError):
+        Tracker()
+
+
+def test_flow_color_tracker_follows_moving_blob_and_recovers_after_full_occlusion():
+    ep = blob_episode(occlude=(8, 13))
+    masks = _run(FlowColorTracker(), ep)
+    before = [iou(masks[t], ep["gt"][t]) for t in range(1, 8)]
+    hidden = [masks[t].sum() for t in range(8, 13)]
+    after = [iou(masks[t], ep["gt"][t]) for t in range(14, len(masks))]
+    assert min(before) > 0.9
+    assert max(hidden) == 0  # fully hidden: the visible part is empty
+    assert min(after) > 0.85
+
+
+def test_flow_color_tracker_masks_exclude_robot_pixels():
+    ep = blob_episode(occlude=(4, 30))
+    ep["robot"][:, :, :20] = False  # the arm covers only part of the blob's path
+    masks = _run(FlowColorTracker(), ep)
+    assert not any((m & r).any() for m, r in zip(masks[1:], ep["robot"][1:]))
+
+
+def test_flow_color_tracker_picks_up_object_unseen_at_t0_from_other_camera_colours():
+    ep = blob_episode(occlude=(0, 0))
+    empty = np.zeros_like(ep["gt"][0])
+    blank = np.full_like(ep["rgb"][0], 120)
+    tracker = FlowColorTracker()
+    tracker.start(
+        {"head": CameraFrame(ep["rgb"][0], ep["robot"][0]), "in_hand": CameraFrame(blank, empty)},
+        {"head": ep["gt"][0], "in_hand": empty},
+    )
+    out = tracker.track(
+        {
+            "head": CameraFrame(ep["rgb"][1], ep["robot"][1]),
+            "in_hand": CameraFrame(ep["rgb"][1], empty),
+        }
+    )
+    assert iou(out["in_hand"], ep["gt"][1]) > 0.9
+
+
+def test_flow_color_tracker_reset_forgets_the_episode():
+    ep = blob_episode()
+    tracker = FlowColorTracker()
+    _run(tracker, ep)
+    tracker.reset()
+    with pytest.raises(KeyError):
+        tracker.track({"head": CameraFrame(ep["rgb"][1], ep["robot"][1])})
+
+
+def test_flow_color_tracker_deepcopy_is_independent_and_equivalent():
+    ep = blob_episode()
+    a, b = FlowColorTracker(search_radius=5), None
+    b = copy.deepcopy(a)
+    assert b.search_radius == 5 and b is not a
+    assert all((x == y).all() for x, y in zip(_run(a, ep), _run(b, ep)))
+
+
+def test_flow_color_tracker_grabcut_refinement_tracks_too():
+    ep = blob_episode(occlude=(30, 30))
+    masks = _run(FlowColorTracker(refine="grabcut"), ep)
+    assert np.mean([iou(m, g) for m, g in zip(masks, ep["gt"])]) > 0.85
+
+
+@pytest.mark.parametrize("kwargs", [{"refine": "xmem"}, {"prior_inside": 1.0}])
+def test_flow_color_tracker_rejects_bad_config(kwargs):
+    with pytest.raises(ConfigError):
+        FlowColorTracker(**kwargs)

@@ -1,0 +1,112 @@
+"""Foreground/background colour histograms: the appearance model of the weight-free tracker.
+
+The task objects of these scenes are texture-less and nearly uniformly coloured, so a quantised
+RGB histogram separates them from the background better than optical flow does (flow drags the
+mask along with a passing arm). Both histograms live in one 4096-bin lookup table so that scoring
+an image is one integer division and one gather.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: Quantisation levels per RGB channel (16 -> 4096 bins; fine enough for shading, coarse enough
+#: to generalise from the few hundred pixels an object covers at 96x128).
+LEVELS = 16
+_SHIFT = 4  # 256 / LEVELS == 2**_SHIFT
+
+
+def color_index(rgb: np.ndarray) -> np.ndarray:
+    """Histogram bin of every pixel of an ``(H, W, 3)`` uint8 image, as ``(H, W)`` int32."""
+    q = (rgb >> _SHIFT).astype(np.int32)
+    return (q[..., 0] * LEVELS + q[..., 1]) * LEVELS + q[..., 2]
+
+
+def histogram(index: np.ndarray, where: np.ndarray) -> np.ndarray:
+    """Normalised colour histogram (float64, 4096 bins) of the pixels selected by ``where``."""
+    counts = np.bincount(index[where], minlength=LEVELS**3).astype(np.float64)
+    total = counts.sum()
+    return counts / total if total > 0 else counts
+
+
+def _blur(hist: np.ndarray) -> np.ndarray:
+    """Spread each bin to its 6 neighbours so that a shading shift of one level still scores."""
+    cube = hist.reshape(LEVELS, LEVELS, LEVELS)
+    out = cube * 0.4
+    for axis in range(3):
+        out = out + 0.1 * (np.roll(cube, 1, axis) + np.roll(cube, -1, axis))
+    return out.reshape(-1)
+
+
+class ColorModel:
+    """Two colour histograms (task objects vs background) and the per-pixel posterior.
+
+    The foreground histogram is learned once from the t=0 masks of all cameras; the background
+    histogram is learned per camera and relearned from pixels far from the tracked object, which
+    follows lighting and newly revealed background without ever learning from the object itself.
+    Robot pixels are excluded from both (the arm would otherwise become "object" or "background"
+    depending on where it passes).
+
+    Args:
+        fg_hist: Foreground histogram (4096 bins, sums to 1).
+        bg_hist: Background histogram (4096 bins, sums to 1).
+        bg_rate: Weight of a newly observed background histogram in the running average.
+
+    Examples:
+        >>> import numpy as np
+        >>> rgb = np.zeros((8, 8, 3), np.uint8); rgb[2:5, 2:5] = (20, 90, 200)
+        >>> obj = np.zeros((8, 8), bool); obj[2:5, 2:5] = True
+        >>> model = ColorModel.fit([rgb], [obj], [np.zeros_like(obj)])
+        >>> bool(model.posterior(color_index(rgb))[3, 3] > 0.9)
+        True
+    """
+
+    def __init__(self, fg_hist: np.ndarray, bg_hist: np.ndarray, bg_rate: float = 0.3) -> None:
+        self.fg = _blur(fg_hist)
+        self.bg = _blur(bg_hist)
+        self.bg_rate = bg_rate
+        self._refresh()
+
+    @classmethod
+    def fit(
+        cls,
+        images: list[np.ndarray],
+        masks: list[np.ndarray],
+        robot_masks: list[np.ndarray],
+        bg_rate: float = 0.3,
+    ) -> ColorModel:
+        """Learn both histograms from images, object masks and robot masks of several cameras."""
+        fg = np.zeros(LEVELS**3)
+        bg = np.zeros(LEVELS**3)
+        for rgb, mask, robot in zip(images, masks, robot_masks):
+            index = color_index(rgb)
+            fg += np.bincount(index[mask & ~robot], minlength=LEVELS**3)
+            bg += np.bincount(index[~mask & ~robot], minlength=LEVELS**3)
+        return cls(fg / max(fg.sum(), 1.0), bg / max(bg.sum(), 1.0), bg_rate)
+
+    @property
+    def has_foreground(self) -> bool:
+        """Whether any foreground colour was learned (False if no camera saw the objects)."""
+        return bool(self.fg.sum() > 0)
+
+    def copy(self) -> ColorModel:
+        """An independent copy (each camera relearns its own background)."""
+        other = ColorModel.__new__(ColorModel)
+        other.fg, other.bg, other.bg_rate = self.fg.copy(), self.bg.copy(), self.bg_rate
+        other._lut = self._lut.copy()
+        return other
+
+    def update_background(self, index: np.ndarray, where: np.ndarray) -> None:
+        """Blend in the histogram of the background pixels selected by ``where``."""
+        if where.sum() < 50:
+            return
+        self.bg = (1 - self.bg_rate) * self.bg + self.bg_rate * _blur(histogram(index, where))
+        self._refresh()
+
+    def posterior(self, index: np.ndarray) -> np.ndarray:
+        """P(object | colour) per pixel for equal priors, ``(H, W)`` float32 in [0, 1]."""
+        return self._lut[index]
+
+    def _refresh(self) -> None:
+        # A small floor keeps unseen colours undecided-but-background (0 / (0 + eps) = 0).
+        self._lut = (self.fg / (self.fg + self.bg + 1e-6)).astype(np.float32)

@@ -1,0 +1,202 @@
+"""Detectors: the task objects' mask in every camera at the first step of an episode.
+
+A detector sees only the t=0 frames. Its masks seed a :class:`mmil.transforms.Tracker`, which
+carries them through the rest of the episode. Images are numpy arrays in the layout OpenCV and
+most segmentation models expect: ``rgb`` uint8 ``(H, W, 3)``, masks bool ``(H, W)``.
+"""
+
+from __future__ import annotations
+
+import abc
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from mmil.errors import TransformInputError, check_choice
+
+from .color_model import ColorModel, color_index
+
+
+@dataclass
+class CameraFrame:
+    """One camera's view at one step, as detectors and trackers receive it.
+
+    Args:
+        rgb: uint8 ``(H, W, 3)`` image.
+        robot_mask: bool ``(H, W)`` pixels of the robot's own body (fair input: a real robot
+            renders it from joint states and camera calibration).
+        gt_mask: bool ``(H, W)`` simulator ground truth of the task objects, or None. Only
+            :class:`GroundTruthDetector` may read it, and only at t=0.
+    """
+
+    rgb: np.ndarray
+    robot_mask: np.ndarray
+    gt_mask: np.ndarray | None = None
+
+
+Frames = Mapping[str, CameraFrame]
+
+
+class Detector(abc.ABC):
+    """Finds the task objects in the t=0 frames of one or more cameras.
+
+    Subclass it and implement :meth:`detect` to plug in a learned detector (e.g. FastSAM boxes
+    filtered by CLIP against a text prompt, or SAM2 prompted with a point). A camera in which no
+    task object is visible gets an all-False mask; the tracker may find the object there later.
+
+    Examples:
+        >>> import numpy as np
+        >>> class CentreDetector(Detector):
+        ...     def detect(self, frames):
+        ...         out = {}
+        ...         for cam, f in frames.items():
+        ...             m = np.zeros(f.rgb.shape[:2], bool)
+        ...             m[2:4, 2:4] = True
+        ...             out[cam] = m
+        ...         return out
+        >>> f = CameraFrame(np.zeros((6, 6, 3), np.uint8), np.zeros((6, 6), bool))
+        >>> int(CentreDetector().detect({"head": f})["head"].sum())
+        4
+    """
+
+    @abc.abstractmethod
+    def detect(self, frames: Frames) -> dict[str, np.ndarray]:
+        """Masks (bool ``(H, W)``, True = task object) for every camera in ``frames``."""
+
+
+class GroundTruthDetector(Detector):
+    """The simulator's ground-truth mask at t=0: the oracle that isolates tracking error.
+
+    Examples:
+        >>> import numpy as np
+        >>> gt = np.eye(4, dtype=bool)
+        >>> f = CameraFrame(np.zeros((4, 4, 3), np.uint8), np.zeros((4, 4), bool), gt)
+        >>> bool((GroundTruthDetector().detect({"head": f})["head"] == gt).all())
+        True
+    """
+
+    def detect(self, frames: Frames) -> dict[str, np.ndarray]:
+        out = {}
+        for cam, frame in frames.items():
+            if frame.gt_mask is None:
+                raise TransformInputError(
+                    f"GroundTruthDetector needs the ground-truth mask of camera {cam!r}, but the "
+                    "frame has none; use ColorPromptDetector when no simulator mask exists"
+                )
+            out[cam] = frame.gt_mask.astype(bool, copy=True)
+        return out
+
+
+#: Colour words understood by :class:`ColorPromptDetector`, as OpenCV HSV boxes
+#: (hue 0-180, saturation and value 0-255): ``(h_lo, h_hi, s_lo, s_hi, v_lo, v_hi)``.
+COLOR_PRIORS: dict[str, tuple[int, int, int, int, int, int]] = {
+    "red": (170, 10, 90, 255, 50, 255),
+    "orange": (8, 20, 110, 255, 80, 255),
+    "yellow": (20, 36, 90, 255, 80, 255),
+    "green": (36, 85, 70, 255, 40, 255),
+    "cyan": (85, 98, 70, 255, 50, 255),
+    "blue": (98, 130, 80, 255, 30, 255),
+    "purple": (130, 160, 60, 255, 40, 255),
+    "white": (0, 180, 0, 40, 200, 255),
+    "black": (0, 180, 0, 255, 0, 35),
+}
+
+#: Default prompts per task, naming what the scenes' task objects look like.
+TASK_PROMPTS: dict[str, tuple[str, ...]] = {
+    "pick_bottle_from_shelf": ("blue bottle",),
+    "place_banana_on_plate": ("yellow banana", "white plate"),
+}
+
+
+def _color_word(prompt: str) -> str:
+    words = [w for w in prompt.lower().replace("-", " ").split() if w in COLOR_PRIORS]
+    if not words:
+        raise TransformInputError(
+            f"prompt {prompt!r} names no known colour. Valid colour words: "
+            + ", ".join(COLOR_PRIORS)
+        )
+    return words[0]
+
+
+def _in_box(hsv: np.ndarray, box: tuple[int, int, int, int, int, int]) -> np.ndarray:
+    h_lo, h_hi, s_lo, s_hi, v_lo, v_hi = box
+    h, s, v = hsv[..., 0], hsv[..., 1], hsv[..., 2]
+    # A box whose hue range wraps past 180 (red) is the union of both ends.
+    hue = (h >= h_lo) & (h <= h_hi) if h_lo <= h_hi else (h >= h_lo) | (h <= h_hi)
+    return hue & (s >= s_lo) & (s <= s_hi) & (v >= v_lo) & (v <= v_hi)
+
+
+def _largest_component(mask: np.ndarray, min_area: int) -> np.ndarray:
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+    if n <= 1:
+        return np.zeros_like(mask)
+    best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    if stats[best, cv2.CC_STAT_AREA] < min_area:
+        return np.zeros_like(mask)
+    return labels == best
+
+
+class ColorPromptDetector(Detector):
+    """Task objects from a text prompt mapped to colour priors; needs no privileged data.
+
+    Why colour: the paper's FastSAM + CLIP pipeline needs weights we cannot ship, and the task
+    objects here are uniformly coloured (blue bottle, yellow banana, white plate). Each prompt
+    (e.g. ``"blue bottle"``) is reduced to its colour word, whose HSV box selects candidate
+    pixels outside the robot's own mask; the largest connected region per prompt and camera is
+    the object. The union of those regions then trains a colour histogram (object vs the rest of
+    the image) that re-scores pixels near the regions, which recovers the shaded and outline
+    pixels a fixed HSV box misses. The noun is not used: two objects of the same colour are not
+    told apart (a limitation shared with any colour-only model).
+
+    Args:
+        prompts: One phrase per task object, each containing a colour word of
+            :data:`COLOR_PRIORS`; or a task name of :data:`TASK_PROMPTS`.
+        min_area: Smallest region (pixels) accepted as a detection.
+        refine: Re-score pixels near each detection with a colour histogram.
+
+    Examples:
+        >>> import numpy as np
+        >>> rgb = np.full((20, 20, 3), 120, np.uint8); rgb[5:15, 8:12] = (20, 80, 200)
+        >>> f = CameraFrame(rgb, np.zeros((20, 20), bool))
+        >>> int(ColorPromptDetector(["blue bottle"]).detect({"head": f})["head"].sum())
+        40
+    """
+
+    def __init__(
+        self,
+        prompts: Sequence[str] | str = "pick_bottle_from_shelf",
+        min_area: int = 6,
+        refine: bool = True,
+    ) -> None:
+        if isinstance(prompts, str):
+            check_choice("task", prompts, TASK_PROMPTS, TransformInputError)
+            prompts = TASK_PROMPTS[prompts]
+        self.prompts = tuple(prompts)
+        self.boxes = [COLOR_PRIORS[_color_word(p)] for p in self.prompts]
+        self.min_area = min_area
+        self.refine = refine
+
+    def detect(self, frames: Frames) -> dict[str, np.ndarray]:
+        coarse = {}
+        for cam, frame in frames.items():
+            hsv = cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2HSV)
+            mask = np.zeros(frame.rgb.shape[:2], bool)
+            for box in self.boxes:
+                mask |= _largest_component(_in_box(hsv, box) & ~frame.robot_mask, self.min_area)
+            coarse[cam] = mask
+        if not self.refine or not any(m.any() for m in coarse.values()):
+            return coarse
+        model = ColorModel.fit(
+            [f.rgb for f in frames.values()],
+            list(coarse.values()),
+            [f.robot_mask for f in frames.values()],
+        )
+        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))
+        out = {}
+        for cam, frame in frames.items():
+            near = cv2.dilate(coarse[cam].astype(np.uint8), kernel).astype(bool)
+            posterior = model.posterior(color_index(frame.rgb))
+            out[cam] = (coarse[cam] | (near & (posterior > 0.5))) & ~frame.robot_mask
+        return out

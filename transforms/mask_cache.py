@@ -1,0 +1,139 @@
+"""Task-region masks of a whole demonstration directory, computed once and cached beside it.
+
+Layout::
+
+    DIR/masks/<key>/params.json   detector, tracker, cameras and the dataset's episode lengths
+    DIR/masks/<key>/steps/        TensorDict memmap, batch [N] aligned with DIR/storage's steps:
+                                  ("observation", cam, "mask") bool [N, 1, H, W], "episode", "step"
+
+``<key>`` is a hash of ``params.json``, so different detectors or trackers keep separate caches
+and a matching one is reused. The source storage is only read.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tqdm.auto import tqdm
+
+from mmil.errors import DatasetError
+from mmil.keys import CAMERAS, EPISODE, STEP, mask_key
+
+from .detectors import Detector
+from .mask_tracker import MaskTracker
+from .trackers import Tracker
+
+MASKS_DIR = "masks"
+PARAMS_FILE = "params.json"
+STEPS_DIR = "steps"
+#: Bumped when the tracker's output for the same parameters changes (invalidates caches).
+MASKS_VERSION = 1
+
+
+def mask_episodes(
+    steps: TensorDictBase, transform: MaskTracker, progress: bool = True
+) -> TensorDict:
+    """Masks of flat demo steps (batch ``[N]``, consecutive steps of an episode share ``episode``).
+
+    Returns a new TensorDict of batch ``[N]`` holding only the mask keys and ``episode``/``step``
+    (when present); ``steps`` is not modified.
+    """
+    if EPISODE not in steps:
+        raise DatasetError("demo steps need an 'episode' entry to be split into episodes")
+    _, counts = torch.unique_consecutive(steps.get(EPISODE).reshape(-1), return_counts=True)
+    out: dict[Any, list[torch.Tensor]] = {mask_key(c): [] for c in transform.cameras}
+    start = 0
+    for length in tqdm(counts.tolist(), desc="masks", unit="episode", disable=not progress):
+        episode = steps[start : start + length]
+        for cam, mask in transform.track_episode(episode).items():
+            out[mask_key(cam)].append(mask)
+        start += length
+    result = TensorDict({k: torch.cat(v) for k, v in out.items()}, steps.batch_size)
+    for key in (EPISODE, STEP):
+        if key in steps:
+            result.set(key, steps.get(key).clone())
+    return result
+
+
+def _describe(obj: object) -> dict[str, Any]:
+    """JSON description of a detector/tracker: its class and its plain public settings."""
+    plain = (bool, int, float, str, list, tuple, type(None))
+    settings = {
+        k: v for k, v in sorted(vars(obj).items()) if not k.startswith("_") and isinstance(v, plain)
+    }
+    return {"class": f"{type(obj).__module__}.{type(obj).__qualname__}", **settings}
+
+
+def compute_masks(
+    dataset_dir: str | Path,
+    detector: Detector | None = None,
+    tracker: Tracker | None = None,
+    cameras: Sequence[str] = CAMERAS,
+    progress: bool = True,
+) -> Path:
+    """Track task-region masks over every episode of a demo directory; returns the cache folder.
+
+    Args:
+        dataset_dir: a directory written by :class:`mmil.data.DemoWriter`.
+        detector: t=0 detector (default: :class:`ColorPromptDetector` for the dataset's task).
+        tracker: tracker (default: :class:`FlowColorTracker`).
+        cameras: cameras to mask.
+        progress: show a tqdm bar over episodes.
+
+    Returns:
+        ``DIR/masks/<key>``; read it with :func:`load_masks`. A cache whose ``params.json``
+        matches is returned without recomputing. The write is atomic (temp folder + rename).
+
+    Examples:
+        >>> path = compute_masks("data/pick_bottle_from_shelf-id-96x128")  # doctest: +SKIP
+        >>> load_masks(path)[mask_key("head")].shape  # doctest: +SKIP
+        torch.Size([3012, 1, 96, 128])
+    """
+    from mmil.data import load_demos  # the data layer is optional for in-memory users
+
+    dataset_dir = Path(dataset_dir)
+    demos = load_demos(dataset_dir)
+    transform = MaskTracker(cameras, detector, tracker, task=demos.meta.task)
+    params = {
+        "version": MASKS_VERSION,
+        "task": demos.meta.task,
+        "cameras": list(cameras),
+        "episode_lengths": [r.length for r in demos.meta.episodes],
+        "detector": _describe(transform.detector),
+        "tracker": _describe(transform.tracker),
+    }
+    text = json.dumps(params, sort_keys=True, indent=1)
+    key = hashlib.sha256(text.encode()).hexdigest()[:12]
+    final = dataset_dir / MASKS_DIR / key
+    if (final / PARAMS_FILE).exists() and (final / PARAMS_FILE).read_text() == text:
+        return final
+    final.parent.mkdir(parents=True, exist_ok=True)
+    tmp = final.parent / f".tmp-{key}-{os.getpid()}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    steps = demos.buffer.storage.get(range(len(demos)))
+    masks = mask_episodes(steps, transform, progress=progress)
+    masks.memmap(tmp / STEPS_DIR)
+    with open(tmp / PARAMS_FILE, "w") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
+    if final.exists():  # a stale or half-matching cache of the same key
+        shutil.rmtree(final)
+    os.replace(tmp, final)
+    return final
+
+
+def load_masks(path: str | Path) -> TensorDictBase:
+    """The cached masks (memory-mapped TensorDict of batch ``[N]``) written by :func:`compute_masks`."""
+    path = Path(path)
+    if not (path / PARAMS_FILE).exists() or not (path / STEPS_DIR).exists():
+        raise DatasetError(f"'{path}' is not a mask cache written by compute_masks")
+    return TensorDict.load_memmap(path / STEPS_DIR)

@@ -1,0 +1,218 @@
+"""``MaskTracker``: task-region masks from t=0 detection + tracking, as a TorchRL transform."""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+from torchrl.data import Binary, Composite
+from torchrl.envs.transforms import Transform
+
+from mmil.errors import TransformInputError
+from mmil.keys import CAMERAS, gt_mask_key, mask_key, rgb_key, robot_mask_key
+
+from .detectors import CameraFrame, ColorPromptDetector, Detector
+from .trackers import FlowColorTracker, Tracker
+
+
+def _check_images(td: TensorDictBase, camera: str) -> tuple[torch.Tensor, ...]:
+    """The camera's rgb and robot mask, validated; both keys are required."""
+    for key in (rgb_key(camera), robot_mask_key(camera)):
+        if key not in td.keys(include_nested=True):
+            raise TransformInputError(
+                f"MaskTracker needs key {key!r} for camera {camera!r}; the tensordict has "
+                + ", ".join(str(k) for k in td.keys(include_nested=True, leaves_only=True))
+            )
+    rgb, robot = td.get(rgb_key(camera)), td.get(robot_mask_key(camera))
+    lead = td.batch_dims
+    if rgb.dtype != torch.uint8 or rgb.dim() != lead + 3 or rgb.shape[lead] != 3:
+        raise TransformInputError(
+            f"{rgb_key(camera)} must be uint8 [..., 3, H, W], got {rgb.dtype} {tuple(rgb.shape)}"
+        )
+    if robot.dtype != torch.bool or tuple(robot.shape[lead:]) != (1, *rgb.shape[-2:]):
+        raise TransformInputError(
+            f"{robot_mask_key(camera)} must be bool [..., 1, {rgb.shape[-2]}, {rgb.shape[-1]}] "
+            f"like its image, got {robot.dtype} {tuple(robot.shape)}"
+        )
+    return rgb, robot
+
+
+def _frames(td: TensorDictBase, cameras: Sequence[str], with_gt: bool) -> dict[str, CameraFrame]:
+    """Numpy frames of one step (``td`` has no batch dims)."""
+    frames = {}
+    for cam in cameras:
+        rgb, robot = _check_images(td, cam)
+        gt = td.get(gt_mask_key(cam), None) if with_gt else None
+        frames[cam] = CameraFrame(
+            np.ascontiguousarray(rgb.permute(1, 2, 0).cpu().numpy()),
+            robot[0].cpu().numpy(),
+            None if gt is None else gt[0].cpu().numpy().astype(bool),
+        )
+    return frames
+
+
+class MaskTracker(Transform):
+    """Fills ``("observation", cam, "mask")`` from a t=0 detection tracked through the episode.
+
+    Key contract: ``in_keys = [("observation", cam, "rgb") ...]`` (uint8 ``[..., 3, H, W]``),
+    also reading ``("observation", cam, "robot_mask")`` (bool ``[..., 1, H, W]``) and, for
+    :class:`GroundTruthDetector` only and at t=0 only, ``("observation", cam, "gt_mask")``;
+    ``out_keys = [("observation", cam, "mask") ...]`` (bool ``[..., 1, H, W]``).
+
+    Two ways to run it:
+
+    * Offline, on stored episodes (``transform(td)``): the **last batch dimension is time**,
+      leading dimensions are independent episodes. Index 0 of the time dimension is detected,
+      the rest tracked. :func:`mmil.transforms.compute_masks` does this for a demo directory.
+    * Online, on a ``TransformedEnv``: ``_reset`` detects and starts one tracker per batch
+      element of the env; every step tracks. The observation spec gains the mask keys.
+
+    Args:
+        cameras: Camera names (default: both).
+        detector: t=0 detector (default: :class:`ColorPromptDetector` for ``task``, needs no
+            privileged data).
+        tracker: Tracker prototype, deep-copied per episode stream (default
+            :class:`FlowColorTracker`).
+        task: Task whose default prompts the default detector uses (a key of :data:`TASK_PROMPTS`).
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from mmil.keys import rgb_key, robot_mask_key, mask_key
+        >>> T, H, W = 3, 24, 32
+        >>> rgb = torch.full((T, 3, H, W), 100, dtype=torch.uint8)
+        >>> rgb[:, 0, 8:16, 10:16], rgb[:, 2, 8:16, 10:16] = 20, 200  # a blue object
+        >>> td = TensorDict({rgb_key("head"): rgb,
+        ...                  robot_mask_key("head"): torch.zeros(T, 1, H, W, dtype=torch.bool)}, [T])
+        >>> out = MaskTracker(cameras=["head"], task="pick_bottle_from_shelf")(td)
+        >>> out[mask_key("head")].shape, int(out[mask_key("head")][-1].sum())
+        (torch.Size([3, 1, 24, 32]), 48)
+    """
+
+    def __init__(
+        self,
+        cameras: Sequence[str] = CAMERAS,
+        detector: Detector | None = None,
+        tracker: Tracker | None = None,
+        task: str = "pick_bottle_from_shelf",
+    ) -> None:
+        cameras = list(cameras)
+        super().__init__(
+            in_keys=[rgb_key(c) for c in cameras], out_keys=[mask_key(c) for c in cameras]
+        )
+        self.cameras = cameras
+        self.detector = detector if detector is not None else ColorPromptDetector(task)
+        self.tracker = tracker if tracker is not None else FlowColorTracker()
+        self._online: list[Tracker] = []
+
+    # ------------------------------------------------------------------ offline (episodes)
+    def track_episode(self, episode: TensorDictBase) -> dict[str, torch.Tensor]:
+        """Masks ``{cam: bool [T, 1, H, W]}`` of one episode (a tensordict of batch ``[T]``)."""
+        if episode.batch_dims != 1 or episode.batch_size[0] == 0:
+            raise TransformInputError(
+                f"an episode must have batch size [T] with T >= 1, got {list(episode.batch_size)}"
+            )
+        images = {}
+        for cam in self.cameras:
+            rgb, robot = _check_images(episode, cam)
+            images[cam] = (
+                np.ascontiguousarray(rgb.permute(0, 2, 3, 1).cpu().numpy()),
+                robot[:, 0].cpu().numpy(),
+            )
+        tracker = copy.deepcopy(self.tracker)
+        masks = {cam: np.zeros(images[cam][1].shape, bool) for cam in self.cameras}
+        first = _frames(episode[0], self.cameras, with_gt=True)
+        detected = self.detector.detect(first)
+        tracker.start(_strip(first), detected)
+        for cam in self.cameras:
+            masks[cam][0] = detected[cam]
+        for t in range(1, episode.batch_size[0]):
+            frames = {c: CameraFrame(images[c][0][t], images[c][1][t]) for c in self.cameras}
+            for cam, mask in tracker.track(frames).items():
+                masks[cam][t] = mask
+        return {c: torch.from_numpy(m).unsqueeze(1) for c, m in masks.items()}
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if tensordict.batch_dims == 0:
+            raise TransformInputError(
+                "MaskTracker over stored data needs a time dimension (batch size [..., T]); "
+                "on an environment use it inside a TransformedEnv"
+            )
+        flat = tensordict.reshape(-1, tensordict.batch_size[-1])
+        out = {cam: [] for cam in self.cameras}
+        for i in range(flat.batch_size[0]):
+            for cam, mask in self.track_episode(flat[i]).items():
+                out[cam].append(mask)
+        for cam in self.cameras:
+            mask = torch.stack(out[cam]).reshape(*tensordict.batch_size, *out[cam][0].shape[1:])
+            tensordict.set(mask_key(cam), mask.to(tensordict.get(rgb_key(cam)).device))
+        return tensordict
+
+    # ------------------------------------------------------------------ online (env)
+    def _elements(self, td: TensorDictBase) -> list[TensorDictBase]:
+        return [td] if td.batch_dims == 0 else list(td.reshape(-1).unbind(0))
+
+    def _write(self, td: TensorDictBase, masks: list[dict[str, np.ndarray]]) -> None:
+        for cam in self.cameras:
+            stacked = torch.from_numpy(np.stack([m[cam] for m in masks])).unsqueeze(1)
+            device = td.get(rgb_key(cam)).device
+            td.set(mask_key(cam), stacked.reshape(*td.batch_size, *stacked.shape[1:]).to(device))
+
+    def _reset(
+        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
+    ) -> TensorDictBase:
+        elements = self._elements(tensordict_reset)
+        if len(self._online) != len(elements):
+            self._online = [copy.deepcopy(self.tracker) for _ in elements]
+        reset = tensordict.get("_reset", None) if tensordict is not None else None
+        flags = (
+            [True] * len(elements) if reset is None else reset.reshape(len(elements), -1).any(-1)
+        )
+        masks = []
+        for i, (element, tracker) in enumerate(zip(elements, self._online)):
+            first = _frames(element, self.cameras, with_gt=True)
+            if flags[i]:
+                detected = self.detector.detect(first)
+                tracker.reset()
+                tracker.start(_strip(first), detected)
+            else:
+                # A sub-env that was not reset keeps its episode: its current mask is unchanged.
+                detected = {c: element.get(mask_key(c))[0].cpu().numpy() for c in self.cameras}
+            masks.append(detected)
+        self._write(tensordict_reset, masks)
+        return tensordict_reset
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        elements = self._elements(next_tensordict)
+        if len(self._online) != len(elements):
+            raise TransformInputError(
+                f"MaskTracker was reset for {len(self._online)} environments but a step brought "
+                f"{len(elements)}; call env.reset() first"
+            )
+        masks = [
+            tracker.track(_frames(element, self.cameras, with_gt=False))
+            for element, tracker in zip(elements, self._online)
+        ]
+        self._write(next_tensordict, masks)
+        return next_tensordict
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        for cam in self.cameras:
+            rgb = observation_spec[rgb_key(cam)]
+            shape = (*rgb.shape[:-3], 1, *rgb.shape[-2:])
+            # Same spec class as the env's other bool masks where it has one, for uniformity.
+            robot = observation_spec.get(robot_mask_key(cam), None)
+            observation_spec[mask_key(cam)] = (
+                robot.clone()
+                if robot is not None and robot.shape == shape
+                else Binary(shape=shape, device=rgb.device, dtype=torch.bool)
+            )
+        return observation_spec
+
+
+def _strip(frames: dict[str, CameraFrame]) -> dict[str, CameraFrame]:
+    """The frames without ground truth: what a tracker is allowed to see."""
+    return {c: CameraFrame(f.rgb, f.robot_mask) for c, f in frames.items()}

@@ -1,0 +1,252 @@
+"""Trackers: carry the t=0 task-object masks through the rest of an episode.
+
+A tracker is started with the t=0 frames and the detector's masks, then called once per step with
+that step's frames only: ground truth never reaches it (:class:`mmil.transforms.MaskTracker`
+strips it). The mask it returns is the *visible* part of the objects (possibly empty while they
+are hidden); what it remembers about hidden parts is its own state.
+"""
+
+from __future__ import annotations
+
+import abc
+from collections.abc import Mapping
+
+import cv2
+import numpy as np
+
+from mmil.errors import ConfigError, check_choice
+
+from .color_model import ColorModel, color_index
+from .detectors import CameraFrame, Frames
+
+
+class Tracker(abc.ABC):
+    """Per-episode mask tracker over one or more cameras.
+
+    Implement :meth:`start` (t=0 frames and masks), :meth:`track` (the next step's frames ->
+    masks) and :meth:`reset` (forget the episode) to plug in a learned tracker; e.g. an XMem or
+    SAM2 video predictor keeps its memory bank per camera, is initialised with the t=0 mask in
+    ``start`` and propagates one frame per ``track`` call. :class:`mmil.transforms.MaskTracker`
+    deep-copies the tracker once per parallel environment.
+
+    Examples:
+        >>> import numpy as np
+        >>> class HoldTracker(Tracker):  # the t=0 mask forever, minus the robot's pixels
+        ...     def start(self, frames, masks):
+        ...         self.masks = {c: m.copy() for c, m in masks.items()}
+        ...     def track(self, frames):
+        ...         return {c: self.masks[c] & ~f.robot_mask for c, f in frames.items()}
+        ...     def reset(self):
+        ...         self.masks = {}
+        >>> from mmil.transforms import CameraFrame
+        >>> f = CameraFrame(np.zeros((4, 4, 3), np.uint8), np.eye(4, dtype=bool))
+        >>> t = HoldTracker(); t.start({"head": f}, {"head": np.ones((4, 4), bool)})
+        >>> int(t.track({"head": f})["head"].sum())
+        12
+    """
+
+    @abc.abstractmethod
+    def start(self, frames: Frames, masks: Mapping[str, np.ndarray]) -> None:
+        """Begin an episode from the t=0 frames and their detected masks."""
+
+    @abc.abstractmethod
+    def track(self, frames: Frames) -> dict[str, np.ndarray]:
+        """Masks (bool ``(H, W)``) of the next step, given that step's frames."""
+
+    @abc.abstractmethod
+    def reset(self) -> None:
+        """Forget the current episode."""
+
+
+def _disk(radius: int) -> np.ndarray:
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
+
+
+class _CameraState:
+    """What the tracker remembers about one camera between steps."""
+
+    def __init__(self, gray: np.ndarray, mask: np.ndarray, model: ColorModel) -> None:
+        self.gray = gray
+        self.mask = mask  # visible mask plus the remembered part under the robot
+        self.model = model
+        self.area = int(mask.sum())
+
+
+class FlowColorTracker(Tracker):
+    """Weight-free tracker: optical flow as a prior, a colour model as the decision.
+
+    Per camera and step:
+
+    1. DIS optical flow (current -> previous frame) warps the remembered mask. Pixels the robot
+       covers now keep their previous value instead, so a passing arm neither drags the mask
+       along (flow alone scored 0.27-0.41 IoU here) nor erases the object's memory.
+    2. A search window around the warped mask bounds where the object can be.
+    3. Inside it, the colour model learned at t=0 from *all* cameras (object vs background, robot
+       pixels excluded) combined with a spatial prior (higher on the warped mask) decides each
+       pixel; robot pixels are never object (the visible part is the answer).
+    4. If the tracked area collapses (below ``collapse_ratio`` of the previous step) or is empty,
+       confident colour regions anywhere in the image are re-detected; this is also how a camera
+       that saw nothing at t=0 picks the object up later.
+    5. Optionally GrabCut refines the outline; the background histogram is relearned from pixels
+       well outside the window.
+
+    Args:
+        search_radius: Window margin around the warped mask, in pixels at 96 rows (scaled with
+            the image height).
+        collapse_ratio: Re-detect when the tracked area falls below this share of the last one.
+        min_area: Smallest region (pixels at 96 rows) accepted by re-detection.
+        redetect_threshold: Colour posterior a re-detected pixel needs.
+        prior_inside: Spatial prior of the object on the warped mask (0.5 = colour only).
+        prior_window: Spatial prior elsewhere in the window.
+        refine: ``"none"`` or ``"grabcut"`` (one GrabCut iteration in the window).
+
+    Examples:
+        >>> import numpy as np
+        >>> from mmil.transforms import CameraFrame
+        >>> def frame(x):
+        ...     rgb = np.full((32, 32, 3), 90, np.uint8); rgb[10:20, x:x + 6] = (20, 80, 200)
+        ...     return CameraFrame(rgb, np.zeros((32, 32), bool))
+        >>> tracker = FlowColorTracker()
+        >>> mask0 = np.zeros((32, 32), bool); mask0[10:20, 4:10] = True
+        >>> tracker.start({"head": frame(4)}, {"head": mask0})
+        >>> mask = tracker.track({"head": frame(6)})["head"]
+        >>> bool(mask[10:20, 6:12].all()) and int(mask.sum())
+        60
+    """
+
+    def __init__(
+        self,
+        search_radius: int = 6,
+        collapse_ratio: float = 0.5,
+        min_area: int = 6,
+        redetect_threshold: float = 0.8,
+        prior_inside: float = 0.7,
+        prior_window: float = 0.35,
+        refine: str = "none",
+    ) -> None:
+        check_choice("refine", refine, ("none", "grabcut"))
+        for name, value in (("prior_inside", prior_inside), ("prior_window", prior_window)):
+            if not 0.0 < value < 1.0:
+                raise ConfigError(f"{name} must lie in (0, 1), got {value!r}")
+        self.search_radius = search_radius
+        self.collapse_ratio = collapse_ratio
+        self.min_area = min_area
+        self.redetect_threshold = redetect_threshold
+        self.prior_inside = prior_inside
+        self.prior_window = prior_window
+        self.refine = refine
+        self._flow = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST)
+        self._states: dict[str, _CameraState] = {}
+        self._grid: tuple[np.ndarray, np.ndarray] | None = None
+
+    def __deepcopy__(self, memo: dict) -> FlowColorTracker:
+        # OpenCV objects do not pickle; a copy gets its own flow engine and no episode.
+        return FlowColorTracker(
+            self.search_radius,
+            self.collapse_ratio,
+            self.min_area,
+            self.redetect_threshold,
+            self.prior_inside,
+            self.prior_window,
+            self.refine,
+        )
+
+    def reset(self) -> None:
+        self._states = {}
+
+    def start(self, frames: Frames, masks: Mapping[str, np.ndarray]) -> None:
+        model = ColorModel.fit(
+            [f.rgb for f in frames.values()],
+            [masks[c] for c in frames],
+            [f.robot_mask for f in frames.values()],
+        )
+        self._states = {}
+        for cam, frame in frames.items():
+            # Each camera relearns its own background from its own t=0 view.
+            own = ColorModel.fit([frame.rgb], [masks[cam]], [frame.robot_mask])
+            cam_model = model.copy()
+            cam_model.bg = own.bg
+            cam_model._refresh()
+            gray = cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2GRAY)
+            self._states[cam] = _CameraState(gray, masks[cam] & ~frame.robot_mask, cam_model)
+
+    def track(self, frames: Frames) -> dict[str, np.ndarray]:
+        return {cam: self._track_camera(self._states[cam], f) for cam, f in frames.items()}
+
+    def _scale(self, pixels: int, height: int) -> int:
+        return max(1, round(pixels * height / 96))
+
+    def _warp(self, state: _CameraState, gray: np.ndarray) -> np.ndarray:
+        h, w = gray.shape
+        if self._grid is None or self._grid[0].shape != (h, w):
+            ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
+            self._grid = (xs, ys)
+        flow = self._flow.calc(gray, state.gray, None)
+        map_x = self._grid[0] + flow[..., 0]
+        map_y = self._grid[1] + flow[..., 1]
+        warped = cv2.remap(state.mask.astype(np.uint8), map_x, map_y, cv2.INTER_NEAREST)
+        return warped.astype(bool)
+
+    def _track_camera(self, state: _CameraState, frame: CameraFrame) -> np.ndarray:
+        rgb, robot = frame.rgb, frame.robot_mask
+        h = rgb.shape[0]
+        gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+        if not state.model.has_foreground:
+            state.gray = gray
+            return np.zeros(robot.shape, bool)
+        prior = np.where(robot, state.mask, self._warp(state, gray))
+        radius = self._scale(self.search_radius, h)
+        window = cv2.dilate(prior.astype(np.uint8), _disk(radius)).astype(bool)
+        colour = state.model.posterior(color_index(rgb))
+        spatial = np.where(prior, self.prior_inside, self.prior_window).astype(np.float32)
+        odds = colour * spatial
+        fg = window & (odds > (1 - colour) * (1 - spatial)) & ~robot
+        hidden = prior & robot
+        total = int(fg.sum() + hidden.sum())
+        min_area = max(1, round(self.min_area * (h / 96) ** 2))
+        if total < min_area or total < self.collapse_ratio * state.area:
+            fg |= self._redetect(colour, robot, min_area)
+        if self.refine == "grabcut" and fg.any():
+            fg = self._grabcut(rgb, fg, window, robot)
+        far = ~cv2.dilate(window.astype(np.uint8), _disk(2 * radius)).astype(bool) & ~robot
+        state.model.update_background(color_index(rgb), far & ~fg)
+        state.mask = fg | hidden
+        state.area = int(state.mask.sum())
+        state.gray = gray
+        return fg
+
+    def _redetect(self, colour: np.ndarray, robot: np.ndarray, min_area: int) -> np.ndarray:
+        candidates = ((colour > self.redetect_threshold) & ~robot).astype(np.uint8)
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(candidates, connectivity=8)
+        keep = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= min_area) + 1
+        return np.isin(labels, keep) if n > 1 else np.zeros_like(robot)
+
+    def _grabcut(
+        self, rgb: np.ndarray, fg: np.ndarray, window: np.ndarray, robot: np.ndarray
+    ) -> np.ndarray:
+        init = np.full(fg.shape, cv2.GC_BGD, np.uint8)
+        init[window] = cv2.GC_PR_BGD
+        init[fg] = cv2.GC_PR_FGD
+        init[robot] = cv2.GC_BGD
+        ys, xs = np.nonzero(window | fg)
+        pad = 4
+        y0, y1 = max(ys.min() - pad, 0), min(ys.max() + pad + 1, fg.shape[0])
+        x0, x1 = max(xs.min() - pad, 0), min(xs.max() + pad + 1, fg.shape[1])
+        crop = np.ascontiguousarray(init[y0:y1, x0:x1])
+        bgd, fgd = np.zeros((1, 65)), np.zeros((1, 65))
+        try:
+            cv2.grabCut(
+                np.ascontiguousarray(rgb[y0:y1, x0:x1]),
+                crop,
+                None,
+                bgd,
+                fgd,
+                1,
+                cv2.GC_INIT_WITH_MASK,
+            )
+        except cv2.error:
+            # GrabCut needs both classes present in the crop; keep the colour decision then.
+            return fg
+        out = np.zeros_like(fg)
+        out[y0:y1, x0:x1] = (crop == cv2.GC_FGD) | (crop == cv2.GC_PR_FGD)
+        return out & ~robot
