@@ -1,0 +1,247 @@
+"""Scripted experts: privileged state in, the paper's 7-D relative end-effector action out.
+
+An expert reads what a policy cannot (object poses from the physics, the IK's commanded hand
+pose) but acts only through the same action as a policy: (dx, dy, dz, droll, dpitch, dyaw) of the
+hand in the robot's base frame plus a gripper command, clipped to :data:`MAX_STEP_TRANSLATION` /
+:data:`MAX_STEP_ROTATION` per 10 Hz step (the sketch's 20/20 pick used 2 cm / 0.1 rad), so the
+demonstrations stay in the range a policy can imitate.
+
+Each expert is a list of :class:`Waypoint` phases planned at reset from the object poses and
+followed by steering the *commanded* hand pose (the IK's target, which the action moves) towards
+the phase's goal; a phase ends once the physical hand is within its tolerance or after its step
+budget. Motions are straight lines in the world, so the whole-body IK decides how much the base
+and the arm contribute.
+
+``pick_bottle_from_shelf``: pregrasp 15 cm in front of the bottle at grasp height (the hand's
+approach axis along the shelf's depth, +x), approach, close, lift 7 cm, retract 30 cm out of the
+shelf. The approach corridor in front of the bottle is kept free of distractors by the task, and
+the hand moves along it, so distractors beside and behind the bottle are not touched.
+
+``place_banana_on_plate``: carry the banana at 22 cm over the plate (base and arm together),
+descend until the banana is 1.2 cm above the plate, open, rise 15 cm, then wait while the banana
+settles. The goal corrects for where the banana sits in the hand.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+
+import mink
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+
+from mmil import keys
+
+from mmil.errors import UnknownTaskError, check_choice
+
+from .ik import WholeBodyIK, yaw_rotation
+from .ik_action import RelativeEEAction
+from .scene import BANANA_RADIUS, PLATE_HALF_HEIGHT
+from .variants import PICK, PLACE
+
+#: Per-step clip of the expert's motion (m, rad).
+MAX_STEP_TRANSLATION, MAX_STEP_ROTATION = 0.02, 0.1
+OPEN, CLOSE = 1.0, -1.0
+#: Hand orientation for the side grasp: approach axis (hand z) along world +x, fingers open along y.
+R_SIDE_GRASP = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
+
+
+@dataclass(frozen=True)
+class Waypoint:
+    """One phase of a scripted plan.
+
+    Attributes:
+        name: phase name (reported by :attr:`Expert.phase`).
+        position: goal of the hand site in the world (None: hold the hand still).
+        gripper: gripper command during the phase.
+        tolerance: distance (m) of the physical hand to ``position`` that ends the phase.
+        max_steps: step budget of the phase (for a hold phase: its exact length).
+    """
+
+    name: str
+    position: np.ndarray | None
+    gripper: float
+    tolerance: float = 0.01
+    max_steps: int = 60
+
+
+def _find_ik(env) -> RelativeEEAction:
+    """The env's :class:`RelativeEEAction` (alone or inside a ``Compose``)."""
+    transform = getattr(env, "transform", None)
+    candidates = list(transform) if hasattr(transform, "__iter__") else [transform]
+    for t in candidates:
+        if isinstance(t, RelativeEEAction):
+            return t
+    raise UnknownTaskError(
+        "the expert needs an env built by mmil.envs.make_env (a RelativeEEAction transform over "
+        f"an HsrEnv); got {type(env).__name__}"
+    )
+
+
+def relative_action(
+    ik: WholeBodyIK, position: np.ndarray | None, rotation: np.ndarray, gripper: float
+) -> torch.Tensor:
+    """The clipped base-frame action moving the IK's commanded hand pose towards a world pose.
+
+    Args:
+        ik: the env's IK (its ``T_world_target`` is the pose the action moves).
+        position: goal position in the world (None: no translation).
+        rotation: goal rotation [3, 3] in the world.
+        gripper: gripper command in [-1, 1].
+    """
+    target = ik.T_world_target
+    R_world_base = yaw_rotation(ik.base_yaw())
+    dp = np.zeros(3)
+    if position is not None:
+        dp = R_world_base.T @ (position - target.translation())
+        norm = np.linalg.norm(dp)
+        if norm > MAX_STEP_TRANSLATION:
+            dp *= MAX_STEP_TRANSLATION / norm
+    # The IK applies the rpy rotation about the base axes (R_world_base R_rpy R_world_base^T).
+    R_err = R_world_base.T @ rotation @ target.rotation().as_matrix().T @ R_world_base
+    w = mink.SO3.from_matrix(R_err).log()
+    angle = np.linalg.norm(w)
+    if angle > MAX_STEP_ROTATION:
+        w *= MAX_STEP_ROTATION / angle
+    rpy = mink.SO3.exp(w).as_rpy_radians()
+    action = np.r_[dp, rpy.roll, rpy.pitch, rpy.yaw, gripper]
+    return torch.as_tensor(action, dtype=torch.float32)
+
+
+class Expert(ABC):
+    """Follows a waypoint plan made at reset; subclasses define :meth:`plan`.
+
+    Examples:
+        >>> from mmil.envs import make_env
+        >>> env = make_env("pick_bottle_from_shelf", seed=0)
+        >>> expert = make_expert("pick_bottle_from_shelf")
+        >>> td = env.reset(); expert.reset(env)
+        >>> expert.act(env, td).shape
+        torch.Size([7])
+    """
+
+    task: str = ""
+
+    def __init__(self) -> None:
+        self.waypoints: list[Waypoint] = []
+        self.rotation = np.eye(3)
+        self._index = self._steps_in_phase = 0
+
+    @property
+    def phase(self) -> str:
+        """Name of the current phase (``done`` after the last)."""
+        return self.waypoints[self._index].name if self._index < len(self.waypoints) else "done"
+
+    def reset(self, env) -> None:
+        """Plan the episode that ``env`` has just been reset to."""
+        self._index = self._steps_in_phase = 0
+        self.waypoints, self.rotation = self.plan(env)
+
+    @abstractmethod
+    def plan(self, env) -> tuple[list[Waypoint], np.ndarray]:
+        """Waypoints and the hand rotation to keep, from the env's privileged state."""
+
+    def act(self, env, td: TensorDictBase | None = None) -> torch.Tensor:
+        """The next action (float32 [7]); ``td`` is unused (the expert reads the physics)."""
+        ik = _find_ik(env).ik
+        sim = env.base_env.sim
+        self._advance(sim.hand_pose()[0])
+        if self._index >= len(self.waypoints):
+            last = self.waypoints[-1].gripper if self.waypoints else OPEN
+            return relative_action(ik, None, self.rotation, last)
+        wp = self.waypoints[self._index]
+        self._steps_in_phase += 1
+        return relative_action(ik, wp.position, self.rotation, wp.gripper)
+
+    def _advance(self, hand: np.ndarray) -> None:
+        while self._index < len(self.waypoints):
+            wp = self.waypoints[self._index]
+            if wp.position is None:
+                reached = self._steps_in_phase >= wp.max_steps
+            else:
+                reached = np.linalg.norm(hand - wp.position) < wp.tolerance
+                reached = reached or self._steps_in_phase >= wp.max_steps
+            if not reached:
+                return
+            self._index += 1
+            self._steps_in_phase = 0
+
+
+class PickBottleExpert(Expert):
+    """Side grasp of the bottle, lift, and retract out of the shelf (see the module docstring)."""
+
+    task = PICK
+
+    def plan(self, env) -> tuple[list[Waypoint], np.ndarray]:
+        bottle, _ = env.base_env.sim.body_pose("bottle")
+        lift = np.array([0.0, 0.0, 0.07])
+        waypoints = [
+            Waypoint("pregrasp", bottle + [-0.15, 0.0, 0.0], OPEN, 0.01, 60),
+            Waypoint("approach", bottle + [0.005, 0.0, 0.0], OPEN, 0.006, 40),
+            Waypoint("close", None, CLOSE, max_steps=8),
+            Waypoint("lift", bottle + [0.005, 0.0, 0.0] + lift, CLOSE, 0.01, 30),
+            Waypoint("retract", bottle + [-0.30, 0.0, 0.0] + lift, CLOSE, 0.02, 60),
+        ]
+        return waypoints, R_SIDE_GRASP
+
+
+class PlaceBananaExpert(Expert):
+    """Carry the banana over the plate, lower, release, rise (see the module docstring)."""
+
+    task = PLACE
+
+    def plan(self, env) -> tuple[list[Waypoint], np.ndarray]:
+        sim = env.base_env.sim
+        plate, _ = sim.body_pose("plate")
+        banana, _ = sim.body_pose("banana")
+        hand, hand_rot = sim.hand_pose()
+        # Put the banana's centre, not the hand, over the plate's centre.
+        goal_xy = plate[:2] - (banana[:2] - hand[:2])
+        hand_above_banana = hand[2] - banana[2]
+        release_z = 2 * PLATE_HALF_HEIGHT + BANANA_RADIUS + 0.012 + hand_above_banana
+        waypoints = [
+            Waypoint("carry", np.r_[goal_xy, release_z + 0.22], CLOSE, 0.02, 90),
+            Waypoint("lower", np.r_[goal_xy, release_z], CLOSE, 0.008, 40),
+            Waypoint("open", None, OPEN, max_steps=6),
+            Waypoint("rise", np.r_[goal_xy, release_z + 0.15], OPEN, 0.02, 30),
+        ]
+        return waypoints, _find_ik(env).ik.T_world_target.rotation().as_matrix()
+
+
+class ExpertPolicy(TensorDictModuleBase):
+    """An expert bound to its env as a TorchRL policy (``env.rollout(n, ExpertPolicy(e, env))``).
+
+    Call :meth:`Expert.reset` after each env reset (``env.rollout`` with ``auto_reset=False``).
+
+    Examples:
+        >>> from mmil.envs import make_env
+        >>> env = make_env("place_banana_on_plate", seed=0)
+        >>> expert = make_expert("place_banana_on_plate")
+        >>> td = env.reset(); expert.reset(env)
+        >>> env.rollout(200, ExpertPolicy(expert, env), auto_reset=False, tensordict=td).ndim
+        1
+    """
+
+    def __init__(self, expert: Expert, env) -> None:
+        super().__init__()
+        self.expert, self.env = expert, env
+        self.in_keys, self.out_keys = [], [keys.ACTION]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        return tensordict.set(keys.ACTION, self.expert.act(self.env, tensordict))
+
+
+EXPERTS: dict[str, type[Expert]] = {PICK: PickBottleExpert, PLACE: PlaceBananaExpert}
+
+
+def make_expert(task: str) -> Expert:
+    """The scripted expert of ``task``.
+
+    Raises:
+        UnknownTaskError: ``task`` is not one of the tasks, listing them.
+    """
+    check_choice("task", task, EXPERTS, UnknownTaskError)
+    return EXPERTS[task]()
