@@ -12,3 +12,9 @@ from .detectors import (  # noqa: F401
 from .mask_cache import compute_masks, load_masks, mask_episodes  # noqa: F401
 from .mask_tracker import MaskTracker  # noqa: F401
 from .trackers import FlowColorTracker, Tracker  # noqa: F401
+
+# Fractal PixMix of non-task regions, augmented dataset, crops: owned by the "pixmix" engineer.
+# isort: split
+from .augment_ops import OPS as AUGMENT_OPS  # noqa: F401
+from .fractals import FractalBank, generate_fractals  # noqa: F401
+from .pixmix import FractalPixMix, fractal_pixmix  # noqa: F401

@@ -1,0 +1,345 @@
+"""Fractal PixMix of the non-task regions of images: the function and its TorchRL transform.
+
+The algorithm is PixMix (Hendrycks et al., CVPR 2022) with procedural fractals as the mixing set:
+start from ``augment(orig)`` with probability ``start_augment_p`` (0.5) else ``orig``; then run
+``randint(0, k)`` rounds (inclusive), each mixing in ``augment(orig)`` (probability
+``mix_augment_p``, 0.5) or the image's fractal (one per image, as the original's ``mixing_pic``)
+with ``add`` or ``multiply`` at random; weights ``a ~ Beta(beta, 1), b ~ Beta(1, beta)`` or
+``a = 1 + Beta(1, beta), b = -Beta(1, beta)`` with equal probability; clip to [0, 1] after each
+round. Only pixels whose mask is False are replaced: task pixels are copied bit-exact.
+
+How it is fast (REFERENCE.md, "Calibration: batched masked PixMix"): the random plan (ops, weights,
+which picture each round mixes) is drawn for the whole batch first; the augmented pictures it asks
+for are produced by op-grouped batched uint8 ops (``augment_ops``); the rounds then run either in a
+fused C kernel that keeps each block of pixels in cache and writes uint8 directly (CPU), or in
+torch, grouped by identical op sequences so that only the chosen op runs (GPU, or when no compiler
+is available). See ``pixmix_kernel`` for the trade-offs.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
+
+from mmil.errors import ConfigError, TransformInputError, check_choice
+from mmil.keys import CAMERAS
+
+from ._base import (
+    ImageTransform,
+    check_image_and_mask,
+    default_image_keys,
+    get_checked,
+    sibling_mask_key,
+)
+from .augment_ops import apply_augment, op_coefficients, sample_augment_params
+from .fractals import FractalBank
+from .pixmix_kernel import (
+    augment_kernel,
+    kernel_available,
+    mix_kernel,
+    mix_torch,
+    row_addresses,
+)
+
+#: Implementations of the mixing step: the fused C kernel (CPU) or torch (any device).
+BACKENDS = ("auto", "kernel", "torch")
+#: Largest ``k``: the C kernel keeps one 256-entry table per round.
+MAX_ROUNDS = 8
+
+#: Target size in bytes of one torch-path group's uint8 pictures (keeps float temporaries small).
+_TORCH_CHUNK_BYTES = 1 << 20
+
+
+def _beta_weights(shape: tuple[int, ...], beta: float, generator: torch.Generator):
+    """PixMix's ``get_ab``; Beta(beta, 1) = U^(1/beta) and Beta(1, beta) = 1 - U^(1/beta)."""
+    u = torch.rand(5, *shape, generator=generator)
+    low = u[0] < 0.5
+    a = torch.where(low, u[1].pow(1 / beta), 2 - u[2].pow(1 / beta))
+    b = torch.where(low, 1 - u[3].pow(1 / beta), u[4].pow(1 / beta) - 1)
+    return a, b
+
+
+def fractal_pixmix(
+    images: torch.Tensor,
+    masks: torch.Tensor,
+    fractals: torch.Tensor,
+    generator: torch.Generator,
+    *,
+    k: int = 4,
+    beta: float = 3.0,
+    severity: float = 3.0,
+    p: float = 1.0,
+    start_augment_p: float = 0.5,
+    mix_augment_p: float = 0.5,
+    backend: str = "auto",
+) -> torch.Tensor:
+    """PixMix the non-task pixels of uint8 ``images`` [N, C, H, W] (``masks`` bool [N, 1, H, W]).
+
+    Args:
+        images: Contiguous uint8 images; not modified.
+        masks: True where a pixel is task-related (kept bit-exact).
+        fractals: uint8 [F, C, H, W] mixing pictures on the images' device.
+        generator: CPU generator drawing the random plan (so results do not depend on device).
+        k: Maximum number of mixing rounds.
+        beta: Beta-distribution parameter of the mixing weights.
+        severity: Augment-op severity; levels are drawn from U(0.1, severity).
+        p: Probability that an image is augmented at all (others are returned unchanged).
+        start_augment_p: Probability that the chain starts from ``augment(orig)``.
+        mix_augment_p: Probability that a round mixes ``augment(orig)`` rather than the fractal.
+        backend: ``"auto"`` (C kernel on CPU when it builds, else torch), ``"kernel"`` or
+            ``"torch"``.
+
+    Returns:
+        A new uint8 tensor shaped like ``images``.
+    """
+    n_all = images.shape[0]
+    chosen = torch.rand(n_all, generator=generator) < p
+    rows = chosen.nonzero().flatten()
+    n = rows.numel()
+    # Chosen rows are written completely by the mixing step: copy only the others.
+    out = torch.empty_like(images)
+    if n < n_all:
+        skipped = (~chosen).to(images.device)
+        out[skipped] = images[skipped]
+    if n == 0:
+        return out
+    start_aug = torch.rand(n, generator=generator) < start_augment_p
+    rounds = torch.randint(0, k + 1, (n,), generator=generator)
+    used = torch.arange(k) < rounds[:, None]
+    mix_aug = (torch.rand(n, k, generator=generator) < mix_augment_p) & used
+    op = torch.where(used, torch.randint(0, 2, (n, k), generator=generator), -1)
+    a, b = _beta_weights((n, k), beta, generator)
+    fractal = torch.randint(0, fractals.shape[0], (n,), generator=generator)
+    # Every augmented picture the plan asks for, as rows of one pool: starts first, then mixers.
+    start_slot = torch.full((n,), -1)
+    start_slot[start_aug] = torch.arange(int(start_aug.sum()))
+    mix_slot = torch.full((n, k), -1)
+    mix_slot[mix_aug] = int(start_aug.sum()) + torch.arange(int(mix_aug.sum()))
+    sources = torch.cat([rows[start_aug], rows[:, None].expand(n, k)[mix_aug]])
+    params = sample_augment_params(sources.numel(), severity, generator)
+
+    use_kernel = backend != "torch" and images.device.type == "cpu" and kernel_available()
+    if backend == "kernel" and not use_kernel:
+        raise ConfigError(
+            f"backend 'kernel' needs CPU tensors and a C compiler (device {images.device}, "
+            f"kernel built: {kernel_available()}). Valid choices: auto, kernel, torch"
+        )
+    if use_kernel:
+        pool = images.new_empty((sources.numel(), *images.shape[1:]))
+        if pool.numel():
+            augment_kernel(
+                tuple(images.shape[1:]),
+                row_addresses(images, sources),
+                row_addresses(pool, torch.arange(sources.numel())),
+                params.op,
+                op_coefficients(params, images.shape[-2], images.shape[-1]),
+            )
+        _run_kernel(
+            images, masks, out, pool, fractals, rows, start_slot, mix_slot, fractal, op, a, b
+        )
+    else:
+        pool = apply_augment(images[sources.to(images.device)], params)
+        _run_torch(
+            images, masks, out, pool, fractals, rows, start_slot, mix_slot, fractal, op, a, b
+        )
+    return out
+
+
+def _run_kernel(images, masks, out, pool, fractals, rows, start_slot, mix_slot, fractal, op, a, b):
+    # Every picture a chain reads is addressed by raw pointer: nothing is gathered or copied.
+    orig_p = row_addresses(images, rows)
+    start_p = orig_p.copy()
+    from_pool = start_slot >= 0
+    if from_pool.any():
+        start_p[from_pool.numpy()] = row_addresses(pool, start_slot[from_pool])
+    mix_p = np.repeat(row_addresses(fractals, fractal)[:, None], op.shape[1], axis=1)
+    mixes_pool = mix_slot >= 0
+    if mixes_pool.any():
+        mix_p[mixes_pool.numpy()] = row_addresses(pool, mix_slot[mixes_pool])
+    pointers = {
+        "orig": orig_p,
+        "start": start_p,
+        "mask": row_addresses(masks.view(torch.uint8), rows),
+        "out": row_addresses(out, rows),
+        "mix": mix_p,
+    }
+    mix_kernel(tuple(images.shape[1:]), pointers, op, a, b)
+
+
+def _run_torch(images, masks, out, pool, fractals, rows, start_slot, mix_slot, fractal, op, a, b):
+    device = images.device
+    picture_bytes = images[0].numel()
+    chunk = max(1, _TORCH_CHUNK_BYTES // picture_bytes)
+    a, b = a.to(device), b.to(device)
+    # Images with the same op sequence run the same kernels: one group per distinct sequence.
+    sequences, group_of = torch.unique(op, dim=0, return_inverse=True)
+    for g, sequence in enumerate(sequences):
+        members_all = (group_of == g).nonzero().flatten()
+        rounds = int((sequence >= 0).sum())
+        for s in range(0, members_all.numel(), chunk):
+            members = members_all[s : s + chunk]
+            dev_rows = rows[members].to(device)
+            start = images[dev_rows]
+            from_pool = start_slot[members] >= 0
+            if from_pool.any():
+                start[from_pool.to(device)] = pool[start_slot[members][from_pool].to(device)]
+            mixers = []
+            for j in range(rounds):
+                y = fractals[fractal[members].to(device)]
+                slot = mix_slot[members, j]
+                if (slot >= 0).any():
+                    y[(slot >= 0).to(device)] = pool[slot[slot >= 0].to(device)]
+                mixers.append(y)
+            out[dev_rows] = mix_torch(
+                images[dev_rows], masks[dev_rows], start, mixers, sequence[:rounds],
+                a[members.to(device)], b[members.to(device)],
+            )  # fmt: skip
+
+
+class FractalPixMix(ImageTransform):
+    """Replace the non-task pixels of camera images by fractal PixMix (task pixels bit-exact).
+
+    For each image key (uint8 [..., 3, H, W], any batch/time dims) it reads the mask key (bool
+    [..., 1, H, W], True = task-related) and writes the augmented image to the out key (default:
+    in place). Works on a ``TransformedEnv`` (specs unchanged), inside ``Compose``, and as the
+    ``transform=`` of a replay buffer, where each sample sees fresh textures. Tensors stay on
+    their device; the random plan comes from a CPU generator, so a seed gives the same images on
+    CPU and GPU (up to +-1 grey level between the C and torch backends).
+
+    Args:
+        in_keys: Image keys; default the RGB keys of both cameras.
+        out_keys: Where to write; default ``in_keys``.
+        mask_keys: Mask key per image key; default the sibling ``mask`` key (``mmil.keys``).
+        k: Maximum number of mixing rounds (PixMix k, 0..8).
+        beta: Beta parameter of the mixing weights (PixMix beta).
+        severity: Augment-op severity (levels ~ U(0.1, severity)).
+        p: Probability that an image is augmented at all.
+        start_augment_p: Probability that the chain starts from an augmented copy.
+        mix_augment_p: Probability that a round mixes an augmented copy instead of the fractal.
+        fractals: A :class:`FractalBank` or uint8 pictures [F, 3, S, S]; default a bank of
+            ``num_fractals`` generated at first use.
+        num_fractals: Size of the default bank.
+        fractal_size: Side of the default bank's pictures.
+        fractal_seed: Seed of the default bank.
+        cache_dir: Folder caching the default bank on disk.
+        seed: Seed of the plan generator (ignored if ``generator`` is given).
+        generator: CPU generator for the random plan.
+        backend: ``"auto"``, ``"kernel"`` (fused C kernel, CPU) or ``"torch"``.
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> td = TensorDict(
+        ...     {("observation", "head", "rgb"): torch.zeros(2, 3, 8, 8, dtype=torch.uint8),
+        ...      ("observation", "head", "mask"): torch.zeros(2, 1, 8, 8, dtype=torch.bool)},
+        ...     batch_size=[2])
+        >>> t = FractalPixMix(in_keys=[("observation", "head", "rgb")], num_fractals=4,
+        ...                   fractal_size=16, seed=0)
+        >>> t(td)["observation", "head", "rgb"].shape
+        torch.Size([2, 3, 8, 8])
+    """
+
+    def __init__(
+        self,
+        in_keys: Sequence[NestedKey] | None = None,
+        out_keys: Sequence[NestedKey] | None = None,
+        *,
+        mask_keys: Sequence[NestedKey] | None = None,
+        k: int = 4,
+        beta: float = 3.0,
+        severity: float = 3.0,
+        p: float = 1.0,
+        start_augment_p: float = 0.5,
+        mix_augment_p: float = 0.5,
+        fractals: FractalBank | torch.Tensor | None = None,
+        num_fractals: int = 256,
+        fractal_size: int = 256,
+        fractal_seed: int = 0,
+        cache_dir: str | None = None,
+        seed: int | None = None,
+        generator: torch.Generator | None = None,
+        backend: str = "auto",
+    ) -> None:
+        in_keys = list(in_keys) if in_keys is not None else default_image_keys(CAMERAS)
+        out_keys = list(out_keys) if out_keys is not None else list(in_keys)
+        mask_keys = (
+            list(mask_keys) if mask_keys is not None else [sibling_mask_key(key) for key in in_keys]
+        )
+        if not len(in_keys) == len(out_keys) == len(mask_keys):
+            raise ConfigError(
+                f"FractalPixMix needs one out key and one mask key per in key; got "
+                f"{len(in_keys)} in_keys, {len(out_keys)} out_keys, {len(mask_keys)} mask_keys"
+            )
+        check_choice("backend", backend, BACKENDS)
+        for name, value, lo, hi in (
+            ("k", k, 0, MAX_ROUNDS),
+            ("beta", beta, 1e-3, 1e3),
+            ("severity", severity, 0.1, 10),
+            ("p", p, 0, 1),
+            ("start_augment_p", start_augment_p, 0, 1),
+            ("mix_augment_p", mix_augment_p, 0, 1),
+        ):
+            if not lo <= value <= hi:
+                raise ConfigError(f"FractalPixMix: {name}={value!r} is out of range [{lo}, {hi}]")
+        if generator is not None and generator.device.type != "cpu":
+            raise ConfigError(f"FractalPixMix: generator must be on cpu, got {generator.device}")
+        super().__init__(in_keys=in_keys, out_keys=out_keys)
+        self.mask_keys = mask_keys
+        self.k, self.beta, self.severity, self.p = k, beta, severity, p
+        self.start_augment_p, self.mix_augment_p = start_augment_p, mix_augment_p
+        self.backend = backend
+        if isinstance(fractals, torch.Tensor):
+            fractals = FractalBank.from_images(fractals)
+        self._bank = fractals
+        self._bank_args = (num_fractals, fractal_size, fractal_seed, cache_dir)
+        if generator is None:
+            generator = torch.Generator()
+            if seed is None:
+                generator.seed()
+            else:
+                generator.manual_seed(seed)
+        self.generator = generator
+
+    @property
+    def bank(self) -> FractalBank:
+        """The fractal bank (generated on first use: a few seconds for the default 256)."""
+        if self._bank is None:
+            n, size, seed, cache_dir = self._bank_args
+            self._bank = FractalBank(n, size, seed=seed, cache_dir=cache_dir)
+        return self._bank
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        owner = type(self).__name__
+        for in_key, out_key, m_key in zip(self.in_keys, self.out_keys, self.mask_keys):
+            image = get_checked(next_tensordict, in_key, "image", owner)
+            mask = get_checked(next_tensordict, m_key, "mask", owner)
+            check_image_and_mask(image, mask, in_key, m_key, owner)
+            if image.shape[-3] != 3:
+                raise TransformInputError(
+                    f"{owner}: image {in_key!r} has {image.shape[-3]} channels; expected 3 (RGB)"
+                )
+            next_tensordict.set(out_key, self.augment(image, mask))
+        return next_tensordict
+
+    def augment(self, image: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """PixMix one uint8 image tensor [..., 3, H, W] given its bool mask [..., 1, H, W]."""
+        shape = image.shape
+        flat = image.reshape(-1, *shape[-3:]).contiguous()
+        flat_mask = mask.reshape(-1, 1, *shape[-2:]).contiguous()
+        fractals = self.bank.resized(shape[-2], shape[-1], image.device)
+        out = fractal_pixmix(
+            flat, flat_mask, fractals, self.generator,
+            k=self.k, beta=self.beta, severity=self.severity, p=self.p,
+            start_augment_p=self.start_augment_p, mix_augment_p=self.mix_augment_p,
+            backend=self.backend,
+        )  # fmt: skip
+        return out.view(shape)
+
+    def transform_observation_spec(self, observation_spec):
+        for in_key, out_key in zip(self.in_keys, self.out_keys):
+            if out_key != in_key and in_key in observation_spec.keys(True, True):
+                observation_spec[out_key] = observation_spec[in_key].clone()
+        return observation_spec
