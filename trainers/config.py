@@ -1,0 +1,318 @@
+"""Training configuration: one typed dataclass per concern, three presets, no code in configs.
+
+:class:`TrainConfig` holds everything about data, optimisation, logging and evaluation; the
+network itself is described by :class:`mmil.policies.PolicyConfig` (built from the same preset
+name, with ``method``, ``views`` and the crop size taken from the training config). Both are
+resolved once into a :class:`RunConfig`, written to ``RUN_DIR/config.json`` and checked again on
+``--resume``.
+
+Presets (every value can be overridden by a flag, see :mod:`mmil.trainers.flags`):
+
+- ``smoke``: seconds; tiny images, a handful of steps. For tests.
+- ``cpu``: the embedded default (``python -m mmil.train``). Budgeted in gradient steps from
+  REFERENCE.md's calibration (a plain image DP reached 78 % after 2,668 steps at 96x128 on this
+  2-core CPU): 3,000 steps of batch 64 with ~90 % random crops, AdamW 3e-4, 100 warm-up steps,
+  EMA max decay 0.999, and offline augmented copies instead of online PixMix (the CPU cannot
+  afford PixMix at sample time).
+- ``paper``: the paper's Table I for a GPU: ResNet18-GN, 320x240 frames with 288x216 random crops,
+  To/Ta/Tp 2/8/16, lr 1e-4, wd 1e-6, DDPM 100 / DDIM 8, batch 64, 500 warm-up steps,
+  EMA max decay 0.9999.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from mmil.errors import ConfigError, check_choice
+from mmil.keys import CAMERAS
+from mmil.policies.config import METHODS, PolicyConfig
+
+PRESETS: tuple[str, ...] = ("smoke", "cpu", "paper")
+AUGMENTATIONS: tuple[str, ...] = ("none", "fractal")
+AUG_MODES: tuple[str, ...] = ("offline", "online")
+LOGGERS: tuple[str, ...] = ("csv", "tensorboard")
+DEFAULT_TASK = "pick_bottle_from_shelf"
+
+_TUPLE_FIELDS = ("views", "image_size", "crop_size", "betas")
+
+#: Fields that may change on ``--resume`` without making the checkpoint "from another config".
+RESUMABLE_FIELDS: tuple[str, ...] = (
+    "steps",
+    "checkpoint_every",
+    "keep_checkpoints",
+    "log_every",
+    "eval_every",
+    "eval_episodes",
+    "eval_variants",
+    "final_eval",
+    "device",
+    "num_threads",
+    "num_workers",
+    "run_dir",
+    "logger",
+    "progress",
+)
+
+
+@dataclass
+class TrainConfig:
+    """Data, optimisation, logging and evaluation settings of one training run.
+
+    Build it with :meth:`preset` rather than the constructor so that preset values apply.
+
+    Examples:
+        >>> cfg = TrainConfig.preset("smoke", steps=3)
+        >>> cfg.steps, cfg.preset_name, cfg.method
+        (3, 'smoke', 'am')
+        >>> TrainConfig.from_dict(cfg.to_dict()) == cfg
+        True
+    """
+
+    task: str = DEFAULT_TASK
+    """Task to learn (one of ``mmil.envs.TASKS``); demos are collected in its ``id`` variant."""
+    method: str = "am"
+    """Policy variant: original, vib_h, vib_f, vib_hf or am (the paper's proposal)."""
+    aug: str = "fractal"
+    """Image augmentation of non-task regions: none or fractal (masked fractal PixMix)."""
+    aug_mode: str = "offline"
+    """Where fractal PixMix runs: offline (K augmented copies written once, picked at sample
+    time; cheap) or online (fresh PixMix on every sampled batch; costly on a CPU)."""
+    aug_copies: int = 4
+    """Augmented copies per frame written by the offline mode."""
+    views: tuple[str, ...] = CAMERAS
+    """Cameras the policy sees, a comma-separated subset of head,in_hand (proprio always joins)."""
+    preset_name: str = "cpu"
+    """Preset this config started from (smoke, cpu or paper); also selects the policy preset."""
+    dataset_dir: str = ""
+    """Demonstration directory; empty means data/<task>-id-<H>x<W>, collected if missing."""
+    n_demos: int = 50
+    """Demonstrations to train on (collected if the default dataset has fewer)."""
+    image_size: tuple[int, int] = (96, 128)
+    """(H, W) of the recorded camera frames."""
+    crop_size: tuple[int, int] = (88, 116)
+    """(h, w) of the random training crop (centre crop at evaluation); the policy's input size."""
+    steps: int = 3000
+    """Total gradient steps."""
+    batch_size: int = 64
+    """Windows per gradient step and per process (DDP multiplies it by the world size)."""
+    lr: float = 3e-4
+    """Peak AdamW learning rate."""
+    weight_decay: float = 1e-6
+    """AdamW weight decay."""
+    betas: tuple[float, float] = (0.95, 0.999)
+    """AdamW betas."""
+    warmup_steps: int = 100
+    """Linear warm-up steps before the cosine decay to zero."""
+    ema_power: float = 0.75
+    """EMA warm-up power: decay = 1 - (1 + step) ** -power, capped at ema_max_decay."""
+    ema_max_decay: float = 0.999
+    """Upper bound of the EMA decay."""
+    grad_clip: float = 1.0
+    """Max global gradient norm (0 disables clipping)."""
+    amp: bool = False
+    """Mixed precision (bfloat16 autocast) on CUDA; ignored on CPU."""
+    checkpoint_every: int = 250
+    """Write a checkpoint every N steps (and at the end)."""
+    keep_checkpoints: int = 2
+    """Checkpoints kept on disk (the newest ones)."""
+    log_every: int = 25
+    """Log scalars every N steps."""
+    eval_every: int = 0
+    """Roll the EMA policy out every N steps during training (0: only at the end)."""
+    eval_episodes: int = 20
+    """Episodes per variant in evaluation."""
+    eval_variants: tuple[str, ...] = ()
+    """Variants to evaluate at the end (empty: every variant of the task)."""
+    final_eval: bool = True
+    """Evaluate on every variant after training."""
+    seed: int = 0
+    """Seed of python, numpy, torch and the window sampler (each DDP rank adds its rank)."""
+    device: str = "auto"
+    """Torch device: auto (cuda if available), cpu, cuda, cuda:N."""
+    num_threads: int = 0
+    """torch intra-op threads (0: leave torch's default)."""
+    num_workers: int = 1
+    """Batches prepared ahead in background threads by the replay buffer (0: none)."""
+    run_dir: str = ""
+    """Run directory; empty means runs/<date>-<task>-<method>."""
+    logger: str = "csv"
+    """Scalar logger: csv or tensorboard (needs the tensorboard package)."""
+    progress: bool = True
+    """Show tqdm progress bars."""
+
+    def __post_init__(self) -> None:
+        for name in _TUPLE_FIELDS + ("eval_variants",):
+            value = getattr(self, name)
+            if isinstance(value, str):
+                value = tuple(v for v in value.split(",") if v)
+            setattr(self, name, tuple(value))
+        check_choice("method", self.method, METHODS)
+        check_choice("aug", self.aug, AUGMENTATIONS)
+        check_choice("aug mode", self.aug_mode, AUG_MODES)
+        check_choice("preset", self.preset_name, PRESETS)
+        check_choice("logger", self.logger, LOGGERS)
+        if not self.views or len(set(self.views)) != len(self.views):
+            raise ConfigError(f"views must be a non-empty subset of {CAMERAS}, got {self.views}")
+        for cam in self.views:
+            check_choice("view", cam, CAMERAS)
+        for name in ("image_size", "crop_size", "betas"):
+            if len(getattr(self, name)) != 2:
+                raise ConfigError(f"{name} needs two values, got {getattr(self, name)}")
+        if any(c > i for c, i in zip(self.crop_size, self.image_size)):
+            raise ConfigError(
+                f"crop_size {self.crop_size} exceeds image_size {self.image_size}; "
+                f"valid crops are at most {self.image_size}"
+            )
+        for name in ("steps", "batch_size", "n_demos", "checkpoint_every", "log_every"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("warmup_steps", "eval_every", "eval_episodes", "num_workers", "aug_copies"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.keep_checkpoints < 1:
+            raise ConfigError(f"keep_checkpoints must be >= 1, got {self.keep_checkpoints}")
+        if not 0.0 <= self.ema_max_decay < 1.0:
+            raise ConfigError(f"ema_max_decay must lie in [0, 1), got {self.ema_max_decay}")
+        if self.lr <= 0 or self.grad_clip < 0:
+            raise ConfigError(f"lr must be > 0 and grad_clip >= 0, got {self.lr}, {self.grad_clip}")
+
+    @property
+    def default_dataset_dir(self) -> Path:
+        """Where the embedded default keeps (and collects) its demonstrations."""
+        h, w = self.image_size
+        return Path("data") / f"{self.task}-id-{h}x{w}"
+
+    def resolved_dataset_dir(self) -> Path:
+        """``dataset_dir`` or :attr:`default_dataset_dir` when it is empty."""
+        return Path(self.dataset_dir) if self.dataset_dir else self.default_dataset_dir
+
+    def resolved_run_dir(self) -> Path:
+        """``run_dir`` or ``runs/<date>-<task>-<method>`` when it is empty."""
+        if self.run_dir:
+            return Path(self.run_dir)
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        aug = "-fractal" if self.aug == "fractal" else ""
+        return Path("runs") / f"{stamp}-{self.task}-{self.method}{aug}"
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able dict (tuples become lists); inverse of :meth:`from_dict`."""
+        out = dataclasses.asdict(self)
+        for name in _TUPLE_FIELDS + ("eval_variants",):
+            out[name] = list(out[name])
+        return out
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
+        """Build from :meth:`to_dict`'s output; unknown fields raise :class:`ConfigError`."""
+        _check_fields(cls, data)
+        return cls(**data)
+
+    @classmethod
+    def preset(cls, name: str, **overrides: Any) -> TrainConfig:
+        """The named preset (smoke, cpu or paper) with ``overrides`` applied on top."""
+        check_choice("preset", name, PRESETS)
+        _check_fields(cls, overrides)
+        return cls(**{**_PRESET_VALUES[name], **overrides, "preset_name": name})
+
+
+# Only the differences from the dataclass defaults (which are the cpu preset).
+_PRESET_VALUES: dict[str, dict[str, Any]] = {
+    "smoke": dict(
+        n_demos=2,
+        image_size=(28, 36),
+        crop_size=(24, 32),
+        steps=4,
+        batch_size=4,
+        warmup_steps=1,
+        checkpoint_every=2,
+        log_every=1,
+        eval_episodes=1,
+        aug_copies=1,
+        num_workers=0,
+    ),
+    "cpu": dict(),
+    "paper": dict(
+        image_size=(240, 320),
+        crop_size=(216, 288),
+        steps=100_000,
+        lr=1e-4,
+        warmup_steps=500,
+        ema_max_decay=0.9999,
+        checkpoint_every=5000,
+        log_every=100,
+        eval_episodes=15,
+        amp=True,
+        aug_mode="online",
+        num_workers=2,
+    ),
+}
+
+
+def _check_fields(cls: type, data: dict[str, Any]) -> None:
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise ConfigError(
+            f"unknown {cls.__name__} fields {unknown}. Valid fields: {', '.join(sorted(names))}"
+        )
+
+
+@dataclass
+class RunConfig:
+    """The resolved configuration of a run: training settings plus the policy's hyperparameters.
+
+    Examples:
+        >>> run = RunConfig.resolve(TrainConfig.preset("smoke"), proprio_dim=9)
+        >>> run.policy.image_shape == run.train.crop_size, run.policy.proprio_dim
+        (True, 9)
+    """
+
+    train: TrainConfig
+    policy: PolicyConfig
+
+    @classmethod
+    def resolve(
+        cls, train: TrainConfig, proprio_dim: int, policy_overrides: dict[str, Any] | None = None
+    ) -> RunConfig:
+        """Build the policy config from the same preset, the training views/method/crop."""
+        overrides = dict(policy_overrides or {})
+        for name in ("method", "views", "image_shape", "proprio_dim"):
+            if name in overrides:
+                raise ConfigError(
+                    f"policy field {name!r} is set by the training config; valid way: "
+                    f"--{'crop-size' if name == 'image_shape' else name.replace('_', '-')}"
+                )
+        policy = PolicyConfig.preset(
+            train.preset_name,
+            method=train.method,
+            views=train.views,
+            image_shape=train.crop_size,
+            proprio_dim=proprio_dim,
+            **overrides,
+        )
+        return cls(train=train, policy=policy)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able dict ``{"train": ..., "policy": ...}``."""
+        return {"train": self.train.to_dict(), "policy": self.policy.to_dict()}
+
+    def identity(self) -> dict[str, Any]:
+        """:meth:`to_dict` without :data:`RESUMABLE_FIELDS`: what a checkpoint must match."""
+        return config_identity(self.to_dict())
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> RunConfig:
+        """Inverse of :meth:`to_dict`."""
+        if set(data) != {"train", "policy"}:
+            raise ConfigError(f"a run config needs keys train and policy, got {sorted(data)}")
+        return cls(TrainConfig.from_dict(data["train"]), PolicyConfig.from_dict(data["policy"]))
+
+
+def config_identity(run_dict: dict[str, Any]) -> dict[str, Any]:
+    """A run config dict without :data:`RESUMABLE_FIELDS` (see :meth:`RunConfig.identity`)."""
+    train = {k: v for k, v in run_dict.get("train", {}).items() if k not in RESUMABLE_FIELDS}
+    return {**run_dict, "train": train}

@@ -1,0 +1,88 @@
+"""Scalar loggers (TorchRL's) and the loss-curve PNG of a run directory.
+
+``csv`` (the default, no dependency) writes ``RUN_DIR/logs/scalars/<name>.csv`` rows of
+``step,value``; ``tensorboard`` writes event files under ``RUN_DIR/logs`` and needs the
+``tensorboard`` package (``pip install mmil[tensorboard]``).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+from mmil.trainers.config import LOGGERS
+from torchrl.record.loggers import CSVLogger, Logger, TensorboardLogger
+
+from mmil.errors import ConfigError, check_choice
+
+LOG_DIR = "logs"
+LOSS_PLOT = "loss.png"
+
+
+def make_logger(kind: str, run_dir: Path) -> Logger:
+    """A torchrl logger writing under ``RUN_DIR/logs``.
+
+    Examples:
+        >>> logger = make_logger("csv", Path("/tmp/mmil-doctest-run"))
+        >>> logger.log_scalar("loss", 0.5, step=1)
+    """
+    check_choice("logger", kind, LOGGERS)
+    if kind == "tensorboard":
+        if importlib.util.find_spec("tensorboard") is None:
+            raise ConfigError(
+                "logger 'tensorboard' needs the tensorboard package, which is not installed. "
+                "Install it (pip install 'mmil[tensorboard]') or use --logger csv. "
+                f"Valid choices: {', '.join(LOGGERS)}"
+            )
+        return TensorboardLogger(exp_name=LOG_DIR, log_dir=str(run_dir))
+    return CSVLogger(exp_name=LOG_DIR, log_dir=str(run_dir))
+
+
+def read_scalar_csv(run_dir: Path, name: str) -> list[tuple[int, float]]:
+    """``(step, value)`` rows of a CSV scalar, one per step (a resumed run's rewrite wins)."""
+    path = Path(run_dir) / LOG_DIR / "scalars" / f"{name}.csv"
+    if not path.is_file():
+        return []
+    rows: dict[int, float] = {}
+    for line in path.read_text().splitlines():
+        parts = line.split(",")
+        if len(parts) == 2:
+            rows[int(float(parts[0]))] = float(parts[1])
+    return sorted(rows.items())
+
+
+def plot_loss(run_dir: Path, name: str = "loss") -> Path | None:
+    """Write ``RUN_DIR/loss.png`` from the CSV log (None if nothing was logged yet)."""
+    rows = read_scalar_csv(run_dir, name)
+    if not rows:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib import pyplot as plt
+
+    steps, values = zip(*rows)
+    fig, ax = plt.subplots(figsize=(6, 3.5), dpi=100)
+    ax.plot(steps, values, lw=1.2)
+    ax.set_yscale("log")
+    ax.set_xlabel("gradient step")
+    ax.set_ylabel(name)
+    ax.set_title(f"{Path(run_dir).name}: training {name}")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    out = Path(run_dir) / LOSS_PLOT
+    tmp = out.with_name(f".{out.name}.tmp.png")
+    fig.savefig(tmp)
+    plt.close(fig)
+    tmp.replace(out)
+    return out
+
+
+class LossPlotHook:
+    """Trainer hook that redraws the loss PNG at each checkpoint and at the end."""
+
+    def on_checkpoint(self, trainer, path: Path) -> None:  # noqa: ANN001 - Trainer is circular
+        plot_loss(trainer.run_dir)
+
+    def on_end(self, trainer) -> None:  # noqa: ANN001
+        plot_loss(trainer.run_dir)

@@ -1,0 +1,234 @@
+"""The training loop: sample windows, one AdamW step, EMA, logs, checkpoints, hooks.
+
+:class:`Trainer` reads top to bottom in :meth:`Trainer.train`: ``_next_batch`` (sampling,
+transforms, transfer; timed as data work), ``_optimise`` (forward, finite check, backward, clip,
+step), ``_after_step`` (EMA, logs, checkpoint, hooks). Hooks receive the trainer and are how
+periodic evaluation and the loss plot plug in without growing the loop.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any, Protocol
+
+import torch
+from mmil.trainers import checkpoint as ckpt
+from mmil.trainers.config import RunConfig
+from mmil.trainers.distributed import DistInfo, all_finite, mean_over_ranks
+from mmil.trainers.logs import make_logger
+from mmil.trainers.optim import make_ema, make_optimizer, make_scheduler
+from tensordict import TensorDictBase
+from torch import nn
+from torch.nn.parallel import DistributedDataParallel
+from torchrl.data import ReplayBuffer
+from tqdm.auto import tqdm
+
+from mmil.errors import TrainingError
+from mmil.policies import DiffusionLoss
+
+_log = logging.getLogger(__name__)
+
+
+class TrainerHook(Protocol):
+    """Something called by the trainer on rank 0 (all methods optional to implement)."""
+
+    def on_step(self, trainer: Trainer, metrics: dict[str, float]) -> None: ...
+
+    def on_checkpoint(self, trainer: Trainer, path: Path) -> None: ...
+
+    def on_end(self, trainer: Trainer) -> None: ...
+
+
+class Trainer:
+    """Trains a diffusion policy on windows from a replay buffer.
+
+    Args:
+        run: the resolved configuration (saved in checkpoints and compared on resume).
+        policy: the policy, already on ``device``.
+        buffer: a replay buffer whose ``sample()`` returns a training batch (batch contract of
+            docs/ARCHITECTURE.md), its sampler holding a ``generator``.
+        run_dir: where checkpoints and logs go.
+        device: the training device.
+        dist_info: this process's rank (rank 0 logs and checkpoints).
+        hooks: called on rank 0 after steps, checkpoints and at the end.
+
+    Examples:
+        >>> trainer = Trainer(run, policy, buffer, Path("runs/x"), torch.device("cpu"))  # doctest: +SKIP
+        >>> trainer.train()  # doctest: +SKIP
+    """
+
+    def __init__(
+        self,
+        run: RunConfig,
+        policy: nn.Module,
+        buffer: ReplayBuffer,
+        run_dir: Path,
+        device: torch.device,
+        dist_info: DistInfo | None = None,
+        hooks: Sequence[TrainerHook] = (),
+    ) -> None:
+        self.run, self.cfg = run, run.train
+        self.policy, self.buffer = policy, buffer
+        self.run_dir, self.device = Path(run_dir), device
+        self.dist = dist_info or DistInfo()
+        self.hooks = list(hooks)
+        self.step = 0
+        self.last_checkpoint: Path | None = None
+        self.history: list[dict[str, float]] = []
+        self.optimizer = make_optimizer(policy, self.cfg)
+        self.scheduler = make_scheduler(self.optimizer, self.cfg)
+        self.ema = make_ema(policy, self.cfg.ema_power, self.cfg.ema_max_decay)
+        self.model: nn.Module = DiffusionLoss(policy)
+        if self.dist.enabled:
+            ids = [device.index] if device.type == "cuda" else None
+            self.model = DistributedDataParallel(self.model, device_ids=ids)
+        self.logger = make_logger(self.cfg.logger, self.run_dir) if self.dist.is_main else None
+        self._timing = {"data": 0.0, "total": 0.0}
+
+    # -- the loop -------------------------------------------------------------------------
+    def train(self) -> list[dict[str, float]]:
+        """Run until ``cfg.steps`` gradient steps are done; returns the logged metrics."""
+        self.policy.train()
+        bar = tqdm(
+            total=self.cfg.steps,
+            initial=self.step,
+            desc="train",
+            disable=not (self.cfg.progress and self.dist.is_main),
+            dynamic_ncols=True,
+        )
+        with bar:
+            while self.step < self.cfg.steps:
+                start = time.perf_counter()
+                batch = self._next_batch()
+                data_done = time.perf_counter()
+                losses = self._optimise(batch)
+                self.step += 1
+                self._timing["data"] += data_done - start
+                self._timing["total"] += time.perf_counter() - start
+                self._after_step(losses, bar)
+        if self.dist.is_main and (self.last_checkpoint is None or self._last_saved != self.step):
+            self.save()
+        if self.dist.is_main:
+            for hook in self.hooks:
+                _call(hook, "on_end", self)
+        return self.history
+
+    def _next_batch(self) -> TensorDictBase:
+        batch = self.buffer.sample()
+        return batch.to(self.device, non_blocking=True)
+
+    def _optimise(self, batch: TensorDictBase) -> dict[str, torch.Tensor]:
+        autocast = (
+            torch.autocast("cuda", dtype=torch.bfloat16)
+            if self.cfg.amp and self.device.type == "cuda"
+            else contextlib.nullcontext()
+        )
+        with autocast:
+            out = self.model(batch)
+        loss = out["loss"]
+        if not all_finite(loss, self.dist):
+            self._fail(f"the loss became {loss.item()} at step {self.step + 1}")
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        grad_norm = torch.nn.utils.clip_grad_norm_(
+            self.policy.parameters(), self.cfg.grad_clip if self.cfg.grad_clip > 0 else float("inf")
+        )
+        if not all_finite(grad_norm, self.dist):
+            self._fail(f"the gradient norm became {grad_norm.item()} at step {self.step + 1}")
+        self.optimizer.step()
+        self.scheduler.step()
+        self.ema.update_parameters(self.policy)
+        return {
+            "loss": loss.detach(),
+            "loss_diffusion": out["loss_diffusion"].detach(),
+            "loss_kl": out["loss_kl"].detach(),
+            "grad_norm": grad_norm.detach(),
+        }
+
+    def _after_step(self, losses: dict[str, torch.Tensor], bar: tqdm) -> None:
+        cfg = self.cfg
+        log_now = self.step % cfg.log_every == 0 or self.step == cfg.steps
+        if log_now:
+            metrics = {k: mean_over_ranks(v, self.dist) for k, v in losses.items()}
+            metrics["lr"] = self.optimizer.param_groups[0]["lr"]
+            metrics["data_share"] = self._timing["data"] / max(self._timing["total"], 1e-9)
+            metrics["steps_per_s"] = cfg.log_every / max(self._timing["total"], 1e-9)
+            self._timing = {"data": 0.0, "total": 0.0}
+            if self.dist.is_main:
+                self._log_metrics(metrics)
+                bar.set_postfix(loss=f"{metrics['loss']:.4f}", lr=f"{metrics['lr']:.2e}")
+        bar.update(1)
+        if self.dist.is_main and self.step % cfg.checkpoint_every == 0:
+            self.save()
+        if self.dist.is_main:
+            latest = self.history[-1] if self.history else {}
+            for hook in self.hooks:
+                _call(hook, "on_step", self, latest)
+
+    def _log_metrics(self, metrics: dict[str, float]) -> None:
+        self.history.append({"step": float(self.step), **metrics})
+        for name, value in metrics.items():
+            self.logger.log_scalar(name, value, step=self.step)
+
+    def _fail(self, what: str) -> None:
+        where = (
+            f"the last good checkpoint is {self.last_checkpoint}"
+            if self.last_checkpoint
+            else "no checkpoint was written yet"
+        )
+        raise TrainingError(
+            f"{what}; training stopped and {where}. Try a lower --lr, a smaller --grad-clip or "
+            f"check the demonstrations for NaN/inf values"
+        )
+
+    # -- checkpoints ----------------------------------------------------------------------
+    _last_saved = -1
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything :meth:`load_state_dict` needs to continue exactly (plain tensors/dicts)."""
+        sampler = self.buffer.sampler
+        return {
+            "config": self.run.to_dict(),
+            "policy": self.policy.state_dict(),
+            "ema": self.ema.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "scheduler": self.scheduler.state_dict(),
+            "normalizer": self.policy.normalizer.state_dict(),
+            "sampler": sampler.state_dict(),
+            "rng": ckpt.rng_state(),
+        }
+
+    def load_state_dict(self, data: dict[str, Any]) -> None:
+        """Restore a checkpoint written by :meth:`save` (step, weights, optimiser, RNG)."""
+        self.policy.load_state_dict(data["policy"])
+        self.ema.load_state_dict(data["ema"])
+        self.optimizer.load_state_dict(data["optimizer"])
+        self.scheduler.load_state_dict(data["scheduler"])
+        self.buffer.sampler.load_state_dict(data["sampler"])
+        ckpt.set_rng_state(data["rng"])
+        if self.dist.enabled and not self.dist.is_main:
+            # The checkpoint holds rank 0's streams; the others continue fresh streams of their own.
+            seed = self.cfg.seed + 1000 * self.dist.rank + int(data["step"])
+            self.buffer.sampler.generator.manual_seed(seed)
+            torch.manual_seed(seed)
+        self.step = self._last_saved = int(data["step"])
+
+    def save(self) -> Path:
+        """Write a checkpoint of the current step (rank 0) and notify hooks."""
+        path = ckpt.save_checkpoint(
+            self.run_dir, self.step, self.state_dict(), keep=self.cfg.keep_checkpoints
+        )
+        self.last_checkpoint, self._last_saved = path, self.step
+        for hook in self.hooks:
+            _call(hook, "on_checkpoint", self, path)
+        return path
+
+
+def _call(hook: object, name: str, *args: Any) -> None:
+    method: Callable[..., None] | None = getattr(hook, name, None)
+    if method is not None:
+        method(*args)
