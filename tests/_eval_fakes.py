@@ -44,14 +44,21 @@ class FakeTaskEnv(EnvBase):
     """Batch-less fake task env; ``diverge=True`` makes every episode's physics blow up at step 2,
     ``crash_seed`` kills the worker process when an episode with that seed starts."""
 
-    def __init__(self, image_size=(12, 16), diverge: bool = False, crash_seed: int | None = None):
+    def __init__(
+        self,
+        image_size=(12, 16),
+        diverge: bool = False,
+        crash_seed: int | None = None,
+        proprio_dim: int = 8,
+    ):
         super().__init__(batch_size=torch.Size([]))
         self.image_size = tuple(image_size)
         self.diverge = diverge
         self.crash_seed = crash_seed
         h, w = self.image_size
         obs = {rgb_key(c): Bounded(0, 255, (3, h, w), dtype=torch.uint8) for c in CAMERAS}
-        obs[PROPRIO] = Unbounded((4,))
+        obs[PROPRIO] = Unbounded((proprio_dim,))
+        self.proprio_dim = proprio_dim
         obs[INITIAL_DISTANCE] = Unbounded(())
         obs[EPISODE_SEED] = Unbounded((), dtype=torch.int64)
         obs[DIVERGED] = Unbounded((), dtype=torch.bool)
@@ -78,7 +85,7 @@ class FakeTaskEnv(EnvBase):
             },
             batch_size=[],
         )
-        td.set(PROPRIO, torch.full((4,), float(self._t)))
+        td.set(PROPRIO, torch.full((self.proprio_dim,), float(self._t)))
         td.set(INITIAL_DISTANCE, torch.tensor(0.5 + (self._seed % 5) / 10))
         td.set(EPISODE_SEED, torch.tensor(self._seed, dtype=torch.int64))
         td.set(DIVERGED, torch.tensor(False))
@@ -116,9 +123,15 @@ class FakeTaskEnv(EnvBase):
         self._seed = int(seed or 0)
 
 
-def make_fake_env(**kwargs) -> FakeTaskEnv:
-    """Picklable factory (what ``ParallelEnv`` workers call)."""
-    return FakeTaskEnv(**kwargs)
+def make_fake_env(
+    task: str = "pick_bottle_from_shelf",
+    variant: str = "id",
+    image_size=(12, 16),
+    seed: int | None = None,
+    **kwargs,
+) -> FakeTaskEnv:
+    """Picklable factory with ``make_env``'s signature (what ``ParallelEnv`` workers call)."""
+    return FakeTaskEnv(image_size=image_size, **kwargs)
 
 
 class FakePolicy(torch.nn.Module):

@@ -181,6 +181,7 @@ class EvalResult:
             json.dump(self.to_dict(), f, indent=2)
             f.flush()
             os.fsync(f.fileno())
+        os.chmod(tmp, 0o644)  # mkstemp creates 0600; results are meant to be shared
         os.replace(tmp, path)
         return path
 

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
 from torchrl.collectors import Collector
 from torchrl.envs import (
     CenterCrop,
@@ -98,7 +99,9 @@ def worker_env(
     """
     transforms = [TrialSeeds(seeds, spare_tag)]
     if crop is not None:
-        transforms.append(CenterCrop(crop[1], crop[0], in_keys=[rgb_key(c) for c in cameras]))
+        # torchrl 0.14's CenterCrop hands [w, h] to torchvision, which reads it as [h, w]: pass
+        # the height as ``w`` so that the output really is (h, w) (specs follow the same path).
+        transforms.append(CenterCrop(crop[0], crop[1], in_keys=[rgb_key(c) for c in cameras]))
     return TransformedEnv(base_fn(**base_kwargs), Compose(*transforms))
 
 
@@ -118,6 +121,27 @@ def _batched_env(cfg: RolloutConfig, worker_kwargs: list[dict[str, Any]]) -> Env
     else:
         env = SerialEnv(n, worker_env, create_env_kwargs=worker_kwargs)
     return TransformedEnv(env, InitTracker())
+
+
+class _PolicyFailed(Exception):
+    """Carries an exception raised by the policy past the env-failure handling."""
+
+
+class _GuardedPolicy(TensorDictModuleBase):
+    """Re-raises the policy's own errors as :class:`_PolicyFailed`, so that a broken policy
+    stops the evaluation instead of being recorded as env failures."""
+
+    def __init__(self, policy: Callable[[TensorDictBase], TensorDictBase]) -> None:
+        super().__init__()
+        self.policy = policy
+        self.in_keys = list(getattr(policy, "in_keys", []))
+        self.out_keys = list(getattr(policy, "out_keys", []))
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        try:
+            return self.policy(tensordict)
+        except Exception as exc:
+            raise _PolicyFailed() from exc
 
 
 def _crash_reason(exc: BaseException) -> str:
@@ -186,7 +210,9 @@ def run_variant(
         ]
         failure: str | None = None
         try:
-            _collect(cfg, worker_kwargs, policy, tracker)
+            _collect(cfg, worker_kwargs, _GuardedPolicy(policy), tracker)
+        except _PolicyFailed as exc:
+            raise exc.__cause__ from None
         except (RuntimeError, MmilError, EOFError, OSError) as exc:
             log.warning("variant %s: env workers failed: %s", variant, exc)
             failure = _crash_reason(exc)

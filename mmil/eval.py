@@ -1,0 +1,251 @@
+"""Evaluate a checkpoint's EMA policy over its task's variants: success rates with intervals.
+
+Usage::
+
+    python -m mmil.eval --checkpoint RUN_DIR [--variants id,ood_distractor] [--episodes 15]
+        [--num-envs K] [--backend auto|serial|parallel] [--videos N] [--seed S] [--out DIR]
+
+Writes ``results.json`` (one record per variant, with per-episode records), ``results.md``
+(the paper's table layout, stratified by initial distance for place_banana_on_plate),
+``results.png`` (bars with Wilson 95 % intervals) and ``videos/*.mp4`` into ``RUN_DIR/eval/``
+(or ``--out``). Trial i of a variant starts from the same state for every checkpoint under the
+same ``--seed``, so two checkpoints' results are paired.
+
+The trainer calls :func:`evaluate` at the end of a run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import torch
+from torchrl.envs import EnvBase
+from tqdm import tqdm
+
+from mmil.errors import MmilError, UnknownTaskError, UnknownVariantError, check_choice
+from mmil.evaluation.checkpoint import LoadedCheckpoint, load_checkpoint
+from mmil.evaluation.episodes import EpisodeTrace
+from mmil.evaluation.report import write_report
+from mmil.evaluation.results import EpisodeRecord, EvalResult, VariantResult
+from mmil.evaluation.rollout import BACKENDS, RolloutConfig, run_variant
+from mmil.evaluation.video import write_episode_video
+from mmil.keys import CAMERAS
+
+log = logging.getLogger(__name__)
+
+EVAL_DIR = "eval"
+
+
+def resolve_variants(task: str, variants: Sequence[str] | None) -> list[str]:
+    """The requested variants of ``task`` (all of them when ``None`` or empty), validated.
+
+    Raises:
+        UnknownTaskError: ``task`` is not in ``mmil.envs.TASKS``.
+        UnknownVariantError: a variant is not one of the task's (the message lists them).
+    """
+    from mmil.envs import TASKS
+
+    check_choice("task", task, TASKS, UnknownTaskError)
+    if not variants:
+        return list(TASKS[task])
+    for v in variants:
+        check_choice(f"variant of {task}", v, TASKS[task], UnknownVariantError)
+    return list(dict.fromkeys(variants))
+
+
+def _default_env_fn() -> Callable[..., EnvBase]:
+    from mmil.envs import make_env
+
+    return make_env
+
+
+def evaluate(
+    checkpoint: str | Path | LoadedCheckpoint,
+    variants: Sequence[str] | None = None,
+    episodes: int = 15,
+    num_envs: int = 1,
+    videos: int = 0,
+    seed: int = 0,
+    out: str | Path | None = None,
+    device: str = "cpu",
+    *,
+    backend: str = "auto",
+    progress: bool = True,
+    env_fn: Callable[..., EnvBase] | None = None,
+    env_kwargs: dict[str, Any] | None = None,
+    worker_timeout_s: float = 300.0,
+) -> EvalResult:
+    """Roll a checkpoint's policy out over variants and write the report.
+
+    Args:
+        checkpoint: a run directory, a checkpoint/policy file, or an already loaded checkpoint.
+        variants: variant names of the checkpoint's task; ``None``: all of them.
+        episodes: trials per variant.
+        num_envs: envs stepped together.
+        videos: mp4s of the first ``videos`` trials per variant.
+        seed: base seed of the trials' initial states and of the policy's sampling noise.
+        out: output folder (default ``<run dir>/eval``).
+        device: device of the policy.
+        backend: ``auto``, ``serial`` or ``parallel`` (see :class:`RolloutConfig`).
+        progress: show a tqdm bar over episodes.
+        env_fn: factory of the batch-less env, called as ``env_fn(task=, variant=, image_size=,
+            seed=, **env_kwargs)`` (default ``mmil.envs.make_env``); must be picklable for the
+            parallel backend.
+        env_kwargs: extra keyword arguments of ``env_fn``.
+        worker_timeout_s: a parallel worker silent for longer counts as dead.
+
+    Returns:
+        The :class:`EvalResult` (also written to ``out/results.json``).
+
+    Raises:
+        CheckpointError: the checkpoint cannot be loaded.
+        UnknownVariantError: a variant is not one of the task's.
+    """
+    from mmil.policies import ChunkedActor
+
+    loaded = (
+        checkpoint
+        if isinstance(checkpoint, LoadedCheckpoint)
+        else load_checkpoint(checkpoint, device)
+    )
+    names = resolve_variants(loaded.task, variants)
+    cfg = RolloutConfig(
+        episodes=episodes,
+        num_envs=num_envs,
+        backend=backend,
+        seed=seed,
+        videos=videos,
+        worker_timeout_s=worker_timeout_s,
+        device=device,
+    )
+    out_dir = Path(out) if out is not None else loaded.run_dir / EVAL_DIR
+    env_fn = env_fn or _default_env_fn()
+    attention = videos > 0 and bool(loaded.policy.config.attention_views)
+    actor = ChunkedActor(loaded.policy, seed=seed, write_attention=attention)
+    result = EvalResult(
+        loaded.task,
+        loaded.method,
+        checkpoint=str(getattr(checkpoint, "run_dir", checkpoint)),
+        seed=seed,
+    )
+    bar = tqdm(total=episodes * len(names), desc="eval", unit="ep", disable=not progress)
+    try:
+        for name in names:
+            actor.reset()
+            wins = [0, 0]
+
+            def on_record(
+                record: EpisodeRecord, _trace: EpisodeTrace | None, name=name, wins=wins
+            ) -> None:
+                wins[0] += record.success
+                wins[1] += 1
+                bar.set_postfix_str(f"{name} {wins[0]}/{wins[1]}")
+                bar.update()
+
+            kwargs = {
+                "task": loaded.task,
+                "variant": name,
+                "image_size": loaded.image_size,
+                "seed": seed,
+                **(env_kwargs or {}),
+            }
+            records, traces = run_variant(
+                name,
+                env_fn,
+                kwargs,
+                actor,
+                cfg,
+                crop=loaded.crop,
+                cameras=CAMERAS,
+                on_record=on_record,
+            )
+            result.variants.append(VariantResult(name, records))
+            for trial, trace in sorted(traces.items()):
+                tag = "success" if trace.record.success else "failure"
+                write_episode_video(
+                    trace,
+                    out_dir / "videos" / f"{name}_trial{trial:02d}_{tag}.mp4",
+                    loaded.views,
+                    title=name,
+                )
+    finally:
+        bar.close()
+    write_report(result, out_dir)
+    return result
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="python -m mmil.eval",
+        description="Evaluate a checkpoint's EMA policy over its task's ID/OOD variants.",
+    )
+    parser.add_argument(
+        "--checkpoint",
+        required=True,
+        help="training run directory (or a checkpoint/policy .pt file)",
+    )
+    parser.add_argument(
+        "--variants", default="", help="comma-separated variants (default: all of the task's)"
+    )
+    parser.add_argument(
+        "--episodes", type=int, default=15, help="trials per variant (default 15, as the paper)"
+    )
+    parser.add_argument("--num-envs", type=int, default=1, help="envs stepped together (default 1)")
+    parser.add_argument(
+        "--backend",
+        choices=BACKENDS,
+        default="auto",
+        help="serial, parallel (one process per env) or auto",
+    )
+    parser.add_argument(
+        "--videos", type=int, default=0, help="mp4s of the first N trials per variant"
+    )
+    parser.add_argument(
+        "--seed", type=int, default=0, help="base seed of the trials' initial states"
+    )
+    parser.add_argument("--out", default=None, help="output folder (default RUN_DIR/eval)")
+    parser.add_argument("--device", default="cpu", help="policy device (default cpu)")
+    parser.add_argument(
+        "--worker-timeout",
+        type=float,
+        default=300.0,
+        help="seconds before a silent worker counts as dead",
+    )
+    parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    if args.threads > 0:
+        torch.set_num_threads(args.threads)
+    variants = [v.strip() for v in args.variants.split(",") if v.strip()]
+    try:
+        result = evaluate(
+            args.checkpoint,
+            variants or None,
+            episodes=args.episodes,
+            num_envs=args.num_envs,
+            videos=args.videos,
+            seed=args.seed,
+            out=args.out,
+            device=args.device,
+            backend=args.backend,
+            worker_timeout_s=args.worker_timeout,
+        )
+    except MmilError as exc:
+        print(f"error: {exc}")
+        return 2
+    from mmil.evaluation.report import markdown_report
+
+    print(markdown_report([result]))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
