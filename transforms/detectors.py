@@ -99,25 +99,28 @@ COLOR_PRIORS: dict[str, tuple[int, int, int, int, int, int]] = {
     "cyan": (85, 98, 70, 255, 50, 255),
     "blue": (98, 130, 80, 255, 30, 255),
     "purple": (130, 160, 60, 255, 40, 255),
+    "brown": (5, 25, 100, 255, 30, 150),
     "white": (0, 180, 0, 40, 200, 255),
+    "grey": (0, 180, 0, 30, 70, 210),
+    "gray": (0, 180, 0, 30, 70, 210),
     "black": (0, 180, 0, 255, 0, 35),
 }
 
 #: Default prompts per task, naming what the scenes' task objects look like.
 TASK_PROMPTS: dict[str, tuple[str, ...]] = {
-    "pick_bottle_from_shelf": ("blue bottle",),
-    "place_banana_on_plate": ("yellow banana", "white plate"),
+    "pick_bottle_from_shelf": ("blue bottle with grey cap",),
+    "place_banana_on_plate": ("yellow banana with brown tips", "white plate"),
 }
 
 
-def _color_word(prompt: str) -> str:
+def _color_words(prompt: str) -> list[str]:
     words = [w for w in prompt.lower().replace("-", " ").split() if w in COLOR_PRIORS]
     if not words:
         raise TransformInputError(
             f"prompt {prompt!r} names no known colour. Valid colour words: "
             + ", ".join(COLOR_PRIORS)
         )
-    return words[0]
+    return words
 
 
 def _in_box(hsv: np.ndarray, box: tuple[int, int, int, int, int, int]) -> np.ndarray:
@@ -126,6 +129,16 @@ def _in_box(hsv: np.ndarray, box: tuple[int, int, int, int, int, int]) -> np.nda
     # A box whose hue range wraps past 180 (red) is the union of both ends.
     hue = (h >= h_lo) & (h <= h_hi) if h_lo <= h_hi else (h >= h_lo) | (h <= h_hi)
     return hue & (s >= s_lo) & (s <= s_hi) & (v >= v_lo) & (v <= v_hi)
+
+
+def _attached_parts(candidates: np.ndarray, body: np.ndarray) -> np.ndarray:
+    """Regions of ``candidates`` that touch ``body`` (a cap on a bottle, tips on a banana)."""
+    n, labels = cv2.connectedComponents(candidates.astype(np.uint8), connectivity=8)
+    if n <= 1 or not body.any():
+        return np.zeros_like(body)
+    ring = cv2.dilate(body.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+    touching = np.unique(labels[ring & candidates])
+    return np.isin(labels, touching[touching > 0])
 
 
 def _largest_component(mask: np.ndarray, min_area: int) -> np.ndarray:
@@ -152,7 +165,8 @@ class ColorPromptDetector(Detector):
 
     Args:
         prompts: One phrase per task object, each containing a colour word of
-            :data:`COLOR_PRIORS`; or a task name of :data:`TASK_PROMPTS`.
+            :data:`COLOR_PRIORS` (the first is the object's body, later ones attached parts);
+            or a task name of :data:`TASK_PROMPTS`.
         min_area: Smallest region (pixels) accepted as a detection.
         refine: Re-score pixels near each detection with a colour histogram.
 
@@ -174,7 +188,9 @@ class ColorPromptDetector(Detector):
             check_choice("task", prompts, TASK_PROMPTS, TransformInputError)
             prompts = TASK_PROMPTS[prompts]
         self.prompts = tuple(prompts)
-        self.boxes = [COLOR_PRIORS[_color_word(p)] for p in self.prompts]
+        words = [_color_words(p) for p in self.prompts]
+        self.boxes = [COLOR_PRIORS[w[0]] for w in words]
+        self.part_boxes = [[COLOR_PRIORS[c] for c in w[1:]] for w in words]
         self.min_area = min_area
         self.refine = refine
 
@@ -183,8 +199,11 @@ class ColorPromptDetector(Detector):
         for cam, frame in frames.items():
             hsv = cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2HSV)
             mask = np.zeros(frame.rgb.shape[:2], bool)
-            for box in self.boxes:
-                mask |= _largest_component(_in_box(hsv, box) & ~frame.robot_mask, self.min_area)
+            for box, parts in zip(self.boxes, self.part_boxes):
+                body = _largest_component(_in_box(hsv, box) & ~frame.robot_mask, self.min_area)
+                for part in parts:
+                    body |= _attached_parts(_in_box(hsv, part) & ~frame.robot_mask & ~body, body)
+                mask |= body
             coarse[cam] = mask
         if not self.refine or not any(m.any() for m in coarse.values()):
             return coarse
