@@ -1,0 +1,98 @@
+"""Training configuration, presets and the generated command-line flags."""
+
+from __future__ import annotations
+
+import pytest
+from mmil.trainers.config import RunConfig, TrainConfig
+from mmil.trainers.flags import field_docs
+from mmil.trainers.optim import ema_decay, warmup_cosine
+
+from mmil.errors import ConfigError
+from mmil.train import parse_args
+
+
+def test_paper_preset_matches_table_one():
+    cfg = TrainConfig.preset("paper")
+    run = RunConfig.resolve(cfg, proprio_dim=10)
+    assert cfg.image_size == (240, 320) and cfg.crop_size == (216, 288)
+    assert (cfg.lr, cfg.weight_decay, cfg.batch_size, cfg.warmup_steps) == (1e-4, 1e-6, 64, 500)
+    assert cfg.betas == (0.95, 0.999) and cfg.ema_max_decay == 0.9999
+    p = run.policy
+    assert (p.n_obs_steps, p.n_action_steps, p.horizon) == (2, 8, 16)
+    assert (p.num_train_timesteps, p.num_inference_steps, p.encoder) == (100, 8, "resnet18_gn")
+    assert p.image_shape == (216, 288)
+
+
+def test_no_arguments_give_the_embedded_default():
+    cfg, policy_overrides, resume, _ = parse_args([])
+    assert (cfg.task, cfg.method, cfg.aug, cfg.preset_name) == (
+        "pick_bottle_from_shelf",
+        "am",
+        "fractal",
+        "cpu",
+    )
+    assert policy_overrides == {} and resume is None
+
+
+def test_flags_override_preset_values():
+    cfg, policy, _, _ = parse_args(
+        ["--preset", "paper", "--steps", "7", "--views", "head", "--no-amp", "--betas", "0.9", "0.99",
+         "--policy-down-dims", "32", "64", "--policy-num-inference-steps", "4"]
+    )  # fmt: skip
+    assert (cfg.steps, cfg.views, cfg.amp, cfg.betas) == (7, ("head",), False, (0.9, 0.99))
+    assert cfg.lr == 1e-4  # untouched preset value
+    assert policy == {"down_dims": (32, 64), "num_inference_steps": 4}
+
+
+@pytest.mark.parametrize(
+    ("flag", "value", "match"),
+    [
+        (
+            "--method",
+            "foo",
+            "unknown method 'foo'. Valid choices: original, vib_h, vib_f, vib_hf, am",
+        ),
+        ("--preset", "laptop", "unknown preset 'laptop'. Valid choices: smoke, cpu, paper"),
+        ("--views", "head,wrist", "unknown view 'wrist'. Valid choices: head, in_hand"),
+        ("--aug", "mixup", "unknown aug 'mixup'. Valid choices: none, fractal"),
+        ("--logger", "wandb", "unknown logger 'wandb'"),
+    ],
+)
+def test_unknown_names_raise_config_error_listing_choices(flag, value, match):
+    with pytest.raises(ConfigError, match=match):
+        parse_args([flag, value])
+
+
+def test_crop_larger_than_image_is_rejected():
+    with pytest.raises(ConfigError, match="crop_size"):
+        TrainConfig.preset("cpu", crop_size=(100, 128))
+
+
+def test_unknown_field_is_rejected():
+    with pytest.raises(ConfigError, match="unknown TrainConfig fields \\['stepz'\\]"):
+        TrainConfig.preset("cpu", stepz=3)
+
+
+def test_policy_fields_owned_by_training_cannot_be_overridden():
+    with pytest.raises(ConfigError, match="crop-size"):
+        RunConfig.resolve(TrainConfig.preset("smoke"), 4, {"image_shape": (8, 8)})
+
+
+def test_config_round_trips_through_json_dict():
+    run = RunConfig.resolve(TrainConfig.preset("smoke", views=("in_hand",)), 4)
+    assert RunConfig.from_dict(run.to_dict()) == run
+
+
+def test_every_field_has_help_text():
+    docs = field_docs(TrainConfig)
+    import dataclasses
+
+    assert {f.name for f in dataclasses.fields(TrainConfig)} <= set(docs)
+
+
+def test_warmup_cosine_schedule_and_ema_decay():
+    f = warmup_cosine(10, 110)
+    assert f(5) == 0.5 and f(10) == 1.0 and f(110) == 0.0
+    assert ema_decay(0, 0.75, 0.999) == 0.0
+    assert ema_decay(100, 0.75, 0.999) == pytest.approx(1 - 101**-0.75)
+    assert ema_decay(10**9, 0.75, 0.999) == 0.999
