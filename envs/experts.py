@@ -27,18 +27,15 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
-import mink
 import numpy as np
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from mmil import keys
-
 from mmil.errors import UnknownTaskError, check_choice
 
-from .ik import WholeBodyIK, yaw_rotation
-from .ik_action import RelativeEEAction
+from .privileged import delta_to, privileged_state
 from .scene import BANANA_RADIUS, PLATE_HALF_HEIGHT
 from .variants import PICK, PLACE
 
@@ -66,49 +63,6 @@ class Waypoint:
     gripper: float
     tolerance: float = 0.01
     max_steps: int = 60
-
-
-def _find_ik(env) -> RelativeEEAction:
-    """The env's :class:`RelativeEEAction` (alone or inside a ``Compose``)."""
-    transform = getattr(env, "transform", None)
-    candidates = list(transform) if hasattr(transform, "__iter__") else [transform]
-    for t in candidates:
-        if isinstance(t, RelativeEEAction):
-            return t
-    raise UnknownTaskError(
-        "the expert needs an env built by mmil.envs.make_env (a RelativeEEAction transform over "
-        f"an HsrEnv); got {type(env).__name__}"
-    )
-
-
-def relative_action(
-    ik: WholeBodyIK, position: np.ndarray | None, rotation: np.ndarray, gripper: float
-) -> torch.Tensor:
-    """The clipped base-frame action moving the IK's commanded hand pose towards a world pose.
-
-    Args:
-        ik: the env's IK (its ``T_world_target`` is the pose the action moves).
-        position: goal position in the world (None: no translation).
-        rotation: goal rotation [3, 3] in the world.
-        gripper: gripper command in [-1, 1].
-    """
-    target = ik.T_world_target
-    R_world_base = yaw_rotation(ik.base_yaw())
-    dp = np.zeros(3)
-    if position is not None:
-        dp = R_world_base.T @ (position - target.translation())
-        norm = np.linalg.norm(dp)
-        if norm > MAX_STEP_TRANSLATION:
-            dp *= MAX_STEP_TRANSLATION / norm
-    # The IK applies the rpy rotation about the base axes (R_world_base R_rpy R_world_base^T).
-    R_err = R_world_base.T @ rotation @ target.rotation().as_matrix().T @ R_world_base
-    w = mink.SO3.from_matrix(R_err).log()
-    angle = np.linalg.norm(w)
-    if angle > MAX_STEP_ROTATION:
-        w *= MAX_STEP_ROTATION / angle
-    rpy = mink.SO3.exp(w).as_rpy_radians()
-    action = np.r_[dp, rpy.roll, rpy.pitch, rpy.yaw, gripper]
-    return torch.as_tensor(action, dtype=torch.float32)
 
 
 class Expert(ABC):
@@ -146,15 +100,19 @@ class Expert(ABC):
 
     def act(self, env, td: TensorDictBase | None = None) -> torch.Tensor:
         """The next action (float32 [7]); ``td`` is unused (the expert reads the physics)."""
-        ik = _find_ik(env).ik
-        sim = env.base_env.sim
-        self._advance(sim.hand_pose()[0])
-        if self._index >= len(self.waypoints):
-            last = self.waypoints[-1].gripper if self.waypoints else OPEN
-            return relative_action(ik, None, self.rotation, last)
-        wp = self.waypoints[self._index]
-        self._steps_in_phase += 1
-        return relative_action(ik, wp.position, self.rotation, wp.gripper)
+        state = privileged_state(env)
+        self._advance(state["hand_pos"])
+        if self._index < len(self.waypoints):
+            wp = self.waypoints[self._index]
+            self._steps_in_phase += 1
+            goal, gripper = wp.position, wp.gripper
+        else:
+            goal = None
+            gripper = self.waypoints[-1].gripper if self.waypoints else OPEN
+        if goal is None:
+            goal = state["command_hand_pos"]  # hold: only the orientation is corrected
+        motion = delta_to(env, goal, self.rotation, MAX_STEP_TRANSLATION, MAX_STEP_ROTATION)
+        return torch.as_tensor(np.r_[motion, gripper], dtype=torch.float32)
 
     def _advance(self, hand: np.ndarray) -> None:
         while self._index < len(self.waypoints):
@@ -176,7 +134,7 @@ class PickBottleExpert(Expert):
     task = PICK
 
     def plan(self, env) -> tuple[list[Waypoint], np.ndarray]:
-        bottle, _ = env.base_env.sim.body_pose("bottle")
+        bottle, _ = privileged_state(env)["objects"]["bottle"]
         lift = np.array([0.0, 0.0, 0.07])
         waypoints = [
             Waypoint("pregrasp", bottle + [-0.15, 0.0, 0.0], OPEN, 0.01, 60),
@@ -194,10 +152,10 @@ class PlaceBananaExpert(Expert):
     task = PLACE
 
     def plan(self, env) -> tuple[list[Waypoint], np.ndarray]:
-        sim = env.base_env.sim
-        plate, _ = sim.body_pose("plate")
-        banana, _ = sim.body_pose("banana")
-        hand, hand_rot = sim.hand_pose()
+        state = privileged_state(env)
+        plate, _ = state["objects"]["plate"]
+        banana, _ = state["objects"]["banana"]
+        hand = state["hand_pos"]
         # Put the banana's centre, not the hand, over the plate's centre.
         goal_xy = plate[:2] - (banana[:2] - hand[:2])
         hand_above_banana = hand[2] - banana[2]
@@ -208,7 +166,7 @@ class PlaceBananaExpert(Expert):
             Waypoint("open", None, OPEN, max_steps=6),
             Waypoint("rise", np.r_[goal_xy, release_z + 0.15], OPEN, 0.02, 30),
         ]
-        return waypoints, _find_ik(env).ik.T_world_target.rotation().as_matrix()
+        return waypoints, state["command_hand_rot"]
 
 
 class ExpertPolicy(TensorDictModuleBase):

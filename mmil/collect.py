@@ -1,0 +1,223 @@
+"""Collect scripted-expert demonstrations into a demonstration directory (:mod:`mmil.data`).
+
+Usage::
+
+    python -m mmil.collect --task pick_bottle_from_shelf --variant id --episodes 50 --seed 0
+
+Episode ``i`` comes from ``env.set_seed(episode_seed(seed, i, attempt))``; ``meta.json`` records
+the env's own episode seed (``("info", "seed")``, which replays the episode). If the expert fails, the episode is discarded and tried again with the next attempt's seed (up to
+``max_attempts``), and the failed seeds are listed in ``meta.json`` under
+``extra["failed_attempts"]``. Running the same command again on the same ``--out`` resumes: the
+episodes already stored are kept, and collection continues with the next episode index, so an
+interrupted run followed by a resume yields exactly the dataset of an uninterrupted run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+from tqdm import tqdm
+
+from mmil import keys
+from mmil.data import (
+    META_FILE,
+    DemoDataset,
+    DemoMeta,
+    DemoWriter,
+    check_same_dataset,
+    load_demos,
+    read_meta,
+)
+from mmil.envs import make_env
+from mmil.envs.experts import Expert, ExpertPolicy, make_expert
+from mmil.envs.variants import get_variant
+from mmil.errors import DatasetError, ExpertError, MmilError
+
+DEFAULT_TASK = "pick_bottle_from_shelf"
+DEFAULT_VARIANT = "id"
+DEFAULT_EPISODES = 50
+DEFAULT_IMAGE_SIZE = (96, 128)
+DEFAULT_MAX_ATTEMPTS = 5
+
+
+def default_out_dir(task: str, variant: str, image_size: Sequence[int]) -> Path:
+    """``data/<task>-<variant>-<H>x<W>``, relative to the working directory."""
+    return Path("data") / f"{task}-{variant}-{image_size[0]}x{image_size[1]}"
+
+
+def episode_seed(seed: int, index: int, attempt: int) -> int:
+    """Env seed of episode ``index``'s ``attempt``-th try: well mixed, < 2**31, deterministic."""
+    state = np.random.SeedSequence([seed, index, attempt]).generate_state(1, np.uint32)[0]
+    return int(state) >> 1
+
+
+def run_expert_episode(
+    env, expert: Expert, seed: int, max_steps: int | None = None
+) -> TensorDictBase:
+    """Roll the expert out for one episode drawn from ``env.set_seed(seed)``.
+
+    Returns:
+        The rollout (batch ``[T]``); its ``("info", "seed")`` is the env's episode seed, which
+        replays the same episode.
+    """
+    # set_seed rather than a seed in the reset tensordict: TransformedEnv only forwards reset
+    # entries declared in its state spec, so a reset-time seed would be dropped silently.
+    env.set_seed(seed)
+    td = env.reset()
+    expert.reset(env)
+    steps = int(env.max_steps) if max_steps is None else max_steps
+    policy = ExpertPolicy(expert, env)
+    return env.rollout(steps, policy, auto_reset=False, tensordict=td, break_when_any_done=True)
+
+
+def _env_seed(rollout: TensorDictBase, fallback: int) -> int:
+    value = rollout.get(keys.EPISODE_SEED, None)
+    return fallback if value is None else int(value[0])
+
+
+def _episode_success(rollout: TensorDictBase) -> bool:
+    return bool(rollout.get((keys.NEXT, keys.SUCCESS))[-1].any())
+
+
+def _initial_distance(rollout: TensorDictBase) -> float:
+    value = rollout.get(keys.INITIAL_DISTANCE, None)
+    return float("nan") if value is None else float(value[0])
+
+
+def collect(
+    task: str = DEFAULT_TASK,
+    variant: str = DEFAULT_VARIANT,
+    *,
+    episodes: int = DEFAULT_EPISODES,
+    seed: int = 0,
+    out: str | Path | None = None,
+    image_size: Sequence[int] = DEFAULT_IMAGE_SIZE,
+    max_attempts: int = DEFAULT_MAX_ATTEMPTS,
+    progress: bool = True,
+) -> DemoDataset:
+    """Collect (or finish collecting) ``episodes`` expert demonstrations and return the dataset.
+
+    If ``out`` already holds at least ``episodes`` episodes of this task, variant and image size,
+    nothing is simulated (the training CLI relies on this to collect only when data is missing).
+
+    Raises:
+        UnknownTaskError, UnknownVariantError: listing the valid names.
+        DatasetError: ``out`` holds a dataset of another task, variant or image size.
+        ExpertError: an episode failed on all ``max_attempts`` seeds (stored episodes are kept).
+    """
+    variant_name = get_variant(task, variant).name  # validates both names
+    image_size = (int(image_size[0]), int(image_size[1]))
+    if episodes < 1 or max_attempts < 1:
+        raise DatasetError(f"episodes ({episodes}) and max_attempts ({max_attempts}) must be >= 1")
+    out = Path(out) if out is not None else default_out_dir(task, variant_name, image_size)
+    existing = 0
+    if (out / META_FILE).is_file():
+        found = read_meta(out)
+        check_same_dataset(out, found, DemoMeta(task, variant_name, image_size, 0.0, seed))
+        existing = found.num_episodes
+        if existing >= episodes:
+            return load_demos(out)
+    env = make_env(task, variant, image_size=image_size)
+    expert = make_expert(task)
+    max_steps = int(env.max_steps)
+    header = DemoMeta(
+        task, variant_name, image_size, float(env.control_hz), int(seed),
+        extra={"expert": type(expert).__name__, "max_steps": max_steps, "failed_attempts": []},
+    )  # fmt: skip
+    torch.set_num_threads(1)  # rendering and IK are single-threaded; torch threads only contend
+    writer = DemoWriter(out, header, capacity=(episodes - existing) * max_steps)
+    bar = tqdm(total=episodes, initial=writer.num_episodes, unit="ep", disable=not progress)
+    bar.set_description(f"{task}/{variant_name}")
+    steps, start = 0, time.perf_counter()
+    try:
+        for index in range(writer.num_episodes, episodes):
+            rollout = _collect_one(env, expert, writer, index, seed, max_steps, max_attempts)
+            steps += rollout.batch_size[0]
+            bar.update(1)
+            bar.set_postfix(steps_per_s=f"{steps / (time.perf_counter() - start):.0f}",
+                            retries=len(writer.meta.extra.get("failed_attempts", [])))  # fmt: skip
+    finally:
+        bar.close()
+        writer.close()
+        env.close()
+    return load_demos(out)
+
+
+def _collect_one(
+    env, expert, writer: DemoWriter, index: int, seed: int, max_steps: int, max_attempts: int
+) -> TensorDictBase:
+    for attempt in range(max_attempts):
+        s = episode_seed(seed, index, attempt)
+        rollout = run_expert_episode(env, expert, s, max_steps)
+        if _episode_success(rollout):
+            writer.add_episode(
+                rollout, seed=_env_seed(rollout, s), attempt=attempt,
+                initial_distance=_initial_distance(rollout),
+            )  # fmt: skip
+            return rollout
+        writer.record_failure(index=index, attempt=attempt, seed=_env_seed(rollout, s))
+    raise ExpertError(
+        f"the expert failed episode {index} on all {max_attempts} attempts (seed {seed}); "
+        "the episodes before it are stored and a rerun resumes there"
+    )
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m mmil.collect",
+        description="Collect scripted-expert demonstrations into a TorchRL replay buffer on disk "
+        "(resumes if --out already holds some episodes).",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("--task", default=DEFAULT_TASK, help="task name (see mmil.envs.TASKS)")
+    p.add_argument("--variant", default=DEFAULT_VARIANT, help="variant of the task")
+    p.add_argument("--episodes", type=int, default=DEFAULT_EPISODES, help="episodes to store")
+    p.add_argument("--seed", type=int, default=0, help="collection seed")
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="dataset folder (default: data/<task>-<variant>-<H>x<W>)",
+    )
+    p.add_argument(
+        "--image-size", type=int, nargs=2, default=list(DEFAULT_IMAGE_SIZE), metavar=("H", "W")
+    )
+    p.add_argument(
+        "--max-attempts",
+        type=int,
+        default=DEFAULT_MAX_ATTEMPTS,
+        help="seeds tried per episode before giving up",
+    )
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    return p  # fmt: skip
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """CLI entry point; returns the process exit status."""
+    args = _parser().parse_args(argv)
+    # torchrl logs each storage initialisation at INFO, which would break the progress bar.
+    logging.getLogger("torchrl").setLevel(logging.WARNING)
+    start = time.perf_counter()
+    try:
+        dataset = collect(
+            args.task, args.variant, episodes=args.episodes, seed=args.seed, out=args.out,
+            image_size=args.image_size, max_attempts=args.max_attempts,
+            progress=not args.no_progress,
+        )  # fmt: skip
+    except MmilError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(f"{dataset} in {time.perf_counter() - start:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
