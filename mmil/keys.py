@@ -43,6 +43,11 @@ def mask_key(camera: str) -> tuple[str, str, str]:
     return (OBSERVATION, camera, "mask")
 
 
+def rgb_aug_key(camera: str) -> tuple[str, str, str]:
+    """Key of a camera's offline PixMix copies (augmented dataset), uint8 [K, 3, H, W]."""
+    return (OBSERVATION, camera, "rgb_aug")
+
+
 def gt_mask_key(camera: str) -> tuple[str, str, str]:
     """Key of a camera's ground-truth task-object mask from the renderer, bool [1, H, W]."""
     return (OBSERVATION, camera, "gt_mask")
