@@ -1,0 +1,139 @@
+"""Tests of mmil.collect: seeds, the collect() function, resume after interruption, the CLI."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+import mmil.collect as collect_module
+from mmil import keys
+from mmil.collect import collect, default_out_dir, episode_seed, main
+from mmil.data import DemoMeta, DemoWriter, load_demos, read_meta
+from mmil.errors import DatasetError, UnknownTaskError, UnknownVariantError
+
+SMALL = (24, 32)
+PLACE = "place_banana_on_plate"  # shorter episodes than the pick
+
+
+def test_episode_seed_is_deterministic_and_distinct_per_episode_and_attempt():
+    seeds = {episode_seed(0, i, a) for i in range(50) for a in range(3)}
+    assert len(seeds) == 150
+    assert episode_seed(3, 7, 1) == episode_seed(3, 7, 1) != episode_seed(4, 7, 1)
+    assert all(0 <= s < 2**31 for s in seeds)
+
+
+def test_default_out_dir_names_task_variant_and_size():
+    assert str(default_out_dir("pick_bottle_from_shelf", "id", (96, 128))) == (
+        "data/pick_bottle_from_shelf-id-96x128"
+    )
+
+
+def test_unknown_task_lists_the_valid_tasks(tmp_path):
+    with pytest.raises(UnknownTaskError, match="pick_bottle_from_shelf, place_banana_on_plate"):
+        collect("pour_tea", out=tmp_path)
+
+
+def test_unknown_variant_lists_the_task_variants(tmp_path):
+    with pytest.raises(UnknownVariantError, match="id, ood_floor"):
+        collect(PLACE, "ood_shelf", out=tmp_path)
+
+
+def test_refuses_to_append_to_a_dataset_of_another_variant(tmp_path):
+    DemoWriter(tmp_path, DemoMeta(PLACE, "id", SMALL, 10.0, seed=0), capacity=1).close()
+    with pytest.raises(DatasetError, match="variant 'id' \\(requested 'ood_floor'\\)"):
+        collect(PLACE, "ood_floor", out=tmp_path, image_size=SMALL)
+
+
+def test_existing_complete_dataset_is_returned_without_simulating(tmp_path, monkeypatch):
+    collect(PLACE, episodes=1, out=tmp_path, image_size=SMALL, progress=False)
+
+    def no_env(*args, **kwargs):
+        raise AssertionError("collect built an env although the dataset was complete")
+
+    monkeypatch.setattr(collect_module, "make_env", no_env)
+    assert collect(PLACE, episodes=1, out=tmp_path, image_size=SMALL).num_episodes == 1
+
+
+def test_failed_attempt_is_not_stored_and_retried_with_the_next_seed(tmp_path, monkeypatch):
+    calls = []
+    real = collect_module._episode_success
+
+    def fail_first(rollout):
+        calls.append(1)
+        return len(calls) > 1 and real(rollout)
+
+    monkeypatch.setattr(collect_module, "_episode_success", fail_first)
+    demos = collect(PLACE, episodes=1, out=tmp_path, image_size=SMALL, progress=False)
+    assert demos.num_episodes == 1 and demos.meta.episodes[0].attempt == 1
+    failures = demos.meta.extra["failed_attempts"]
+    assert [(f["episode"], f["attempt"]) for f in failures] == [(0, 0)]
+    assert failures[0]["seed"] != demos.meta.episodes[0].seed
+    assert len(demos) == demos.meta.episodes[0].length
+
+
+def test_interrupted_collection_keeps_finished_episodes_and_resumes(tmp_path, monkeypatch):
+    real_add = DemoWriter.add_episode
+
+    def add_then_interrupt(self, *args, **kwargs):
+        real_add(self, *args, **kwargs)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(DemoWriter, "add_episode", add_then_interrupt)
+    with pytest.raises(KeyboardInterrupt):
+        collect(PLACE, episodes=2, out=tmp_path, image_size=SMALL, progress=False)
+    monkeypatch.undo()
+    assert load_demos(tmp_path).num_episodes == 1
+    demos = collect(PLACE, episodes=2, out=tmp_path, image_size=SMALL, progress=False)
+    assert demos.num_episodes == 2
+    assert [r.attempt for r in demos.meta.episodes] == [0, 0]
+    assert all(r.success and 0.4 <= r.initial_distance <= 1.1 for r in demos.meta.episodes)
+    ep = demos.episode(1)
+    assert ep[keys.EPISODE].tolist() == [1] * demos.meta.episodes[1].length
+    assert ep[keys.STEP].tolist() == list(range(demos.meta.episodes[1].length))
+    assert int(ep[keys.EPISODE_SEED][0]) == demos.meta.episodes[1].seed
+    assert ep[(keys.NEXT, keys.SUCCESS)][-1].item()
+
+
+def test_cli_help_exits_zero():
+    out = subprocess.run(
+        [sys.executable, "-m", "mmil.collect", "--help"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert out.returncode == 0 and "--episodes" in out.stdout and "--max-attempts" in out.stdout
+
+
+def test_cli_reports_a_bad_variant_and_exits_2(tmp_path, capsys):
+    assert main(["--variant", "nope", "--out", str(tmp_path)]) == 2
+    assert "Valid choices: id, ood_distractor, ood_shelf" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_killed_subprocess_collection_resumes_to_the_uninterrupted_dataset(tmp_path):
+    out = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "mmil.collect", "--task", PLACE, "--episodes", "3",
+           "--image-size", "24", "32", "--no-progress", "--out", str(out)]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline:
+        meta = out / "meta.json"
+        if meta.is_file() and json.loads(meta.read_text())["num_steps"] > 0:
+            break
+        time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    partial = read_meta(out)
+    assert 1 <= partial.num_episodes <= 3
+    assert len(load_demos(out)) == partial.num_steps  # only whole episodes are visible
+    resumed = collect(PLACE, episodes=3, out=out, image_size=SMALL, progress=False)
+    fresh = collect(PLACE, episodes=3, out=tmp_path / "fresh", image_size=SMALL, progress=False)
+    assert resumed.meta.episodes == fresh.meta.episodes
+    for i in range(3):
+        assert (resumed.episode(i)[keys.ACTION] == fresh.episode(i)[keys.ACTION]).all()
