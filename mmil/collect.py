@@ -121,10 +121,12 @@ def collect(
     existing = 0
     if (out / META_FILE).is_file():
         found = read_meta(out)
-        check_same_dataset(out, found, DemoMeta(task, variant_name, image_size, 0.0, seed))
+        wanted = DemoMeta(task, variant_name, image_size, 0.0, seed)
+        check_same_dataset(out, found, wanted, ("task", "variant", "image_size"))
         existing = found.num_episodes
         if existing >= episodes:
             return load_demos(out)
+        check_same_dataset(out, found, wanted)  # appending: the seed must match as well
     env = make_env(task, variant, image_size=image_size)
     expert = make_expert(task)
     max_steps = int(env.max_steps)

@@ -400,11 +400,17 @@ class DemoWriter:
         return steps
 
 
-def check_same_dataset(directory: str | Path, found: DemoMeta, wanted: DemoMeta) -> None:
-    """Raise :class:`DatasetError` naming each of task, variant, image_size that differs."""
+def check_same_dataset(
+    directory: str | Path,
+    found: DemoMeta,
+    wanted: DemoMeta,
+    fields: tuple[str, ...] = ("task", "variant", "image_size", "seed"),
+) -> None:
+    """Raise :class:`DatasetError` naming each of ``fields`` that differs (appending needs the
+    collection seed to match too, or the episode seeds of one dataset would mix two schemes)."""
     mismatches = [
         f"{name} {getattr(found, name)!r} (requested {getattr(wanted, name)!r})"
-        for name in ("task", "variant", "image_size")
+        for name in fields
         if _as_plain(getattr(found, name)) != _as_plain(getattr(wanted, name))
     ]
     if mismatches:

@@ -50,6 +50,12 @@ def test_refuses_to_append_to_a_dataset_of_another_variant(tmp_path):
         collect(PLACE, "ood_floor", out=tmp_path, image_size=SMALL)
 
 
+def test_appending_with_another_collection_seed_is_refused(tmp_path):
+    DemoWriter(tmp_path, DemoMeta(PLACE, "id", SMALL, 10.0, seed=0), capacity=1).close()
+    with pytest.raises(DatasetError, match="seed 0 \\(requested 1\\)"):
+        collect(PLACE, episodes=1, seed=1, out=tmp_path, image_size=SMALL)
+
+
 def test_existing_complete_dataset_is_returned_without_simulating(tmp_path, monkeypatch):
     collect(PLACE, episodes=1, out=tmp_path, image_size=SMALL, progress=False)
 

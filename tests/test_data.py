@@ -114,6 +114,10 @@ def test_resume_rejects_another_task_naming_the_mismatch(tmp_path):
         DemoWriter(tmp_path, header(variant="ood_shelf"), capacity=10)
     with pytest.raises(DatasetError, match="image_size"):
         DemoWriter(tmp_path, header(image_size=(24, 32)), capacity=10)
+    with pytest.raises(DatasetError, match="seed 0 \\(requested 5\\)"):
+        DemoWriter(
+            tmp_path, DemoMeta("pick_bottle_from_shelf", "id", (H, W), 10.0, seed=5), capacity=1
+        )
 
 
 def test_steps_beyond_meta_are_invisible_and_overwritten_on_resume(tmp_path):
