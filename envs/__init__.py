@@ -39,9 +39,12 @@ import torch
 from torchrl.envs import TransformedEnv
 
 from .env import PROPRIO_NAMES, HsrEnv
+from .gym_env import register_gym_ids
 from .ik_action import RelativeEEAction
 from .privileged import delta_to, privileged_state
 from .variants import VARIANTS, Variant, get_variant
+
+register_gym_ids()
 
 #: Tasks and their built-in variants.
 TASKS: dict[str, tuple[str, ...]] = {task: tuple(vs) for task, vs in VARIANTS.items()}

@@ -14,7 +14,9 @@ Two pitfalls are handled here (both measured in the sketch):
 
 * mink's collision limit bounds the *velocity* ``gain * (d - d_min) / dt``, but the QP variable
   is a displacement; with ``dt < 1`` the bound is ``1/dt`` too loose and the arm sank 38 mm into
-  the base. :class:`DisplacementCollisionLimit` evaluates it with ``dt = 1``.
+  the base. :class:`DisplacementCollisionLimit` evaluates it with ``dt = 1``; a small negative
+  bound relaxation (0.2 mm per iteration) cancels the linearisation's creep while the command
+  keeps pushing (without it the arm still sank ~0.2 mm per step).
 * The IK integrates open loop; if a command is infeasible (a joint limit, an obstacle) the target
   runs away and the arm wanders 10+ rad. Anti-windup pulls the target back to within
   ``max_lead`` of the pose the IK actually reached after every solve.
@@ -117,6 +119,7 @@ class WholeBodyIK:
                     minimum_distance_from_collisions=0.01,
                     # Must exceed the motion of one iteration, or a contact is noticed too late.
                     collision_detection_distance=0.06,
+                    bound_relaxation=-2e-4,
                 )
             )
         self.T_world_target = self.hand_pose()

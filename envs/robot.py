@@ -187,9 +187,9 @@ def _add_hand(wrist: mujoco.MjsBody) -> None:
 def _add_actuators(spec: mujoco.MjSpec) -> None:
     # (target, kp, force limit): stiff enough for ~2 mm tracking with gravcomp on the arm.
     gains = {
-        "base_x": (50000.0, 3000.0),
-        "base_y": (50000.0, 3000.0),
-        "base_yaw": (5000.0, 800.0),
+        "base_x": (200000.0, 5000.0),
+        "base_y": (200000.0, 5000.0),
+        "base_yaw": (20000.0, 1500.0),
         "arm_lift": (20000.0, 2000.0),
         "arm_flex": (2000.0, 300.0),
         "arm_roll": (500.0, 100.0),

@@ -183,7 +183,7 @@ class PlaceBananaOnPlate(Task):
     """Place the held banana on the plate on the floor (see the module docstring)."""
 
     name = PLACE
-    max_steps = 150
+    max_steps = 80
     # Hand pointing straight down (arm_flex + wrist_flex = -pi), 0.34 m in front of the base
     # and 0.3 m above the floor: the head's view of the floor beyond 0.35 m stays clear.
     arm_posture = (0.455, -2.57, 0.0, -np.pi + 2.57, 0.0)
