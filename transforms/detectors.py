@@ -132,13 +132,40 @@ def _in_box(hsv: np.ndarray, box: tuple[int, int, int, int, int, int]) -> np.nda
 
 
 def _attached_parts(candidates: np.ndarray, body: np.ndarray) -> np.ndarray:
-    """Regions of ``candidates`` that touch ``body`` (a cap on a bottle, tips on a banana)."""
-    n, labels = cv2.connectedComponents(candidates.astype(np.uint8), connectivity=8)
-    if n <= 1 or not body.any():
+    """Small regions of ``candidates`` next to ``body`` (a cap on a bottle, tips on a banana).
+
+    Only pixels within a short reach of the body count, and a region larger than a quarter of
+    the body or off its long axis is taken for background of that colour (a grey shelf board
+    under a bottle, a brown floor around a banana) and dropped.
+    """
+    area = int(body.sum())
+    if area == 0:
         return np.zeros_like(body)
-    ring = cv2.dilate(body.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
-    touching = np.unique(labels[ring & candidates])
-    return np.isin(labels, touching[touching > 0])
+    reach = max(2, round(0.06 * body.shape[0]))
+    near = cv2.dilate(body.astype(np.uint8), _disk(reach)).astype(bool) & candidates
+    n, labels, stats, centroids = cv2.connectedComponentsWithStats(
+        near.astype(np.uint8), connectivity=8
+    )
+    touch = cv2.dilate(body.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    # A part continues the body along its long axis (a cap on top of a bottle, the tips at the
+    # ends of a banana); a piece of shelf or floor hugging the body's base lies beside that axis.
+    ys, xs = np.nonzero(body)
+    centre = np.array([xs.mean(), ys.mean()])
+    cov = np.cov(np.stack([xs, ys])) if area > 1 else np.eye(2)
+    across = np.linalg.eigh(cov)[1][:, 0]  # the eigenvector of the smaller spread
+    half_width = np.abs((np.stack([xs, ys], 1) - centre) @ across).max()
+    keep = [
+        i
+        for i in np.unique(labels[touch & near])
+        if i > 0
+        and stats[i, cv2.CC_STAT_AREA] <= area // 4
+        and abs((centroids[i] - centre) @ across) <= 0.5 * half_width + 1
+    ]
+    return np.isin(labels, keep)
+
+
+def _disk(radius: int) -> np.ndarray:
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
 
 
 def _largest_component(mask: np.ndarray, min_area: int) -> np.ndarray:
