@@ -287,6 +287,13 @@ class DemoWriter:
         except BlockingIOError as err:
             self._lock.close()
             raise DatasetError(f"'{directory}' is being written by another process") from err
+        try:
+            self._open(meta, capacity)
+        except BaseException:
+            self._lock.close()  # releases the lock: a failed open leaves the directory usable
+            raise
+
+    def _open(self, meta: DemoMeta, capacity: int) -> None:
         _recover_storage(self.directory)
         if (self.directory / META_FILE).is_file():
             self.meta = read_meta(self.directory)
