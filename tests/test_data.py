@@ -118,6 +118,7 @@ def test_resume_rejects_another_task_naming_the_mismatch(tmp_path):
         DemoWriter(
             tmp_path, DemoMeta("pick_bottle_from_shelf", "id", (H, W), 10.0, seed=5), capacity=1
         )
+    DemoWriter(tmp_path, header(), capacity=1).close()  # the refused opens released the lock
 
 
 def test_steps_beyond_meta_are_invisible_and_overwritten_on_resume(tmp_path):
