@@ -12,6 +12,7 @@ Examples:
 
 from mmil.policies.actor import ChunkedActor
 from mmil.policies.attention import SpatialAttention
+from mmil.policies.batch import observation_keys, random_batch
 from mmil.policies.checkpoint import load_policy, save_policy
 from mmil.policies.config import METHODS, PRESETS, PolicyConfig
 from mmil.policies.encoders import SmallCNN, SpatialSoftmax, ViewEncoder, resnet18_gn_trunk
@@ -41,6 +42,8 @@ __all__ = [
     "ViewEncoder",
     "load_policy",
     "make_chunk_module",
+    "observation_keys",
+    "random_batch",
     "resnet18_gn_trunk",
     "save_policy",
 ]

@@ -256,10 +256,10 @@ class PolicyConfig:
                 n_obs_steps=2,
                 n_action_steps=4,
                 horizon=8,
-                down_dims=(16, 32),
+                down_dims=(32, 64),
                 kernel_size=3,
-                n_groups=4,
-                diffusion_step_embed_dim=16,
+                n_groups=8,
+                diffusion_step_embed_dim=32,
                 vib_hidden_dim=32,
                 vib_latent_dim=16,
             )

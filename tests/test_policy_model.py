@@ -1,0 +1,271 @@
+"""DiffusionPolicy: shapes for every method and view subset, attention, VIB, sampling, loss."""
+
+import itertools
+
+import pytest
+import torch
+from tensordict.nn import TensorDictModule
+from torchrl.objectives import LossModule
+
+from mmil.errors import ConfigError, PolicyInputError
+from mmil.keys import ACTION, ACTION_CHUNK, CAMERAS, PROPRIO, attention_key, rgb_key
+from mmil.policies import (
+    METHODS,
+    DiffusionLoss,
+    DiffusionPolicy,
+    Normalizer,
+    PolicyConfig,
+    make_chunk_module,
+    random_batch,
+)
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    # Two intra-op threads on a shared 2-core machine ran 50x slower than one.
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+VIEW_SUBSETS = [("head",), ("in_hand",), CAMERAS]
+
+
+def _valid_combinations():
+    for method, views in itertools.product(METHODS, VIEW_SUBSETS):
+        try:
+            yield PolicyConfig.preset("smoke", method=method, views=views, proprio_dim=3)
+        except ConfigError:
+            continue  # e.g. vib_h without the in-hand camera
+
+
+@pytest.mark.parametrize("cfg", list(_valid_combinations()), ids=lambda c: f"{c.method}-{c.views}")
+def test_every_method_and_view_subset_gives_loss_and_chunk_shapes(cfg):
+    torch.manual_seed(0)
+    policy = DiffusionPolicy(cfg)
+    batch = random_batch(cfg, 3)
+    losses = policy.compute_loss(batch)
+    assert set(losses.keys()) == {"loss", "loss_diffusion", "loss_kl"}
+    assert all(v.shape == () and torch.isfinite(v) for v in losses.values())
+    chunk = policy.eval().predict_action_chunk(batch)
+    assert chunk.shape == (3, cfg.horizon, 7)
+    assert set(policy.last_attention) == set(cfg.attention_views)
+
+
+def test_vib_methods_place_the_bottleneck_on_the_named_camera():
+    def vib_cams(method):
+        policy = DiffusionPolicy(PolicyConfig.preset("smoke", method=method))
+        return {cam for cam, enc in policy.encoders.items() if enc.vib is not None}
+
+    assert vib_cams("vib_h") == {"in_hand"}
+    assert vib_cams("vib_f") == {"head"}
+    assert vib_cams("vib_hf") == {"head", "in_hand"}
+    assert vib_cams("original") == vib_cams("am") == set()
+
+
+def test_each_camera_owns_its_encoder():
+    policy = DiffusionPolicy(PolicyConfig.preset("smoke", method="am"))
+    head, hand = (set(map(id, policy.encoders[c].parameters())) for c in CAMERAS)
+    assert head and not head & hand
+
+
+def test_gradients_reach_the_attention_block():
+    cfg = PolicyConfig.preset("smoke", method="am")
+    policy = DiffusionPolicy(cfg)
+    policy.compute_loss(random_batch(cfg, 2))["loss"].backward()
+    for cam in CAMERAS:
+        attention = policy.encoders[cam].attention
+        for param in attention.parameters():
+            assert param.grad is not None and param.grad.abs().sum() > 0
+
+
+def test_attention_maps_are_in_unit_interval_with_one_channel_per_view():
+    cfg = PolicyConfig.preset("smoke", method="am")
+    policy = DiffusionPolicy(cfg).eval()
+    module = make_chunk_module(policy, torch.Generator().manual_seed(0))
+    out = module(random_batch(cfg, 2, with_action=False))
+    assert out[ACTION_CHUNK].shape == (2, cfg.horizon, 7)
+    for cam in CAMERAS:
+        maps = out[attention_key(cam)]
+        assert maps.shape == (2, 1, 3, 4)  # smoke CNN: 24x32 with strides 2, 2, 2, 1
+        assert maps.min() >= 0 and maps.max() <= 1
+
+
+def test_attention_block_multiplies_the_feature_by_its_map():
+    from mmil.policies import SpatialAttention
+
+    block = SpatialAttention(8)
+    feature = torch.randn(2, 8, 5, 6)
+    out, weights = block(feature)
+    torch.testing.assert_close(out, feature * weights)
+
+
+def _vib_policy(beta):
+    torch.manual_seed(0)
+    return DiffusionPolicy(PolicyConfig.preset("smoke", method="vib_hf", vib_beta=beta))
+
+
+def test_kl_is_positive_and_enters_the_loss_times_beta():
+    cfg = PolicyConfig.preset("smoke", method="vib_hf")
+    batch = random_batch(cfg, 4)
+    reference = _vib_policy(1.0).state_dict()
+    for beta in (0.0, 1.0, 3.0):
+        policy = _vib_policy(beta)
+        policy.load_state_dict(reference)
+        out = policy.compute_loss(batch, torch.Generator().manual_seed(5))
+        assert out["loss_kl"] > 0
+        torch.testing.assert_close(out["loss"], out["loss_diffusion"] + beta * out["loss_kl"])
+
+
+@pytest.mark.slow
+def test_training_with_larger_beta_shrinks_the_kl():
+    cfg = PolicyConfig.preset("smoke", method="vib_hf")
+    batch = random_batch(cfg, 8)
+    kls = {}
+    for beta in (0.0, 10.0):
+        policy = _vib_policy(beta)
+        opt = torch.optim.Adam(policy.parameters(), lr=3e-3)
+        for _ in range(15):
+            loss = policy.compute_loss(batch)["loss"]
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        kls[beta] = policy.compute_loss(batch)["loss_kl"].item()
+    assert kls[10.0] < 0.5 * kls[0.0]
+
+
+def test_vib_samples_in_training_and_uses_its_mean_in_eval():
+    cfg = PolicyConfig.preset("smoke", method="vib_f")
+    policy = DiffusionPolicy(cfg)
+    batch = random_batch(cfg, 2)
+    policy.train()
+    assert not torch.equal(policy.encode(batch).global_cond, policy.encode(batch).global_cond)
+    policy.eval()
+    assert torch.equal(policy.encode(batch).global_cond, policy.encode(batch).global_cond)
+
+
+def test_ddim_sampling_is_deterministic_under_a_fixed_generator():
+    cfg = PolicyConfig.preset("smoke")
+    policy = DiffusionPolicy(cfg).eval()
+    obs = random_batch(cfg, 2, with_action=False)
+    a = policy.predict_action_chunk(obs, torch.Generator().manual_seed(7))
+    b = policy.predict_action_chunk(obs, torch.Generator().manual_seed(7))
+    c = policy.predict_action_chunk(obs, torch.Generator().manual_seed(8))
+    assert torch.equal(a, b)
+    assert not torch.equal(a, c)
+
+
+def test_ddpm_sampler_gives_the_same_shape():
+    cfg = PolicyConfig.preset("smoke", num_train_timesteps=10)
+    policy = DiffusionPolicy(cfg).eval()
+    obs = random_batch(cfg, 2, with_action=False)
+    chunk = policy.predict_action_chunk(obs, torch.Generator().manual_seed(0), sampler="ddpm")
+    assert chunk.shape == (2, cfg.horizon, 7)
+    with pytest.raises(ConfigError, match="unknown sampler 'euler'"):
+        policy.predict_action_chunk(obs, sampler="euler")
+
+
+def test_chunks_are_unnormalised_into_the_fitted_action_range():
+    cfg = PolicyConfig.preset("smoke", proprio_dim=3)
+    actions = torch.rand(50, 7) * 0.1 + 5.0
+    policy = DiffusionPolicy(cfg, Normalizer.fit(actions, torch.rand(50, 3))).eval()
+    chunk = policy.predict_action_chunk(random_batch(cfg, 2, with_action=False))
+    # clip_sample bounds the normalised chunk to [-1, 1], i.e. the demo range.
+    assert chunk.min() >= actions.min() - 1e-5 and chunk.max() <= actions.max() + 1e-5
+
+
+def test_one_observation_step_is_supported():
+    cfg = PolicyConfig.preset("smoke", n_obs_steps=1, n_action_steps=8)
+    policy = DiffusionPolicy(cfg)
+    assert policy.compute_loss(random_batch(cfg, 2))["loss"].isfinite()
+    assert policy.eval().predict_action_chunk(random_batch(cfg, 2)).shape == (2, 8, 7)
+
+
+def test_longer_observation_histories_use_their_last_steps():
+    cfg = PolicyConfig.preset("smoke")
+    policy = DiffusionPolicy(cfg).eval()
+    long = random_batch(cfg, 2, n_steps=5, with_action=False)
+    short = long.apply(lambda x: x[:, -2:])
+    torch.testing.assert_close(policy.encode(long).global_cond, policy.encode(short).global_cond)
+
+
+def test_raises_on_missing_keys_or_wrong_shapes():
+    cfg = PolicyConfig.preset("smoke")
+    policy = DiffusionPolicy(cfg)
+    batch = random_batch(cfg, 2)
+    with pytest.raises(PolicyInputError, match="lacks keys"):
+        policy.compute_loss(batch.exclude(rgb_key("head")))
+    with pytest.raises(PolicyInputError, match="must have shape"):
+        policy.compute_loss(
+            batch.apply(lambda x: x, batch_size=[2]).set(PROPRIO, torch.zeros(2, 2, 9))
+        )
+    with pytest.raises(PolicyInputError, match="'action' must have shape"):
+        policy.compute_loss(batch.set(ACTION, torch.zeros(2, 5, 7)))
+
+
+def test_raises_if_normalizer_dims_differ_from_config():
+    with pytest.raises(ConfigError, match="normalizer dims"):
+        DiffusionPolicy(PolicyConfig.preset("smoke", proprio_dim=3), Normalizer(7, 4))
+
+
+def test_diffusion_loss_is_a_torchrl_loss_module_matching_compute_loss():
+    cfg = PolicyConfig.preset("smoke", method="vib_h")
+    policy = DiffusionPolicy(cfg)
+    loss_fn = DiffusionLoss(policy)
+    assert isinstance(loss_fn, LossModule)
+    assert set(loss_fn.in_keys) == {rgb_key("head"), rgb_key("in_hand"), PROPRIO, ACTION}
+    batch = random_batch(cfg, 2)
+    torch.manual_seed(1)
+    out = loss_fn(batch)
+    torch.manual_seed(1)
+    torch.testing.assert_close(out["loss"], policy.compute_loss(batch)["loss"])
+    out["loss"].backward()
+    assert all(p.grad is not None for p in policy.unet.parameters())
+    assert {id(p) for p in loss_fn.parameters()} == {id(p) for p in policy.parameters()}
+
+
+def test_chunk_module_is_a_tensordict_module_with_the_contract_keys():
+    cfg = PolicyConfig.preset("smoke", method="original", views=("head",))
+    module = make_chunk_module(DiffusionPolicy(cfg))
+    assert isinstance(module, TensorDictModule)
+    assert module.in_keys == [rgb_key("head"), PROPRIO]
+    assert module.out_keys == [ACTION_CHUNK]
+
+
+def _eval_loss(policy, batch):
+    with torch.no_grad():
+        gens = [torch.Generator().manual_seed(i) for i in range(8)]
+        return sum(policy.compute_loss(batch, g)["loss"].item() for g in gens) / len(gens)
+
+
+def _overfit(steps, copies=8):
+    torch.manual_seed(0)
+    cfg = PolicyConfig.preset("smoke", method="am", proprio_dim=4)
+    windows = random_batch(cfg, 4, seed=1)
+    # Smooth per-window ramps, as real action chunks are, rather than white noise.
+    gen = torch.Generator().manual_seed(2)
+    ramp = torch.linspace(-1, 1, cfg.horizon)[None, :, None]
+    windows[ACTION] = torch.rand(4, 1, 7, generator=gen) * ramp + torch.rand(4, 1, 7, generator=gen)
+    norm = Normalizer.fit(windows[ACTION].flatten(0, 1), windows[PROPRIO].flatten(0, 1))
+    policy = DiffusionPolicy(cfg, norm)
+    opt = torch.optim.AdamW(policy.parameters(), lr=2e-3)
+    repeated = windows.expand(copies, 4).reshape(4 * copies)
+    before = _eval_loss(policy, windows)
+    for _ in range(steps):
+        loss = policy.compute_loss(repeated)["loss"]
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    return before, _eval_loss(policy, windows)
+
+
+def test_a_few_steps_lower_the_loss():
+    before, after = _overfit(10, copies=1)
+    assert after < 0.9 * before
+
+
+@pytest.mark.slow
+def test_overfits_a_handful_of_windows_by_more_than_ten_times():
+    before, after = _overfit(300)
+    assert after < before / 10
