@@ -1,0 +1,177 @@
+"""Task-region mask quality: tracked masks vs the simulator's ground truth, per object and camera.
+
+Collects scripted-expert episodes of both tasks (every variant), then runs
+:class:`mmil.transforms.MaskTracker` over each with
+
+* ``gt@t0``   : :class:`GroundTruthDetector` (ground truth at t=0 only) + :class:`FlowColorTracker`,
+* ``colour``  : :class:`ColorPromptDetector` (no privileged data; the training default) + tracker,
+* ``flow``    : the baseline, ground truth at t=0 warped by DIS optical flow alone.
+
+For each it prints, per task object (bottle; banana, plate) and camera, the mean and 10th
+percentile IoU and the share of steps below 0.3 IoU over steps where the object shows more than
+20 pixels, and frames/s per camera. The per-object ground truth is rendered by the benchmark
+itself (privileged, for measuring only); the trackers never see it after t=0.
+
+Usage::
+
+    python benchmarks/masks.py --episodes 3
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import cv2
+import numpy as np
+import torch
+from mmil.envs import TASKS, make_env
+from mmil.envs.experts import make_expert
+from mmil.envs.render import CameraRig
+from mmil.envs.scene import TASK_OBJECTS, geom_ids_with_prefix
+from mmil.transforms import (
+    FlowColorTracker,
+    GroundTruthDetector,
+    MaskTracker,
+    Tracker,
+)
+from tqdm import tqdm
+
+from mmil.keys import ACTION, CAMERAS, NEXT, gt_mask_key, rgb_key, robot_mask_key
+
+MIN_PIXELS = 20
+
+
+class FlowOnlyTracker(Tracker):
+    """Baseline: the t=0 mask warped frame to frame by DIS optical flow, nothing else."""
+
+    def start(self, frames, masks):
+        self.flow = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST)
+        self.state = {
+            c: (cv2.cvtColor(f.rgb, cv2.COLOR_RGB2GRAY), masks[c]) for c, f in frames.items()
+        }
+
+    def track(self, frames):
+        out = {}
+        for cam, frame in frames.items():
+            gray = cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2GRAY)
+            prev, mask = self.state[cam]
+            flow = self.flow.calc(gray, prev, None)
+            ys, xs = np.mgrid[0 : gray.shape[0], 0 : gray.shape[1]].astype(np.float32)
+            warped = cv2.remap(
+                mask.astype(np.uint8), xs + flow[..., 0], ys + flow[..., 1], cv2.INTER_NEAREST
+            ).astype(bool)
+            self.state[cam] = (gray, warped)
+            out[cam] = warped & ~frame.robot_mask
+        return out
+
+    def reset(self):
+        self.state = {}
+
+    def __deepcopy__(self, memo):
+        return FlowOnlyTracker()
+
+
+def collect(task: str, variant: str, seed: int, size: tuple[int, int]):
+    """One expert episode: a [T] tensordict of observations, and per-object gt [T, cams, O, H, W]."""
+    env = make_env(task, variant, seed=seed, image_size=size)
+    base, expert = env.base_env, make_expert(task)
+    td = env.reset()
+    expert.reset(env)
+    model = base.sim.model
+    rigs = [
+        CameraRig(model, CAMERAS, *size, geom_ids_with_prefix(model, (p,)), base.task.robot_geoms)
+        for p in TASK_OBJECTS[task]
+    ]
+    steps, objects = [], []
+    for _ in range(int(base.max_steps)):
+        steps.append(
+            td.select(
+                *[k for c in CAMERAS for k in (rgb_key(c), robot_mask_key(c), gt_mask_key(c))]
+            )
+        )
+        per = [rig.render(base.sim.data) for rig in rigs]
+        objects.append(np.stack([np.stack([p[c][1][0] for p in per]) for c in CAMERAS]))
+        td = env.step(td.set(ACTION, expert.act(env, td)))[NEXT]
+        if td["done"].any():
+            break
+    for rig in rigs:
+        rig.close()
+    env.close()
+    return torch.stack(steps), np.stack(objects)
+
+
+def evaluate(transform: MaskTracker, episodes, task: str):
+    """IoU lists per (object, camera) and seconds of tracking per camera-frame."""
+    ious: dict[tuple[str, str], list[float]] = {}
+    seconds, frames = 0.0, 0
+    for steps, objects in episodes:
+        t0 = time.perf_counter()
+        masks = transform.track_episode(steps)
+        seconds += time.perf_counter() - t0
+        frames += steps.batch_size[0] * len(CAMERAS)
+        for ci, cam in enumerate(CAMERAS):
+            pred = masks[cam][:, 0].numpy()
+            union_gt = objects[:, ci].any(1)
+            for oi, name in enumerate(TASK_OBJECTS[task]):
+                gt = objects[:, ci, oi]
+                # Pixels of the other task objects are neither right nor wrong for this one.
+                mine = pred & ~(union_gt & ~gt)
+                for t in np.flatnonzero(gt.sum((1, 2)) > MIN_PIXELS):
+                    inter = (mine[t] & gt[t]).sum()
+                    ious.setdefault((name, cam), []).append(inter / (mine[t] | gt[t]).sum())
+    return ious, seconds / max(frames, 1)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawTextHelpFormatter
+    )
+    parser.add_argument("--episodes", type=int, default=3, help="episodes per task variant")
+    parser.add_argument("--seed", type=int, default=0, help="first env seed")
+    parser.add_argument("--image-size", type=int, nargs=2, default=(96, 128), metavar=("H", "W"))
+    parser.add_argument(
+        "--refine", default="none", choices=("none", "grabcut"), help="tracker outline refinement"
+    )
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    cv2.setNumThreads(1)
+    size = tuple(args.image_size)
+    data = {}
+    jobs = [(task, v) for task in TASKS for v in TASKS[task]]
+    for task, variant in tqdm(jobs, desc="collect", unit="variant"):
+        for i in range(args.episodes):
+            data.setdefault(task, []).append(collect(task, variant, args.seed + 1000 * i + 1, size))
+    methods = {
+        "gt@t0": lambda task: MaskTracker(
+            detector=GroundTruthDetector(), tracker=FlowColorTracker(refine=args.refine)
+        ),
+        "colour": lambda task: MaskTracker(task=task, tracker=FlowColorTracker(refine=args.refine)),
+        "flow": lambda task: MaskTracker(detector=GroundTruthDetector(), tracker=FlowOnlyTracker()),
+    }
+    print(
+        f"\n{sum(len(v) for v in data.values())} episodes, {sum(s.batch_size[0] for v in data.values() for s, _ in v)} steps, "
+        f"{size[0]}x{size[1]}, refine={args.refine}; CPU shared with other jobs: fps is noisy"
+    )
+    print(f"{'method':7} {'object':7} {'camera':8} {'mean':>6} {'p10':>6} {'<0.3':>6} {'n':>5}")
+    summary = {}
+    for name, make in methods.items():
+        spf_all = []
+        for task, episodes in data.items():
+            ious, spf = evaluate(make(task), episodes, task)
+            spf_all.append(spf)
+            for (obj, cam), values in ious.items():
+                v = np.asarray(values)
+                summary[(name, obj, cam)] = v.mean()
+                print(
+                    f"{name:7} {obj:7} {cam:8} {v.mean():6.3f} {np.percentile(v, 10):6.3f} {(v < 0.3).mean():6.1%} {len(v):5d}"
+                )
+        print(f"{name:7} frames/s per camera: {1 / np.mean(spf_all):.0f}")
+    print("\nmean IoU ratio colour / flow-only baseline:")
+    for (name, obj, cam), value in summary.items():
+        if name == "colour":
+            print(f"  {obj:7} {cam:8} {value / max(summary[('flow', obj, cam)], 1e-9):5.2f}x")
+
+
+if __name__ == "__main__":
+    main()
