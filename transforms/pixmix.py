@@ -96,6 +96,9 @@ def fractal_pixmix(
     Returns:
         A new uint8 tensor shaped like ``images``.
     """
+    if not 0 <= k <= MAX_ROUNDS:
+        raise ConfigError(f"fractal_pixmix: k={k} is out of range [0, {MAX_ROUNDS}]")
+    check_choice("backend", backend, BACKENDS)
     n_all = images.shape[0]
     chosen = torch.rand(n_all, generator=generator) < p
     rows = chosen.nonzero().flatten()
@@ -176,7 +179,10 @@ def _run_torch(images, masks, out, pool, fractals, rows, start_slot, mix_slot, f
     chunk = max(1, _TORCH_CHUNK_BYTES // picture_bytes)
     a, b = a.to(device), b.to(device)
     # Images with the same op sequence run the same kernels: one group per distinct sequence.
-    sequences, group_of = torch.unique(op, dim=0, return_inverse=True)
+    if op.shape[1] == 0:  # k = 0: one group, no rounds (unique cannot take a 0-wide dim)
+        sequences, group_of = op[:1], torch.zeros(op.shape[0], dtype=torch.long)
+    else:
+        sequences, group_of = torch.unique(op, dim=0, return_inverse=True)
     for g, sequence in enumerate(sequences):
         members_all = (group_of == g).nonzero().flatten()
         rounds = int((sequence >= 0).sum())
