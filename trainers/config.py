@@ -12,8 +12,8 @@ Presets (every value can be overridden by a flag, see :mod:`mmil.trainers.flags`
 - ``cpu``: the embedded default (``python -m mmil.train``). Budgeted in gradient steps from
   REFERENCE.md's calibration (a plain image DP reached 78 % after 2,668 steps at 96x128 on this
   2-core CPU): 3,000 steps of batch 64 with ~90 % random crops, AdamW 3e-4, 100 warm-up steps,
-  EMA max decay 0.999, and offline augmented copies instead of online PixMix (the CPU cannot
-  afford PixMix at sample time).
+  EMA max decay 0.999. PixMix runs online on each sampled batch: with the fused C kernel of
+  :mod:`mmil.transforms.pixmix` it costs a small share of a step (``benchmarks/train.py``).
 - ``paper``: the paper's Table I for a GPU: ResNet18-GN, 320x240 frames with 288x216 random crops,
   To/Ta/Tp 2/8/16, lr 1e-4, wd 1e-6, DDPM 100 / DDIM 8, batch 64, 500 warm-up steps,
   EMA max decay 0.9999.
@@ -78,11 +78,13 @@ class TrainConfig:
     """Policy variant: original, vib_h, vib_f, vib_hf or am (the paper's proposal)."""
     aug: str = "fractal"
     """Image augmentation of non-task regions: none or fractal (masked fractal PixMix)."""
-    aug_mode: str = "offline"
+    aug_mode: str = "online"
     """Where fractal PixMix runs: offline (K augmented copies written once, picked at sample
     time; cheap) or online (fresh PixMix on every sampled batch; costly on a CPU)."""
     aug_copies: int = 4
     """Augmented copies per frame written by the offline mode."""
+    num_fractals: int = 256
+    """Fractal pictures in the PixMix mixing bank (generated once, cached beside the demos)."""
     views: tuple[str, ...] = CAMERAS
     """Cameras the policy sees, a comma-separated subset of head,in_hand (proprio always joins)."""
     preset_name: str = "cpu"
@@ -167,7 +169,14 @@ class TrainConfig:
                 f"crop_size {self.crop_size} exceeds image_size {self.image_size}; "
                 f"valid crops are at most {self.image_size}"
             )
-        for name in ("steps", "batch_size", "n_demos", "checkpoint_every", "log_every"):
+        for name in (
+            "steps",
+            "batch_size",
+            "n_demos",
+            "checkpoint_every",
+            "log_every",
+            "num_fractals",
+        ):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
         for name in ("warmup_steps", "eval_every", "eval_episodes", "num_workers", "aug_copies"):
@@ -232,6 +241,7 @@ _PRESET_VALUES: dict[str, dict[str, Any]] = {
         log_every=1,
         eval_episodes=1,
         aug_copies=1,
+        num_fractals=8,
         num_workers=0,
     ),
     "cpu": dict(),
@@ -246,7 +256,6 @@ _PRESET_VALUES: dict[str, dict[str, Any]] = {
         log_every=100,
         eval_episodes=15,
         amp=True,
-        aug_mode="online",
         num_workers=2,
     ),
 }
