@@ -12,7 +12,10 @@ arm_lift, arm_flex, arm_roll, wrist_flex, wrist_roll) and the finger travel (m, 
 Seeding: ``set_seed(s)`` seeds a ``numpy.random.Generator`` that draws one episode seed per reset;
 a reset tensordict carrying ``("info", "seed")`` uses that episode seed instead (evaluation does
 this so trial i always starts from the same state). Everything in an episode (robot pose, object
-poses, distractors) comes from its episode seed, reported in ``("info", "seed")``.
+poses, distractors) comes from its episode seed, reported in ``("info", "seed")``. The seed is
+also this env's (only) state entry; an env.reset(td) with a td that still carries the last
+step's ``("info", "seed")`` therefore replays that episode: pass ``None`` or a fresh td for a
+new one. TorchRL's own auto-resets (rollouts, collectors) pass only the reset keys.
 
 Divergence (NaN or huge state, MuJoCo's bad-acceleration warning) ends the episode as
 terminated, not successful, with ``("info", "diverged")`` True and the last good images.
@@ -137,6 +140,16 @@ class HsrEnv(EnvBase):
             torch.tensor(high, dtype=torch.float32),
             (JOINT_TARGET_DIM,),
             dtype=torch.float32,
+            device=self.device,
+        )
+        # Declared as state so that reset() lets a requested episode seed through to _reset.
+        self.state_spec = Composite(
+            {
+                keys.INFO: Composite(
+                    {keys.EPISODE_SEED[1]: Unbounded((), dtype=torch.int64, device=self.device)},
+                    device=self.device,
+                )
+            },
             device=self.device,
         )
         self.reward_spec = Unbounded((1,), dtype=torch.float32, device=self.device)

@@ -28,6 +28,11 @@ from .variants import Variant
 CONTROL_HZ = 10.0
 #: Physics state beyond these magnitudes (m, rad, m/s, rad/s) counts as diverged.
 _MAX_QPOS, _MAX_QVEL = 100.0, 200.0
+_INSTABILITY_WARNINGS = (
+    mujoco.mjtWarning.mjWARN_BADQPOS,
+    mujoco.mjtWarning.mjWARN_BADQVEL,
+    mujoco.mjtWarning.mjWARN_BADQACC,
+)
 
 
 def _quat_from_matrix(matrix: np.ndarray) -> np.ndarray:
@@ -124,13 +129,14 @@ class HsrSim:
         return self.diverged()
 
     def diverged(self) -> bool:
-        """NaN or huge state, or MuJoCo flagged an instability (bad QACC) since the last reset."""
+        """NaN or huge state, or MuJoCo flagged an instability since the last reset."""
         d = self.data
         if not (np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()):
             return True
         if np.abs(d.qpos).max() > _MAX_QPOS or np.abs(d.qvel).max() > _MAX_QVEL:
             return True
-        return int(d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number) > 0
+        # MuJoCo resets the data itself on a bad qpos/qvel/qacc and only leaves a warning.
+        return any(int(d.warning[w].number) > 0 for w in _INSTABILITY_WARNINGS)
 
     # -------------------------------------------------------------------- reading
     def robot_qpos(self) -> np.ndarray:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from mmil.envs import TASKS, make_env
+from mmil.envs import TASKS, make_env, privileged_state
 from tensordict import TensorDict
 from torchrl.envs.utils import check_env_specs
 
@@ -70,3 +70,113 @@ def test_unknown_task_lists_valid_tasks():
 def test_unknown_variant_lists_valid_variants():
     with pytest.raises(UnknownVariantError, match="ood_shelf"):
         make_env("pick_bottle_from_shelf", "ood_floor")
+
+
+def _start(env, seed=None):
+    request = (
+        TensorDict({}, [])
+        if seed is None
+        else TensorDict({keys.EPISODE_SEED: torch.tensor(seed)}, [])
+    )
+    return env.reset(request)
+
+
+def test_set_seed_then_reset_reproduces_the_episode():
+    first = make_env("place_banana_on_plate", seed=3, image_size=(24, 32))
+    second = make_env("place_banana_on_plate", seed=3, image_size=(24, 32))
+    for _ in range(2):
+        a, b = first.reset(), second.reset()
+        assert a[keys.EPISODE_SEED] == b[keys.EPISODE_SEED]
+        torch.testing.assert_close(a[keys.rgb_key(keys.HEAD)], b[keys.rgb_key(keys.HEAD)])
+    first.set_seed(3)
+    again = first.reset()
+    second.set_seed(3)
+    torch.testing.assert_close(again[keys.PROPRIO], second.reset()[keys.PROPRIO])
+
+
+def test_episode_seed_in_reset_tensordict_selects_the_episode(pick_env):
+    a = _start(pick_env, 11)
+    _start(pick_env, 12)
+    b = _start(pick_env, 11)
+    assert a[keys.EPISODE_SEED] == 11
+    torch.testing.assert_close(a[keys.rgb_key(keys.HEAD)], b[keys.rgb_key(keys.HEAD)])
+    assert a[keys.INITIAL_DISTANCE] == b[keys.INITIAL_DISTANCE]
+
+
+def test_different_seeds_give_different_episodes(pick_env):
+    a, b = _start(pick_env, 1), _start(pick_env, 2)
+    assert not torch.equal(a[keys.rgb_key(keys.HEAD)], b[keys.rgb_key(keys.HEAD)])
+
+
+def test_place_initial_distance_spans_the_paper_range():
+    env = make_env("place_banana_on_plate", seed=0, image_size=(16, 16))
+    distances = [float(_start(env, s)[keys.INITIAL_DISTANCE]) for s in range(12)]
+    assert min(distances) >= 0.4 and max(distances) <= 1.1
+    assert min(distances) < 0.7 <= max(distances)
+
+
+def test_place_task_starts_with_the_banana_in_hand_and_plate_in_view():
+    env = make_env("place_banana_on_plate", seed=0)
+    for seed in range(3):
+        td = _start(env, seed)
+        assert td[keys.gt_mask_key(keys.HEAD)].sum() > 30  # plate (and banana) seen
+        assert td[keys.gt_mask_key(keys.IN_HAND)].sum() > 30  # banana between the fingers
+    banana = privileged_state(env)["objects"]["banana"][0]
+    np.testing.assert_allclose(banana, privileged_state(env)["hand_pos"], atol=0.01)
+
+
+def test_divergence_ends_the_episode_as_failure_without_raising(pick_env):
+    td = pick_env.reset()
+    pick_env.base_env.sim.data.qvel[:] = 1e12
+    td[keys.ACTION] = torch.zeros(7)
+    out = pick_env.step(td)["next"]
+    assert out[keys.DIVERGED] and out["terminated"] and out["done"]
+    assert not out[keys.SUCCESS]
+
+
+def test_episode_is_truncated_at_max_steps():
+    env = make_env("pick_bottle_from_shelf", seed=0, image_size=(16, 16), max_steps=3)
+    rollout = env.rollout(10, break_when_any_done=True)
+    assert rollout.shape[0] == 3
+    assert rollout["next", "truncated"][-1] and not rollout["next", "terminated"][-1]
+
+
+def test_reward_is_one_exactly_on_success(pick_env):
+    rollout = pick_env.rollout(3)
+    assert (rollout["next", "reward"] == rollout["next", keys.SUCCESS].float()).all()
+
+
+def test_serial_env_batches_two_workers():
+    from torchrl.envs import SerialEnv
+
+    env = SerialEnv(2, lambda: make_env("place_banana_on_plate", image_size=(16, 16)))
+    env.set_seed(0)
+    rollout = env.rollout(2)
+    assert rollout[keys.rgb_key(keys.HEAD)].shape == (2, 2, 3, 16, 16)
+    env.close()
+
+
+def test_gymnasium_ids_build_the_variant():
+    import gymnasium
+
+    env = gymnasium.make("mmil/PickBottleFromShelf-v0", variant="ood_shelf", image_size=(16, 16))
+    obs, info = env.reset(seed=0, options={"episode_seed": 5})
+    assert info["seed"] == 5 and obs["head"]["rgb"].shape == (3, 16, 16)
+    obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+    assert obs["proprio"].shape == (9,) and reward in (0.0, 1.0)
+    env.close()
+
+
+def _parallel_worker():
+    return make_env("pick_bottle_from_shelf", image_size=(16, 16))
+
+
+@pytest.mark.slow
+def test_parallel_env_with_spawn_renders_in_workers():
+    from torchrl.envs import ParallelEnv
+
+    env = ParallelEnv(2, _parallel_worker, mp_start_method="spawn", metadata_from_workers=True)
+    env.set_seed(0)
+    rollout = env.rollout(2)
+    assert rollout[keys.rgb_key(keys.IN_HAND)].shape == (2, 2, 3, 16, 16)
+    env.close()
