@@ -118,7 +118,6 @@ def test_kl_is_positive_and_enters_the_loss_times_beta():
         torch.testing.assert_close(out["loss"], out["loss_diffusion"] + beta * out["loss_kl"])
 
 
-@pytest.mark.slow
 def test_training_with_larger_beta_shrinks_the_kl():
     cfg = PolicyConfig.preset("smoke", method="vib_hf")
     batch = random_batch(cfg, 8)

@@ -35,6 +35,8 @@ class ChunkedActor(TensorDictModuleBase):
         out: "action" float32 [..., 7]; with ``write_attention`` also
              ("attention", cam, "map") float32 [..., 1, h', w'] from the last replanning
 
+    Under a TorchRL ``Collector`` add ``InitTracker`` to the env: the collector calls its policy
+    once while it sets up, and ``is_init`` makes the first real step start afresh.
     Put the policy in ``eval()`` mode for rollouts. Sampling noise comes from the actor's own
     generator, so a rollout is reproducible given ``seed``.
 
