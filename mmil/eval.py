@@ -215,6 +215,9 @@ def build_parser() -> argparse.ArgumentParser:
         default=300.0,
         help="seconds before a silent worker counts as dead",
     )
+    parser.add_argument(
+        "--max-steps", type=int, default=None, help="episode step limit (default: the task's)"
+    )
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     return parser
 
@@ -237,6 +240,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             device=args.device,
             backend=args.backend,
             worker_timeout_s=args.worker_timeout,
+            env_kwargs=None if args.max_steps is None else {"max_steps": args.max_steps},
         )
     except MmilError as exc:
         print(f"error: {exc}")

@@ -7,6 +7,11 @@ succeeds after ``3 + s % 4`` steps unless ``s % 3 == 0``, which runs into the st
 
 from __future__ import annotations
 
+# isort: off
+import mmil  # noqa: F401  (selects MUJOCO_GL=egl before torchrl imports mujoco)
+
+# isort: on
+
 import os
 
 import torch

@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+# isort: off
+import mmil  # noqa: F401  (selects MUJOCO_GL=egl before torchrl imports mujoco)
+
+# isort: on
+
 import pytest
 import torch
 from _eval_fakes import FakePolicy, FakeTaskEnv, expected_outcome, make_fake_env

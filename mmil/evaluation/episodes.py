@@ -26,7 +26,7 @@ from mmil.keys import (
 )
 
 from .results import DIVERGED as R_DIVERGED
-from .results import IK, TERMINATED, TIMEOUT, EpisodeRecord
+from .results import TERMINATED, TIMEOUT, EpisodeRecord
 
 
 @dataclass
@@ -50,6 +50,7 @@ class _Running:
     length: int = 0
     success: bool = False
     diverged: bool = False
+    ik_steps: int = 0
     initial_distance: float | None = None
     frames: dict[str, list[np.ndarray]] = field(default_factory=dict)
     attention: dict[str, list[np.ndarray]] = field(default_factory=dict)
@@ -128,13 +129,14 @@ class EpisodeTracker:
                 run.length += 1
                 run.success |= bool(success[b, t])
                 run.diverged |= bool(diverged[b, t])
+                run.ik_steps += int(ik[b, t])
                 if run.initial_distance is None and dist is not None:
                     run.initial_distance = round(float(dist[b, t]), 4)
                 trial = self.seed_to_trial.get(run.seed)
                 if trial in self.record_trials:
                     self._keep_frames(run, batch[b, t])
                 if done[b, t]:
-                    self._finish(run, bool(truncated[b, t]), bool(ik[b, t]))
+                    self._finish(run, bool(truncated[b, t]))
                     # The next step of this env starts a new episode, whatever its seed.
                     self._running[b] = _Running(seed=None)
 
@@ -148,7 +150,7 @@ class EpisodeTracker:
                 att = att.detach().float().reshape(-1, *att.shape[-2:]).mean(0)
                 run.attention.setdefault(cam, []).append(att.cpu().numpy())
 
-    def _finish(self, run: _Running, truncated: bool, ik_last: bool) -> None:
+    def _finish(self, run: _Running, truncated: bool) -> None:
         trial = self.seed_to_trial.get(run.seed)
         if trial is None or trial in self.finished:
             return
@@ -158,9 +160,9 @@ class EpisodeTracker:
             reason = R_DIVERGED
         elif truncated:
             reason = TIMEOUT
-        elif ik_last:
-            reason = IK
         else:
+            # The sim never ends an episode because the IK clipped a command (that is counted
+            # in ik_clipped_steps); an IK that raises is caught by the rollout as reason "ik".
             reason = TERMINATED
         record = EpisodeRecord(
             trial=trial,
@@ -169,6 +171,7 @@ class EpisodeTracker:
             length=run.length,
             initial_distance=run.initial_distance,
             reason=reason,
+            ik_clipped_steps=run.ik_steps,
         )
         self.finished[trial] = record
         trace = None

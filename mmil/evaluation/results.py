@@ -48,7 +48,10 @@ class EpisodeRecord:
         success: whether the task succeeded.
         length: number of env steps taken.
         initial_distance: robot-target distance at reset (m), ``None`` if the env did not say.
-        reason: ``None`` on success, else one of :data:`FAILURE_REASONS`.
+        reason: ``None`` on success, else one of :data:`FAILURE_REASONS`: ``diverged`` (the
+            physics blew up), ``ik`` (the IK controller raised an ``IKError``), ``timeout`` (step limit), ``terminated`` (the task's own failure
+            condition, e.g. the object fell), ``worker_died``, ``env_error``.
+        ik_clipped_steps: steps on which the IK controller clipped or held the command.
     """
 
     trial: int
@@ -57,6 +60,7 @@ class EpisodeRecord:
     length: int
     initial_distance: float | None = None
     reason: str | None = None
+    ik_clipped_steps: int = 0
 
 
 @dataclass

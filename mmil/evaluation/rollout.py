@@ -67,7 +67,7 @@ class RolloutConfig:
     num_envs: int = 1
     backend: str = "auto"
     seed: int = 0
-    steps_per_batch: int = 16
+    steps_per_batch: int = 8
     videos: int = 0
     worker_timeout_s: float = 300.0
     max_attempts: int = 2

@@ -1,0 +1,211 @@
+"""``python -m mmil.attribution``: GradCAM strips over one evaluation episode, per camera.
+
+Usage::
+
+    python -m mmil.attribution --checkpoint RUN_DIR --variant id --trial 3 [--out strip.png]
+        [--every 8] [--max-columns 12] [--seed S]
+
+Replays trial ``--trial`` of ``--variant`` from the same initial state as ``python -m mmil.eval
+--seed S`` (the policy's sampling noise, and so the motion, can differ from the evaluation run),
+and at every ``--every``-th step (default: each replanning, Ta steps) computes the GradCAM map of
+the predicted action for each camera. The PNG has one row per camera, time left to right, each
+tile the camera image with the map blended over it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from tensordict import TensorDict
+from torchrl.envs.utils import step_mdp
+from tqdm import tqdm
+
+from mmil.errors import ConfigError, MmilError
+from mmil.evaluation.checkpoint import load_checkpoint
+from mmil.evaluation.gradcam import gradcam
+from mmil.evaluation.rollout import worker_env
+from mmil.evaluation.seeds import trial_seed
+from mmil.evaluation.video import overlay_attention
+from mmil.keys import CAMERAS, PROPRIO, rgb_key
+
+
+def attribution_strip(
+    checkpoint: str | Path,
+    variant: str,
+    trial: int,
+    out: str | Path | None = None,
+    *,
+    seed: int = 0,
+    every: int | None = None,
+    max_columns: int = 12,
+    max_steps: int | None = None,
+    scale: int = 3,
+    device: str = "cpu",
+) -> Path:
+    """Roll trial ``trial`` of ``variant`` out and save its GradCAM strip; returns the PNG path.
+
+    Raises:
+        CheckpointError: bad checkpoint. UnknownVariantError: bad variant.
+        ConfigError: negative trial or non-positive ``every`` / ``max_columns``.
+    """
+    from mmil.envs import make_env
+    from mmil.eval import EVAL_DIR, resolve_variants
+    from mmil.policies import ChunkedActor
+
+    loaded = load_checkpoint(checkpoint, device)
+    resolve_variants(loaded.task, [variant])
+    cfg = loaded.policy.config
+    every = cfg.n_action_steps if every is None else every
+    if trial < 0 or every < 1 or max_columns < 1:
+        raise ConfigError(
+            f"need trial >= 0, every >= 1, max_columns >= 1; got {trial}, {every}, {max_columns}"
+        )
+    kwargs = {
+        "task": loaded.task,
+        "variant": variant,
+        "image_size": loaded.image_size,
+        "seed": seed,
+    }
+    if max_steps is not None:
+        kwargs["max_steps"] = max_steps
+    env = worker_env(
+        make_env,
+        kwargs,
+        [trial_seed(seed, variant, trial)],
+        f"attribution/{variant}",
+        loaded.crop,
+        CAMERAS,
+    )
+    actor = ChunkedActor(loaded.policy, seed=seed)
+    generator = torch.Generator().manual_seed(seed)
+    obs_keys = [*(rgb_key(c) for c in cfg.views), PROPRIO]
+    td = env.reset()
+    history = [td.select(*obs_keys).clone()] * cfg.n_obs_steps
+    columns: list[list[np.ndarray]] = []
+    step, done = 0, False
+    bar = tqdm(desc=f"attribution {variant}#{trial}", unit="step")
+    while not done:
+        if step % every == 0 and len(columns) < max_columns:
+            window = TensorDict.maybe_dense_stack(history[-cfg.n_obs_steps :], dim=0).unsqueeze(0)
+            maps = gradcam(loaded.policy, window.to(loaded.policy.device), generator)
+            tiles = []
+            for cam in cfg.views:
+                rgb = td.get(rgb_key(cam)).permute(1, 2, 0).cpu().numpy()
+                tile = overlay_attention(rgb, maps[cam].cpu().numpy())
+                tile = cv2.resize(
+                    tile,
+                    (tile.shape[1] * scale, tile.shape[0] * scale),
+                    interpolation=cv2.INTER_NEAREST,
+                )
+                cv2.putText(
+                    tile,
+                    f"{cam} t={step}",
+                    (3, 12),
+                    cv2.FONT_HERSHEY_SIMPLEX,
+                    0.4,
+                    (255, 255, 255),
+                    1,
+                    cv2.LINE_AA,
+                )
+                tiles.append(tile)
+            columns.append(tiles)
+        td = actor(td)
+        td = env.step(td)
+        done = bool(td.get(("next", "done")).any())
+        success = bool(td.get(("next", "success"), torch.zeros(1)).any())
+        td = step_mdp(td)
+        history.append(td.select(*obs_keys).clone())
+        step += 1
+        bar.update()
+    bar.close()
+    rows = [np.concatenate([col[r] for col in columns], axis=1) for r in range(len(cfg.views))]
+    strip = np.concatenate(rows, axis=0)
+    label = f"{loaded.method} {variant} trial {trial}: {'success' if success else 'failure'} after {step} steps"
+    bar_img = np.zeros((22, strip.shape[1], 3), np.uint8)
+    cv2.putText(
+        bar_img,
+        label,
+        (4, 16),
+        cv2.FONT_HERSHEY_SIMPLEX,
+        0.45,
+        (40, 200, 40) if success else (220, 40, 40),
+        1,
+        cv2.LINE_AA,
+    )
+    strip = np.concatenate([bar_img, strip], axis=0)
+    path = (
+        Path(out)
+        if out is not None
+        else loaded.run_dir / EVAL_DIR / f"gradcam_{variant}_trial{trial:02d}.png"
+    )
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.tmp.png")
+    cv2.imwrite(str(tmp), cv2.cvtColor(strip, cv2.COLOR_RGB2BGR))
+    tmp.replace(path)
+    env.close()
+    return path
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="python -m mmil.attribution",
+        description="GradCAM pixel attribution per camera over one evaluation episode, saved as a PNG strip.",
+    )
+    parser.add_argument(
+        "--checkpoint", required=True, help="training run directory (or checkpoint/policy file)"
+    )
+    parser.add_argument(
+        "--variant", default="id", help="variant of the checkpoint's task (default id)"
+    )
+    parser.add_argument(
+        "--trial", type=int, default=0, help="trial index (same initial state as in mmil.eval)"
+    )
+    parser.add_argument("--seed", type=int, default=0, help="the evaluation's base seed")
+    parser.add_argument(
+        "--out", default=None, help="PNG path (default RUN_DIR/eval/gradcam_<variant>_trial<i>.png)"
+    )
+    parser.add_argument(
+        "--every",
+        type=int,
+        default=None,
+        help="steps between columns (default: Ta, each replanning)",
+    )
+    parser.add_argument(
+        "--max-columns", type=int, default=12, help="at most this many time steps in the strip"
+    )
+    parser.add_argument(
+        "--max-steps", type=int, default=None, help="episode step limit (default: the task's)"
+    )
+    parser.add_argument("--device", default="cpu")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        path = attribution_strip(
+            args.checkpoint,
+            args.variant,
+            args.trial,
+            args.out,
+            seed=args.seed,
+            every=args.every,
+            max_columns=args.max_columns,
+            max_steps=args.max_steps,
+            device=args.device,
+        )
+    except MmilError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(path)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

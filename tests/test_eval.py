@@ -1,0 +1,201 @@
+"""End-to-end evaluation: real envs, smoke policies, run directories, the CLI, errors."""
+
+from __future__ import annotations
+
+# isort: off
+import mmil  # noqa: F401  (selects MUJOCO_GL=egl before torchrl imports mujoco)
+
+# isort: on
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from torchrl.envs import Transform
+
+from mmil.errors import CheckpointError, UnknownVariantError
+from mmil.eval import evaluate, main, resolve_variants
+from mmil.evaluation.checkpoint import load_checkpoint, method_label
+from mmil.policies import DiffusionPolicy, PolicyConfig, save_policy
+
+PLACE = "place_banana_on_plate"
+PICK = "pick_bottle_from_shelf"
+IMAGE_SIZE = (28, 36)
+# Untrained policies rarely end an episode early: bound the episodes to keep the tests fast.
+SHORT = {"max_steps": 8}
+
+
+def _policy_file(path, seed: int, method: str = "am", task: str = PLACE):
+    torch.manual_seed(seed)
+    extra = {"task": task, "image_size": list(IMAGE_SIZE), "aug": "fractal"}
+    cfg = PolicyConfig.preset("smoke", method=method, proprio_dim=9, extra=extra)
+    return save_policy(path, DiffusionPolicy(cfg))
+
+
+def _run_dir(tmp_path, seed: int = 0):
+    """A run directory in the trainer's layout with EMA weights that differ from the raw ones."""
+    from mmil.trainers import checkpoint as ckpt
+    from mmil.trainers.optim import make_ema
+
+    torch.manual_seed(seed)
+    cfg = PolicyConfig.preset("smoke", method="original", proprio_dim=9)
+    policy = DiffusionPolicy(cfg)
+    ema = make_ema(policy, 0.75, 0.999)
+    with torch.no_grad():
+        for p in ema.module.parameters():
+            p.add_(1.0)
+    train = {"task": PICK, "method": "original", "aug": "none", "image_size": list(IMAGE_SIZE)}
+    run = tmp_path / "run"
+    payload = {
+        "config": {"train": train, "policy": cfg.to_dict()},
+        "policy": policy.state_dict(),
+        "ema": ema.state_dict(),
+        "optimizer": {},
+        "scheduler": {},
+        "normalizer": policy.normalizer.state_dict(),
+        "rng": {},
+    }
+    ckpt.write_config(run, payload["config"])
+    ckpt.save_checkpoint(run, 5, payload)
+    return run, ema
+
+
+def test_smoke_eval_of_two_variants_through_the_collector(tmp_path):
+    ckpt = _policy_file(tmp_path / "policy.pt", seed=0)
+    result = evaluate(
+        ckpt, ["id", "ood_floor"], episodes=2, videos=1, out=tmp_path / "eval", progress=False
+    )
+    assert [v.name for v in result.variants] == ["id", "ood_floor"]
+    assert result.method == "am+aug"
+    data = json.loads((tmp_path / "eval" / "results.json").read_text())
+    for rec in data["variants"]:
+        assert rec["episodes"] == 2 and len(rec["records"]) == 2
+        assert 0 <= rec["interval"][0] <= rec["interval"][1] <= 1
+        for ep in rec["records"]:
+            assert ep["length"] >= 1 and ep["initial_distance"] is not None
+            assert ep["success"] or ep["reason"] in ("diverged", "timeout", "terminated", "ik")
+    assert "By initial robot-plate distance" in (tmp_path / "eval" / "results.md").read_text()
+    assert len(list((tmp_path / "eval" / "videos").glob("*.mp4"))) == 2
+
+
+def test_trial_i_starts_from_the_same_state_for_two_checkpoints(tmp_path):
+    a = evaluate(
+        _policy_file(tmp_path / "a.pt", 0), ["id"], episodes=3, out=tmp_path / "a", progress=False
+    )
+    b = evaluate(
+        _policy_file(tmp_path / "b.pt", 1), ["id"], episodes=3, out=tmp_path / "b", progress=False
+    )
+    ra, rb = a.variant("id").records, b.variant("id").records
+    assert [(r.trial, r.seed, r.initial_distance) for r in ra] == [
+        (r.trial, r.seed, r.initial_distance) for r in rb
+    ]
+    assert len({r.initial_distance for r in ra}) == 3  # and the trials differ from each other
+
+
+class _NanAfterFirstStep(Transform):
+    """Puts NaN into the physics (applied forces) after the first step of every episode."""
+
+    def _reset(self, tensordict, tensordict_reset):
+        self.steps = 0
+        return tensordict_reset
+
+    def _step(self, tensordict, next_tensordict):
+        self.steps += 1
+        if self.steps == 1:
+            # NaN generalised forces make MuJoCo flag a bad acceleration (its divergence check).
+            self.parent.base_env.sim.data.qfrc_applied[:] = np.nan
+        return next_tensordict
+
+
+def diverging_env(**kwargs):
+    from mmil.envs import make_env
+
+    env = make_env(**kwargs)
+    env.append_transform(_NanAfterFirstStep())
+    return env
+
+
+def test_diverging_episode_is_recorded_as_failure_and_evaluation_goes_on(tmp_path):
+    ckpt = _policy_file(tmp_path / "policy.pt", seed=0)
+    result = evaluate(
+        ckpt, ["id"], episodes=2, env_fn=diverging_env, out=tmp_path / "eval", progress=False
+    )
+    records = result.variant("id").records
+    assert len(records) == 2
+    assert all(not r.success and r.reason == "diverged" and r.length == 2 for r in records)
+
+
+def test_run_directory_loads_the_ema_weights(tmp_path):
+    run, ema = _run_dir(tmp_path)
+    loaded = load_checkpoint(run)
+    assert (loaded.task, loaded.method, loaded.step, loaded.image_size) == (
+        PICK,
+        "original",
+        5,
+        IMAGE_SIZE,
+    )
+    for name, p in loaded.policy.named_parameters():
+        assert torch.equal(p, dict(ema.module.named_parameters())[name])
+    assert not loaded.policy.training
+
+
+def test_run_directory_eval_writes_into_run_eval(tmp_path):
+    run, _ = _run_dir(tmp_path)
+    assert (
+        main(["--checkpoint", str(run), "--variants", "id", "--episodes", "1", "--max-steps", "3"])
+        == 0
+    )
+    assert json.loads((run / "eval" / "results.json").read_text())["variants"][0]["episodes"] == 1
+
+
+def test_raises_if_checkpoint_does_not_exist(tmp_path):
+    with pytest.raises(CheckpointError, match="Valid choices: a training run directory"):
+        evaluate(tmp_path / "missing")
+
+
+def test_raises_if_checkpoint_file_is_not_a_checkpoint(tmp_path):
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="junk.pt"):
+        load_checkpoint(junk)
+
+
+def test_raises_if_variant_is_not_one_of_the_tasks(tmp_path):
+    with pytest.raises(UnknownVariantError, match="Valid choices: id, ood_distractor, ood_shelf"):
+        resolve_variants(PICK, ["id", "ood_floor"])
+    with pytest.raises(UnknownVariantError, match="ood_floor"):
+        evaluate(_policy_file(tmp_path / "p.pt", 0, task=PICK), ["ood_floor"], progress=False)
+
+
+def test_cli_reports_bad_variant_with_choices(tmp_path, capsys):
+    ckpt = _policy_file(tmp_path / "p.pt", 0)
+    assert main(["--checkpoint", str(ckpt), "--variants", "ood_shelf"]) == 2
+    assert "Valid choices: id, ood_floor" in capsys.readouterr().out
+
+
+def test_default_variants_are_all_of_the_tasks():
+    assert resolve_variants(PLACE, None) == ["id", "ood_floor"]
+
+
+def test_method_labels_follow_the_paper_rows():
+    assert method_label("am", "fractal") == "am+aug"
+    assert method_label("original", "fractal") == "aug"
+    assert method_label("vib_f", "none") == "vib_f"
+
+
+def test_cli_help_lists_the_flags(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--help"])
+    assert exit_info.value.code == 0
+    out = capsys.readouterr().out
+    for flag in (
+        "--checkpoint",
+        "--variants",
+        "--episodes",
+        "--num-envs",
+        "--videos",
+        "--seed",
+        "--out",
+    ):
+        assert flag in out

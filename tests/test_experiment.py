@@ -1,0 +1,149 @@
+"""Experiment orchestration: run planning and reuse, paired evaluation seeds, comparison tables."""
+
+from __future__ import annotations
+
+import pytest
+
+from mmil.errors import ConfigError, UnknownVariantError
+from mmil.evaluation.results import EpisodeRecord, EvalResult, VariantResult
+from mmil.experiment import ROWS, comparison_table, main, plan_runs, run_experiment
+
+PICK = "pick_bottle_from_shelf"
+PLACE = "place_banana_on_plate"
+
+
+class FakeTrainer:
+    """Records the configs it is asked to train and leaves a finished run behind."""
+
+    def __init__(self):
+        self.configs = []
+
+    def __call__(self, config):
+        self.configs.append(config)
+        from pathlib import Path
+
+        run = Path(config.run_dir)
+        run.mkdir(parents=True, exist_ok=True)
+        (run / "policy.pt").write_bytes(b"final")
+        return run
+
+
+class FakeEvaluator:
+    """Success pattern depends on the run's seed, so means and spreads are predictable."""
+
+    def __init__(self):
+        self.calls = []
+
+    def __call__(self, checkpoint, **kwargs):
+        self.calls.append((checkpoint, kwargs))
+        seed = int(str(checkpoint).split("-s")[-1].split("-")[0])
+        variants = []
+        for v in kwargs["variants"]:
+            records = [EpisodeRecord(i, i, i < 2 + seed, 5, 0.5 + 0.2 * i) for i in range(4)]
+            variants.append(VariantResult(v, records))
+        return EvalResult(kwargs.get("task", PICK), "x", variants)
+
+
+def test_same_config_maps_to_the_same_run_dir_and_rows_differ(tmp_path):
+    a = plan_runs("overall", PICK, "smoke", [0, 1], tmp_path, {})
+    b = plan_runs("overall", PICK, "smoke", [0, 1], tmp_path, {})
+    assert [c.run_dir for _, _, c in a] == [c.run_dir for _, _, c in b]
+    assert len({c.run_dir for _, _, c in a}) == 10
+    assert [(r.label, s) for r, s, _ in a[:2]] == [("original", 0), ("original", 1)]
+    changed = plan_runs("overall", PICK, "smoke", [0], tmp_path, {"steps": 7})
+    assert changed[0][2].run_dir != a[0][2].run_dir
+    assert all(not c.final_eval for _, _, c in a)
+
+
+def test_rows_encode_method_aug_and_views():
+    overall = {r.label: (r.method, r.aug) for r in ROWS["overall"]}
+    assert overall["original"] == ("original", "none") and overall["vib_hf+aug"] == (
+        "vib_hf",
+        "fractal",
+    )
+    assert [r.views for r in ROWS["viewpoints"]] == [("in_hand",), ("head",), ("head", "in_hand")]
+    assert {r.label: (r.method, r.aug) for r in ROWS["regions"]} == {
+        "am": ("am", "none"),
+        "aug": ("original", "fractal"),
+        "am+aug": ("am", "fractal"),
+    }
+
+
+def test_trains_missing_runs_reuses_finished_ones_and_evaluates_all_with_one_seed(tmp_path):
+    trainer, evaluator = FakeTrainer(), FakeEvaluator()
+    kwargs = dict(
+        preset="smoke",
+        seeds=[0, 1],
+        episodes=4,
+        runs_dir=tmp_path,
+        train_fn=trainer,
+        eval_fn=evaluator,
+        eval_seed=5,
+    )
+    results = run_experiment("regions", PICK, **kwargs)
+    assert len(trainer.configs) == 6
+    assert {c.seed for c in trainer.configs} == {0, 1}
+    assert all(kw["seed"] == 5 and kw["episodes"] == 4 for _, kw in evaluator.calls)
+    assert set(results) == {"am", "aug", "am+aug"} and all(len(r) == 2 for r in results.values())
+    run_experiment("regions", PICK, **kwargs)
+    assert len(trainer.configs) == 6  # nothing trained the second time
+    text = (tmp_path / f"regions_{PICK}.md").read_text()
+    # seed 0 -> 2/4, seed 1 -> 3/4: mean 62.5, sample std 17.7; paper AM ID = 100.0
+    assert "| AM | 2 | 62.5 ± 17.7 | 100.0 |" in text
+    assert (tmp_path / f"regions_{PICK}.json").is_file()
+
+
+def test_place_comparison_adds_the_distance_strata_with_paper_numbers():
+    res = FakeEvaluator()("r-s0-x", variants=["id", "ood_floor"])
+    text = comparison_table("viewpoints", PLACE, ["id", "ood_floor"], {"both": [res]})
+    assert "< 0.7 m (ours)" in text
+    # near (< 0.7 m): trial 0, a success; far: trials 1-3, one success. Paper: 100.0 / 85.7.
+    assert "| o_h, o_f, o_p (proposal) | 100.0 | 100.0 | 33.3 | 85.7 |" in text
+
+
+def test_dry_run_trains_nothing(tmp_path, capsys):
+    trainer = FakeTrainer()
+    assert (
+        main(
+            [
+                "overall",
+                "--task",
+                PICK,
+                "--preset",
+                "smoke",
+                "--runs-dir",
+                str(tmp_path),
+                "--dry-run",
+            ],
+            train_fn=trainer,
+        )
+        == 0
+    )
+    assert trainer.configs == []
+    assert capsys.readouterr().out.count("[train]") == 5
+
+
+def test_raises_if_experiment_or_variant_is_unknown(tmp_path):
+    with pytest.raises(ConfigError, match="Valid choices: overall, viewpoints, regions"):
+        plan_runs("ablation", PICK, "smoke", [0], tmp_path, {})
+    with pytest.raises(UnknownVariantError, match="Valid choices: id, ood_floor"):
+        run_experiment("overall", PLACE, variants=["ood_shelf"], runs_dir=tmp_path, dry_run=True)
+
+
+def test_cli_reports_bad_training_field(tmp_path, capsys):
+    code = main(
+        [
+            "overall",
+            "--task",
+            PICK,
+            "--preset",
+            "smoke",
+            "--runs-dir",
+            str(tmp_path),
+            "--set",
+            "colour=red",
+            "--dry-run",
+        ]
+    )
+    assert code == 2
+    assert "colour" in capsys.readouterr().err
