@@ -8,6 +8,7 @@ an image is one integer division and one gather.
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 #: Quantisation levels per RGB channel (16 -> 4096 bins; fine enough for shading, coarse enough
@@ -110,3 +111,14 @@ class ColorModel:
     def _refresh(self) -> None:
         # A small floor keeps unseen colours undecided-but-background (0 / (0 + eps) = 0).
         self._lut = (self.fg / (self.fg + self.bg + 1e-6)).astype(np.float32)
+
+
+def fill_holes(mask: np.ndarray) -> np.ndarray:
+    """``mask`` with enclosed holes filled (a specular highlight on the object scores as "not
+    object" by colour, but the task objects here are solid)."""
+    if not mask.any():
+        return mask
+    padded = np.pad(~mask, 1, constant_values=True).astype(np.uint8)
+    # Background reachable from the image border is outside; what remains unreached is a hole.
+    cv2.floodFill(padded, None, (0, 0), 2)
+    return mask | (padded[1:-1, 1:-1] == 1)

@@ -16,7 +16,7 @@ import numpy as np
 
 from mmil.errors import TransformInputError, check_choice
 
-from .color_model import ColorModel, color_index
+from .color_model import ColorModel, color_index, fill_holes
 
 
 @dataclass
@@ -231,7 +231,7 @@ class ColorPromptDetector(Detector):
                 for part in parts:
                     body |= _attached_parts(_in_box(hsv, part) & ~frame.robot_mask & ~body, body)
                 mask |= body
-            coarse[cam] = mask
+            coarse[cam] = fill_holes(mask) & ~frame.robot_mask
         if not self.refine or not any(m.any() for m in coarse.values()):
             return coarse
         model = ColorModel.fit(

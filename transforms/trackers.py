@@ -16,7 +16,7 @@ import numpy as np
 
 from mmil.errors import ConfigError, check_choice
 
-from .color_model import ColorModel, color_index
+from .color_model import ColorModel, color_index, fill_holes
 from .detectors import CameraFrame, Frames
 
 
@@ -206,6 +206,7 @@ class FlowColorTracker(Tracker):
         min_area = max(1, round(self.min_area * (h / 96) ** 2))
         if total < min_area or total < self.collapse_ratio * state.area:
             fg |= self._redetect(colour, robot, min_area)
+        fg = fill_holes(fg) & ~robot
         if self.refine == "grabcut" and fg.any():
             fg = self._grabcut(rgb, fg, window, robot)
         far = ~cv2.dilate(window.astype(np.uint8), _disk(2 * radius)).astype(bool) & ~robot

@@ -1,0 +1,143 @@
+"""Look at what the policy is trained on: camera images, tracked task masks and PixMix output.
+
+Usage::
+
+    python -m mmil.preview --task pick_bottle_from_shelf --variant id --seed 0 --out preview.png
+
+Rolls the scripted expert out for one episode, tracks the task-region masks with the default
+:class:`mmil.transforms.MaskTracker` (colour-prompt detection at t=0, no privileged data), applies
+:class:`mmil.transforms.FractalPixMix` to the non-task pixels, and writes a PNG grid: one row per
+chosen step; per camera the image, the tracked mask (green) over the image with the simulator's
+ground-truth outline (magenta, for reference only), and the augmented image.
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Sequence
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+
+from mmil.keys import ACTION, CAMERAS, NEXT, OBSERVATION, gt_mask_key, mask_key, rgb_key
+
+COLUMNS = ("image", "mask (green) / gt outline", "FractalPixMix")
+
+
+def expert_episode(
+    task: str, variant: str = "id", seed: int = 0, image_size: Sequence[int] = (96, 128)
+) -> TensorDictBase:
+    """Observations of one scripted-expert episode (batch ``[T]``)."""
+    from mmil.envs import make_env
+    from mmil.envs.experts import make_expert
+
+    env = make_env(task, variant, seed=seed, image_size=tuple(image_size))
+    expert = make_expert(task)
+    td = env.reset()
+    expert.reset(env)
+    steps = []
+    for _ in range(int(env.base_env.max_steps)):
+        steps.append(td.select(OBSERVATION))
+        td = env.step(td.set(ACTION, expert.act(env, td)))[NEXT]
+        if td["done"].any():
+            break
+    env.close()
+    return torch.stack(steps)
+
+
+def _cell(image: np.ndarray, scale: int) -> np.ndarray:
+    return cv2.resize(image, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
+
+
+def _overlay(rgb: np.ndarray, mask: np.ndarray, gt: np.ndarray | None) -> np.ndarray:
+    out = rgb.copy()
+    out[mask] = (0.45 * out[mask] + 0.55 * np.array([0, 255, 0])).astype(np.uint8)
+    if gt is not None:
+        edge = gt & ~cv2.erode(gt.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+        out[edge] = (255, 0, 255)
+    return out
+
+
+def preview_grid(episode: TensorDictBase, steps: Sequence[int], scale: int = 2) -> np.ndarray:
+    """RGB uint8 grid of ``steps`` of an episode that already carries masks and augmented images.
+
+    The augmented image is expected under ``("augmented", cam)``.
+    """
+    rows = []
+    header = []
+    for cam in CAMERAS:
+        for title in COLUMNS:
+            h, w = episode.get(rgb_key(cam)).shape[-2:]
+            label = np.full((18, w * scale, 3), 255, np.uint8)
+            cv2.putText(label, f"{cam}: {title}", (3, 13), cv2.FONT_HERSHEY_SIMPLEX, 0.38, 0, 1)
+            header.append(label)
+    rows.append(np.concatenate(header, 1))
+    for t in steps:
+        cells = []
+        for cam in CAMERAS:
+            rgb = episode.get(rgb_key(cam))[t].permute(1, 2, 0).numpy()
+            mask = episode.get(mask_key(cam))[t, 0].numpy()
+            gt = episode.get(gt_mask_key(cam), None)
+            gt = None if gt is None else gt[t, 0].numpy()
+            augmented = episode.get(("augmented", cam))[t].permute(1, 2, 0).numpy()
+            cells += [
+                _cell(rgb, scale),
+                _cell(_overlay(rgb, mask, gt), scale),
+                _cell(augmented, scale),
+            ]
+        row = np.concatenate(cells, 1)
+        cv2.putText(row, f"t={t}", (3, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 0), 1)
+        rows.append(row)
+    return np.concatenate(rows, 0)
+
+
+def main(argv: Sequence[str] | None = None) -> Path:
+    """Entry point of ``python -m mmil.preview``; returns the written PNG's path."""
+    from mmil.transforms import FractalPixMix, MaskTracker
+
+    parser = argparse.ArgumentParser(
+        description="PNG grid of camera images, tracked task masks and FractalPixMix output.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    parser.add_argument("--task", default="pick_bottle_from_shelf", help="see mmil.envs.TASKS")
+    parser.add_argument("--variant", default="id", help="variant of the task")
+    parser.add_argument("--seed", type=int, default=0, help="env seed")
+    parser.add_argument(
+        "--steps",
+        type=int,
+        nargs="+",
+        default=None,
+        help="steps to show (default: 5 spread over the episode)",
+    )
+    parser.add_argument("--image-size", type=int, nargs=2, default=(96, 128), metavar=("H", "W"))
+    parser.add_argument("--scale", type=int, default=2, help="pixel upscaling in the grid")
+    parser.add_argument("--out", type=Path, default=Path("preview.png"), help="PNG to write")
+    args = parser.parse_args(argv)
+
+    episode = expert_episode(args.task, args.variant, args.seed, args.image_size)
+    episode = MaskTracker(task=args.task)(episode)
+    pixmix = FractalPixMix(
+        in_keys=[rgb_key(c) for c in CAMERAS],
+        out_keys=[("augmented", c) for c in CAMERAS],
+        num_fractals=32,
+        fractal_size=128,
+        seed=args.seed,
+    )
+    episode = pixmix(episode)
+    length = episode.batch_size[0]
+    steps = args.steps or np.linspace(0, length - 1, 5).astype(int).tolist()
+    steps = [s for s in steps if 0 <= s < length] or [0]
+    grid = preview_grid(episode, steps, args.scale)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = args.out.with_name(f".{args.out.name}.tmp.png")
+    cv2.imwrite(str(tmp), grid[..., ::-1])
+    tmp.replace(args.out)
+    print(f"wrote {args.out} ({len(steps)} steps of a {length}-step episode)")
+    return args.out
+
+
+if __name__ == "__main__":
+    main()
