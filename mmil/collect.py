@@ -134,22 +134,28 @@ def collect(
         task, variant_name, image_size, float(env.control_hz), int(seed),
         extra={"expert": type(expert).__name__, "max_steps": max_steps, "failed_attempts": []},
     )  # fmt: skip
+    threads = torch.get_num_threads()
     torch.set_num_threads(1)  # rendering and IK are single-threaded; torch threads only contend
-    writer = DemoWriter(out, header, capacity=(episodes - existing) * max_steps)
-    bar = tqdm(total=episodes, initial=writer.num_episodes, unit="ep", disable=not progress)
-    bar.set_description(f"{task}/{variant_name}")
-    steps, start = 0, time.perf_counter()
+    writer = None
     try:
-        for index in range(writer.num_episodes, episodes):
-            rollout = _collect_one(env, expert, writer, index, seed, max_steps, max_attempts)
-            steps += rollout.batch_size[0]
-            bar.update(1)
-            bar.set_postfix(steps_per_s=f"{steps / (time.perf_counter() - start):.0f}",
-                            retries=len(writer.meta.extra.get("failed_attempts", [])))  # fmt: skip
+        writer = DemoWriter(out, header, capacity=(episodes - existing) * max_steps)
+        retries = writer.meta.extra.setdefault("failed_attempts", [])
+        with tqdm(
+            total=episodes, initial=writer.num_episodes, unit="ep", disable=not progress
+        ) as bar:
+            bar.set_description(f"{task}/{variant_name}")
+            steps, start = 0, time.perf_counter()
+            for index in range(writer.num_episodes, episodes):
+                rollout = _collect_one(env, expert, writer, index, seed, max_steps, max_attempts)
+                steps += rollout.batch_size[0]
+                bar.update(1)
+                rate = steps / (time.perf_counter() - start)
+                bar.set_postfix(steps_per_s=f"{rate:.0f}", retries=len(retries))
     finally:
-        bar.close()
-        writer.close()
+        if writer is not None:
+            writer.close()
         env.close()
+        torch.set_num_threads(threads)
     return load_demos(out)
 
 
