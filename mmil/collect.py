@@ -4,8 +4,9 @@ Usage::
 
     python -m mmil.collect --task pick_bottle_from_shelf --variant id --episodes 50 --seed 0
 
-Episode ``i`` comes from ``env.set_seed(episode_seed(seed, i, attempt))``; ``meta.json`` records
-the env's own episode seed (``("info", "seed")``, which replays the episode). If the expert fails, the episode is discarded and tried again with the next attempt's seed (up to
+Episode ``i`` is the env episode of seed :func:`episode_seed` ``(seed, i, attempt)`` (passed as the
+reset state ``("info", "seed")``; ``meta.json`` records it, and it replays the episode). If the
+expert fails, the episode is discarded and tried again with the next attempt's seed (up to
 ``max_attempts``), and the failed seeds are listed in ``meta.json`` under
 ``extra["failed_attempts"]``. Running the same command again on the same ``--out`` resumes: the
 episodes already stored are kept, and collection continues with the next episode index, so an
@@ -23,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from tqdm import tqdm
 
 from mmil import keys
@@ -62,16 +63,16 @@ def episode_seed(seed: int, index: int, attempt: int) -> int:
 def run_expert_episode(
     env, expert: Expert, seed: int, max_steps: int | None = None
 ) -> TensorDictBase:
-    """Roll the expert out for one episode drawn from ``env.set_seed(seed)``.
+    """Roll the expert out for the episode of env seed ``seed``.
+
+    The seed goes in the reset tensordict as ``("info", "seed")`` (the env's reset state), so
+    ``env.reset(TensorDict({("info", "seed"): seed}))`` replays the same episode.
 
     Returns:
-        The rollout (batch ``[T]``); its ``("info", "seed")`` is the env's episode seed, which
-        replays the same episode.
+        The rollout (batch ``[T]``).
     """
-    # set_seed rather than a seed in the reset tensordict: TransformedEnv only forwards reset
-    # entries declared in its state spec, so a reset-time seed would be dropped silently.
-    env.set_seed(seed)
-    td = env.reset()
+    reset = TensorDict({keys.EPISODE_SEED: torch.tensor(seed, dtype=torch.int64)}, [])
+    td = env.reset(reset)
     expert.reset(env)
     steps = int(env.max_steps) if max_steps is None else max_steps
     policy = ExpertPolicy(expert, env)

@@ -79,7 +79,8 @@ def test_failed_attempt_is_not_stored_and_retried_with_the_next_seed(tmp_path, m
     assert demos.num_episodes == 1 and demos.meta.episodes[0].attempt == 1
     failures = demos.meta.extra["failed_attempts"]
     assert [(f["episode"], f["attempt"]) for f in failures] == [(0, 0)]
-    assert failures[0]["seed"] != demos.meta.episodes[0].seed
+    assert failures[0]["seed"] == episode_seed(0, 0, 0)
+    assert demos.meta.episodes[0].seed == episode_seed(0, 0, 1)
     assert len(demos) == demos.meta.episodes[0].length
 
 
@@ -98,6 +99,7 @@ def test_interrupted_collection_keeps_finished_episodes_and_resumes(tmp_path, mo
     demos = collect(PLACE, episodes=2, out=tmp_path, image_size=SMALL, progress=False)
     assert demos.num_episodes == 2
     assert [r.attempt for r in demos.meta.episodes] == [0, 0]
+    assert [r.seed for r in demos.meta.episodes] == [episode_seed(0, i, 0) for i in range(2)]
     assert all(r.success and 0.4 <= r.initial_distance <= 1.1 for r in demos.meta.episodes)
     ep = demos.episode(1)
     assert ep[keys.EPISODE].tolist() == [1] * demos.meta.episodes[1].length
