@@ -1,0 +1,139 @@
+"""The data path of training: demos -> masks -> (augmented copies) -> windows -> transforms.
+
+:func:`prepare_demos` collects the default dataset when it is missing (``mmil.collect``),
+:func:`prepare_masks` caches task-region masks beside the demos (``mmil.transforms``), and
+:func:`make_train_buffer` composes the replay buffer the trainer samples from: a
+:class:`~mmil.trainers.sampler.WindowStorage` over the first ``n_demos`` episodes, an
+:class:`~mmil.trainers.sampler.EpisodeWindowSampler` seeded per rank, and the training transforms
+(random crop with one offset per window, fractal PixMix of non-task regions online or a pick among
+the offline augmented copies).
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import torch
+from mmil.trainers.config import RunConfig, TrainConfig
+from mmil.trainers.sampler import EpisodeWindowSampler, WindowStorage
+from tensordict import NestedKey, TensorDictBase
+from torchrl.data import TensorDictReplayBuffer
+from torchrl.envs import Compose, Transform
+
+from mmil import keys
+from mmil.data import META_FILE, DemoDataset, load_demos, read_meta
+from mmil.errors import DatasetError
+from mmil.policies import Normalizer
+
+_log = logging.getLogger(__name__)
+
+
+def prepare_demos(cfg: TrainConfig) -> Path:
+    """The dataset directory, collected first when it is the (missing) default one.
+
+    Raises:
+        DatasetError: an explicit ``--dataset-dir`` is missing or holds no episode.
+    """
+    directory = cfg.resolved_dataset_dir()
+    have = read_meta(directory).num_episodes if (directory / META_FILE).is_file() else 0
+    if not cfg.dataset_dir and have < cfg.n_demos:
+        from mmil.collect import collect
+
+        _log.info("collecting %d demonstrations into %s", cfg.n_demos - have, directory)
+        collect(
+            cfg.task,
+            "id",
+            episodes=cfg.n_demos,
+            seed=cfg.seed,
+            out=directory,
+            image_size=cfg.image_size,
+            progress=cfg.progress,
+        )
+        return directory
+    if have == 0:
+        raise DatasetError(
+            f"dataset directory {str(directory)!r} is missing or holds no demonstrations; "
+            f"collect some with: python -m mmil.collect --task {cfg.task} --out {directory}"
+        )
+    return directory
+
+
+def open_demos(directory: Path, cfg: TrainConfig) -> tuple[DemoDataset, int]:
+    """Load the demos and check them against the config; returns (dataset, steps used)."""
+    dataset = load_demos(directory)
+    meta = dataset.meta
+    if meta.task != cfg.task:
+        raise DatasetError(
+            f"dataset {str(directory)!r} holds task {meta.task!r} but --task is {cfg.task!r}"
+        )
+    if tuple(meta.image_size) != tuple(cfg.image_size):
+        raise DatasetError(
+            f"dataset {str(directory)!r} has image size {tuple(meta.image_size)} but "
+            f"--image-size is {tuple(cfg.image_size)}; valid: {tuple(meta.image_size)}"
+        )
+    used = min(cfg.n_demos, meta.num_episodes)
+    if used < cfg.n_demos:
+        _log.warning("dataset has %d episodes, fewer than --n-demos %d", used, cfg.n_demos)
+    steps = sum(r.length for r in meta.episodes[:used])
+    return dataset, steps
+
+
+def fit_normalizer(dataset: DemoDataset, num_steps: int) -> Normalizer:
+    """Min-max statistics of actions and proprio over the steps used for training."""
+    steps = dataset.buffer.storage.get(slice(0, num_steps))
+    return Normalizer.fit(steps.get(keys.ACTION), steps.get(keys.PROPRIO))
+
+
+def observation_keys(run: RunConfig, extra: list[NestedKey] | tuple = ()) -> list[NestedKey]:
+    """Keys gathered at the To observation steps: each view's rgb, proprio and ``extra``."""
+    return [*(keys.rgb_key(cam) for cam in run.train.views), keys.PROPRIO, *extra]
+
+
+def make_train_buffer(
+    dataset: DemoDataset,
+    num_steps: int,
+    run: RunConfig,
+    *,
+    seed: int,
+    transforms: list[Transform] | None = None,
+    extra_obs_keys: list[NestedKey] | tuple = (),
+    sources: list[TensorDictBase] | tuple = (),
+) -> TensorDictReplayBuffer:
+    """The replay buffer the trainer samples windows from.
+
+    Args:
+        dataset: the loaded demos.
+        num_steps: how many leading steps of the storage to train on (the first n episodes).
+        run: resolved config (horizons, views, batch size).
+        seed: the sampler's seed (``cfg.seed + rank``).
+        transforms: applied to each sampled batch, in order.
+        extra_obs_keys: more keys to gather at the observation steps (masks, augmented copies).
+        sources: step tables aligned with the demos that hold ``extra_obs_keys``.
+    """
+    policy = run.policy
+    base = dataset.buffer.storage
+    storage = WindowStorage(
+        base,
+        observation_keys(run, extra_obs_keys),
+        [keys.ACTION],
+        policy.n_obs_steps,
+        length=num_steps,
+        sources=sources,
+    )
+    sampler = EpisodeWindowSampler(
+        policy.n_obs_steps, policy.n_action_steps, policy.horizon, seed=seed
+    )
+    return TensorDictReplayBuffer(
+        storage=storage,
+        sampler=sampler,
+        batch_size=run.train.batch_size,
+        transform=Compose(*(transforms or [])),
+        collate_fn=_as_is,
+        prefetch=run.train.num_workers or None,
+    )
+
+
+def _as_is(batch: torch.Tensor) -> torch.Tensor:
+    # WindowStorage already returns a collated batch.
+    return batch
