@@ -75,3 +75,15 @@ def test_color_prompt_detector_rejects_unknown_task_and_colourless_prompt():
 def test_color_prompt_detector_reads_the_colour_word_of_hyphenated_prompts():
     detector = ColorPromptDetector(["dark-blue bottle", "white plate"])
     assert detector.boxes == [COLOR_PRIORS["blue"], COLOR_PRIORS["white"]]
+
+
+def test_color_prompt_detector_adds_an_attached_cap_but_not_a_shelf_band_beside_the_base():
+    rgb = np.full((48, 64, 3), (150, 100, 60), np.uint8)  # brown shelf
+    rgb[10:40, 28:36] = (25, 90, 210)  # blue bottle body
+    rgb[7:10, 30:34] = (130, 130, 130)  # grey cap on top (within reach: 6 % of the height)
+    rgb[38:42, 18:28] = (130, 130, 130)  # grey board band left of the base
+    frame = CameraFrame(rgb, np.zeros((48, 64), bool))
+    mask = ColorPromptDetector(["blue bottle with grey cap"]).detect({"head": frame})["head"]
+    assert mask[7:10, 30:34].all()
+    assert not mask[38:42, 18:27].any()
+    assert mask[10:40, 28:36].all()

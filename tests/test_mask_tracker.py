@@ -2,15 +2,22 @@ import numpy as np
 import pytest
 import torch
 from _mask_scenes import blob_episode, blob_tensordict, iou
-from mmil.transforms import GroundTruthDetector, MaskTracker
+from mmil.transforms import (
+    GroundTruthDetector,
+    MaskTracker,
+    compute_masks,
+    load_masks,
+    mask_episodes,
+)
 from tensordict import TensorDict
 from torchrl.data import Bounded, Composite, LazyTensorStorage, ReplayBuffer, Unbounded
 from torchrl.envs import Compose, EnvBase, TransformedEnv
 from torchrl.envs.transforms import RenameTransform
 from torchrl.envs.utils import check_env_specs
 
-from mmil.errors import TransformInputError
-from mmil.keys import gt_mask_key, mask_key, rgb_key, robot_mask_key
+from mmil.data import DemoMeta, DemoWriter, load_demos
+from mmil.errors import DatasetError, TransformInputError
+from mmil.keys import ACTION, gt_mask_key, mask_key, rgb_key, robot_mask_key
 
 CAMS = ("head", "in_hand")
 
@@ -143,8 +150,6 @@ def test_online_matches_offline_on_the_same_episode():
 
 
 def test_replay_buffer_episode_application_leaves_the_source_unchanged():
-    from mmil.transforms import mask_episodes
-
     ep = blob_tensordict(CAMS)
     steps = torch.cat([ep, ep])
     steps["episode"] = torch.repeat_interleave(torch.arange(2), ep.batch_size[0])
@@ -189,3 +194,39 @@ def test_raises_without_time_dimension():
     td = blob_tensordict(("head",))[0]
     with pytest.raises(TransformInputError, match="time dimension"):
         MaskTracker(cameras=["head"])(td)
+
+
+def _demo_dir(tmp_path):
+    ep = blob_tensordict(CAMS, height=24, width=32, steps=10, occlude=(3, 5))
+    ep[ACTION] = torch.zeros(10, 7)
+    directory = tmp_path / "demos"
+    meta = DemoMeta("pick_bottle_from_shelf", "id", (24, 32), 10.0, seed=0)
+    with DemoWriter(directory, meta, capacity=30) as writer:
+        writer.add_episode(ep, seed=1)
+        writer.add_episode(ep, seed=2)
+    return directory
+
+
+def test_compute_masks_writes_a_cache_beside_the_demos_and_reuses_it(tmp_path):
+
+    directory = _demo_dir(tmp_path)
+    source = load_demos(directory).buffer.storage.get(range(20)).clone()
+    path = compute_masks(directory, progress=False)
+    assert path.parent == directory / "masks"
+    masks = load_masks(path)
+    assert masks.batch_size == (20,)
+    assert masks[mask_key("head")].dtype == torch.bool and masks[mask_key("head")][0].any()
+    assert (masks["episode"] == source["episode"]).all()
+    assert (load_demos(directory).buffer.storage.get(range(20)) == source).all()
+    stamp = (path / "params.json").stat().st_mtime_ns
+    assert compute_masks(directory, progress=False) == path
+    assert (path / "params.json").stat().st_mtime_ns == stamp
+    other = compute_masks(directory, detector=GroundTruthDetector(), progress=False)
+    assert other != path and other.parent == path.parent
+    assert not list(path.parent.glob(".tmp-*"))
+
+
+def test_load_masks_raises_on_a_folder_that_is_no_cache(tmp_path):
+
+    with pytest.raises(DatasetError, match="not a mask cache"):
+        load_masks(tmp_path)

@@ -239,7 +239,7 @@ class ColorPromptDetector(Detector):
             list(coarse.values()),
             [f.robot_mask for f in frames.values()],
         )
-        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))
+        kernel = np.ones((3, 3), np.uint8)  # outline pixels only: wider reaches the background
         out = {}
         for cam, frame in frames.items():
             near = cv2.dilate(coarse[cam].astype(np.uint8), kernel).astype(bool)
