@@ -203,6 +203,16 @@ def test_raises_on_missing_keys_or_wrong_shapes():
         policy.compute_loss(batch.set(ACTION, torch.zeros(2, 5, 7)))
 
 
+def test_forward_is_the_training_loss():
+    cfg = PolicyConfig.preset("smoke")
+    policy = DiffusionPolicy(cfg)
+    batch = random_batch(cfg, 2)
+    out = policy(batch)
+    ref = policy.compute_loss(batch, torch.Generator())  # fresh generator: different noise
+    assert set(out.keys()) == set(ref.keys())
+    assert out["loss"].requires_grad
+
+
 def test_raises_if_normalizer_dims_differ_from_config():
     with pytest.raises(ConfigError, match="normalizer dims"):
         DiffusionPolicy(PolicyConfig.preset("smoke", proprio_dim=3), Normalizer(7, 4))

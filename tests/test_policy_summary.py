@@ -12,6 +12,15 @@ def test_paper_preset_counts_match_the_reference_figures():
     assert abs(counts["unet"] - 67e6) < 1e6  # 64-d features per camera
 
 
+def test_resnet_trunk_uses_group_norm_instead_of_batch_norm():
+    from torch import nn
+
+    from mmil.policies import resnet18_gn_trunk
+
+    kinds = {type(m) for m in resnet18_gn_trunk().modules()}
+    assert nn.GroupNorm in kinds and nn.BatchNorm2d not in kinds
+
+
 def test_paper_unet_with_512_d_features_is_about_93m():
     cfg = PolicyConfig.preset("paper", method="original", pooling="avgpool", feature_dim=512)
     assert abs(component_counts(DiffusionPolicy(cfg))["unet"] - 93e6) < 1e6

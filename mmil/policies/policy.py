@@ -170,6 +170,10 @@ class DiffusionPolicy(nn.Module):
             batch_size=[],
         )
 
+    def forward(self, batch: TensorDictBase) -> TensorDict:
+        """Same as :meth:`compute_loss`, so that wrappers such as DDP see a forward call."""
+        return self.compute_loss(batch)
+
     def sample(
         self,
         global_cond: Tensor,
