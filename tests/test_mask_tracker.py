@@ -230,3 +230,15 @@ def test_load_masks_raises_on_a_folder_that_is_no_cache(tmp_path):
 
     with pytest.raises(DatasetError, match="not a mask cache"):
         load_masks(tmp_path)
+
+
+@pytest.mark.slow
+def test_online_on_the_real_env_passes_check_env_specs_and_tracks_the_bottle():
+    from mmil.envs import make_env
+
+    env = TransformedEnv(make_env("pick_bottle_from_shelf", seed=0, max_steps=6), MaskTracker())
+    check_env_specs(env)
+    rollout = env.rollout(5)
+    mask, gt = rollout[mask_key("head")], rollout[gt_mask_key("head")]
+    assert mask.shape == gt.shape
+    assert np.mean([iou(m[0], g[0]) for m, g in zip(mask.numpy(), gt.numpy())]) > 0.6
