@@ -11,8 +11,12 @@ must not have rendered yet.
 
 from __future__ import annotations
 
+import os
+
 import mujoco
 import numpy as np
+
+from mmil.errors import SimulationError
 
 # Comparing the type channel with this int, not the enum, is ~500x faster.
 _GEOM = int(mujoco.mjtObj.mjOBJ_GEOM)
@@ -62,7 +66,15 @@ class CameraRig:
         # The model's offscreen buffer must be at least the image size.
         self.model.vis.global_.offwidth = max(self.model.vis.global_.offwidth, self.width)
         self.model.vis.global_.offheight = max(self.model.vis.global_.offheight, self.height)
-        self._rgb = mujoco.Renderer(self.model, self.height, self.width)
+        try:
+            self._rgb = mujoco.Renderer(self.model, self.height, self.width)
+        except mujoco.FatalError as error:
+            backend = os.environ.get("MUJOCO_GL", "(unset)")
+            raise SimulationError(
+                f"MuJoCo could not create an OpenGL context (MUJOCO_GL={backend}): {error}. "
+                "MuJoCo fixes its backend when first imported; import mmil before mujoco or "
+                "torchrl.envs, or set MUJOCO_GL=egl (headless) or glfw (with a display)"
+            ) from error
         self._seg = mujoco.Renderer(self.model, self.height, self.width)
         self._seg.enable_segmentation_rendering()
 

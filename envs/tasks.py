@@ -9,8 +9,9 @@
     edge). It fails early if the bottle drops below the board.
 
 ``place_banana_on_plate``
-    The robot holds a banana top-down, the head looking at a plate on the floor 0.4-1.1 m away
-    (base centre to plate centre, within +-0.3 rad of straight ahead). Each episode draws the
+    The robot holds a banana top-down, the head (panned 0.5 rad right) looking at a plate on the
+    floor 0.4-1.1 m away (base centre to plate centre, 0.2-0.8 rad right of the base's heading,
+    so the arm is out of the head's view at first). Each episode draws the
     base pose, the plate's distance and bearing. Success: the banana rests on the plate, touches
     neither the floor nor the fingers, and has (almost) stopped. It fails early if the banana
     touches the floor.
@@ -183,11 +184,14 @@ class PlaceBananaOnPlate(Task):
     """Place the held banana on the plate on the floor (see the module docstring)."""
 
     name = PLACE
-    max_steps = 80
+    max_steps = 100
     # Hand pointing straight down (arm_flex + wrist_flex = -pi), 0.34 m in front of the base
-    # and 0.3 m above the floor: the head's view of the floor beyond 0.35 m stays clear.
+    # and 0.3 m above the floor.
     arm_posture = (0.455, -2.57, 0.0, -np.pi + 2.57, 0.0)
-    head = (0.0, -1.0)
+    # The head looks 0.5 rad to the right and down at the plate, which lies in that direction:
+    # the arm (forward, on the left) stays out of view until the banana is carried over.
+    head = (-0.5, -1.0)
+    plate_bearing = (-0.8, -0.2)
     attached_bodies = ("banana",)
 
     def __init__(self, sim: HsrSim) -> None:
@@ -201,7 +205,7 @@ class PlaceBananaOnPlate(Task):
             [rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), rng.uniform(-np.pi, np.pi)]
         )
         distance = float(rng.uniform(0.4, 1.1))
-        bearing = base[2] + rng.uniform(-0.3, 0.3)
+        bearing = base[2] + rng.uniform(*self.plate_bearing)
         plate = np.array(
             [
                 base[0] + distance * np.cos(bearing),

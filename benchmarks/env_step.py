@@ -1,0 +1,126 @@
+"""Env steps/s with both cameras, and what bounds a step (render, physics, IK, TorchRL).
+
+Runs the TorchRL env from ``mmil.envs.make_env`` with small random relative actions at 128x96 and
+320x240, and times each part of a step in the same run: the cameras (RGB + segmentation for
+``head`` and ``in_hand``), the 50 physics substeps, the IK solve, and the rest (TorchRL
+bookkeeping, tensor conversion). The baseline is the same env with rendering switched off,
+so the printed ratio says how much of a step the cameras take.
+
+The figures are noisy on a shared CPU; rerun on a quiet machine for the record.
+
+Usage:
+    python benchmarks/env_step.py [--task pick_bottle_from_shelf] [--steps 200]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+from mmil.envs import TASKS, make_env
+
+from mmil import keys
+
+GOAL_STEPS_PER_S = 100.0
+
+
+def _actions(n: int, seed: int) -> list[torch.Tensor]:
+    rng = np.random.default_rng(seed)
+    scale = np.array([0.01, 0.01, 0.01, 0.03, 0.03, 0.03, 1.0])
+    return [torch.tensor(rng.uniform(-1, 1, 7) * scale, dtype=torch.float32) for _ in range(n)]
+
+
+def _run(env, steps: int, render: bool) -> dict[str, float]:
+    """Step ``env`` ``steps`` times; per-part mean ms and overall steps/s."""
+    base, transform = env.base_env, env.transform
+    original = base.cameras.render
+    if not render:
+        cached = original(base.sim.data)
+        base.cameras.render = lambda data: cached
+    parts = {"render": 0.0, "ik": 0.0}
+    timed_render = base.cameras.render
+
+    def render_and_time(data):
+        start = time.perf_counter()
+        out = timed_render(data)
+        parts["render"] += time.perf_counter() - start
+        return out
+
+    base.cameras.render = render_and_time
+    td = env.reset()
+    parts["render"] = 0.0
+    physics_before = 0.0
+    step_physics = base.sim.step
+
+    def physics_and_time(*args, **kw):
+        nonlocal physics_before
+        start = time.perf_counter()
+        out = step_physics(*args, **kw)
+        physics_before += time.perf_counter() - start
+        return out
+
+    base.sim.step = physics_and_time
+    done_steps = 0
+    start = time.perf_counter()
+    for action in _actions(steps, 0):
+        td[keys.ACTION] = action
+        td = env.step(td)
+        parts["ik"] += transform.ik.last_solve_ms / 1e3
+        done_steps += 1
+        td = td["next"]
+        if td["done"].item():
+            td = env.reset()
+    wall = time.perf_counter() - start
+    base.cameras.render = original
+    base.sim.step = step_physics
+    ms = {k: v / done_steps * 1e3 for k, v in parts.items()}
+    ms["physics"] = physics_before / done_steps * 1e3
+    ms["step"] = wall / done_steps * 1e3
+    ms["other"] = ms["step"] - ms["render"] - ms["ik"] - ms["physics"]
+    ms["steps_per_s"] = done_steps / wall
+    return ms
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--task", default="pick_bottle_from_shelf", choices=list(TASKS))
+    parser.add_argument("--variant", default="id")
+    parser.add_argument("--steps", type=int, default=200, help="timed env steps per setting")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+
+    print(f"task {args.task} / {args.variant}, {args.steps} steps per setting (shared CPU: noisy)")
+    header = f"{'setting':>22} {'steps/s':>8} {'step ms':>8} {'render':>7} {'physics':>8} {'IK':>6} {'other':>6}"
+    print(header)
+    results = {}
+    for height, width in ((96, 128), (240, 320)):
+        env = make_env(args.task, args.variant, image_size=(height, width), seed=0)
+        for render in (False, True):
+            _run(env, 10, render)  # warm-up: GL context, shader compile, caches
+            r = _run(env, args.steps, render)
+            label = f"{width}x{height} " + ("2 cams" if render else "no render")
+            results[(width, render)] = r
+            print(
+                f"{label:>22} {r['steps_per_s']:8.1f} {r['step']:8.2f} {r['render']:7.2f} "
+                f"{r['physics']:8.2f} {r['ik']:6.2f} {r['other']:6.2f}"
+            )
+        env.close()
+    for width in (128, 320):
+        with_cams, without = results[(width, True)], results[(width, False)]
+        ratio = with_cams["steps_per_s"] / without["steps_per_s"]
+        print(f"{width}: with cameras / without = {ratio:.2f}x")
+    small = results[(128, True)]
+    bound = max(("render", "physics", "ik", "other"), key=lambda k: small[k])
+    print(
+        f"128x96 with both cameras: {small['steps_per_s']:.1f} steps/s "
+        f"({small['steps_per_s'] / GOAL_STEPS_PER_S:.2f}x the {GOAL_STEPS_PER_S:.0f} steps/s goal); "
+        f"largest part: {bound} ({small[bound]:.2f} ms of {small['step']:.2f} ms); "
+        f"IK solve {small['ik']:.2f} ms"
+    )
+
+
+if __name__ == "__main__":
+    main()
