@@ -242,3 +242,12 @@ def test_online_on_the_real_env_passes_check_env_specs_and_tracks_the_bottle():
     mask, gt = rollout[mask_key("head")], rollout[gt_mask_key("head")]
     assert mask.shape == gt.shape
     assert np.mean([iou(m[0], g[0]) for m, g in zip(mask.numpy(), gt.numpy())]) > 0.6
+
+
+def test_compute_masks_tracks_every_stored_camera_and_rejects_unknown_ones(tmp_path):
+    directory = _demo_dir(tmp_path)
+    path = compute_masks(directory, cameras=["head"], progress=False)
+    assert mask_key("in_hand") in load_masks(path).keys(include_nested=True)
+    assert compute_masks(directory, progress=False) == path
+    with pytest.raises(DatasetError, match="wrist"):
+        compute_masks(directory, cameras=["wrist"], progress=False)

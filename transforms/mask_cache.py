@@ -25,7 +25,7 @@ from tensordict import TensorDict, TensorDictBase
 from tqdm.auto import tqdm
 
 from mmil.errors import DatasetError
-from mmil.keys import CAMERAS, EPISODE, STEP, mask_key
+from mmil.keys import CAMERAS, EPISODE, STEP, mask_key, rgb_key
 
 from .detectors import Detector
 from .mask_tracker import MaskTracker
@@ -85,7 +85,8 @@ def compute_masks(
         dataset_dir: a directory written by :class:`mmil.data.DemoWriter`.
         detector: t=0 detector (default: :class:`ColorPromptDetector` for the dataset's task).
         tracker: tracker (default: :class:`FlowColorTracker`).
-        cameras: cameras to mask.
+        cameras: cameras whose masks the caller needs (every stored camera is tracked and
+            cached, see the comment in the body).
         progress: show a tqdm bar over episodes.
 
     Returns:
@@ -101,11 +102,21 @@ def compute_masks(
 
     dataset_dir = Path(dataset_dir)
     demos = load_demos(dataset_dir)
-    transform = MaskTracker(cameras, detector, tracker, task=demos.meta.task)
+    steps = demos.buffer.storage.get(range(len(demos)))
+    stored = [c for c in CAMERAS if rgb_key(c) in steps.keys(include_nested=True)]
+    missing = [c for c in cameras if c not in stored]
+    if missing:
+        raise DatasetError(
+            f"cameras {missing} are not in '{dataset_dir}'. Valid choices: {', '.join(stored)}"
+        )
+    # Every stored camera is tracked, whichever ones the caller needs: the cameras share one
+    # colour model learned at t=0, so a camera that cannot see the objects at t=0 still can
+    # pick them up later, and a one-camera ablation gets the same masks as the full model.
+    transform = MaskTracker(stored, detector, tracker, task=demos.meta.task)
     params = {
         "version": MASKS_VERSION,
         "task": demos.meta.task,
-        "cameras": list(cameras),
+        "cameras": stored,
         "episode_lengths": [r.length for r in demos.meta.episodes],
         "detector": _describe(transform.detector),
         "tracker": _describe(transform.tracker),
@@ -118,7 +129,6 @@ def compute_masks(
     final.parent.mkdir(parents=True, exist_ok=True)
     tmp = final.parent / f".tmp-{key}-{os.getpid()}"
     shutil.rmtree(tmp, ignore_errors=True)
-    steps = demos.buffer.storage.get(range(len(demos)))
     masks = mask_episodes(steps, transform, progress=progress)
     masks.memmap(tmp / STEPS_DIR)
     with open(tmp / PARAMS_FILE, "w") as f:
