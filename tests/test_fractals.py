@@ -15,7 +15,7 @@ def test_shape_dtype_and_every_fractal_fills_enough_pixels():
     assert bank.shape == (12, 3, 48, 48) and bank.dtype == torch.uint8
     filled = (bank.amax(1) > 0).float().mean((1, 2))
     assert (filled >= 0.05).all()
-    assert (bank.flatten(1).amax(1) == 255).all()  # colours are stretched to the full range
+    assert (bank.flatten(1).amax(1) >= 128).all()  # bright palette: no dark, muddy textures
 
 
 def test_same_seed_same_bank_and_different_seed_differs():

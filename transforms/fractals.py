@@ -68,15 +68,16 @@ def _render(
         choice.view(m, chains, steps) + torch.arange(m, device=device)[:, None, None] * MAX_MAPS
     )
     # Gather every step's coefficients and colours in one go: the loop below is then purely
-    # elementwise (per-step gathers of tiny blocks dominated the run time).
-    coef = torch.cat([maps.reshape(m, MAX_MAPS, 4), shifts], -1).view(-1, 6)
-    # Coefficient-major layout [6, steps, m, chains]: every slice used in the loop is contiguous.
-    coef = coef[choice.permute(2, 0, 1)].permute(3, 0, 1, 2).contiguous()
-    palette = torch.rand(m * MAX_MAPS, 3, **kw)
-    tint = palette[choice[:, :, burn_in:].transpose(1, 2).reshape(m, -1)]
+    # elementwise (per-step gathers of tiny blocks dominated the run time). Step-major layouts
+    # ([*, steps, m, chains]) make every slice the loop reads or writes contiguous.
+    steps_first = choice.permute(2, 0, 1)
+    table = torch.cat([maps.reshape(m, MAX_MAPS, 4), shifts], -1).view(-1, 6).t().contiguous()
+    coef = table[:, steps_first]  # [6, steps, m, chains], written contiguously by the gather
+    palette = 0.35 + 0.65 * torch.rand(3, m * MAX_MAPS, **kw)
+    tint = palette[:, steps_first[burn_in:]]  # [3, kept, m, chains]
     x0, x1 = (torch.rand(2, m, chains, **kw) * 2 - 1).unbind(0)
     kept = steps - burn_in
-    points = torch.empty(m, kept, chains, 2, device=device)
+    points = torch.empty(2, kept, m, chains, device=device)
     for step in range(steps):
         c = coef[:, step]
         x0, x1 = (
@@ -84,40 +85,36 @@ def _render(
             torch.addcmul(torch.addcmul(c[5], c[2], x0), c[3], x1),
         )
         if step >= burn_in:
-            points[:, step - burn_in, :, 0] = x0
-            points[:, step - burn_in, :, 1] = x1
-    points = points.view(m, -1, 2)
+            points[0, step - burn_in] = x0
+            points[1, step - burn_in] = x1
     # Each point takes the colour of the map that produced it, averaged with its predecessor's
     # ("flame" colouring) so that sub-attractors blend into gradients.
-    tint = tint.view(m, kept, chains, 3)
-    colours = torch.cat([tint[:, :1], 0.5 * (tint[:, 1:] + tint[:, :-1])], 1).view(m, -1, 3)
+    colours = torch.cat([tint[:, :1], 0.5 * (tint[:, 1:] + tint[:, :-1])], 1)
     # Each system fills the whole canvas: scale its bounding box to the image (small margin).
-    lo = points.amin(1, keepdim=True)
-    hi = points.amax(1, keepdim=True)
-    unit = (points - lo) / (hi - lo).clamp_min(1e-6)
-    pix = (unit * (size - 1) * 0.96 + size * 0.02).long().clamp_(0, size - 1)
-    index = (torch.arange(m, device=device)[:, None] * size + pix[..., 1]) * size + pix[..., 0]
-    index = index.reshape(-1)
-    # Colour sums and hit counts in one scatter: [pixels, 4] with the count as the 4th channel.
-    acc = torch.zeros(m * size * size, 4, device=device)
-    acc.index_add_(
-        0, index, torch.cat([colours, torch.ones_like(colours[..., :1])], -1).view(-1, 4)
-    )
-    acc = acc.view(m, size * size, 4)
-    density = acc[..., 3]
+    lo = points.amin((1, 3), keepdim=True)
+    hi = points.amax((1, 3), keepdim=True)
+    scale = (size - 1) * 0.96 / (hi - lo).clamp_min(1e-6)
+    pix = ((points - lo) * scale + size * 0.02).long().clamp_(0, size - 1)
+    system = torch.arange(m, device=device).view(1, m, 1)
+    index = ((system * size + pix[1]) * size + pix[0]).reshape(-1)
+    # Colour sums and hit counts in one scatter into a channel-first [4, pixels] buffer, so the
+    # full-resolution passes below run on contiguous planes (strided float passes cost more than
+    # the whole chaos game).
+    acc = torch.zeros(4, m * size * size, device=device)
+    ones = torch.ones(1, *colours.shape[1:], device=device)
+    values = torch.cat([colours, ones], 0).view(4, -1)
+    acc.index_add_(1, index, values)
+    density = acc[3].view(m, size * size)
     filled = (density > 0).float().mean(1)
-    # Log density keeps faint filaments visible next to dense cores.
+    # Log density keeps faint filaments visible next to dense cores; the palette is bright
+    # (channels in [0.35, 1]) so that averaged colours stay vivid without a per-image stretch.
     light = density.log1p()
-    light = (light / light.amax(1, keepdim=True).clamp_min(1e-6)).pow_(0.4)
-    rgb = acc[..., :3]
-    # Stretch each fractal's colours to the full range so textures are vivid, not muddy averages.
-    # Everything stays pixel-major (contiguous) until the final uint8 permute: strided float
-    # divisions over the channel-first view cost more than the whole chaos game.
-    scale = light / density.clamp_min(1)
-    rgb = rgb * scale.unsqueeze(-1)
-    rgb = rgb * (255.0 / rgb.amax((1, 2), keepdim=True).clamp_min(1e-6))
-    images = rgb.round_().clamp_(0, 255).to(torch.uint8).view(m, size, size, 3)
-    return images.permute(0, 3, 1, 2), filled
+    light.mul_(255.0**2.5 / light.amax(1, keepdim=True).clamp_min(1e-6)).pow_(
+        0.4
+    )  # 255 (l/max)^0.4
+    scale = light.div_(density.clamp_min_(1))
+    rgb = acc[:3].view(3, m, size * size).mul_(scale).clamp_(0, 255).to(torch.uint8)
+    return rgb.view(3, m, size, size).transpose(0, 1), filled
 
 
 def generate_fractals(
@@ -127,8 +124,8 @@ def generate_fractals(
     generator: torch.Generator | None = None,
     seed: int | None = None,
     device: str | torch.device | None = None,
-    chains: int = 96,
-    steps: int = 160,
+    chains: int = 192,
+    steps: int = 80,
     burn_in: int = 16,
     min_fill: float = 0.04,
     chunk: int = 128,

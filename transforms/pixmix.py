@@ -8,12 +8,26 @@ with ``add`` or ``multiply`` at random; weights ``a ~ Beta(beta, 1), b ~ Beta(1,
 ``a = 1 + Beta(1, beta), b = -Beta(1, beta)`` with equal probability; clip to [0, 1] after each
 round. Only pixels whose mask is False are replaced: task pixels are copied bit-exact.
 
-How it is fast (REFERENCE.md, "Calibration: batched masked PixMix"): the random plan (ops, weights,
-which picture each round mixes) is drawn for the whole batch first; the augmented pictures it asks
-for are produced by op-grouped batched uint8 ops (``augment_ops``); the rounds then run either in a
-fused C kernel that keeps each block of pixels in cache and writes uint8 directly (CPU), or in
-torch, grouped by identical op sequences so that only the chosen op runs (GPU, or when no compiler
-is available). See ``pixmix_kernel`` for the trade-offs.
+How it is fast (REFERENCE.md, "Calibration: batched masked PixMix"): the random plan (ops,
+levels, weights, which picture each round mixes) is drawn for the whole batch first, on a CPU
+generator. Two backends then execute it:
+
+- ``kernel`` (default on CPU): a small C library built with gcc at first use (``pixmix_kernel``)
+  runs the augment ops (one op per requested picture, uint8 to uint8) and then the fused mixing
+  rounds plus masked write-back per image, in cache-sized blocks, addressing every picture by
+  pointer so nothing is gathered. Measured 6-7x the per-image PIL loop at 96x128 and 240x320 on
+  one thread of this (busy) CPU, see ``benchmarks/pixmix.py``.
+- ``torch`` (GPU, or no compiler): the augment ops as op-grouped batched torchvision/torch ops
+  (``augment_ops``), then the rounds grouped by identical op sequences so only the chosen op runs,
+  in chunks of about 1 MB of pictures. Fine on a GPU; on a CPU it only matches the PIL loop
+  (about 0.9x, dominated by gathers and uint8/float conversions), hence the kernel.
+
+Why this and not ``torch.compile`` or ``cpp_extension.load_inline``: compiled graphs are tied to
+shapes and op sequences (per-round kernels hit the recompile limit and silently fell back to eager
+in the calibration) and take tens of seconds to build; a torch C++ extension needs the torch
+headers (about a minute of gcc on two cores). Plain C through ``ctypes`` builds in under a second,
+is cached per source/flags/CPU, and any failure simply selects the torch backend; both backends
+compute the same formulas (outputs agree to +-1 grey level) and are tested.
 """
 
 from __future__ import annotations
