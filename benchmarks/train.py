@@ -10,7 +10,8 @@ a share of the step. Data paths compared in the same run:
 
 - ``crop``: random crop only (``--aug none``), the baseline;
 - ``online``: crop + FractalPixMix of the non-task pixels on every batch (``--aug fractal``);
-- ``offline``: the augmented-copies picker, when ``mmil.transforms.augmented_dataset`` exists.
+- ``offline``: K augmented copies written once (``augment_dataset``), then
+  ``SampleAugmentedCopy`` + crop at sample time.
 
 Usage::
 
@@ -69,29 +70,48 @@ def synthetic_demos(folder: Path, image_size, episodes: int = 50, length: int = 
     return _Demos(storage), masks.memmap(folder / "masks"), n
 
 
-def transforms_for(mode: str, cfg: TrainConfig, cache: Path):
+def transforms_for(mode: str, cfg: TrainConfig, folder: Path, demos, masks, n):
+    """(extra keys, aligned step tables, transforms) of a data path, as the trainer builds them."""
+    from mmil.transforms.augmented_dataset import SampleAugmentedCopy, augment_dataset
     from mmil.transforms.crop import RandomCrop
     from mmil.transforms.pixmix import FractalPixMix
 
     image_keys = [keys.rgb_key(c) for c in cfg.views]
     mask_keys = [keys.mask_key(c) for c in cfg.views]
     h, w = cfg.crop_size
-    if mode == "crop":
-        return [], [RandomCrop(h, w, in_keys=image_keys, seed=0)]
     pixmix = FractalPixMix(
         in_keys=image_keys, mask_keys=mask_keys, num_fractals=cfg.num_fractals,
-        cache_dir=str(cache), seed=1,
+        cache_dir=str(folder / "fractals"), seed=1,
     )  # fmt: skip
-    return mask_keys, [RandomCrop(h, w, in_keys=image_keys + mask_keys, seed=0), pixmix]
+    if mode == "crop":
+        return [], [], [RandomCrop(h, w, in_keys=image_keys, seed=0)]
+    if mode == "online":
+        return (
+            mask_keys,
+            [masks],
+            [RandomCrop(h, w, in_keys=image_keys + mask_keys, seed=0), pixmix],
+        )
+    copies_dir = folder / f"augmented-{cfg.aug_copies}"
+    if not copies_dir.exists():
+        steps = demos.buffer.storage.get(slice(0, n)).select(*image_keys)
+        source = steps.clone(False).update(masks.select(*mask_keys))
+        augment_dataset(
+            source, cfg.aug_copies, cameras=cfg.views, pixmix=pixmix, directory=copies_dir
+        )
+    from mmil.transforms.augmented_dataset import load_augmented
+
+    copy_keys = [keys.rgb_aug_key(c) for c in cfg.views]
+    copies = load_augmented(copies_dir, n).storage.get(slice(0, n)).select(*copy_keys)
+    picker = SampleAugmentedCopy(cameras=cfg.views, seed=1)
+    return copy_keys, [copies], [picker, RandomCrop(h, w, in_keys=image_keys, seed=0)]
 
 
 def _buffer(cfg: TrainConfig, mode: str, folder: Path, demos, masks, n):
     run = RunConfig.resolve(cfg, proprio_dim=10)
-    extra, transforms = transforms_for(mode, cfg, folder / "fractals")
+    extra, sources, transforms = transforms_for(mode, cfg, folder, demos, masks, n)
     return run, make_train_buffer(
-        demos, n, run, seed=0, transforms=transforms, extra_obs_keys=extra,
-        sources=[masks] if extra else [],
-    )  # fmt: skip
+        demos, n, run, seed=0, transforms=transforms, extra_obs_keys=extra, sources=sources
+    )
 
 
 def data_cost_ms(cfg: TrainConfig, mode: str, batches: int, folder: Path, demos, masks, n) -> float:
@@ -145,7 +165,10 @@ def measure(preset: str, mode: str, steps: int, folder: Path, demos, masks, n) -
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--presets", nargs="+", default=["smoke", "cpu"], help="presets to time")
-    parser.add_argument("--modes", nargs="+", default=["crop", "online"], help="data paths")
+    parser.add_argument(
+        "--modes", nargs="+", default=["crop", "online", "offline"], help="data paths"
+    )
+    parser.add_argument("--episodes", type=int, default=50, help="synthetic episodes of 60 steps")
     parser.add_argument("--steps", type=int, default=8, help="timed steps per measurement")
     parser.add_argument("--threads", type=int, default=2, help="torch threads")
     args = parser.parse_args(argv)
@@ -155,7 +178,8 @@ def main(argv=None) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for preset in args.presets:
             folder = Path(tmp) / preset
-            demos, masks, n = synthetic_demos(folder, TrainConfig.preset(preset).image_size)
+            size = TrainConfig.preset(preset).image_size
+            demos, masks, n = synthetic_demos(folder, size, episodes=args.episodes)
             for mode in args.modes:
                 rows.append(measure(preset, mode, args.steps, folder, demos, masks, n))
                 r = rows[-1]

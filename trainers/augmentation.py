@@ -7,8 +7,10 @@ PixMix, either
 - ``online``: :class:`mmil.transforms.FractalPixMix` on every sampled batch (fresh textures each
   time; the masks are gathered with the images), or
 - ``offline``: ``aug_copies`` augmented copies of every frame written once beside the demos
-  (:mod:`mmil.transforms.augmented_dataset`), and a cheap picker choosing the original or one of
-  the copies per sample at sample time (the paper's "augmented dataset"; the CPU default).
+  (:func:`mmil.transforms.augmented_dataset.augment_dataset`, cached under
+  ``DIR/augmented/``), and :class:`~mmil.transforms.augmented_dataset.SampleAugmentedCopy`
+  choosing the original or one of the copies per sample at sample time (the paper's
+  "augmented dataset").
 
 The random crop (:class:`mmil.transforms.RandomCrop`) uses one offset for all time steps of a
 window, like the DP reference; online it runs before PixMix (images and masks together, so
@@ -25,11 +27,13 @@ from tensordict import NestedKey
 from torchrl.envs import Transform
 
 from mmil import keys
-from mmil.errors import ConfigError
+from mmil.data import load_demos
 
 _log = logging.getLogger(__name__)
 #: Folder beside the demos where the fractal bank is cached.
 FRACTAL_CACHE = "fractals"
+#: Folder beside the demos holding the offline augmented copies (one subfolder per setting).
+AUGMENTED_DIR = "augmented"
 
 
 def prepare_augmentation(
@@ -44,7 +48,6 @@ def prepare_augmentation(
     """
     from mmil.transforms.crop import RandomCrop
     from mmil.transforms.mask_cache import compute_masks, load_masks
-    from mmil.transforms.pixmix import FractalPixMix
 
     seed = cfg.seed if seed is None else seed
     image_keys = [keys.rgb_key(cam) for cam in cfg.views]
@@ -57,26 +60,38 @@ def prepare_augmentation(
     if cfg.aug_mode == "online":
         # Crop first (images and masks at one offset): PixMix then works on fewer pixels.
         crop = RandomCrop(h, w, in_keys=image_keys + mask_keys, seed=seed)
-        pixmix = FractalPixMix(
-            in_keys=image_keys,
-            mask_keys=mask_keys,
-            num_fractals=cfg.num_fractals,
-            cache_dir=str(Path(dataset_dir) / FRACTAL_CACHE),
-            seed=seed + 1,
-        )
+        pixmix = _pixmix(dataset_dir, cfg, seed + 1, in_keys=image_keys, mask_keys=mask_keys)
         return [masks], mask_keys, [crop, pixmix]
-    try:
-        from mmil.transforms import augmented_dataset
-    except ImportError as exc:
-        raise ConfigError(
-            "aug mode 'offline' needs mmil.transforms.augmented_dataset, which this install "
-            f"lacks ({exc}). Valid choices here: online"
-        ) from exc
-    copies_dir = augmented_dataset.compute_augmented_copies(
-        dataset_dir, masks_dir, copies=cfg.aug_copies, cameras=cfg.views, seed=cfg.seed,
-        progress=cfg.progress and build,
-    )  # fmt: skip
-    copies = augmented_dataset.load_augmented_copies(copies_dir)
-    picker = augmented_dataset.AugmentedCopyPicker(in_keys=image_keys, seed=seed)
-    crop = RandomCrop(h, w, in_keys=image_keys, seed=seed + 1)
-    return [copies], list(picker.copy_keys), [picker, crop]
+    from mmil.transforms.augmented_dataset import (
+        SampleAugmentedCopy,
+        augment_dataset,
+        load_augmented,
+    )
+
+    steps = load_demos(dataset_dir).buffer.storage.get(slice(0, len(masks)))
+    name = (
+        f"{masks_dir.name}-k{cfg.aug_copies}-f{cfg.num_fractals}-s{cfg.seed}-{'+'.join(cfg.views)}"
+    )
+    copies_dir = Path(dataset_dir) / AUGMENTED_DIR / name
+    if build and not copies_dir.exists():
+        source = steps.select(*image_keys).clone(False).update(masks.select(*mask_keys))
+        augment_dataset(
+            source, cfg.aug_copies, cameras=cfg.views, pixmix=_pixmix(dataset_dir, cfg, cfg.seed),
+            directory=copies_dir, progress=cfg.progress,
+        )  # fmt: skip
+    copies = load_augmented(copies_dir, len(masks)).storage.get(slice(0, len(masks)))
+    copy_keys = [keys.rgb_aug_key(cam) for cam in cfg.views]
+    picker = SampleAugmentedCopy(cameras=cfg.views, seed=seed + 1)
+    crop = RandomCrop(h, w, in_keys=image_keys, seed=seed)
+    return [copies.select(*copy_keys)], copy_keys, [picker, crop]
+
+
+def _pixmix(dataset_dir: Path, cfg: TrainConfig, seed: int, **kwargs) -> Transform:
+    from mmil.transforms.pixmix import FractalPixMix
+
+    return FractalPixMix(
+        num_fractals=cfg.num_fractals,
+        cache_dir=str(Path(dataset_dir) / FRACTAL_CACHE),
+        seed=seed,
+        **kwargs,
+    )

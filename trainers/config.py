@@ -290,7 +290,7 @@ class RunConfig:
     ) -> RunConfig:
         """Build the policy config from the same preset, the training views/method/crop."""
         overrides = dict(policy_overrides or {})
-        for name in ("method", "views", "image_shape", "proprio_dim"):
+        for name in ("method", "views", "image_shape", "proprio_dim", "extra"):
             if name in overrides:
                 raise ConfigError(
                     f"policy field {name!r} is set by the training config; valid way: "
@@ -302,6 +302,8 @@ class RunConfig:
             views=train.views,
             image_shape=train.crop_size,
             proprio_dim=proprio_dim,
+            # Notes that make an exported policy file self-describing for mmil.eval.
+            extra={"task": train.task, "image_size": list(train.image_size), "aug": train.aug},
             **overrides,
         )
         return cls(train=train, policy=policy)

@@ -82,7 +82,7 @@ def success_rates(result: Any) -> dict[str, float]:
 
 
 class PeriodicEvaluation:
-    """Trainer hook: every ``every`` steps export the EMA policy and evaluate the ``id`` variant.
+    """Trainer hook: every ``every`` steps checkpoint and evaluate the EMA policy on ``id``.
 
     Examples:
         >>> hook = PeriodicEvaluation(every=500)
@@ -90,16 +90,18 @@ class PeriodicEvaluation:
         500
     """
 
-    def __init__(self, every: int, policy_file: str = "policy.pt") -> None:
+    def __init__(self, every: int) -> None:
         self.every = every
-        self.policy_file = policy_file
 
     def on_step(self, trainer: Any, metrics: dict[str, float]) -> None:
         if trainer.step % self.every or trainer.step == trainer.cfg.steps:
             return
-        from mmil.policies import save_policy
-
-        save_policy(trainer.run_dir / self.policy_file, trainer.ema.module)
+        if (
+            trainer.last_checkpoint is None
+            or trainer.last_checkpoint.name != f"step_{trainer.step:06d}.pt"
+        ):
+            # mmil.eval evaluates a run's newest checkpoint: make it this step's EMA weights.
+            trainer.save()
         out = trainer.run_dir / "eval" / f"step_{trainer.step:06d}"
         result = evaluate_run(
             trainer.run_dir,

@@ -147,7 +147,7 @@ def _train(
     )
     hooks: list[Any] = [LossPlotHook()]
     if cfg.eval_every:
-        hooks.append(PeriodicEvaluation(cfg.eval_every, POLICY_FILE))
+        hooks.append(PeriodicEvaluation(cfg.eval_every))
     trainer = Trainer(run, policy, buffer, run_dir, device, info, hooks)
     if resume is not None:
         state = ckpt.load_latest(run_dir, run.to_dict())

@@ -27,7 +27,7 @@ from torch.nn.parallel import DistributedDataParallel
 from torchrl.data import ReplayBuffer
 from tqdm.auto import tqdm
 
-from mmil.errors import TrainingError
+from mmil.errors import CheckpointConfigError, TrainingError
 from mmil.policies import DiffusionLoss
 
 _log = logging.getLogger(__name__)
@@ -199,8 +199,15 @@ class Trainer:
             "scheduler": self.scheduler.state_dict(),
             "normalizer": self.policy.normalizer.state_dict(),
             "sampler": sampler.state_dict(),
+            "transform_generators": [g.get_state() for g in self._transform_generators()],
             "rng": ckpt.rng_state(),
         }
+
+    def _transform_generators(self) -> list[torch.Generator]:
+        """Generators of the sample-time transforms (crop offsets, PixMix plans), in order."""
+        transforms = getattr(self.buffer.transform, "transforms", [])
+        found = [getattr(t, "generator", None) for t in transforms]
+        return [g for g in found if isinstance(g, torch.Generator)]
 
     def load_state_dict(self, data: dict[str, Any]) -> None:
         """Restore a checkpoint written by :meth:`save` (step, weights, optimiser, RNG)."""
@@ -209,11 +216,21 @@ class Trainer:
         self.optimizer.load_state_dict(data["optimizer"])
         self.scheduler.load_state_dict(data["scheduler"])
         self.buffer.sampler.load_state_dict(data["sampler"])
+        generators = self._transform_generators()
+        saved = data.get("transform_generators", [])
+        if len(saved) != len(generators):
+            raise CheckpointConfigError(
+                f"the checkpoint holds {len(saved)} transform generators but this run's "
+                f"transforms have {len(generators)}: it was written with other augmentations"
+            )
+        for generator, state in zip(generators, saved):
+            generator.set_state(state)
         ckpt.set_rng_state(data["rng"])
         if self.dist.enabled and not self.dist.is_main:
             # The checkpoint holds rank 0's streams; the others continue fresh streams of their own.
             seed = self.cfg.seed + 1000 * self.dist.rank + int(data["step"])
-            self.buffer.sampler.generator.manual_seed(seed)
+            for i, generator in enumerate([self.buffer.sampler.generator, *generators]):
+                generator.manual_seed(seed + i)
             torch.manual_seed(seed)
         self.step = self._last_saved = int(data["step"])
 
