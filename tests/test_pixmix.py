@@ -76,6 +76,17 @@ def test_kernel_and_torch_backends_agree_within_one_level():
     assert diff.max() <= 1 and (diff > 0).float().mean() < 1e-3
 
 
+def test_disabled_kernel_falls_back_to_torch_and_forcing_it_raises(monkeypatch):
+    monkeypatch.setenv("MMIL_PIXMIX_NO_KERNEL", "1")
+    td = make_batch((3,))
+    before = td.clone()
+    out = make_transform(backend="auto")(td)
+    task = before[mask_key("head")].expand(-1, 3, -1, -1)
+    assert torch.equal(out[rgb_key("head")][task], before[rgb_key("head")][task])
+    with pytest.raises(ConfigError, match="backend 'kernel'"):
+        make_transform(backend="kernel")(make_batch((3,)))
+
+
 def test_p_zero_leaves_images_unchanged_and_k_zero_still_augments():
     td = make_batch((6,))
     before = td.clone()

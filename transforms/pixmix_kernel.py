@@ -205,7 +205,7 @@ def _build() -> ctypes.CDLL | None:
                 src.write_text(_SOURCE)
                 lib = Path(tmp) / "pixmix.so"
                 cmd = [compiler, "-shared", "-fPIC", str(src), "-o", str(lib), *flags]
-                if subprocess.run(cmd, capture_output=True).returncode != 0:
+                if subprocess.run(cmd, capture_output=True, timeout=120).returncode != 0:
                     continue
                 # Atomic publish: concurrent first uses never load a half-written library.
                 os.replace(lib, target)
@@ -227,7 +227,10 @@ def kernel_available() -> bool:
     if os.environ.get("MMIL_PIXMIX_NO_KERNEL") == "1":
         return False
     if _library is None and not _build_failed:
-        _library = _build()
+        try:
+            _library = _build()
+        except (OSError, subprocess.SubprocessError):  # e.g. read-only cache, compiler crash
+            _library = None
         _build_failed = _library is None
     return _library is not None
 
