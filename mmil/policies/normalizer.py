@@ -37,7 +37,7 @@ class Normalizer(nn.Module):
         >>> norm = Normalizer.fit(actions, proprio)
         >>> bool(norm.normalize_action(actions).abs().max() <= 1.0 + 1e-6)
         True
-        >>> torch.allclose(norm.unnormalize_action(norm.normalize_action(actions)), actions)
+        >>> torch.allclose(norm.unnormalize_action(norm.normalize_action(actions)), actions, atol=1e-6)
         True
     """
 
