@@ -3,8 +3,9 @@
 Runs the TorchRL env from ``mmil.envs.make_env`` with small random relative actions at 128x96 and
 320x240, and times each part of a step in the same run: the cameras (RGB + segmentation for
 ``head`` and ``in_hand``), the 50 physics substeps, the IK solve, and the rest (TorchRL
-bookkeeping, tensor conversion). The baseline is the same env with rendering switched off,
-so the printed ratio says how much of a step the cameras take.
+bookkeeping, tensor conversion). Settings: the full observation (RGB + masks), RGB only
+(``masks=False``), and the baseline: the same env with rendering switched off, so the printed
+ratios say how much of a step the cameras take.
 
 The figures are noisy on a shared CPU; rerun on a quiet machine for the record.
 
@@ -96,23 +97,30 @@ def main() -> None:
     header = f"{'setting':>22} {'steps/s':>8} {'step ms':>8} {'render':>7} {'physics':>8} {'IK':>6} {'other':>6}"
     print(header)
     results = {}
+    settings = (("no render", True, False), ("2 cams rgb", False, True), ("2 cams", True, True))
     for height, width in ((96, 128), (240, 320)):
-        env = make_env(args.task, args.variant, image_size=(height, width), seed=0)
-        for render in (False, True):
+        for name, masks, render in settings:
+            env = make_env(args.task, args.variant, image_size=(height, width), seed=0, masks=masks)
             _run(env, 10, render)  # warm-up: GL context, shader compile, caches
             r = _run(env, args.steps, render)
-            label = f"{width}x{height} " + ("2 cams" if render else "no render")
-            results[(width, render)] = r
+            label = f"{width}x{height} {name}"
+            results[(width, name)] = r
             print(
                 f"{label:>22} {r['steps_per_s']:8.1f} {r['step']:8.2f} {r['render']:7.2f} "
                 f"{r['physics']:8.2f} {r['ik']:6.2f} {r['other']:6.2f}"
             )
-        env.close()
+            env.close()
     for width in (128, 320):
-        with_cams, without = results[(width, True)], results[(width, False)]
-        ratio = with_cams["steps_per_s"] / without["steps_per_s"]
-        print(f"{width}: with cameras / without = {ratio:.2f}x")
-    small = results[(128, True)]
+        without = results[(width, "no render")]["steps_per_s"]
+        full, rgb = (
+            results[(width, "2 cams")]["steps_per_s"],
+            results[(width, "2 cams rgb")]["steps_per_s"],
+        )
+        print(
+            f"{width}: steps/s with cameras+masks / without rendering = {full / without:.2f}x, "
+            f"RGB only / without = {rgb / without:.2f}x"
+        )
+    small = results[(128, "2 cams")]
     bound = max(("render", "physics", "ik", "other"), key=lambda k: small[k])
     print(
         f"128x96 with both cameras: {small['steps_per_s']:.1f} steps/s "

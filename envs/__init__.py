@@ -59,6 +59,7 @@ def make_env(
     device: str | torch.device = "cpu",
     max_steps: int | None = None,
     ik_iterations: int = 3,
+    masks: bool = True,
 ) -> TransformedEnv:
     """A batch-less TorchRL env of one task variant with the 7-D relative end-effector action.
 
@@ -70,6 +71,7 @@ def make_env(
         device: device of the output tensors (the simulation runs on the CPU).
         max_steps: steps before truncation (default: the task's, about twice an expert's).
         ik_iterations: IK iterations per control step.
+        masks: render the ``gt_mask`` and ``robot_mask`` keys (False: RGB only, faster).
 
     Raises:
         UnknownTaskError: unknown task (the message lists the tasks).
@@ -81,7 +83,14 @@ def make_env(
         torch.Size([7])
     """
     resolved = get_variant(task, variant)
-    base = HsrEnv(resolved, image_size=image_size, seed=seed, device=device, max_steps=max_steps)
+    base = HsrEnv(
+        resolved,
+        image_size=image_size,
+        seed=seed,
+        device=device,
+        max_steps=max_steps,
+        masks=masks,
+    )
     return TransformedEnv(base, RelativeEEAction(n_iterations=ik_iterations))
 
 

@@ -61,6 +61,8 @@ class HsrEnv(EnvBase):
         seed: seed of the episode-seed generator (None: from OS entropy).
         device: device of the output tensors.
         max_steps: steps before truncation (default: the task's).
+        masks: render ``gt_mask`` and ``robot_mask`` (False drops both keys and the
+            segmentation renders they need, e.g. for policy evaluation without a mask tracker).
 
     Examples:
         >>> from mmil.envs.variants import get_variant
@@ -80,6 +82,7 @@ class HsrEnv(EnvBase):
         seed: int | None = None,
         device: str | torch.device = "cpu",
         max_steps: int | None = None,
+        masks: bool = True,
     ) -> None:
         height, width = image_size
         if height < 8 or width < 8 or height > 480 or width > 640:
@@ -95,8 +98,15 @@ class HsrEnv(EnvBase):
         self.control_hz = CONTROL_HZ
         from .render import CameraRig
 
+        self.masks = masks
         self.cameras = CameraRig(
-            self.sim.model, keys.CAMERAS, height, width, self.task.task_geoms, self.task.robot_geoms
+            self.sim.model,
+            keys.CAMERAS,
+            height,
+            width,
+            self.task.task_geoms,
+            self.task.robot_geoms,
+            masks=masks,
         )
         self.episode: Episode | None = None
         self.step_count = 0
@@ -106,13 +116,12 @@ class HsrEnv(EnvBase):
 
     def _make_specs(self) -> None:
         h, w = self.image_size
+        views = {"rgb": Bounded(0, 255, (3, h, w), dtype=torch.uint8, device=self.device)}
+        if self.masks:
+            mask = Bounded(0, 1, (1, h, w), dtype=torch.bool, device=self.device)
+            views.update(gt_mask=mask, robot_mask=mask.clone())
         cams = {
-            cam: Composite(
-                rgb=Bounded(0, 255, (3, h, w), dtype=torch.uint8, device=self.device),
-                gt_mask=Bounded(0, 1, (1, h, w), dtype=torch.bool, device=self.device),
-                robot_mask=Bounded(0, 1, (1, h, w), dtype=torch.bool, device=self.device),
-                device=self.device,
-            )
+            cam: Composite({k: v.clone() for k, v in views.items()}, device=self.device)
             for cam in keys.CAMERAS
         }
         proprio = Unbounded((len(PROPRIO_NAMES),), dtype=torch.float32, device=self.device)
@@ -196,11 +205,9 @@ class HsrEnv(EnvBase):
             self._last_frames = frames
         obs = {}
         for cam, (rgb, gt, robot) in frames.items():
-            obs[cam] = {
-                "rgb": torch.from_numpy(rgb),
-                "gt_mask": torch.from_numpy(gt),
-                "robot_mask": torch.from_numpy(robot),
-            }
+            obs[cam] = {"rgb": torch.from_numpy(rgb)}
+            if gt is not None:
+                obs[cam].update(gt_mask=torch.from_numpy(gt), robot_mask=torch.from_numpy(robot))
         obs["proprio"] = torch.from_numpy(np.nan_to_num(self.proprio()).astype(np.float32))
         terminated, truncated = (False, False) if done is None else done
         out = {

@@ -49,6 +49,8 @@ class MmilGymEnv(gymnasium.Env):
         variant: variant name or :class:`~mmil.envs.variants.Variant`.
         image_size: (height, width) of both cameras.
         max_steps: steps before truncation (default: the task's).
+        render_mode: ``"rgb_array"`` to let :meth:`render` return both camera images.
+        masks: include ``gt_mask`` and ``robot_mask``.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
@@ -60,19 +62,20 @@ class MmilGymEnv(gymnasium.Env):
         image_size: tuple[int, int] = (96, 128),
         max_steps: int | None = None,
         render_mode: str | None = None,
+        masks: bool = True,
     ) -> None:
         from . import make_env
 
-        self.env = make_env(task, variant, image_size=image_size, max_steps=max_steps)
+        self.env = make_env(task, variant, image_size=image_size, max_steps=max_steps, masks=masks)
+        self._views = ("rgb", "gt_mask", "robot_mask") if masks else ("rgb",)
         self.render_mode = render_mode
         h, w = image_size
-        camera = spaces.Dict(
-            {
-                "rgb": spaces.Box(0, 255, (3, h, w), np.uint8),
-                "gt_mask": spaces.Box(0, 1, (1, h, w), np.bool_),
-                "robot_mask": spaces.Box(0, 1, (1, h, w), np.bool_),
-            }
-        )
+        boxes = {
+            "rgb": spaces.Box(0, 255, (3, h, w), np.uint8),
+            "gt_mask": spaces.Box(0, 1, (1, h, w), np.bool_),
+            "robot_mask": spaces.Box(0, 1, (1, h, w), np.bool_),
+        }
+        camera = spaces.Dict({k: boxes[k] for k in self._views})
         self.observation_space = spaces.Dict(
             {
                 **{cam: camera for cam in keys.CAMERAS},
@@ -85,11 +88,7 @@ class MmilGymEnv(gymnasium.Env):
 
     def _obs(self, td: TensorDict) -> dict[str, Any]:
         obs = {
-            cam: {
-                "rgb": td[keys.rgb_key(cam)].numpy(),
-                "gt_mask": td[keys.gt_mask_key(cam)].numpy(),
-                "robot_mask": td[keys.robot_mask_key(cam)].numpy(),
-            }
+            cam: {view: td[keys.OBSERVATION, cam, view].numpy() for view in self._views}
             for cam in keys.CAMERAS
         }
         obs["proprio"] = td[keys.PROPRIO].numpy()

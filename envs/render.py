@@ -33,6 +33,8 @@ class CameraRig:
         width: image width (pixels).
         task_geoms: geom ids of the task objects.
         robot_geoms: geom ids of the robot.
+        masks: also render the segmentation frames the masks come from (else the masks are
+            None, which saves about 40 % of the rendering time).
 
     Examples:
         >>> from mmil.envs.scene import build_scene
@@ -52,9 +54,10 @@ class CameraRig:
         width: int,
         task_geoms: np.ndarray,
         robot_geoms: np.ndarray,
+        masks: bool = True,
     ) -> None:
         self.model, self.cameras = model, cameras
-        self.height, self.width = height, width
+        self.height, self.width, self.masks = height, width, masks
         # Index 0 is the background (id -1); geom g sits at g + 1.
         self._labels = np.zeros(model.ngeom + 1, dtype=np.uint8)
         self._labels[np.asarray(task_geoms) + 1] = _TASK
@@ -75,23 +78,28 @@ class CameraRig:
                 "MuJoCo fixes its backend when first imported; import mmil before mujoco or "
                 "torchrl.envs, or set MUJOCO_GL=egl (headless) or glfw (with a display)"
             ) from error
-        self._seg = mujoco.Renderer(self.model, self.height, self.width)
-        self._seg.enable_segmentation_rendering()
+        if self.masks:
+            self._seg = mujoco.Renderer(self.model, self.height, self.width)
+            self._seg.enable_segmentation_rendering()
 
-    def render(self, data: mujoco.MjData) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
-        """Per camera: RGB uint8 [3, H, W], task mask bool [1, H, W], robot mask bool [1, H, W]."""
+    def render(self, data: mujoco.MjData) -> dict[str, tuple]:
+        """Per camera: RGB uint8 [3, H, W], task mask bool [1, H, W], robot mask bool [1, H, W]
+        (the masks are None without ``masks``)."""
         if self._rgb is None:
             self._open()
         out = {}
         for cam in self.cameras:
             self._rgb.update_scene(data, cam)
-            rgb = self._rgb.render()
+            rgb = np.ascontiguousarray(self._rgb.render().transpose(2, 0, 1))
+            if self._seg is None:
+                out[cam] = (rgb, None, None)
+                continue
             self._seg.update_scene(data, cam)
             seg = self._seg.render()
             ids = np.where(seg[..., 1] == _GEOM, seg[..., 0] + 1, 0)
             labels = self._labels[ids]
             out[cam] = (
-                np.ascontiguousarray(rgb.transpose(2, 0, 1)),
+                rgb,
                 (labels == _TASK)[None],
                 (labels == _ROBOT)[None],
             )

@@ -172,7 +172,7 @@ _OOD_SHELF_LOOK = Appearance(
 )
 _OOD_FLOOR_LOOK = Appearance(
     floor=Texture(kind="tiles", rgb1=(0.62, 0.48, 0.36), rgb2=(0.2, 0.18, 0.16), seed=7),
-    floor_repeat=30.0,
+    floor_repeat=12.0,
 )
 
 #: Built-in variants per task, in the order of ``mmil.envs.TASKS``.

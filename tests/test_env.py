@@ -180,3 +180,31 @@ def test_parallel_env_with_spawn_renders_in_workers():
     rollout = env.rollout(2)
     assert rollout[keys.rgb_key(keys.IN_HAND)].shape == (2, 2, 3, 16, 16)
     env.close()
+
+
+def test_masks_off_drops_the_mask_keys_and_keeps_specs_valid():
+    env = make_env("pick_bottle_from_shelf", seed=0, image_size=(16, 16), masks=False)
+    check_env_specs(env)
+    td = env.reset()
+    assert keys.gt_mask_key(keys.HEAD) not in td.keys(True)
+    assert td[keys.rgb_key(keys.IN_HAND)].shape == (3, 16, 16)
+
+
+def test_robot_mask_covers_exactly_the_pixels_that_change_when_the_robot_is_hidden(pick_env):
+    import mujoco
+
+    td = _start(pick_env, 0)
+    base = pick_env.base_env
+    renderer = mujoco.Renderer(base.sim.model, 96, 128)
+    option = mujoco.MjvOption()
+    option.geomgroup[2] = 0
+    renderer.enable_segmentation_rendering()
+    renderer.update_scene(base.sim.data, keys.HEAD, scene_option=option)
+    seg_without_robot = renderer.render()
+    renderer.update_scene(base.sim.data, keys.HEAD)
+    seg_with_robot = renderer.render()
+    renderer.close()
+    changed = torch.from_numpy((seg_with_robot != seg_without_robot).any(-1))
+    robot = td[keys.robot_mask_key(keys.HEAD)][0]
+    assert robot.any()
+    assert torch.equal(robot, changed)
