@@ -112,6 +112,9 @@ def test_resume_with_another_method_is_refused(tmp_path, demos, capsys):
     assert main([*SMOKE, "--dataset-dir", str(demos), "--aug", "none", "--run-dir", str(run)]) == 0
     assert main(["--resume", str(run), "--method", "original"]) == 2
     assert "method: 'am' -> 'original'" in capsys.readouterr().err
+    # A fresh run into the same directory would mix two runs' checkpoints.
+    assert main([*SMOKE, "--dataset-dir", str(demos), "--aug", "none", "--run-dir", str(run)]) == 2
+    assert "--resume" in capsys.readouterr().err
 
 
 def test_missing_dataset_is_a_clear_error(tmp_path, capsys):

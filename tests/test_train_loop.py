@@ -142,3 +142,24 @@ def test_tensorboard_logger_without_the_package_is_a_clear_error(tmp_path, monke
     )
     with pytest.raises(ConfigError, match="tensorboard package.*--logger csv"):
         make_logger("tensorboard", tmp_path)
+
+
+def test_periodic_evaluation_checkpoints_then_evaluates_the_id_variant(tmp_path, monkeypatch):
+    from types import SimpleNamespace
+
+    from mmil.trainers import evaluation
+
+    calls = []
+
+    def fake_evaluate(run_dir, **kwargs):
+        calls.append((ckpt.load_latest(run_dir)["step"], kwargs["variants"]))
+        return SimpleNamespace(variants=[SimpleNamespace(name="id", rate=0.5)])
+
+    monkeypatch.setattr(evaluation, "_evaluate_function", lambda: fake_evaluate)
+    trainer = _trainer(
+        tmp_path, steps=4, checkpoint_every=3, hooks=[evaluation.PeriodicEvaluation(2)]
+    )
+    trainer.train()
+    # Step 4 is the last step: the final evaluation is the run's business, not the hook's.
+    assert calls == [(2, ["id"])]
+    assert (tmp_path / "logs" / "scalars" / "success" / "id.csv").read_text() == "2,0.5\n"

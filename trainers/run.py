@@ -32,6 +32,7 @@ from mmil.trainers.pipeline import fit_normalizer, make_train_buffer, open_demos
 from mmil.trainers.trainer import Trainer
 
 from mmil.errors import CheckpointConfigError
+from mmil.keys import PROPRIO
 from mmil.policies import DiffusionPolicy, save_policy
 
 _log = logging.getLogger(__name__)
@@ -69,7 +70,6 @@ def resolve_run(
     policy_overrides: dict[str, Any],
     resume: Path | None,
     resume_overrides: dict[str, Any],
-    proprio_dim: int | None = None,
 ) -> tuple[RunConfig | None, TrainConfig]:
     """The training config of a new run, or the saved one of ``resume`` with allowed overrides.
 
@@ -130,9 +130,7 @@ def _train(
     seed_everything(cfg.seed + info.rank)
     dataset, num_steps, (sources, extra_keys, transforms) = prepare_data(cfg, info)
     if run is None:
-        proprio_dim = int(
-            dataset.buffer.storage.get(slice(0, 1)).get(("observation", "proprio")).shape[-1]
-        )
+        proprio_dim = int(dataset.buffer.storage.get(slice(0, 1)).get(PROPRIO).shape[-1])
         run = RunConfig.resolve(cfg, proprio_dim, policy_overrides)
     run_dir = Path(resume) if resume is not None else _shared_run_dir(cfg, info)
     policy = make_policy(run, dataset, num_steps, device)
@@ -190,6 +188,11 @@ def _shared_run_dir(cfg: TrainConfig, info: DistInfo) -> Path:
         torch.distributed.broadcast_object_list(chosen, src=0)
     run_dir = Path(chosen[0])
     if info.is_main:
+        if ckpt.list_checkpoints(run_dir):
+            raise CheckpointConfigError(
+                f"run directory {str(run_dir)!r} already holds checkpoints; continue it with "
+                f"--resume {run_dir} or choose another --run-dir"
+            )
         run_dir.mkdir(parents=True, exist_ok=True)
     return run_dir
 
