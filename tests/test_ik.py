@@ -135,3 +135,32 @@ def test_out_of_range_action_is_clipped_and_reported():
     state = privileged_state(env)
     # The command moved by at most the action bound (5 cm), not by 1 m.
     assert np.linalg.norm(state["command_hand_pos"] - state["hand_pos"]) < 0.06
+
+
+def test_delta_to_steers_the_commanded_hand_onto_a_world_pose():
+    from mmil.envs import delta_to
+
+    env = make_env("pick_bottle_from_shelf", seed=0, image_size=(16, 16))
+    td = env.reset()
+    start = privileged_state(env)
+    goal = start["command_hand_pos"] + np.array([0.12, -0.06, 0.05])
+    rotation = start["command_hand_rot"]
+    for _ in range(15):
+        motion = delta_to(env, goal, rotation, max_translation=0.02)
+        assert np.linalg.norm(motion[:3]) <= 0.02 + 1e-9
+        td[keys.ACTION] = torch.tensor(np.r_[motion, 1.0], dtype=torch.float32)
+        td = env.step(td)["next"]
+    state = privileged_state(env)
+    assert np.linalg.norm(state["command_hand_pos"] - goal) < 1e-3
+    assert np.linalg.norm(state["hand_pos"] - goal) < 5e-3
+    np.testing.assert_allclose(state["command_hand_rot"], rotation, atol=1e-3)
+
+
+def test_privileged_state_reports_objects_base_and_hand():
+    env = make_env("place_banana_on_plate", seed=0, image_size=(16, 16))
+    env.reset()
+    state = privileged_state(env)
+    assert set(state["objects"]) == {"plate", "banana"}
+    assert state["base_pose"].shape == (3,)
+    assert state["hand_rot"].shape == (3, 3)
+    assert 0.0 <= state["gripper_opening"] < 0.02  # closed on the banana
