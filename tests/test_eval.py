@@ -94,7 +94,7 @@ def test_trial_i_starts_from_the_same_state_for_two_checkpoints(tmp_path):
 
 
 class _NanAfterFirstStep(Transform):
-    """Puts NaN into the physics (applied forces) after the first step of every episode."""
+    """Puts NaN into qpos (through the env's privileged sim handle) after the first step."""
 
     def _reset(self, tensordict, tensordict_reset):
         self.steps = 0
@@ -103,8 +103,7 @@ class _NanAfterFirstStep(Transform):
     def _step(self, tensordict, next_tensordict):
         self.steps += 1
         if self.steps == 1:
-            # NaN generalised forces make MuJoCo flag a bad acceleration (its divergence check).
-            self.parent.base_env.sim.data.qfrc_applied[:] = np.nan
+            self.parent.base_env.sim.data.qpos[:] = np.nan
         return next_tensordict
 
 
@@ -138,6 +137,17 @@ def test_run_directory_loads_the_ema_weights(tmp_path):
     for name, p in loaded.policy.named_parameters():
         assert torch.equal(p, dict(ema.module.named_parameters())[name])
     assert not loaded.policy.training
+
+
+def test_run_directory_prefers_the_exported_ema_policy(tmp_path):
+    run, _ = _run_dir(tmp_path)
+    torch.manual_seed(3)
+    exported = DiffusionPolicy(PolicyConfig.preset("smoke", method="original", proprio_dim=9))
+    save_policy(run / "policy.pt", exported)
+    loaded = load_checkpoint(run)
+    assert loaded.task == PICK and loaded.method == "original"
+    for name, p in loaded.policy.named_parameters():
+        assert torch.equal(p, dict(exported.named_parameters())[name])
 
 
 def test_run_directory_eval_writes_into_run_eval(tmp_path):

@@ -125,3 +125,13 @@ def test_fake_env_follows_the_env_contract():
     from torchrl.envs.utils import check_env_specs
 
     check_env_specs(FakeTaskEnv())
+
+
+def test_rollout_leaves_the_torch_thread_count_as_it_found_it():
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        _run(episodes=2, num_envs=2)
+        assert torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(before)

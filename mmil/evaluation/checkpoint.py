@@ -3,8 +3,8 @@
 Accepted ``checkpoint`` paths:
 
 - a training run directory (``RUN_DIR/config.json`` + ``RUN_DIR/checkpoints/``, written by
-  ``python -m mmil.train``): the newest checkpoint's **EMA** weights are evaluated (or
-  ``RUN_DIR/policy.pt``, the exported EMA policy, when no checkpoint is left);
+  ``python -m mmil.train``): ``RUN_DIR/policy.pt``, the EMA policy the trainer exports, or
+  else the newest checkpoint's **EMA** weights;
 - one ``RUN_DIR/checkpoints/step_*.pt`` file of such a run;
 - a policy file written by :func:`mmil.policies.save_policy`; its task and image size come from
   ``PolicyConfig.extra`` (keys ``task``, ``image_size``) or from the caller.
@@ -22,7 +22,7 @@ from mmil.errors import CheckpointError, ConfigError, MmilError
 from mmil.policies import DiffusionPolicy, PolicyConfig, load_policy
 
 _EMA_PREFIX = "module."
-#: The EMA policy a finished run exports beside its checkpoints (``python -m mmil.train``).
+#: The EMA policy a run exports beside its checkpoints (``mmil.trainers.run.POLICY_FILE``).
 FINAL_POLICY = "policy.pt"
 
 
@@ -109,19 +109,17 @@ def load_checkpoint(
         )
     step = -1
     if path.is_dir():
-        data = ckpt.load_latest(path)
         run_dir = path
-        if data is not None:
-            policy, train, step = (
-                _policy_from_training(data, path),
-                data["config"]["train"],
-                int(data["step"]),
-            )
-        elif (path / FINAL_POLICY).is_file():
-            # Checkpoints pruned: the run's exported EMA policy and its config still say it all.
+        if (path / FINAL_POLICY).is_file():
+            # The trainer exports the current EMA weights here before every evaluation, so this
+            # file is as new as the last checkpoint or newer.
             policy, train = load_policy(path / FINAL_POLICY), ckpt.read_config(path)["train"]
         else:
-            raise CheckpointError(f"run directory {str(path)!r} has no checkpoint yet")
+            data = ckpt.load_latest(path)
+            if data is None:
+                raise CheckpointError(f"run directory {str(path)!r} has no checkpoint yet")
+            policy = _policy_from_training(data, path)
+            train, step = data["config"]["train"], int(data["step"])
     else:
         try:
             data = torch.load(path, map_location="cpu", weights_only=True)

@@ -20,7 +20,10 @@ from mmil.policies import DiffusionPolicy
 
 
 def gradcam(
-    policy: DiffusionPolicy, obs: TensorDictBase, generator: torch.Generator | None = None
+    policy: DiffusionPolicy,
+    obs: TensorDictBase,
+    generator: torch.Generator | None = None,
+    positive_only: bool = True,
 ) -> dict[str, Tensor]:
     """GradCAM maps of one observation window.
 
@@ -29,6 +32,7 @@ def gradcam(
         obs: batch [1] with ``("observation", cam, "rgb")`` uint8 [1, To, 3, h, w] and
             ``("observation", "proprio")`` [1, To, P] (the policy's input contract).
         generator: sampling noise of the DDIM chain (fixed for reproducible maps).
+        positive_only: GradCAM's ReLU; ``False`` keeps negative evidence too (maps in [-1, 1]).
 
     Returns:
         camera -> float [h, w] map in [0, 1] (all zeros where no pixel pushes the action).
@@ -74,10 +78,12 @@ def gradcam(
         # The trunk saw B * To images; attribute the newest observation step.
         a, g = feat[-1].detach(), feat.grad[-1]
         weights = g.mean(dim=(1, 2))
-        cam_map = F.relu((weights[:, None, None] * a).sum(0))
+        cam_map = (weights[:, None, None] * a).sum(0)
+        if positive_only:
+            cam_map = F.relu(cam_map)
         cam_map = F.interpolate(
             cam_map[None, None], size=cfg.image_shape, mode="bilinear", align_corners=False
         )[0, 0]
-        peak = cam_map.max()
+        peak = cam_map.abs().max()
         maps[cam] = cam_map / peak if peak > 0 else cam_map
     return maps

@@ -19,6 +19,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.collectors import Collector
@@ -246,6 +247,10 @@ def _collect(
     policy: Callable[[TensorDictBase], TensorDictBase],
     tracker: EpisodeTracker,
 ) -> None:
+    # torchrl's batched envs change the process's torch thread count (ParallelEnv lowers it at
+    # start; SerialEnv/ParallelEnv.close() raise it by the worker count), which made every later
+    # evaluation in the same process ~10x slower on 2 busy cores: restore it afterwards.
+    threads = torch.get_num_threads()
     env = _batched_env(cfg, worker_kwargs)
     collector = None
     try:
@@ -268,3 +273,4 @@ def _collect(
             collector.shutdown()
         if not env.is_closed:
             env.close()
+        torch.set_num_threads(threads)

@@ -1,0 +1,81 @@
+"""Evaluation throughput: episodes/minute with 1 and 2 env workers (serial and parallel).
+
+Runs :func:`mmil.evaluation.rollout.run_variant` (the collector path ``python -m mmil.eval``
+uses) with an untrained policy of the chosen preset on the real env, the same trials for every
+setting, and prints episodes/minute, env steps/second and the ratio against one serial env
+measured in the same run. REFERENCE.md found SerialEnv as fast as ParallelEnv on 2 cores.
+
+    python benchmarks/eval.py [--task place_banana_on_plate] [--preset cpu] [--episodes 6]
+        [--max-steps 30] [--settings serial:1,serial:2,parallel:2]
+"""
+
+from __future__ import annotations
+
+# isort: off
+import mmil  # noqa: F401  (selects MUJOCO_GL=egl before torchrl imports mujoco)
+
+# isort: on
+
+import argparse
+import time
+
+import torch
+from mmil.envs import make_env
+from mmil.trainers.config import TrainConfig
+
+from mmil.evaluation.rollout import RolloutConfig, run_variant
+from mmil.keys import CAMERAS
+from mmil.policies import ChunkedActor, DiffusionPolicy, PolicyConfig
+
+
+def measure(
+    task: str, preset: str, backend: str, num_envs: int, episodes: int, max_steps: int
+) -> tuple[float, float, int]:
+    """(episodes per minute, env steps per second, steps) of one setting."""
+    train = TrainConfig.preset(preset, task=task)
+    torch.manual_seed(0)
+    policy = DiffusionPolicy(
+        PolicyConfig.preset(preset, proprio_dim=9, image_shape=train.crop_size)
+    ).eval()
+    actor = ChunkedActor(policy, seed=0)
+    cfg = RolloutConfig(episodes=episodes, num_envs=num_envs, backend=backend)
+    kwargs = {"task": task, "variant": "id", "image_size": train.image_size, "max_steps": max_steps}
+    start = time.perf_counter()
+    records, _ = run_variant(
+        "id", make_env, kwargs, actor, cfg, crop=train.crop_size, cameras=CAMERAS
+    )
+    elapsed = time.perf_counter() - start
+    steps = sum(r.length for r in records)
+    return 60 * len(records) / elapsed, steps / elapsed, steps
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--task", default="place_banana_on_plate")
+    parser.add_argument("--preset", default="cpu", help="policy/image preset (smoke, cpu)")
+    parser.add_argument("--episodes", type=int, default=6)
+    parser.add_argument("--max-steps", type=int, default=30, help="episode step limit")
+    parser.add_argument(
+        "--settings", default="serial:1,serial:2,parallel:2", help="backend:num_envs list"
+    )
+    parser.add_argument(
+        "--threads", type=int, default=1, help="torch threads of the policy process"
+    )
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    settings = [(b, int(n)) for b, n in (s.split(":") for s in args.settings.split(","))]
+    print(
+        f"task {args.task}, preset {args.preset}, {args.episodes} episodes of <= {args.max_steps} steps, {torch.get_num_threads()} torch threads"
+    )
+    print(
+        f"{'setting':12s} {'episodes/min':>12s} {'steps/s':>8s} {'steps':>6s} {'vs serial:1':>11s}"
+    )
+    base = None
+    for backend, n in settings:
+        epm, sps, steps = measure(args.task, args.preset, backend, n, args.episodes, args.max_steps)
+        base = base or sps
+        print(f"{backend}:{n:<5d} {epm:12.1f} {sps:8.1f} {steps:6d} {sps / base:10.2f}x")
+
+
+if __name__ == "__main__":
+    main()
