@@ -11,7 +11,7 @@ Presets (every value can be overridden by a flag, see :mod:`mmil.trainers.flags`
 - ``smoke``: seconds; tiny images, a handful of steps. For tests.
 - ``cpu``: the embedded default (``python -m mmil.train``). Budgeted in gradient steps from
   REFERENCE.md's calibration (a plain image DP reached 78 % after 2,668 steps at 96x128 on this
-  2-core CPU): 2,500 steps of batch 64 with ~90 % random crops, AdamW 3e-4, 100 warm-up steps,
+  2-core CPU): 3,000 steps of batch 64 with ~90 % random crops, AdamW 3e-4, 100 warm-up steps,
   EMA max decay 0.999. PixMix runs online on each sampled batch: with the fused C kernel of
   :mod:`mmil.transforms.pixmix` it costs a small share of a step (``benchmarks/train.py``).
 - ``paper``: the paper's Table I for a GPU: ResNet18-GN, 320x240 frames with 288x216 random crops,
@@ -97,7 +97,7 @@ class TrainConfig:
     """(H, W) of the recorded camera frames."""
     crop_size: tuple[int, int] = (88, 116)
     """(h, w) of the random training crop (centre crop at evaluation); the policy's input size."""
-    steps: int = 2500
+    steps: int = 3000
     """Total gradient steps."""
     batch_size: int = 64
     """Windows per gradient step and per process (DDP multiplies it by the world size)."""

@@ -87,7 +87,7 @@ class Trainer:
             ids = [device.index] if device.type == "cuda" else None
             self.model = DistributedDataParallel(self.model, device_ids=ids)
         self.logger = make_logger(self.cfg.logger, self.run_dir) if self.dist.is_main else None
-        self._timing = {"data": 0.0, "total": 0.0}
+        self._timing = {"data": 0.0, "total": 0.0, "steps": 0.0}
 
     # -- the loop -------------------------------------------------------------------------
     def train(self) -> list[dict[str, float]]:
@@ -109,6 +109,7 @@ class Trainer:
                 self.step += 1
                 self._timing["data"] += data_done - start
                 self._timing["total"] += time.perf_counter() - start
+                self._timing["steps"] += 1
                 self._after_step(losses, bar)
         if self.dist.is_main and (self.last_checkpoint is None or self._last_saved != self.step):
             self.save()
@@ -156,8 +157,8 @@ class Trainer:
             metrics = {k: mean_over_ranks(v, self.dist) for k, v in losses.items()}
             metrics["lr"] = self.optimizer.param_groups[0]["lr"]
             metrics["data_share"] = self._timing["data"] / max(self._timing["total"], 1e-9)
-            metrics["steps_per_s"] = cfg.log_every / max(self._timing["total"], 1e-9)
-            self._timing = {"data": 0.0, "total": 0.0}
+            metrics["steps_per_s"] = self._timing["steps"] / max(self._timing["total"], 1e-9)
+            self._timing = {"data": 0.0, "total": 0.0, "steps": 0.0}
             if self.dist.is_main:
                 self._log_metrics(metrics)
                 bar.set_postfix(loss=f"{metrics['loss']:.4f}", lr=f"{metrics['lr']:.2e}")
