@@ -31,6 +31,14 @@ arm_roll, wrist_flex, wrist_roll, finger travel in m, base vx, vy, wz in the bas
 
 Seeding: ``env.set_seed(s)`` then ``reset()`` reproduces the same sequence of episodes; a reset
 tensordict carrying ``("info", "seed")`` starts exactly the episode of that seed.
+
+Cameras: ``head`` (45 deg vertical field of view) sits on the pan/tilt head, which rises with the
+torso; in the pick task it looks straight at the shelf (bottle fully visible at t=0, then the arm
+enters from the lower left and hides about half of the bottle from the grasp on), in the place task
+it is panned 0.5 rad right and tilted 1 rad down at the plate on the floor (the arm comes into view
+as the banana is carried over). ``in_hand`` (75 deg) looks along the hand's approach axis from
+the palm, the fingertips at the bottom of the image. ``masks=False`` drops the two mask keys
+and their segmentation renders for RGB-only rollouts.
 """
 
 from __future__ import annotations

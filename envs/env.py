@@ -2,8 +2,9 @@
 
 Native ``EnvBase`` rather than ``GymWrapper``: the observation is nested
 (``("observation", cam, "rgb")``...), which a gymnasium ``Dict`` space and TorchRL's info-dict
-reader only approximate, and measured on this CPU it ran 215-250 steps/s against ~200 for the
-Gym path. The 7-D relative end-effector action of the paper is layered on top by
+reader only approximate, and a native env measured on this CPU (REFERENCE.md) ran 215-250
+steps/s against ~200 for the same simulation behind ``GymEnv``: no per-step dict-to-tensordict
+conversion of a gym space, and the nested keys come out as they are stored. The 7-D relative end-effector action of the paper is layered on top by
 :class:`~mmil.envs.ik_action.RelativeEEAction`; :func:`mmil.envs.make_env` builds both.
 
 This env's own action is ``float32 [9]``: position targets of the IK joints (base x, y, yaw,
