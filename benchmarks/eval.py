@@ -1,8 +1,9 @@
 """Evaluation throughput: episodes/minute with 1 and 2 env workers (serial and parallel).
 
 Runs :func:`mmil.evaluation.rollout.run_variant` (the collector path ``python -m mmil.eval``
-uses) with an untrained policy of the chosen preset on the real env, the same trials for every
-setting, and prints episodes/minute, env steps/second and the ratio against one serial env
+uses) with an untrained policy of the chosen preset on the real env (its chunks are computed, but
+by default the robot holds still so that every episode lasts ``--max-steps``), the same trials
+for every setting, and prints episodes/minute, env steps/second and the ratio against one serial env
 measured in the same run. REFERENCE.md found SerialEnv as fast as ParallelEnv on 2 cores.
 
     python benchmarks/eval.py [--task place_banana_on_plate] [--preset cpu] [--episodes 6]
@@ -22,14 +23,32 @@ import time
 import torch
 from mmil.envs import make_env
 from mmil.trainers.config import TrainConfig
+from tensordict.nn import TensorDictModuleBase
 
 from mmil.evaluation.rollout import RolloutConfig, run_variant
-from mmil.keys import CAMERAS
+from mmil.keys import ACTION, CAMERAS
 from mmil.policies import ChunkedActor, DiffusionPolicy, PolicyConfig
 
 
+class HoldStill(TensorDictModuleBase):
+    """Runs the diffusion actor (so its cost counts) but commands no motion, gripper open, so
+    every episode lasts the step limit: throughput then measures steady stepping, not resets."""
+
+    def __init__(self, actor: ChunkedActor) -> None:
+        super().__init__()
+        self.actor = actor
+        self.in_keys, self.out_keys = actor.in_keys, actor.out_keys
+
+    def forward(self, td):
+        td = self.actor(td)
+        still = torch.zeros_like(td.get(ACTION))
+        still[..., -1] = 1.0
+        td.set(ACTION, still)
+        return td
+
+
 def measure(
-    task: str, preset: str, backend: str, num_envs: int, episodes: int, max_steps: int
+    task: str, preset: str, backend: str, num_envs: int, episodes: int, max_steps: int, still: bool
 ) -> tuple[float, float, int]:
     """(episodes per minute, env steps per second, steps) of one setting."""
     train = TrainConfig.preset(preset, task=task)
@@ -38,6 +57,7 @@ def measure(
         PolicyConfig.preset(preset, proprio_dim=9, image_shape=train.crop_size)
     ).eval()
     actor = ChunkedActor(policy, seed=0)
+    actor = HoldStill(actor) if still else actor
     cfg = RolloutConfig(episodes=episodes, num_envs=num_envs, backend=backend)
     kwargs = {"task": task, "variant": "id", "image_size": train.image_size, "max_steps": max_steps}
     start = time.perf_counter()
@@ -72,7 +92,15 @@ def main() -> None:
     )
     base = None
     for backend, n in settings:
-        epm, sps, steps = measure(args.task, args.preset, backend, n, args.episodes, args.max_steps)
+        epm, sps, steps = measure(
+            args.task,
+            args.preset,
+            backend,
+            n,
+            args.episodes,
+            args.max_steps,
+            not args.policy_actions,
+        )
         base = base or sps
         print(f"{backend}:{n:<5d} {epm:12.1f} {sps:8.1f} {steps:6d} {sps / base:10.2f}x")
 

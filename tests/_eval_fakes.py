@@ -19,6 +19,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from mmil.errors import SimulationError
 from mmil.keys import (
     ACTION,
     ACTION_DIM,
@@ -47,7 +48,8 @@ def expected_outcome(seed: int, diverge: bool = False) -> tuple[bool, int]:
 
 class FakeTaskEnv(EnvBase):
     """Batch-less fake task env; ``diverge=True`` makes every episode's physics blow up at step 2,
-    ``crash_seed`` kills the worker process when an episode with that seed starts."""
+    ``crash_seed`` kills the worker process when an episode with that seed starts,
+    ``raise_seed`` raises a ``SimulationError`` on the first step of that seed's episode."""
 
     def __init__(
         self,
@@ -55,11 +57,13 @@ class FakeTaskEnv(EnvBase):
         diverge: bool = False,
         crash_seed: int | None = None,
         proprio_dim: int = 8,
+        raise_seed: int | None = None,
     ):
         super().__init__(batch_size=torch.Size([]))
         self.image_size = tuple(image_size)
         self.diverge = diverge
         self.crash_seed = crash_seed
+        self.raise_seed = raise_seed
         h, w = self.image_size
         obs = {rgb_key(c): Bounded(0, 255, (3, h, w), dtype=torch.uint8) for c in CAMERAS}
         obs[PROPRIO] = Unbounded((proprio_dim,))
@@ -111,6 +115,8 @@ class FakeTaskEnv(EnvBase):
         return td
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if self._seed == self.raise_seed:
+            raise SimulationError(f"fake physics blew up in the episode of seed {self._seed}")
         self._t += 1
         success, length = expected_outcome(self._seed, self.diverge)
         ended = self._t >= length

@@ -56,6 +56,15 @@ def test_diverging_episodes_are_failures_with_reason_and_evaluation_goes_on():
     assert all(not r.success and r.reason == "diverged" and r.length == 2 for r in records)
 
 
+def test_env_raising_fails_only_that_trial_after_isolated_retries():
+    bad = trial_seed(0, "id", 1)
+    records, _ = _run(episodes=4, num_envs=2, env_kwargs={"raise_seed": bad})
+    assert [r.trial for r in records] == [0, 1, 2, 3]
+    assert (records[1].success, records[1].reason) == (False, "diverged")
+    for r in records[:1] + records[2:]:
+        assert (r.success, r.length) == expected_outcome(r.seed)
+
+
 def test_recorded_trials_keep_cropped_frames_and_attention_per_step():
     records, traces = _run(episodes=3, videos=2)
     assert set(traces) == {0, 1}

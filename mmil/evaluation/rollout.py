@@ -218,7 +218,9 @@ def run_variant(
             log.warning("variant %s: env workers failed: %s", variant, exc)
             failure = _crash_reason(exc)
         suspects = [i for q in queues for i in q if i not in tracker.finished]
-        if failure is not None and not isolated:
+        # A crash is attributable only when a single trial was running; else isolate and retry.
+        attributable = sum(map(len, queues)) == 1
+        if failure is not None and not attributable:
             isolated = True
         elif suspects:
             # Isolated crash, or a clean round that skipped a trial (its seed consumed by an
