@@ -31,7 +31,7 @@ from mmil.policies import ChunkedActor, DiffusionPolicy, PolicyConfig
 
 
 class HoldStill(TensorDictModuleBase):
-    """Runs the diffusion actor (so its cost counts) but commands no motion, gripper open, so
+    """Runs the diffusion actor (so its cost counts) but commands no motion, gripper closed, so
     every episode lasts the step limit: throughput then measures steady stepping, not resets."""
 
     def __init__(self, actor: ChunkedActor) -> None:
@@ -42,7 +42,7 @@ class HoldStill(TensorDictModuleBase):
     def forward(self, td):
         td = self.actor(td)
         still = torch.zeros_like(td.get(ACTION))
-        still[..., -1] = 1.0
+        still[..., -1] = -1.0  # closed: the place task starts with the banana in the hand
         td.set(ACTION, still)
         return td
 
@@ -80,6 +80,11 @@ def main() -> None:
     )
     parser.add_argument(
         "--threads", type=int, default=1, help="torch threads of the policy process"
+    )
+    parser.add_argument(
+        "--policy-actions",
+        action="store_true",
+        help="execute the untrained policy's actions (episodes then end early) instead of holding still",
     )
     args = parser.parse_args()
     torch.set_num_threads(args.threads)

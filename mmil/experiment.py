@@ -121,12 +121,11 @@ def run_identity(config: Any) -> str:
 
 
 def is_finished(run_dir: Path, steps: int) -> bool:
-    """True if ``run_dir`` holds its final EMA policy or the checkpoint of step ``steps``."""
+    """True if ``run_dir`` holds the checkpoint of its final step ``steps`` (the trainer always
+    writes one when a run completes; an interrupted run lacks it and is resumed by training)."""
     from mmil.trainers.checkpoint import CHECKPOINT_DIR, checkpoint_name
 
-    return (run_dir / "policy.pt").is_file() or (
-        run_dir / CHECKPOINT_DIR / checkpoint_name(steps)
-    ).is_file()
+    return (run_dir / CHECKPOINT_DIR / checkpoint_name(steps)).is_file()
 
 
 def plan_runs(

@@ -22,9 +22,11 @@ class FakeTrainer:
         self.configs.append(config)
         from pathlib import Path
 
+        from mmil.trainers.checkpoint import checkpoint_name
+
         run = Path(config.run_dir)
-        run.mkdir(parents=True, exist_ok=True)
-        (run / "policy.pt").write_bytes(b"final")
+        (run / "checkpoints").mkdir(parents=True, exist_ok=True)
+        (run / "checkpoints" / checkpoint_name(config.steps)).write_bytes(b"final")
         return run
 
 

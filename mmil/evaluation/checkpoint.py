@@ -4,7 +4,7 @@ Accepted ``checkpoint`` paths:
 
 - a training run directory (``RUN_DIR/config.json`` + ``RUN_DIR/checkpoints/``, written by
   ``python -m mmil.train``): ``RUN_DIR/policy.pt``, the EMA policy the trainer exports, or
-  else the newest checkpoint's **EMA** weights;
+  the newest checkpoint's **EMA** weights when that checkpoint is newer (mid-training);
 - one ``RUN_DIR/checkpoints/step_*.pt`` file of such a run;
 - a policy file written by :func:`mmil.policies.save_policy`; its task and image size come from
   ``PolicyConfig.extra`` (keys ``task``, ``image_size``) or from the caller.
@@ -110,10 +110,13 @@ def load_checkpoint(
     step = -1
     if path.is_dir():
         run_dir = path
-        if (path / FINAL_POLICY).is_file():
-            # The trainer exports the current EMA weights here before every evaluation, so this
-            # file is as new as the last checkpoint or newer.
-            policy, train = load_policy(path / FINAL_POLICY), ckpt.read_config(path)["train"]
+        exported = path / FINAL_POLICY
+        newest = ckpt.list_checkpoints(path)[-1:]
+        # The trainer exports the final EMA policy; a resumed run's newer checkpoints win over it.
+        if exported.is_file() and all(
+            exported.stat().st_mtime >= c.stat().st_mtime for c in newest
+        ):
+            policy, train = load_policy(exported), ckpt.read_config(path)["train"]
         else:
             data = ckpt.load_latest(path)
             if data is None:
