@@ -82,3 +82,36 @@ def test_flow_color_tracker_grabcut_refinement_tracks_too():
 def test_flow_color_tracker_rejects_bad_config(kwargs):
     with pytest.raises(ConfigError):
         FlowColorTracker(**kwargs)
+
+
+def test_flow_color_tracker_finds_a_second_object_entering_a_view_that_tracks_the_first():
+    h, w = 48, 64
+    background = np.full((h, w, 3), 110, np.uint8)
+    no_robot = np.zeros((h, w), bool)
+    head = background.copy()
+    head[10:20, 10:20] = (25, 90, 210)
+    head[30:40, 40:56] = (240, 240, 240)
+    head_mask = (head != 110).any(-1)
+
+    def hand(t):
+        img = background.copy()
+        img[5:40, 5:25] = (25, 90, 210)  # the tracked object fills part of the view
+        img[10:30, max(w - 4 * t, 30) :] = (240, 240, 240)  # the second one slides in
+        return img
+
+    hand_mask0 = (hand(0) == (25, 90, 210)).all(-1)
+    results = {}
+    for mode in ("always", "collapse"):
+        tracker = FlowColorTracker(redetect=mode)
+        tracker.start(
+            {"head": CameraFrame(head, no_robot), "in_hand": CameraFrame(hand(0), no_robot)},
+            {"head": head_mask, "in_hand": hand_mask0},
+        )
+        for t in range(1, 6):
+            out = tracker.track(
+                {"head": CameraFrame(head, no_robot), "in_hand": CameraFrame(hand(t), no_robot)}
+            )
+        results[mode] = out["in_hand"]
+    truth = (hand(5) != 110).any(-1)
+    assert iou(results["always"], truth) > 0.9
+    assert iou(results["collapse"], truth) < 0.8

@@ -15,6 +15,8 @@ import numpy as np
 #: to generalise from the few hundred pixels an object covers at 96x128).
 LEVELS = 16
 _SHIFT = 4  # 256 / LEVELS == 2**_SHIFT
+#: Smallest t=0 region that counts as an object view for :meth:`ColorModel.missing_colors`.
+MIN_OBJECT_PIXELS = 12
 
 
 def color_index(rgb: np.ndarray) -> np.ndarray:
@@ -66,6 +68,8 @@ class ColorModel:
         self.fg = _blur(fg_hist)
         self.bg = _blur(bg_hist)
         self.bg_rate = bg_rate
+        #: Colour histogram of each connected t=0 region (one per object view), set by ``fit``.
+        self.objects: list[np.ndarray] = []
         self._refresh()
 
     @classmethod
@@ -79,11 +83,19 @@ class ColorModel:
         """Learn both histograms from images, object masks and robot masks of several cameras."""
         fg = np.zeros(LEVELS**3)
         bg = np.zeros(LEVELS**3)
+        objects = []
         for rgb, mask, robot in zip(images, masks, robot_masks):
             index = color_index(rgb)
             fg += np.bincount(index[mask & ~robot], minlength=LEVELS**3)
             bg += np.bincount(index[~mask & ~robot], minlength=LEVELS**3)
-        return cls(fg / max(fg.sum(), 1.0), bg / max(bg.sum(), 1.0), bg_rate)
+            n, labels = cv2.connectedComponents((mask & ~robot).astype(np.uint8), connectivity=8)
+            for label in range(1, n):
+                region = labels == label
+                if region.sum() >= MIN_OBJECT_PIXELS:
+                    objects.append(histogram(index, region))
+        model = cls(fg / max(fg.sum(), 1.0), bg / max(bg.sum(), 1.0), bg_rate)
+        model.objects = objects
+        return model
 
     @property
     def has_foreground(self) -> bool:
@@ -94,6 +106,7 @@ class ColorModel:
         """An independent copy (each camera relearns its own background)."""
         other = ColorModel.__new__(ColorModel)
         other.fg, other.bg, other.bg_rate = self.fg.copy(), self.bg.copy(), self.bg_rate
+        other.objects = self.objects
         other._lut = self._lut.copy()
         return other
 
@@ -103,6 +116,20 @@ class ColorModel:
             return
         self.bg = (1 - self.bg_rate) * self.bg + self.bg_rate * _blur(histogram(index, where))
         self._refresh()
+
+    def missing_colors(self, index: np.ndarray, mask: np.ndarray) -> np.ndarray | None:
+        """Bins (bool, 4096) of the t=0 objects whose colours ``mask`` does not show, or None.
+
+        A camera whose mask shows the banana but none of the white plate's colours is missing
+        the plate. Each connected region of the t=0 masks counts as an object, so a small part
+        of a region (a cap, a highlight) never makes its object "missing".
+        """
+        seen = _blur(np.bincount(index[mask], minlength=LEVELS**3).astype(np.float64)) > 0
+        missing = np.zeros(LEVELS**3, bool)
+        for hist in self.objects:
+            if hist[seen].sum() < 0.5:
+                missing |= hist > 0.02
+        return missing if missing.any() else None
 
     def posterior(self, index: np.ndarray) -> np.ndarray:
         """P(object | colour) per pixel for equal priors, ``(H, W)`` float32 in [0, 1]."""

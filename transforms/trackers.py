@@ -84,9 +84,9 @@ class FlowColorTracker(Tracker):
     3. Inside it, the colour model learned at t=0 from *all* cameras (object vs background, robot
        pixels excluded) combined with a spatial prior (higher on the warped mask) decides each
        pixel; robot pixels are never object (the visible part is the answer).
-    4. If the tracked area collapses (below ``collapse_ratio`` of the previous step) or is empty,
-       confident colour regions anywhere in the image are re-detected; this is also how a camera
-       that saw nothing at t=0 picks the object up later.
+    4. Confident colour regions anywhere in the image are re-detected (every step, or only when
+       the tracked area collapses below ``collapse_ratio`` of the previous step or is empty);
+       this is how a camera that saw nothing at t=0 picks the objects up later.
     5. Optionally GrabCut refines the outline; the background histogram is relearned from pixels
        well outside the window.
 
@@ -99,6 +99,10 @@ class FlowColorTracker(Tracker):
         prior_inside: Spatial prior of the object on the warped mask (0.5 = colour only).
         prior_window: Spatial prior elsewhere in the window.
         refine: ``"none"`` or ``"grabcut"`` (one GrabCut iteration in the window).
+        redetect: ``"collapse"`` (step 4 only when the area collapses) or ``"always"`` (every
+            step, so that an object entering the view while another is tracked is found: the
+            plate entering the hand camera while the banana fills it); in that mode only the
+            colours of a t=0 object that the camera's mask lacks are searched for.
 
     Examples:
         >>> import numpy as np
@@ -123,8 +127,10 @@ class FlowColorTracker(Tracker):
         prior_inside: float = 0.7,
         prior_window: float = 0.35,
         refine: str = "none",
+        redetect: str = "always",
     ) -> None:
         check_choice("refine", refine, ("none", "grabcut"))
+        check_choice("redetect", redetect, ("collapse", "always"))
         for name, value in (("prior_inside", prior_inside), ("prior_window", prior_window)):
             if not 0.0 < value < 1.0:
                 raise ConfigError(f"{name} must lie in (0, 1), got {value!r}")
@@ -135,6 +141,7 @@ class FlowColorTracker(Tracker):
         self.prior_inside = prior_inside
         self.prior_window = prior_window
         self.refine = refine
+        self.redetect = redetect
         self._flow = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST)
         self._states: dict[str, _CameraState] = {}
         self._grid: tuple[np.ndarray, np.ndarray] | None = None
@@ -149,6 +156,7 @@ class FlowColorTracker(Tracker):
             self.prior_inside,
             self.prior_window,
             self.refine,
+            self.redetect,
         )
 
     def reset(self) -> None:
@@ -204,13 +212,20 @@ class FlowColorTracker(Tracker):
         hidden = prior & robot
         total = int(fg.sum() + hidden.sum())
         min_area = max(1, round(self.min_area * (h / 96) ** 2))
+        index = color_index(rgb)
         if total < min_area or total < self.collapse_ratio * state.area:
             fg |= self._redetect(colour, robot, min_area)
+        elif self.redetect == "always":
+            # Only colours that make up a whole missing object are searched for: re-detecting
+            # every object colour lets a newly revealed grey shelf board pass for a bottle cap.
+            missing = state.model.missing_colors(index, fg | hidden)
+            if missing is not None:
+                fg |= self._redetect(np.where(missing[index], colour, 0.0), robot, min_area)
         fg = fill_holes(fg) & ~robot
         if self.refine == "grabcut" and fg.any():
             fg = self._grabcut(rgb, fg, window, robot)
         far = ~cv2.dilate(window.astype(np.uint8), _disk(2 * radius)).astype(bool) & ~robot
-        state.model.update_background(color_index(rgb), far & ~fg)
+        state.model.update_background(index, far & ~fg)
         state.mask = fg | hidden
         state.area = int(state.mask.sum())
         state.gray = gray
