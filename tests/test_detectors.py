@@ -87,3 +87,9 @@ def test_color_prompt_detector_adds_an_attached_cap_but_not_a_shelf_band_beside_
     assert mask[7:10, 30:34].all()
     assert not mask[38:42, 18:27].any()
     assert mask[10:40, 28:36].all()
+
+
+def test_task_prompts_cover_every_task_of_the_envs():
+    from mmil.envs import TASKS
+
+    assert set(TASK_PROMPTS) == set(TASKS)
