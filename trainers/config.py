@@ -205,8 +205,7 @@ class TrainConfig:
         if self.run_dir:
             return Path(self.run_dir)
         stamp = time.strftime("%Y%m%d-%H%M%S")
-        aug = "-fractal" if self.aug == "fractal" else ""
-        return Path("runs") / f"{stamp}-{self.task}-{self.method}{aug}"
+        return Path("runs") / f"{stamp}-{self.task}-{self.method}"
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-able dict (tuples become lists); inverse of :meth:`from_dict`."""

@@ -1,0 +1,104 @@
+"""``python -m mmil.train``: demonstrations -> masks -> training -> checkpoint -> evaluation.
+
+With no arguments it runs the embedded default: task ``pick_bottle_from_shelf``, method ``am``
+with fractal augmentation, the ``cpu`` preset. It collects the demonstrations first if the
+default dataset directory is empty, computes task masks (cached beside the demos), trains, saves
+``RUN_DIR/policy.pt`` (the EMA weights) and evaluates on every variant of the task.
+
+Every field of :class:`mmil.trainers.TrainConfig` is a flag (``--help`` lists them with their
+defaults), every field of :class:`mmil.policies.PolicyConfig` a ``--policy-*`` flag. Examples::
+
+    python -m mmil.train
+    python -m mmil.train --method original --aug none --views head
+    python -m mmil.train --preset paper --device cuda
+    python -m mmil.train --resume runs/20261212-230000-pick_bottle_from_shelf-am
+    torchrun --nproc-per-node 2 -m mmil.train --preset smoke --device cpu
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from collections.abc import Sequence
+
+from mmil.errors import MmilError
+from mmil.policies.config import PolicyConfig
+from mmil.trainers.config import PRESETS, TrainConfig
+from mmil.trainers.flags import add_dataclass_flags, collect_overrides
+
+# Set by the training config itself, so not exposed as --policy-* flags.
+_POLICY_FIELDS_FROM_TRAINING = ("method", "views", "image_shape", "proprio_dim", "extra")
+
+
+def build_parser() -> tuple[argparse.ArgumentParser, dict[str, str], dict[str, str]]:
+    """The argument parser and the flag -> field maps of the training and policy configs."""
+    parser = argparse.ArgumentParser(
+        prog="python -m mmil.train",
+        description=(
+            "Train a multi-view diffusion policy from demonstrations. With no arguments: "
+            "pick_bottle_from_shelf, method am, fractal augmentation, cpu preset (collects the "
+            "demos first if needed, then evaluates on every variant)."
+        ),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    parser.add_argument(
+        "--resume",
+        metavar="RUN_DIR",
+        default=None,
+        help="continue the run in RUN_DIR from its newest checkpoint (same step, optimiser, RNG)",
+    )
+    cpu = TrainConfig.preset("cpu")
+    train_dests = add_dataclass_flags(
+        parser, TrainConfig, renames={"preset_name": "preset"}, defaults=cpu
+    )
+    policy_dests = add_dataclass_flags(
+        parser,
+        PolicyConfig,
+        prefix="policy-",
+        skip=_POLICY_FIELDS_FROM_TRAINING,
+        defaults=PolicyConfig.preset("cpu"),
+    )
+    parser.epilog = (
+        f"Presets: {', '.join(PRESETS)}; defaults shown are the cpu preset's, and any flag "
+        "overrides the chosen preset's value."
+    )
+    return parser, train_dests, policy_dests
+
+
+def parse_args(argv: Sequence[str] | None = None):
+    """Parse ``argv`` into (train config or None on resume, policy overrides, resume dir, overrides)."""
+    parser, train_dests, policy_dests = build_parser()
+    ns = parser.parse_args(argv)
+    overrides = collect_overrides(ns, train_dests)
+    policy_overrides = collect_overrides(ns, policy_dests)
+    if ns.resume:
+        return None, policy_overrides, ns.resume, overrides
+    preset = overrides.pop("preset_name", "cpu")
+    return TrainConfig.preset(preset, **overrides), policy_overrides, None, {}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point; returns the process exit code (2 for a user error, printed on stderr)."""
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    from mmil.trainers.run import train
+
+    try:
+        cfg, policy_overrides, resume, resume_overrides = parse_args(argv)
+        outcome = train(
+            cfg,
+            policy_overrides=policy_overrides,
+            resume=resume,
+            resume_overrides=resume_overrides,
+        )
+    except MmilError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if outcome.policy_path is not None:
+        print(f"run directory: {outcome.run_dir}  ({outcome.steps} steps)")
+        print(f"EMA policy:    {outcome.policy_path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
