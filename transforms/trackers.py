@@ -205,14 +205,14 @@ class FlowColorTracker(Tracker):
         prior = np.where(robot, state.mask, self._warp(state, gray))
         radius = self._scale(self.search_radius, h)
         window = cv2.dilate(prior.astype(np.uint8), _disk(radius)).astype(bool)
-        colour = state.model.posterior(color_index(rgb))
+        index = color_index(rgb)
+        colour = state.model.posterior(index)
         spatial = np.where(prior, self.prior_inside, self.prior_window).astype(np.float32)
         odds = colour * spatial
         fg = window & (odds > (1 - colour) * (1 - spatial)) & ~robot
         hidden = prior & robot
         total = int(fg.sum() + hidden.sum())
         min_area = max(1, round(self.min_area * (h / 96) ** 2))
-        index = color_index(rgb)
         if total < min_area or total < self.collapse_ratio * state.area:
             fg |= self._redetect(colour, robot, min_area)
         elif self.redetect == "always":
