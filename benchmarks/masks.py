@@ -102,10 +102,10 @@ def collect(task: str, variant: str, seed: int, size: tuple[int, int]):
 
 
 def evaluate(transform: MaskTracker, episodes, task: str):
-    """IoU lists per (object, camera) and seconds of tracking per camera-frame."""
-    ious: dict[tuple[str, str], list[float]] = {}
+    """IoU lists per (variant, object, camera) and seconds of tracking per camera-frame."""
+    ious: dict[tuple[str, str, str], list[float]] = {}
     seconds, frames = 0.0, 0
-    for steps, objects in episodes:
+    for variant, steps, objects in episodes:
         t0 = time.perf_counter()
         masks = transform.track_episode(steps)
         seconds += time.perf_counter() - t0
@@ -119,7 +119,8 @@ def evaluate(transform: MaskTracker, episodes, task: str):
                 mine = pred & ~(union_gt & ~gt)
                 for t in np.flatnonzero(gt.sum((1, 2)) > MIN_PIXELS):
                     inter = (mine[t] & gt[t]).sum()
-                    ious.setdefault((name, cam), []).append(inter / (mine[t] | gt[t]).sum())
+                    value = inter / (mine[t] | gt[t]).sum()
+                    ious.setdefault((variant, name, cam), []).append(value)
     return ious, seconds / max(frames, 1)
 
 
@@ -141,7 +142,8 @@ def main() -> None:
     jobs = [(task, v) for task in TASKS for v in TASKS[task]]
     for task, variant in tqdm(jobs, desc="collect", unit="variant"):
         for i in range(args.episodes):
-            data.setdefault(task, []).append(collect(task, variant, args.seed + 1000 * i + 1, size))
+            steps, objects = collect(task, variant, args.seed + 1000 * i + 1, size)
+            data.setdefault(task, []).append((variant, steps, objects))
     methods = {
         "gt@t0": lambda task: MaskTracker(
             detector=GroundTruthDetector(), tracker=FlowColorTracker(refine=args.refine)
@@ -150,23 +152,31 @@ def main() -> None:
         "flow": lambda task: MaskTracker(detector=GroundTruthDetector(), tracker=FlowOnlyTracker()),
     }
     print(
-        f"\n{sum(len(v) for v in data.values())} episodes, {sum(s.batch_size[0] for v in data.values() for s, _ in v)} steps, "
+        f"\n{sum(len(v) for v in data.values())} episodes, {sum(s.batch_size[0] for v in data.values() for _, s, _ in v)} steps, "
         f"{size[0]}x{size[1]}, refine={args.refine}; CPU shared with other jobs: fps is noisy"
     )
     print(f"{'method':7} {'object':7} {'camera':8} {'mean':>6} {'p10':>6} {'<0.3':>6} {'n':>5}")
-    summary = {}
+    summary, per_variant = {}, {}
     for name, make in methods.items():
         spf_all = []
         for task, episodes in data.items():
             ious, spf = evaluate(make(task), episodes, task)
             spf_all.append(spf)
-            for (obj, cam), values in ious.items():
+            pooled: dict[tuple[str, str], list[float]] = {}
+            for (variant, obj, cam), values in ious.items():
+                pooled.setdefault((obj, cam), []).extend(values)
+                if name == "colour":
+                    per_variant[(variant, obj, cam)] = np.asarray(values)
+            for (obj, cam), values in pooled.items():
                 v = np.asarray(values)
                 summary[(name, obj, cam)] = v.mean()
                 print(
                     f"{name:7} {obj:7} {cam:8} {v.mean():6.3f} {np.percentile(v, 10):6.3f} {(v < 0.3).mean():6.1%} {len(v):5d}"
                 )
         print(f"{name:7} frames/s per camera: {1 / np.mean(spf_all):.0f}")
+    print("\ncolour detector per variant:")
+    for (variant, obj, cam), v in per_variant.items():
+        print(f"  {variant:15} {obj:7} {cam:8} mean {v.mean():.3f} p10 {np.percentile(v, 10):.3f}")
     print("\nmean IoU ratio colour / flow-only baseline:")
     for (name, obj, cam), value in summary.items():
         if name == "colour":
