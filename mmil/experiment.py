@@ -176,6 +176,7 @@ def run_experiment(
     train_fn: TrainFn | None = None,
     eval_fn: EvalFn | None = None,
     dry_run: bool = False,
+    max_steps: int | None = None,
 ) -> dict[str, list[EvalResult]]:
     """Train what is missing, evaluate every run, write the comparison table.
 
@@ -207,6 +208,7 @@ def run_experiment(
             num_envs=num_envs,
             seed=eval_seed,
             out=run_dir / "eval",
+            env_kwargs=None if max_steps is None else {"max_steps": max_steps},
         )
         res.method = row.label
         results[row.label].append(res)
@@ -319,6 +321,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--num-envs", type=int, default=1, help="envs stepped together in evaluation"
     )
     parser.add_argument(
+        "--max-steps", type=int, default=None, help="evaluation step limit (default: the task's)"
+    )
+    parser.add_argument(
         "--runs-dir", default="runs/experiments", help="where runs live (and are reused)"
     )
     parser.add_argument(
@@ -355,6 +360,7 @@ def main(argv: Sequence[str] | None = None, train_fn: Callable[[Any], Path] | No
             overrides=overrides,
             train_fn=train_fn,
             dry_run=args.dry_run,
+            max_steps=args.max_steps,
         )
     except (MmilError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
