@@ -96,3 +96,8 @@ def test_warmup_cosine_schedule_and_ema_decay():
     assert ema_decay(0, 0.75, 0.999) == 0.0
     assert ema_decay(100, 0.75, 0.999) == pytest.approx(1 - 101**-0.75)
     assert ema_decay(10**9, 0.75, 0.999) == 0.999
+
+
+def test_vib_on_a_camera_outside_the_views_fails_before_any_data_work():
+    with pytest.raises(ConfigError, match="in_hand"):
+        parse_args(["--method", "vib_h", "--views", "head"])

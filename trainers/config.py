@@ -189,6 +189,10 @@ class TrainConfig:
             raise ConfigError(f"ema_max_decay must lie in [0, 1), got {self.ema_max_decay}")
         if self.lr <= 0 or self.grad_clip < 0:
             raise ConfigError(f"lr must be > 0 and grad_clip >= 0, got {self.lr}, {self.grad_clip}")
+        # Catch method/view/crop combinations the policy refuses before any data work starts.
+        PolicyConfig.preset(
+            self.preset_name, method=self.method, views=self.views, image_shape=self.crop_size
+        )
 
     @property
     def default_dataset_dir(self) -> Path:
