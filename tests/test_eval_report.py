@@ -55,6 +55,7 @@ def test_results_json_round_trips_and_holds_the_documented_fields(tmp_path):
         "length",
         "initial_distance",
         "reason",
+        "ik_clipped_steps",
     }
     assert rec["records"][1]["reason"] == "timeout"
     assert data["variants"][1]["rate"] is None  # empty variant: JSON null, not NaN
