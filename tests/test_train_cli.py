@@ -157,3 +157,14 @@ def test_two_process_gloo_ddp_smoke_run(tmp_path, demos):
             float((run / "logs" / "scalars" / "loss.csv").read_text().split()[-1].split(",")[1])
         )
     )
+
+
+@pytest.mark.slow
+def test_offline_augmented_copies_are_written_once_and_reused(tmp_path, demos):
+    args = [*SMOKE, "--dataset-dir", str(demos), "--aug", "fractal", "--aug-mode", "offline"]
+    assert main([*args, "--run-dir", str(tmp_path / "a")]) == 0
+    (copies,) = (demos / "augmented").iterdir()
+    stamp = copies.stat().st_mtime_ns
+    assert main([*args, "--run-dir", str(tmp_path / "b")]) == 0
+    assert copies.stat().st_mtime_ns == stamp
+    assert ckpt.load_latest(tmp_path / "b")["step"] == 4
