@@ -79,8 +79,9 @@ class TrainConfig:
     aug: str = "fractal"
     """Image augmentation of non-task regions: none or fractal (masked fractal PixMix)."""
     aug_mode: str = "online"
-    """Where fractal PixMix runs: offline (K augmented copies written once, picked at sample
-    time; cheap) or online (fresh PixMix on every sampled batch; costly on a CPU)."""
+    """Where fractal PixMix runs: online (fresh PixMix on every sampled batch, fused C kernel on
+    CPU) or offline (K augmented copies written once beside the demos and one picked per sample;
+    every sample gathers all K copies, so it is not cheaper than online here)."""
     aug_copies: int = 4
     """Augmented copies per frame written by the offline mode."""
     num_fractals: int = 256
