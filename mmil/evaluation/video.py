@@ -66,9 +66,11 @@ def write_episode_video(
     cameras: Sequence[str],
     title: str = "",
     fps: int = 10,
-    scale: int = 4,
+    scale: int | None = None,
 ) -> Path:
     """Write the frames of ``trace`` for ``cameras`` to an mp4 at ``path`` (atomically).
+
+    ``scale`` (default: enough for ~240 px tall tiles) is the nearest-neighbour upscaling factor.
 
     Returns:
         ``path``.
@@ -87,6 +89,9 @@ def write_episode_video(
     cams = [c for c in cameras if trace.frames.get(c)]
     steps = min(len(trace.frames[c]) for c in cams) if cams else 0
     outcome = "success" if rec.success else f"failure ({rec.reason})"
+    if scale is None:
+        height = trace.frames[cams[0]][0].shape[0] if cams else 240
+        scale = max(1, -(-240 // height))
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
@@ -101,7 +106,7 @@ def write_episode_video(
                 if t < len(maps):
                     frame = overlay_attention(frame, maps[t])
                 images.append(frame)
-            caption = f"{title} trial {rec.trial} t={t + 1}/{steps} {outcome}".strip()
+            caption = f"{title} #{rec.trial} t={t + 1}/{steps} {outcome}".strip()
             writer.append_data(compose_frame(images, caption, rec.success, scale))
     tmp.replace(path)
     return path
