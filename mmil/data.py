@@ -51,6 +51,7 @@ from torchrl.data import (
 )
 
 from mmil import keys
+from mmil.atomic import atomic_write_json, fsync_dir
 from mmil.errors import DatasetError
 
 #: Bumped whenever the on-disk layout changes incompatibly.
@@ -177,22 +178,7 @@ def read_meta(directory: str | Path) -> DemoMeta:
 
 def write_meta_atomic(directory: str | Path, meta: DemoMeta) -> None:
     """Replace ``DIR/meta.json`` so that readers see either the old or the new file, never half."""
-    directory = Path(directory)
-    tmp = directory / f".{META_FILE}.{os.getpid()}.tmp"
-    with open(tmp, "w") as f:
-        json.dump(meta.to_json(), f, indent=1)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, directory / META_FILE)
-    _fsync_dir(directory)
-
-
-def _fsync_dir(directory: Path) -> None:
-    fd = os.open(directory, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
+    atomic_write_json(Path(directory) / META_FILE, meta.to_json(), indent=1)
 
 
 def _valid_storage_dir(directory: Path) -> Path | None:
@@ -249,7 +235,7 @@ def _rebuild_storage(directory: Path, steps: TensorDictBase, capacity: int) -> L
     if (directory / STORAGE_DIR).is_dir():
         os.replace(directory / STORAGE_DIR, directory / _OLD_DIR)
     os.replace(new_dir, directory / STORAGE_DIR)
-    _fsync_dir(directory)
+    fsync_dir(directory)
     shutil.rmtree(directory / _OLD_DIR, ignore_errors=True)
     storage = LazyMemmapStorage(capacity, scratch_dir=directory / STORAGE_DIR, existsok=True)
     storage.loads(directory / STORAGE_DIR)

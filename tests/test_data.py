@@ -143,11 +143,13 @@ def test_half_written_meta_never_replaces_the_valid_one(tmp_path, monkeypatch):
     def crash(*args, **kwargs):
         raise OSError("disk full")
 
-    monkeypatch.setattr(json, "dump", crash)
+    # Crash after the new bytes were written but before they reached the disk and the rename.
+    monkeypatch.setattr(os, "fsync", crash)
     with pytest.raises(OSError):
         write_meta_atomic(tmp_path, header())
     monkeypatch.undo()
     assert load_demos(tmp_path).num_episodes == 1
+    assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
 
 
 def test_loads_while_a_storage_rebuild_was_interrupted(tmp_path):

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import random
 import re
 from pathlib import Path
@@ -28,6 +27,7 @@ import numpy as np
 import torch
 from mmil.trainers.config import config_identity
 
+from mmil.atomic import atomic_write
 from mmil.errors import CheckpointConfigError, CheckpointError
 
 FORMAT_VERSION = 1
@@ -44,34 +44,10 @@ def checkpoint_name(step: int) -> str:
     return f"step_{step:06d}.pt"
 
 
-def _fsync_dir(directory: Path) -> None:
-    fd = os.open(directory, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def atomic_write_bytes(path: Path, write: Any) -> None:
-    """Call ``write(file)`` on a temp file beside ``path``, fsync it, then rename it to ``path``."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        with open(tmp, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    _fsync_dir(path.parent)
-
-
 def write_config(run_dir: Path, config: dict[str, Any]) -> None:
     """Write ``RUN_DIR/config.json`` atomically."""
     text = json.dumps(config, indent=2, sort_keys=True).encode()
-    atomic_write_bytes(run_dir / CONFIG_FILE, lambda f: f.write(text))
+    atomic_write(run_dir / CONFIG_FILE, lambda f: f.write(text))
 
 
 def read_config(run_dir: Path) -> dict[str, Any]:
@@ -129,9 +105,9 @@ def save_checkpoint(run_dir: Path, step: int, payload: dict[str, Any], keep: int
     folder = Path(run_dir) / CHECKPOINT_DIR
     path = folder / checkpoint_name(step)
     data = {"format": FORMAT_VERSION, "step": int(step), **payload}
-    atomic_write_bytes(path, lambda f: torch.save(data, f))
+    atomic_write(path, lambda f: torch.save(data, f))
     name = path.name.encode()
-    atomic_write_bytes(folder / LATEST_FILE, lambda f: f.write(name))
+    atomic_write(folder / LATEST_FILE, lambda f: f.write(name))
     for old in list_checkpoints(run_dir)[:-keep]:
         old.unlink(missing_ok=True)
     return path

@@ -17,11 +17,11 @@ from __future__ import annotations
 
 import hashlib
 import os
-import tempfile
 from pathlib import Path
 
 import torch
 
+from mmil.atomic import atomic_write
 from mmil.errors import ConfigError
 
 #: Bumped whenever the generator's output for a given seed changes (it is part of the cache key).
@@ -225,15 +225,7 @@ class FractalBank:
         if path.exists():
             return torch.load(path, map_location=self.device)
         images = generate_fractals(self.n, self.size, seed=self.seed, device=self.device)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-        os.close(fd)
-        try:
-            torch.save(images.cpu(), tmp)
-            os.replace(tmp, path)
-        finally:
-            if os.path.exists(tmp):
-                os.remove(tmp)
+        atomic_write(path, lambda handle: torch.save(images.cpu(), handle))
         return images
 
     def resized(self, height: int, width: int, device: torch.device | None = None) -> torch.Tensor:

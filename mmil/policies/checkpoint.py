@@ -8,11 +8,11 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from pathlib import Path
 
 import torch
 
+from mmil.atomic import atomic_write
 from mmil.errors import CheckpointError, MmilError
 from mmil.policies.config import PolicyConfig
 from mmil.policies.normalizer import Normalizer
@@ -41,17 +41,7 @@ def save_policy(path: str | os.PathLike, policy: DiffusionPolicy) -> Path:
         "config": json.dumps(policy.config.to_dict()),
         "state_dict": {k: v.detach().cpu() for k, v in policy.state_dict().items()},
     }
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            torch.save(payload, handle)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return atomic_write(path, lambda handle: torch.save(payload, handle))
 
 
 def load_policy(
