@@ -11,16 +11,6 @@ from mmil.errors import ConfigError, PolicyInputError
 from mmil.keys import ACTION, PROPRIO, attention_key, rgb_key
 from mmil.policies import ChunkedActor, DiffusionPolicy, PolicyConfig
 
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    # Two intra-op threads on a shared 2-core machine ran 50x slower than one.
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 CFG = PolicyConfig.preset("smoke", method="am", proprio_dim=3)  # To=2, Ta=4, Tp=8
 
 

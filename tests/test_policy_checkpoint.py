@@ -16,15 +16,6 @@ from mmil.policies import (
 )
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    # Two intra-op threads on a shared 2-core machine ran 50x slower than one.
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 def _trained_like_policy(method="vib_hf"):
     cfg = PolicyConfig.preset("smoke", method=method, proprio_dim=3)
     norm = Normalizer.fit(torch.rand(30, 7) * 3, torch.rand(30, 3) - 2)

@@ -19,16 +19,6 @@ from mmil.policies import (
     random_batch,
 )
 
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    # Two intra-op threads on a shared 2-core machine ran 50x slower than one.
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 VIEW_SUBSETS = [("head",), ("in_hand",), CAMERAS]
 
 

@@ -7,15 +7,6 @@ from mmil.errors import DatasetError, PolicyInputError
 from mmil.policies import Normalizer
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    # Two intra-op threads on a shared 2-core machine ran 50x slower than one.
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 def test_round_trip_restores_actions_and_proprio():
     actions = torch.randn(50, 7) * torch.arange(1, 8)
     proprio = torch.randn(50, 5) + 3

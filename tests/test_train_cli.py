@@ -23,15 +23,6 @@ ENV = {**os.environ, "OMP_NUM_THREADS": "1", "MUJOCO_GL": os.environ.get("MUJOCO
 SMOKE = ["--preset", "smoke", "--num-threads", "1", "--no-progress", "--no-final-eval"]
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    # Two cores shared by several test processes: extra intra-op threads only oversubscribe them.
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 def _train(args, cwd, **kwargs) -> subprocess.CompletedProcess:
     return subprocess.run(
         [sys.executable, "-m", "mmil.train", *SMOKE, *args],

@@ -20,15 +20,6 @@ P = 5
 HW = (24, 32)  # the smoke policy's input size: no crop needed
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    # Two cores shared by several test processes: extra intra-op threads only oversubscribe them.
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 def _steps(episodes: int = 3, length: int = 12) -> TensorDict:
     n = episodes * length
     gen = torch.Generator().manual_seed(0)
