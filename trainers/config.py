@@ -48,6 +48,7 @@ RESUMABLE_FIELDS: tuple[str, ...] = (
     "eval_every",
     "eval_episodes",
     "eval_variants",
+    "eval_seed",
     "final_eval",
     "device",
     "num_threads",
@@ -130,6 +131,9 @@ class TrainConfig:
     """Episodes per variant in evaluation."""
     eval_variants: tuple[str, ...] = ()
     """Variants to evaluate at the end (empty: every variant of the task)."""
+    eval_seed: int = 0
+    """Seed of the evaluation trials' initial states; fixed across runs (not ``seed``) so that
+    every training seed and method is compared on the same trials."""
     final_eval: bool = True
     """Evaluate on every variant after training."""
     seed: int = 0

@@ -51,7 +51,7 @@ def evaluate_run(
     kwargs: dict[str, Any] = {
         "variants": list(variants) if variants else None,
         "episodes": episodes if episodes is not None else cfg.eval_episodes,
-        "seed": cfg.seed,
+        "seed": cfg.eval_seed,
         "device": str(resolve_device(cfg.device, DistInfo())),
         "progress": cfg.progress,
     }
