@@ -123,7 +123,10 @@ def evaluate(
         device=device,
     )
     out_dir = Path(out) if out is not None else loaded.run_dir / EVAL_DIR
-    env_fn = env_fn or _default_env_fn()
+    if env_fn is None:
+        env_fn = _default_env_fn()
+        # Rollouts never read the masks: rendering only RGB halves the render time per step.
+        env_kwargs = {"masks": False, **(env_kwargs or {})}
     attention = videos > 0 and bool(loaded.policy.config.attention_views)
     actor = ChunkedActor(loaded.policy, seed=seed, write_attention=attention)
     result = EvalResult(
