@@ -89,7 +89,6 @@ class RelativeEEAction(Transform):
         ik = self._ensure_ik()
         base = self.parent.base_env
         ik.reset(self._sim.robot_qpos(), base.episode.head)
-        self.gripper_target = base.episode.gripper
         self.clipped = False
         tensordict_reset.set(keys.IK_CLIPPED, torch.tensor(False, device=tensordict_reset.device))
         return tensordict_reset
