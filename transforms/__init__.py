@@ -1,6 +1,23 @@
-"""(package docstring replaced by its owner)."""
+"""TorchRL transforms of mmil: task-region masks and fractal PixMix of the non-task regions.
 
-# Task-region masks (detectors, trackers, MaskTracker): owned by the "masks" engineer.
+Two concepts, one module each:
+
+- masks: :class:`Detector` (t=0 image(s) -> mask; :class:`GroundTruthDetector`,
+  :class:`ColorPromptDetector`), :class:`Tracker` (next mask from the previous ones;
+  :class:`FlowColorTracker`), the :class:`MaskTracker` transform (episodes or a live env) and
+  :func:`compute_masks` (a demo directory's masks, cached beside it);
+- augmentation: :func:`generate_fractals` / :class:`FractalBank` (IFS fractals), the
+  :class:`FractalPixMix` transform (PixMix of non-task pixels only), :func:`augment_dataset` +
+  :class:`SampleAugmentedCopy` (the offline "augmented dataset" mode), :class:`RandomCrop` and
+  :func:`make_center_crop`.
+
+Examples:
+    >>> from mmil.keys import rgb_key
+    >>> from mmil.transforms import FractalPixMix
+    >>> pixmix = FractalPixMix(in_keys=[rgb_key("head")], num_fractals=8, fractal_size=64, seed=0)
+"""
+
+# Task-region masks: detectors, trackers, the MaskTracker transform, the mask cache.
 from .detectors import (  # noqa: F401
     COLOR_PRIORS,
     TASK_PROMPTS,
@@ -13,7 +30,7 @@ from .mask_cache import compute_masks, load_masks, mask_episodes  # noqa: F401
 from .mask_tracker import MaskTracker  # noqa: F401
 from .trackers import FlowColorTracker, Tracker  # noqa: F401
 
-# Fractal PixMix of non-task regions, augmented dataset, crops: owned by the "pixmix" engineer.
+# Fractal PixMix of non-task regions, the offline augmented dataset, crops.
 # isort: split
 from .augment_ops import OPS as AUGMENT_OPS  # noqa: F401
 from .augmented_dataset import SampleAugmentedCopy, augment_dataset, load_augmented  # noqa: F401
