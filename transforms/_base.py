@@ -20,6 +20,19 @@ from mmil.keys import mask_key, rgb_key
 _MASK_LEAF = mask_key("cam")[-1]
 
 
+def make_generator(seed: int | None, generator: torch.Generator | None = None) -> torch.Generator:
+    """The transform's random stream: ``generator`` if given, else a new one seeded by ``seed``
+    (fresh OS entropy when ``seed`` is None)."""
+    if generator is not None:
+        return generator
+    generator = torch.Generator()
+    if seed is None:
+        generator.seed()
+    else:
+        generator.manual_seed(seed)
+    return generator
+
+
 def as_key_tuple(key: NestedKey) -> tuple[str, ...]:
     """A nested key as a tuple (``"rgb"`` -> ``("rgb",)``)."""
     return (key,) if isinstance(key, str) else tuple(key)

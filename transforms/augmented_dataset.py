@@ -36,7 +36,7 @@ from tqdm import tqdm
 from mmil.errors import ConfigError, DatasetError
 from mmil.keys import CAMERAS, mask_key, rgb_aug_key, rgb_key
 
-from ._base import ImageTransform, check_image_and_mask, get_checked
+from ._base import ImageTransform, check_image_and_mask, get_checked, make_generator
 from .pixmix import FractalPixMix
 
 
@@ -183,11 +183,7 @@ class SampleAugmentedCopy(ImageTransform):
         self.include_original, self.sample_dims, self.drop_copies = (
             include_original, sample_dims, drop_copies,
         )  # fmt: skip
-        self.generator = torch.Generator()
-        if seed is None:
-            self.generator.seed()
-        else:
-            self.generator.manual_seed(seed)
+        self.generator = make_generator(seed)
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
         owner = type(self).__name__

@@ -22,7 +22,7 @@ from torchrl.envs.transforms import CenterCrop
 
 from mmil.errors import ConfigError, TransformInputError
 
-from ._base import ImageTransform, get_checked
+from ._base import ImageTransform, get_checked, make_generator
 
 __all__ = ["RandomCrop", "make_center_crop"]
 
@@ -89,13 +89,7 @@ class RandomCrop(ImageTransform):
             )
         super().__init__(in_keys=list(in_keys), out_keys=list(out_keys or in_keys))
         self.height, self.width, self.sample_dims = height, width, sample_dims
-        if generator is None:
-            generator = torch.Generator()
-            if seed is None:
-                generator.seed()
-            else:
-                generator.manual_seed(seed)
-        self.generator = generator
+        self.generator = make_generator(seed, generator)
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
         owner = type(self).__name__

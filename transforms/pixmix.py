@@ -47,6 +47,7 @@ from ._base import (
     check_image_and_mask,
     default_image_keys,
     get_checked,
+    make_generator,
     sibling_mask_key,
 )
 from .augment_ops import apply_augment, op_coefficients, sample_augment_params
@@ -315,13 +316,7 @@ class FractalPixMix(ImageTransform):
             fractals = FractalBank.from_images(fractals)
         self._bank = fractals
         self._bank_args = (num_fractals, fractal_size, fractal_seed, cache_dir)
-        if generator is None:
-            generator = torch.Generator()
-            if seed is None:
-                generator.seed()
-            else:
-                generator.manual_seed(seed)
-        self.generator = generator
+        self.generator = make_generator(seed, generator)
 
     @property
     def bank(self) -> FractalBank:
