@@ -8,6 +8,7 @@ keep working.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Iterable
 
 
@@ -66,6 +67,16 @@ class TrainingError(MmilError, RuntimeError):
 def format_choices(choices: Iterable[object]) -> str:
     """Comma-separated list of valid choices for error messages."""
     return ", ".join(str(c) for c in choices)
+
+
+def check_fields(cls: type, data: Iterable[str]) -> None:
+    """Raise :class:`ConfigError` if ``data`` names a field the dataclass ``cls`` does not have."""
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise ConfigError(
+            f"unknown {cls.__name__} fields {unknown}. Valid fields: {', '.join(sorted(names))}"
+        )
 
 
 def check_choice(

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from mmil.errors import ConfigError, check_choice
+from mmil.errors import ConfigError, check_choice, check_fields
 from mmil.keys import CAMERAS
 from mmil.policies.config import METHODS, PolicyConfig
 
@@ -226,14 +226,14 @@ class TrainConfig:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
         """Build from :meth:`to_dict`'s output; unknown fields raise :class:`ConfigError`."""
-        _check_fields(cls, data)
+        check_fields(cls, data)
         return cls(**data)
 
     @classmethod
     def preset(cls, name: str, **overrides: Any) -> TrainConfig:
         """The named preset (smoke, cpu or paper) with ``overrides`` applied on top."""
         check_choice("preset", name, PRESETS)
-        _check_fields(cls, overrides)
+        check_fields(cls, overrides)
         return cls(**{**_PRESET_VALUES[name], **overrides, "preset_name": name})
 
 
@@ -268,15 +268,6 @@ _PRESET_VALUES: dict[str, dict[str, Any]] = {
         num_workers=2,
     ),
 }
-
-
-def _check_fields(cls: type, data: dict[str, Any]) -> None:
-    names = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - names)
-    if unknown:
-        raise ConfigError(
-            f"unknown {cls.__name__} fields {unknown}. Valid fields: {', '.join(sorted(names))}"
-        )
 
 
 @dataclass

@@ -16,7 +16,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
-from mmil.errors import ConfigError, check_choice
+from mmil.errors import ConfigError, check_choice, check_fields
 from mmil.keys import ACTION_DIM, CAMERAS, HEAD, IN_HAND
 
 #: Policy variants of the paper: original DP, VIB on z_h / z_f / both, spatial attention (AM).
@@ -233,12 +233,7 @@ class PolicyConfig:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> PolicyConfig:
         """Build a config from :meth:`to_dict`'s output; unknown fields raise ConfigError."""
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - names)
-        if unknown:
-            raise ConfigError(
-                f"unknown PolicyConfig fields {unknown}. Valid fields: {', '.join(sorted(names))}"
-            )
+        check_fields(cls, data)
         return cls(**data)
 
     @classmethod
