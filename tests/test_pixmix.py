@@ -105,6 +105,33 @@ def test_out_keys_keep_source_and_nested_custom_mask_keys():
     assert not torch.equal(out["a", "b", "aug"], out["a", "b", "img"])
 
 
+def test_keep_keys_also_keep_their_pixels_bit_exact():
+    td = make_batch((4,))
+    robot = torch.zeros(4, 1, H, W, dtype=torch.bool)
+    robot[..., 9:, :5] = True
+    td["robot"] = robot
+    before = td.clone()
+    t = make_transform(in_keys=[rgb_key("head")], mask_keys=[mask_key("head")],
+                       keep_keys=["robot"])  # fmt: skip
+    image, orig = t(td)[rgb_key("head")], before[rgb_key("head")]
+    kept = (before[mask_key("head")] | robot).expand_as(image)
+    assert torch.equal(image[kept], orig[kept])
+    assert (image[~kept] != orig[~kept]).float().mean() > 0.3
+    # Without the keep key the robot pixels are augmented like any other background.
+    plain = make_transform(in_keys=[rgb_key("head")])(before.clone())[rgb_key("head")]
+    assert not torch.equal(plain[robot.expand_as(plain)], orig[robot.expand_as(orig)])
+
+
+def test_keep_keys_need_one_per_image_and_a_matching_mask():
+    with pytest.raises(ConfigError, match="1 keep_keys"):
+        make_transform(keep_keys=["robot"])
+    td = make_batch((2,))
+    td["robot"] = torch.zeros(2, 1, H + 1, W, dtype=torch.bool)
+    t = make_transform(in_keys=[rgb_key("head")], keep_keys=["robot"])
+    with pytest.raises(TransformInputError, match="robot"):
+        t(td)
+
+
 def test_inside_compose():
     td = make_batch((3,))
     before = td.clone()

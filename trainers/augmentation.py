@@ -57,11 +57,16 @@ def prepare_augmentation(
     masks_dir = compute_masks(dataset_dir, cameras=cfg.views, progress=cfg.progress and build)
     masks = load_masks(masks_dir)
     mask_keys = [keys.mask_key(cam) for cam in cfg.views]
+    # The robot masks are recorded with the demos (gathered from them like the images).
+    robot_keys = [keys.robot_mask_key(cam) for cam in cfg.views] if cfg.aug_keep_robot else []
     if cfg.aug_mode == "online":
         # Crop first (images and masks at one offset): PixMix then works on fewer pixels.
-        crop = RandomCrop(h, w, in_keys=image_keys + mask_keys, seed=seed)
-        pixmix = _pixmix(dataset_dir, cfg, seed + 1, in_keys=image_keys, mask_keys=mask_keys)
-        return [masks], mask_keys, [crop, pixmix]
+        crop = RandomCrop(h, w, in_keys=image_keys + mask_keys + robot_keys, seed=seed)
+        pixmix = _pixmix(
+            dataset_dir, cfg, seed + 1, in_keys=image_keys, mask_keys=mask_keys,
+            keep_keys=robot_keys or None,
+        )  # fmt: skip
+        return [masks], mask_keys + robot_keys, [crop, pixmix]
     from mmil.transforms.augmented_dataset import (
         SampleAugmentedCopy,
         augment_dataset,
@@ -71,10 +76,13 @@ def prepare_augmentation(
     steps = load_demos(dataset_dir).buffer.storage.get(slice(0, len(masks)))
     name = (
         f"{masks_dir.name}-k{cfg.aug_copies}-f{cfg.num_fractals}-s{cfg.seed}-{'+'.join(cfg.views)}"
+        f"-p{cfg.aug_p:g}{'-robot' if robot_keys else ''}"
     )
     copies_dir = Path(dataset_dir) / AUGMENTED_DIR / name
     if build and not copies_dir.exists():
         source = steps.select(*image_keys).clone(False).update(masks.select(*mask_keys))
+        for mask_key, robot_key in zip(mask_keys, robot_keys):
+            source.set(mask_key, source.get(mask_key) | steps.get(robot_key))
         augment_dataset(
             source, cfg.aug_copies, cameras=cfg.views, pixmix=_pixmix(dataset_dir, cfg, cfg.seed),
             directory=copies_dir, progress=cfg.progress,
@@ -90,6 +98,7 @@ def _pixmix(dataset_dir: Path, cfg: TrainConfig, seed: int, **kwargs) -> Transfo
     from mmil.transforms.pixmix import FractalPixMix
 
     return FractalPixMix(
+        p=cfg.aug_p,
         num_fractals=cfg.num_fractals,
         cache_dir=str(Path(dataset_dir) / FRACTAL_CACHE),
         seed=seed,

@@ -85,6 +85,11 @@ class TrainConfig:
     every sample gathers all K copies, so it is not cheaper than online here)."""
     aug_copies: int = 4
     """Augmented copies per frame written by the offline mode."""
+    aug_p: float = 1.0
+    """Probability that a frame is PixMixed at all (the others stay as recorded)."""
+    aug_keep_robot: bool = True
+    """Also keep the robot's own pixels (the demos' robot masks) out of PixMix, so the policy
+    still sees its gripper relative to the object; the paper augments everything but the object."""
     num_fractals: int = 256
     """Fractal pictures in the PixMix mixing bank (generated once, cached beside the demos)."""
     views: tuple[str, ...] = CAMERAS
@@ -192,6 +197,8 @@ class TrainConfig:
             raise ConfigError(f"keep_checkpoints must be >= 1, got {self.keep_checkpoints}")
         if not 0.0 <= self.ema_max_decay < 1.0:
             raise ConfigError(f"ema_max_decay must lie in [0, 1), got {self.ema_max_decay}")
+        if not 0.0 <= self.aug_p <= 1.0:
+            raise ConfigError(f"aug_p must lie in [0, 1], got {self.aug_p}")
         if self.lr <= 0 or self.grad_clip < 0:
             raise ConfigError(f"lr must be > 0 and grad_clip >= 0, got {self.lr}, {self.grad_clip}")
         # Catch method/view/crop combinations the policy refuses before any data work starts.

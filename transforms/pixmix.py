@@ -235,6 +235,9 @@ class FractalPixMix(ImageTransform):
         in_keys: Image keys; default the RGB keys of both cameras.
         out_keys: Where to write; default ``in_keys``.
         mask_keys: Mask key per image key; default the sibling ``mask`` key (``mmil.keys``).
+        keep_keys: Optional second bool mask per image key whose True pixels are kept too (the
+            union with the task mask is left unaugmented), e.g. the robot's own pixels
+            (``mmil.keys.robot_mask_key``) so the policy still sees where its hand is.
         k: Maximum number of mixing rounds (PixMix k, 0..8).
         beta: Beta parameter of the mixing weights (PixMix beta).
         severity: Augment-op severity (levels ~ U(0.1, severity)).
@@ -269,6 +272,7 @@ class FractalPixMix(ImageTransform):
         out_keys: Sequence[NestedKey] | None = None,
         *,
         mask_keys: Sequence[NestedKey] | None = None,
+        keep_keys: Sequence[NestedKey] | None = None,
         k: int = 4,
         beta: float = 3.0,
         severity: float = 3.0,
@@ -289,10 +293,15 @@ class FractalPixMix(ImageTransform):
         mask_keys = (
             list(mask_keys) if mask_keys is not None else [sibling_mask_key(key) for key in in_keys]
         )
-        if not len(in_keys) == len(out_keys) == len(mask_keys):
+        keep_keys = list(keep_keys) if keep_keys is not None else []
+        if not len(in_keys) == len(out_keys) == len(mask_keys) or len(keep_keys) not in (
+            0,
+            len(in_keys),
+        ):
             raise ConfigError(
-                f"FractalPixMix needs one out key and one mask key per in key; got "
-                f"{len(in_keys)} in_keys, {len(out_keys)} out_keys, {len(mask_keys)} mask_keys"
+                f"FractalPixMix needs one out key and one mask key (and none or one keep key) per "
+                f"in key; got {len(in_keys)} in_keys, {len(out_keys)} out_keys, "
+                f"{len(mask_keys)} mask_keys, {len(keep_keys)} keep_keys"
             )
         check_choice("backend", backend, BACKENDS)
         for name, value, lo, hi in (
@@ -309,6 +318,7 @@ class FractalPixMix(ImageTransform):
             raise ConfigError(f"FractalPixMix: generator must be on cpu, got {generator.device}")
         super().__init__(in_keys=in_keys, out_keys=out_keys)
         self.mask_keys = mask_keys
+        self.keep_keys = keep_keys
         self.k, self.beta, self.severity, self.p = k, beta, severity, p
         self.start_augment_p, self.mix_augment_p = start_augment_p, mix_augment_p
         self.backend = backend
@@ -328,10 +338,17 @@ class FractalPixMix(ImageTransform):
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
         owner = type(self).__name__
-        for in_key, out_key, m_key in zip(self.in_keys, self.out_keys, self.mask_keys):
+        keep_keys = self.keep_keys or [None] * len(self.in_keys)
+        for in_key, out_key, m_key, keep_key in zip(
+            self.in_keys, self.out_keys, self.mask_keys, keep_keys
+        ):
             image = get_checked(next_tensordict, in_key, "image", owner)
             mask = get_checked(next_tensordict, m_key, "mask", owner)
             check_image_and_mask(image, mask, in_key, m_key, owner)
+            if keep_key is not None:
+                keep = get_checked(next_tensordict, keep_key, "mask", owner)
+                check_image_and_mask(image, keep, in_key, keep_key, owner)
+                mask = mask | keep
             if image.shape[-3] != 3:
                 raise TransformInputError(
                     f"{owner}: image {in_key!r} has {image.shape[-3]} channels; expected 3 (RGB)"

@@ -1,0 +1,80 @@
+"""Sample-time augmentation of training batches: which pixels fractal PixMix may touch."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+from mmil.trainers.augmentation import prepare_augmentation
+from mmil.trainers.config import TrainConfig
+from mmil.transforms.mask_cache import compute_masks, load_masks
+from torchrl.envs import Compose
+
+from mmil import keys
+from mmil.data import load_demos
+
+SIZE = (28, 36)
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("demos") / "pick"
+    from mmil.collect import collect
+
+    collect("pick_bottle_from_shelf", episodes=1, out=out, image_size=SIZE, progress=False)
+    return out
+
+
+def _frames(directory: Path):
+    """Every recorded step with images, robot masks and the cached task masks, as one batch."""
+    steps = load_demos(directory).buffer.storage.get(slice(None)).clone()
+    masks = load_masks(compute_masks(directory, cameras=keys.CAMERAS, progress=False))
+    return steps.update(masks[: steps.shape[0]].to_tensordict())
+
+
+@pytest.mark.parametrize("keep_robot", [True, False])
+def test_online_pixmix_keeps_task_pixels_and_the_robot_only_when_asked(demos, keep_robot):
+    # Crop = image size: the crop is the identity, so pixels can be compared in place.
+    cfg = TrainConfig.preset("smoke", crop_size=SIZE, aug_keep_robot=keep_robot, progress=False)
+    _, extra_keys, transforms = prepare_augmentation(demos, cfg, build=True)
+    robot_keys = [keys.robot_mask_key(cam) for cam in cfg.views]
+    assert all((key in extra_keys) == keep_robot for key in robot_keys)
+    frames = _frames(demos)
+    out = Compose(*transforms)(frames.clone())
+    robot_changed = 0.0
+    for cam in cfg.views:
+        image, orig = out.get(keys.rgb_key(cam)), frames.get(keys.rgb_key(cam))
+        task = frames.get(keys.mask_key(cam)).expand_as(orig)
+        robot = frames.get(keys.robot_mask_key(cam)).expand_as(orig) & ~task
+        assert robot.any(), "the demos should show the robot in every camera"
+        assert torch.equal(image[task], orig[task])
+        robot_changed += (image[robot] != orig[robot]).float().mean().item()
+        background = ~task & ~robot
+        assert (image[background] != orig[background]).float().mean() > 0.3
+    if keep_robot:
+        assert robot_changed == 0.0
+    else:
+        assert robot_changed > 0.3
+
+
+def test_offline_copies_keep_the_robot_pixels(demos):
+    cfg = TrainConfig.preset(
+        "smoke", crop_size=SIZE, aug_mode="offline", aug_keep_robot=True, progress=False
+    )
+    sources, copy_keys, _ = prepare_augmentation(demos, cfg, build=True)
+    (copies,) = sources
+    frames = _frames(demos)
+    for cam, copy_key in zip(cfg.views, copy_keys):
+        orig = frames.get(keys.rgb_key(cam))
+        kept = frames.get(keys.mask_key(cam)) | frames.get(keys.robot_mask_key(cam))
+        copy = copies.get(copy_key)[:, 0]  # the first of the K copies: [N, 3, H, W]
+        assert torch.equal(copy[kept.expand_as(copy)], orig[kept.expand_as(orig)])
+        assert not torch.equal(copy, orig)
+
+
+def test_aug_p_out_of_range_is_rejected():
+    from mmil.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="aug_p must lie in"):
+        TrainConfig.preset("smoke", aug_p=1.5)
