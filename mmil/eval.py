@@ -78,6 +78,8 @@ def evaluate(
     env_fn: Callable[..., EnvBase] | None = None,
     env_kwargs: dict[str, Any] | None = None,
     worker_timeout_s: float = 300.0,
+    n_action_steps: int | None = None,
+    num_inference_steps: int | None = None,
 ) -> EvalResult:
     """Roll a checkpoint's policy out over variants and write the report.
 
@@ -97,6 +99,8 @@ def evaluate(
             parallel backend.
         env_kwargs: extra keyword arguments of ``env_fn``.
         worker_timeout_s: a parallel worker silent for longer counts as dead.
+        n_action_steps: actions executed per predicted chunk (default: the policy's Ta).
+        num_inference_steps: DDIM denoising steps per chunk (default: the policy's).
 
     Returns:
         The :class:`EvalResult` (also written to ``out/results.json``).
@@ -128,7 +132,13 @@ def evaluate(
         # Rollouts never read the masks: rendering only RGB halves the render time per step.
         env_kwargs = {"masks": False, **(env_kwargs or {})}
     attention = videos > 0 and bool(loaded.policy.config.attention_views)
-    actor = ChunkedActor(loaded.policy, seed=seed, write_attention=attention)
+    actor = ChunkedActor(
+        loaded.policy,
+        seed=seed,
+        n_action_steps=n_action_steps,
+        write_attention=attention,
+        num_inference_steps=num_inference_steps,
+    )
     result = EvalResult(
         loaded.task,
         loaded.method,
@@ -222,6 +232,18 @@ def build_parser() -> argparse.ArgumentParser:
         "--max-steps", type=int, default=None, help="episode step limit (default: the task's)"
     )
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    parser.add_argument(
+        "--action-steps",
+        type=int,
+        default=None,
+        help="actions executed per predicted chunk (default: the policy's Ta)",
+    )
+    parser.add_argument(
+        "--inference-steps",
+        type=int,
+        default=None,
+        help="DDIM denoising steps per chunk (default: the policy's)",
+    )
     return parser
 
 
@@ -244,6 +266,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             backend=args.backend,
             worker_timeout_s=args.worker_timeout,
             env_kwargs=None if args.max_steps is None else {"max_steps": args.max_steps},
+            n_action_steps=args.action_steps,
+            num_inference_steps=args.inference_steps,
         )
     except MmilError as exc:
         print(f"error: {exc}")

@@ -184,6 +184,12 @@ def test_cli_reports_bad_variant_with_choices(tmp_path, capsys):
     assert "Valid choices: id, ood_floor" in capsys.readouterr().out
 
 
+def test_cli_reports_bad_inference_steps_with_the_valid_range(tmp_path, capsys):
+    ckpt = _policy_file(tmp_path / "p.pt", 0)
+    assert main(["--checkpoint", str(ckpt), "--inference-steps", "0"]) == 2
+    assert "num_inference_steps must be in 1.." in capsys.readouterr().out
+
+
 def test_default_variants_are_all_of_the_tasks():
     assert resolve_variants(PLACE, None) == ["id", "ood_floor"]
 
@@ -207,5 +213,7 @@ def test_cli_help_lists_the_flags(capsys):
         "--videos",
         "--seed",
         "--out",
+        "--action-steps",
+        "--inference-steps",
     ):
         assert flag in out

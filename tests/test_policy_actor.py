@@ -52,6 +52,21 @@ def test_executes_the_chunk_from_index_to_minus_one(policy):
     torch.testing.assert_close(torch.stack(actions), chunk[start : start + CFG.n_action_steps])
 
 
+def test_num_inference_steps_sets_the_ddim_steps_of_each_chunk(policy):
+    obs = _step_obs(0)
+    history = obs.unsqueeze(0).unsqueeze(0).expand(1, CFG.n_obs_steps)
+    start = CFG.n_obs_steps - 1
+    for steps in (1, CFG.num_inference_steps + 2):
+        actor = ChunkedActor(policy, seed=5, num_inference_steps=steps)
+        action = actor(obs.clone())[ACTION]
+        chunk = policy.predict_action_chunk(
+            history, torch.Generator().manual_seed(5), num_steps=steps
+        )
+        torch.testing.assert_close(action, chunk[0, start])
+    default = ChunkedActor(policy, seed=5)(obs.clone())[ACTION]
+    assert not torch.allclose(default, action)
+
+
 def test_replanning_conditions_on_the_last_to_observations(policy):
     actor = ChunkedActor(policy, seed=3)
     steps = [_step_obs(i) for i in range(CFG.n_action_steps + 1)]
@@ -103,6 +118,8 @@ def test_writes_attention_maps_of_the_last_replanning(policy):
 def test_raises_on_bad_settings_and_inputs(policy):
     with pytest.raises(ConfigError, match="n_action_steps must be in 1..7"):
         ChunkedActor(policy, n_action_steps=8)
+    with pytest.raises(ConfigError, match="num_inference_steps must be in 1.."):
+        ChunkedActor(policy, num_inference_steps=0)
     original = DiffusionPolicy(PolicyConfig.preset("smoke", method="original")).eval()
     with pytest.raises(ConfigError, match="write_attention needs an attention method"):
         ChunkedActor(original, write_attention=True)

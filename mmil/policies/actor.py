@@ -44,6 +44,7 @@ class ChunkedActor(TensorDictModuleBase):
         policy: the trained policy.
         seed: seed of the actor's ``torch.Generator`` (re-applied by :meth:`reset`).
         n_action_steps: actions executed per chunk (default ``config.n_action_steps``).
+        num_inference_steps: DDIM steps per chunk (default ``config.num_inference_steps``).
         write_attention: also write the attention maps (``am`` policies only).
 
     Examples:
@@ -63,6 +64,7 @@ class ChunkedActor(TensorDictModuleBase):
         seed: int = 0,
         n_action_steps: int | None = None,
         write_attention: bool = False,
+        num_inference_steps: int | None = None,
     ) -> None:
         super().__init__()
         cfg = policy.config
@@ -70,6 +72,11 @@ class ChunkedActor(TensorDictModuleBase):
         ta = cfg.n_action_steps if n_action_steps is None else n_action_steps
         if not 1 <= ta <= max_ta:
             raise ConfigError(f"n_action_steps must be in 1..{max_ta}, got {ta}")
+        steps = cfg.num_inference_steps if num_inference_steps is None else num_inference_steps
+        if not 1 <= steps <= cfg.num_train_timesteps:
+            raise ConfigError(
+                f"num_inference_steps must be in 1..{cfg.num_train_timesteps}, got {steps}"
+            )
         if write_attention and not cfg.attention_views:
             raise ConfigError(
                 f"write_attention needs an attention method (am), got method {cfg.method!r}"
@@ -77,6 +84,7 @@ class ChunkedActor(TensorDictModuleBase):
         self.policy = policy
         self.seed = seed
         self.n_action_steps = ta
+        self.num_inference_steps = steps
         self.write_attention = write_attention
         self.obs_keys = [*(rgb_key(c) for c in cfg.views), PROPRIO]
         self.in_keys = [*self.obs_keys, IS_INIT]
@@ -148,7 +156,9 @@ class ChunkedActor(TensorDictModuleBase):
     def _replan(self, envs: Tensor) -> None:
         cfg = self.policy.config
         history = self._history[envs]
-        chunk = self.policy.predict_action_chunk(history, generator=self.generator)
+        chunk = self.policy.predict_action_chunk(
+            history, generator=self.generator, num_steps=self.num_inference_steps
+        )
         start = cfg.n_obs_steps - 1
         self._queue[envs] = chunk[:, start : start + self.n_action_steps].to(self._queue.dtype)
         self._remaining[envs] = self.n_action_steps
