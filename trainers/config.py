@@ -87,9 +87,10 @@ class TrainConfig:
     """Augmented copies per frame written by the offline mode."""
     aug_p: float = 1.0
     """Probability that a frame is PixMixed at all (the others stay as recorded)."""
-    aug_keep_robot: bool = True
+    aug_keep_robot: bool = False
     """Also keep the robot's own pixels (the demos' robot masks) out of PixMix, so the policy
-    still sees its gripper relative to the object; the paper augments everything but the object."""
+    still sees its gripper; off by default as in the paper (object-only masks), since the
+    measured ID success did not differ (README)."""
     num_fractals: int = 256
     """Fractal pictures in the PixMix mixing bank (generated once, cached beside the demos)."""
     views: tuple[str, ...] = CAMERAS
@@ -132,7 +133,7 @@ class TrainConfig:
     """Log scalars every N steps."""
     eval_every: int = 0
     """Roll the EMA policy out every N steps during training (0: only at the end)."""
-    eval_episodes: int = 20
+    eval_episodes: int = 30
     """Episodes per variant in evaluation."""
     eval_variants: tuple[str, ...] = ()
     """Variants to evaluate at the end (empty: every variant of the task)."""

@@ -5,7 +5,8 @@ The presets encode the three scales the project runs at:
 - ``"smoke"``: a few thousand parameters, for unit tests (seconds on CPU).
 - ``"cpu"``: the calibrated CPU model of REFERENCE.md (4-conv small CNN 16-32-64-64, strides
   2-2-2-1, GroupNorm, spatial softmax with 32 keypoints -> 64-d, UNet (64, 128, 256)). Cameras
-  record 96x128 and training takes ~90 % random crops, so the policy input is 88x116.
+  record 96x128 and training takes ~90 % random crops, so the policy input is 88x116; 16 DDIM
+  steps at inference (measured better than 8 for this model).
 - ``"paper"``: the paper's Table I: ResNet18-GN trunk per camera, 288x216 crops of 320x240 frames
   (``image_shape=(216, 288)``), UNet [256, 512, 1024], kernel 5, 8 groups, step embedding 128.
 """
@@ -259,7 +260,10 @@ class PolicyConfig:
                 vib_latent_dim=16,
             )
         elif name == "cpu":
-            base = dict(image_shape=(88, 116))
+            # 16 DDIM steps, not the paper's 8: the small model's 8-step samples land the hand a
+            # few cm off; on the same 50 ID trials of one checkpoint 16 steps gave 64 % vs 40 %
+            # (32 steps 62 %), for ~20 ms more per chunk (README, "default run").
+            base = dict(image_shape=(88, 116), num_inference_steps=16)
         else:
             base = dict(
                 encoder="resnet18_gn",
