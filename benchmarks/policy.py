@@ -2,7 +2,8 @@
 
 For each preset it measures, in the same run:
 
-- chunk inference latency with the configured DDIM steps (8), batch 1, ``eval()`` mode;
+- chunk inference latency with 8 DDIM steps (the paper's, and the goal's: cpu chunk < 50 ms) and
+  with the preset's own count where it differs (cpu: 16), batch 1, ``eval()`` mode;
 - the baseline: ancestral DDPM sampling over all 100 training steps (what DP without DDIM does),
   reported as a ratio DDPM / DDIM;
 - one training step (forward, backward, AdamW step) at the given batch size.
@@ -23,6 +24,9 @@ from collections.abc import Callable
 import torch
 
 from mmil.policies import METHODS, PRESETS, DiffusionPolicy, PolicyConfig, random_batch
+
+#: DDIM steps of the paper's Table I, at which the chunk-latency goal is stated.
+PAPER_DDIM_STEPS = 8
 
 
 def median_seconds(fn: Callable[[], object], repeats: int, device: torch.device) -> float:
@@ -50,7 +54,12 @@ def bench_preset(
     gen = torch.Generator(device=device).manual_seed(0)
 
     policy.eval()
-    ddim = median_seconds(lambda: policy.predict_action_chunk(obs, gen), repeats, device)
+    ddim = median_seconds(
+        lambda: policy.predict_action_chunk(obs, gen, num_steps=PAPER_DDIM_STEPS), repeats, device
+    )
+    own = ddim
+    if cfg.num_inference_steps != PAPER_DDIM_STEPS:
+        own = median_seconds(lambda: policy.predict_action_chunk(obs, gen), repeats, device)
     ddpm = median_seconds(
         lambda: policy.predict_action_chunk(obs, gen, sampler="ddpm"), ddpm_repeats, device
     )
@@ -67,7 +76,7 @@ def bench_preset(
 
     step = median_seconds(train_step, max(1, repeats // 4), device)
     params = sum(p.numel() for p in policy.parameters())
-    return {"params": params, "ddim": ddim, "ddpm": ddpm, "train": step}
+    return {"params": params, "ddim": ddim, "own": own, "ddpm": ddpm, "train": step}
 
 
 def main() -> None:
@@ -94,9 +103,14 @@ def main() -> None:
         repeats = 2 if heavy else args.repeats
         result = bench_preset(name, args.method, batch, repeats, 1 if heavy else 2, device)
         cfg = PolicyConfig.preset(name)
+        own = (
+            f" (preset's DDIM-{cfg.num_inference_steps}: {result['own'] * 1e3:.1f} ms)"
+            if cfg.num_inference_steps != PAPER_DDIM_STEPS
+            else ""
+        )
         print(
-            f"[{name}] params {result['params'] / 1e6:.2f} M | chunk DDIM-{cfg.num_inference_steps}"
-            f" {result['ddim'] * 1e3:.1f} ms | baseline DDPM-{cfg.num_train_timesteps}"
+            f"[{name}] params {result['params'] / 1e6:.2f} M | chunk DDIM-{PAPER_DDIM_STEPS}"
+            f" {result['ddim'] * 1e3:.1f} ms{own} | baseline DDPM-{cfg.num_train_timesteps}"
             f" {result['ddpm'] * 1e3:.1f} ms (ratio DDPM/DDIM {result['ddpm'] / result['ddim']:.1f}x)"
             f" | train step batch {batch} {result['train'] * 1e3:.0f} ms"
         )
