@@ -294,10 +294,8 @@ class FractalPixMix(ImageTransform):
             list(mask_keys) if mask_keys is not None else [sibling_mask_key(key) for key in in_keys]
         )
         keep_keys = list(keep_keys) if keep_keys is not None else []
-        if not len(in_keys) == len(out_keys) == len(mask_keys) or len(keep_keys) not in (
-            0,
-            len(in_keys),
-        ):
+        per_key = len(in_keys) == len(out_keys) == len(mask_keys)
+        if not per_key or len(keep_keys) not in (0, len(in_keys)):
             raise ConfigError(
                 f"FractalPixMix needs one out key and one mask key (and none or one keep key) per "
                 f"in key; got {len(in_keys)} in_keys, {len(out_keys)} out_keys, "

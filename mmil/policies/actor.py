@@ -73,10 +73,7 @@ class ChunkedActor(TensorDictModuleBase):
         if not 1 <= ta <= max_ta:
             raise ConfigError(f"n_action_steps must be in 1..{max_ta}, got {ta}")
         steps = cfg.num_inference_steps if num_inference_steps is None else num_inference_steps
-        if not 1 <= steps <= cfg.num_train_timesteps:
-            raise ConfigError(
-                f"num_inference_steps must be in 1..{cfg.num_train_timesteps}, got {steps}"
-            )
+        policy.scheduler.ddim_timesteps(steps)  # the scheduler's range check, before any rollout
         if write_attention and not cfg.attention_views:
             raise ConfigError(
                 f"write_attention needs an attention method (am), got method {cfg.method!r}"

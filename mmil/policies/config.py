@@ -262,7 +262,7 @@ class PolicyConfig:
         elif name == "cpu":
             # 16 DDIM steps, not the paper's 8: the small model's 8-step samples land the hand a
             # few cm off; on the same 50 ID trials of one checkpoint 16 steps gave 64 % vs 40 %
-            # (32 steps 62 %), for ~20 ms more per chunk (README, "default run").
+            # (32 steps 62 %); the chunk takes about twice as long (README, "default run").
             base = dict(image_shape=(88, 116), num_inference_steps=16)
         else:
             base = dict(
