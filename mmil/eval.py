@@ -34,6 +34,7 @@ from mmil.evaluation.results import EpisodeRecord, EvalResult, VariantResult
 from mmil.evaluation.rollout import BACKENDS, RolloutConfig, run_variant
 from mmil.evaluation.video import write_episode_video
 from mmil.keys import CAMERAS
+from mmil.precision import PRECISIONS
 
 log = logging.getLogger(__name__)
 
@@ -80,6 +81,7 @@ def evaluate(
     worker_timeout_s: float = 300.0,
     n_action_steps: int | None = None,
     num_inference_steps: int | None = None,
+    precision: str = "auto",
 ) -> EvalResult:
     """Roll a checkpoint's policy out over variants and write the report.
 
@@ -101,6 +103,8 @@ def evaluate(
         worker_timeout_s: a parallel worker silent for longer counts as dead.
         n_action_steps: actions executed per predicted chunk (default: the policy's Ta).
         num_inference_steps: DDIM denoising steps per chunk (default: the policy's).
+        precision: arithmetic of the rollouts' policy, ``auto`` (bf16 on CUDA, fp32 on CPU),
+            ``fp32`` or ``bf16`` (see :class:`~mmil.policies.ChunkedActor`).
 
     Returns:
         The :class:`EvalResult` (also written to ``out/results.json``).
@@ -138,6 +142,7 @@ def evaluate(
         n_action_steps=n_action_steps,
         write_attention=attention,
         num_inference_steps=num_inference_steps,
+        precision=precision,
     )
     result = EvalResult(
         loaded.task,
@@ -244,6 +249,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="DDIM denoising steps per chunk (default: the policy's)",
     )
+    parser.add_argument(
+        "--precision",
+        choices=PRECISIONS,
+        default="auto",
+        help="policy arithmetic: auto (bf16 on CUDA, fp32 on CPU, where bf16 measured slower "
+        "for a batch-1 chunk), fp32 or bf16 (weights cast once)",
+    )
     return parser
 
 
@@ -268,6 +280,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             env_kwargs=None if args.max_steps is None else {"max_steps": args.max_steps},
             n_action_steps=args.action_steps,
             num_inference_steps=args.inference_steps,
+            precision=args.precision,
         )
     except MmilError as exc:
         print(f"error: {exc}")

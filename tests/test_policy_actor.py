@@ -189,3 +189,14 @@ def test_serves_as_the_policy_of_a_torchrl_collector(policy):
         collector.shutdown()
     # 12 steps per env per batch = two 6-step episodes, each replanned at steps 0 and 4.
     assert replans[1] - replans[0] == 2 * 4
+
+
+def test_bf16_actor_runs_a_cast_copy_and_leaves_the_policy_float32(policy):
+    actor = ChunkedActor(policy, seed=0, precision="bf16")
+    action = actor(_step_obs(0))[ACTION]
+    assert action.dtype == torch.float32 and action.shape == (7,)
+    assert actor.policy is not policy and actor.policy.compute_dtype == torch.bfloat16
+    assert policy.compute_dtype == torch.float32
+    assert ChunkedActor(policy, seed=0).precision == "fp32"  # auto on a CPU
+    with pytest.raises(ConfigError, match="unknown precision 'half'"):
+        ChunkedActor(policy, precision="half")

@@ -268,3 +268,32 @@ def test_a_few_steps_lower_the_loss():
 def test_overfits_a_handful_of_windows_by_more_than_ten_times():
     before, after = _overfit(300)
     assert after < before / 10
+
+
+def test_sampling_with_all_steps_conditioned_at_once_matches_step_by_step_unet_calls():
+    cfg = PolicyConfig.preset("smoke", proprio_dim=3)
+    policy = DiffusionPolicy(cfg).eval()
+    cond = policy.encode(random_batch(cfg, 2, with_action=False)).global_cond
+    got = policy.sample(cond, torch.Generator().manual_seed(3))
+    x = torch.randn(2, cfg.horizon, 7, generator=torch.Generator().manual_seed(3))
+    steps = policy.scheduler.ddim_timesteps(cfg.num_inference_steps).tolist()
+    with torch.no_grad():
+        for t, prev in zip(steps, [*steps[1:], -1]):
+            eps = policy.unet(x, torch.tensor(t), cond)
+            x = policy.scheduler.ddim_step(eps, t, prev, x)
+    torch.testing.assert_close(got, x, rtol=1e-4, atol=1e-5)
+
+
+def test_networks_cast_to_bf16_give_float32_chunks_close_to_fp32():
+    cfg = PolicyConfig.preset("smoke", method="am", proprio_dim=3)
+    torch.manual_seed(0)
+    policy = DiffusionPolicy(cfg).eval()
+    obs = random_batch(cfg, 2, with_action=False)
+    fp32 = policy.predict_action_chunk(obs, torch.Generator().manual_seed(0))
+    policy.to_compute_dtype(torch.bfloat16)
+    assert policy.compute_dtype == torch.bfloat16
+    assert policy.scheduler.alphas_cumprod.dtype == torch.float64  # DDIM arithmetic untouched
+    bf16 = policy.predict_action_chunk(obs, torch.Generator().manual_seed(0))
+    assert bf16.dtype == torch.float32 and policy.last_attention["head"].dtype == torch.float32
+    assert (bf16 - fp32).abs().max() < 0.1 * (fp32.abs().max() + 1e-3)
+    assert not torch.equal(bf16, fp32)

@@ -36,10 +36,10 @@ def test_no_arguments_give_the_embedded_default():
 
 def test_flags_override_preset_values():
     cfg, policy, _, _ = parse_args(
-        ["--preset", "paper", "--steps", "7", "--views", "head", "--no-amp", "--betas", "0.9", "0.99",
+        ["--preset", "paper", "--steps", "7", "--views", "head", "--precision", "fp32", "--betas", "0.9", "0.99",
          "--policy-down-dims", "32", "64", "--policy-num-inference-steps", "4"]
     )  # fmt: skip
-    assert (cfg.steps, cfg.views, cfg.amp, cfg.betas) == (7, ("head",), False, (0.9, 0.99))
+    assert (cfg.steps, cfg.views, cfg.precision, cfg.betas) == (7, ("head",), "fp32", (0.9, 0.99))
     assert cfg.lr == 1e-4  # untouched preset value
     assert policy == {"down_dims": (32, 64), "num_inference_steps": 4}
 
@@ -56,6 +56,7 @@ def test_flags_override_preset_values():
         ("--views", "head,wrist", "unknown view 'wrist'. Valid choices: head, in_hand"),
         ("--aug", "mixup", "unknown aug 'mixup'. Valid choices: none, fractal"),
         ("--logger", "wandb", "unknown logger 'wandb'"),
+        ("--precision", "fp16", "unknown precision 'fp16'. Valid choices: auto, fp32, bf16"),
     ],
 )
 def test_unknown_names_raise_config_error_listing_choices(flag, value, match):

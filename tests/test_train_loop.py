@@ -154,3 +154,34 @@ def test_periodic_evaluation_checkpoints_then_evaluates_the_id_variant(tmp_path,
     # Step 4 is the last step: the final evaluation is the run's business, not the hook's.
     assert calls == [(2, ["id"])]
     assert (tmp_path / "logs" / "scalars" / "success" / "id.csv").read_text() == "2,0.5\n"
+
+
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+def test_weights_optimizer_state_and_checkpoint_stay_float32_under_either_precision(
+    tmp_path, precision
+):
+    trainer = _trainer(tmp_path, steps=2, precision=precision)
+    trainer.train()
+    assert trainer.precision == precision
+    assert all(p.dtype == torch.float32 for p in trainer.policy.parameters())
+    assert all(p.dtype == torch.float32 for p in trainer.ema.module.parameters())
+    moments = [s["exp_avg"] for s in trainer.optimizer.state.values()]
+    assert moments and all(m.dtype == torch.float32 for m in moments)
+    saved = torch.load(trainer.last_checkpoint, weights_only=False)
+    assert {t.dtype for t in saved["policy"].values() if t.is_floating_point()} == {torch.float32}
+
+
+def test_bf16_training_follows_the_fp32_loss_closely(tmp_path):
+    losses = {}
+    for precision in ("fp32", "bf16"):
+        trainer = _trainer(tmp_path / precision, steps=3, log_every=1, precision=precision)
+        losses[precision] = [h["loss"] for h in trainer.train()]
+    assert losses["fp32"] != losses["bf16"]  # bf16 really ran
+    assert losses["bf16"] == pytest.approx(losses["fp32"], rel=0.1)
+
+
+def test_a_config_written_with_amp_loads_with_the_matching_precision():
+    old = TrainConfig.preset("smoke").to_dict()
+    del old["precision"]
+    assert TrainConfig.from_dict({**old, "amp": False}).precision == "fp32"
+    assert TrainConfig.from_dict({**old, "amp": True}).precision == "bf16"

@@ -30,6 +30,7 @@ from typing import Any
 from mmil.errors import ConfigError, check_choice, check_fields
 from mmil.keys import CAMERAS
 from mmil.policies.config import METHODS, PolicyConfig
+from mmil.precision import PRECISIONS
 
 PRESETS: tuple[str, ...] = ("smoke", "cpu", "paper")
 AUGMENTATIONS: tuple[str, ...] = ("none", "fractal")
@@ -38,6 +39,8 @@ LOGGERS: tuple[str, ...] = ("csv", "tensorboard")
 DEFAULT_TASK = "pick_bottle_from_shelf"
 
 _TUPLE_FIELDS = ("views", "image_size", "crop_size", "betas")
+#: Fields of older run configs that a newer field replaced (``amp`` -> ``precision``).
+_LEGACY_FIELDS: tuple[str, ...] = ("amp",)
 
 #: Fields that may change on ``--resume`` without making the checkpoint "from another config".
 RESUMABLE_FIELDS: tuple[str, ...] = (
@@ -51,6 +54,7 @@ RESUMABLE_FIELDS: tuple[str, ...] = (
     "eval_seed",
     "final_eval",
     "device",
+    "precision",
     "num_threads",
     "num_workers",
     "run_dir",
@@ -123,8 +127,10 @@ class TrainConfig:
     """Upper bound of the EMA decay."""
     grad_clip: float = 1.0
     """Max global gradient norm (0 disables clipping)."""
-    amp: bool = False
-    """Mixed precision (bfloat16 autocast) on CUDA; ignored on CPU."""
+    precision: str = "auto"
+    """Arithmetic of the forward pass and loss: auto (bf16 on CUDA and on CPUs with AMX/AVX512
+    bfloat16, else fp32), fp32, or bf16 (autocast; weights, optimiser state and EMA stay
+    float32, so checkpoints load under either). See mmil.precision."""
     checkpoint_every: int = 250
     """Write a checkpoint every N steps (and at the end)."""
     keep_checkpoints: int = 2
@@ -169,6 +175,7 @@ class TrainConfig:
         check_choice("aug mode", self.aug_mode, AUG_MODES)
         check_choice("preset", self.preset_name, PRESETS)
         check_choice("logger", self.logger, LOGGERS)
+        check_choice("precision", self.precision, PRECISIONS)
         if not self.views or len(set(self.views)) != len(self.views):
             raise ConfigError(f"views must be a non-empty subset of {CAMERAS}, got {self.views}")
         for cam in self.views:
@@ -233,7 +240,14 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
-        """Build from :meth:`to_dict`'s output; unknown fields raise :class:`ConfigError`."""
+        """Build from :meth:`to_dict`'s output; unknown fields raise :class:`ConfigError`.
+
+        Configs written before ``precision`` existed carry ``amp`` (bf16 autocast on CUDA only);
+        they load with ``precision`` = bf16 (amp on) or fp32 (amp off).
+        """
+        data = dict(data)
+        if "amp" in data and "precision" not in data:
+            data["precision"] = "bf16" if data.pop("amp") else "fp32"
         check_fields(cls, data)
         return cls(**data)
 
@@ -272,7 +286,6 @@ _PRESET_VALUES: dict[str, dict[str, Any]] = {
         checkpoint_every=5000,
         log_every=100,
         eval_episodes=15,
-        amp=True,
         num_workers=2,
     ),
 }
@@ -333,5 +346,6 @@ class RunConfig:
 
 def config_identity(run_dict: dict[str, Any]) -> dict[str, Any]:
     """A run config dict without :data:`RESUMABLE_FIELDS` (see :meth:`RunConfig.identity`)."""
-    train = {k: v for k, v in run_dict.get("train", {}).items() if k not in RESUMABLE_FIELDS}
+    ignored = (*RESUMABLE_FIELDS, *_LEGACY_FIELDS)
+    train = {k: v for k, v in run_dict.get("train", {}).items() if k not in ignored}
     return {**run_dict, "train": train}

@@ -8,7 +8,6 @@ periodic evaluation and the loss plot plug in without growing the loop.
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import time
 from collections.abc import Callable, Sequence
@@ -29,6 +28,7 @@ from tqdm.auto import tqdm
 
 from mmil.errors import CheckpointConfigError, TrainingError
 from mmil.policies import DiffusionLoss
+from mmil.precision import autocast, resolve_precision
 
 _log = logging.getLogger(__name__)
 
@@ -82,6 +82,8 @@ class Trainer:
         self.optimizer = make_optimizer(policy, self.cfg)
         self.scheduler = make_scheduler(self.optimizer, self.cfg)
         self.ema = make_ema(policy, self.cfg.ema_power, self.cfg.ema_max_decay)
+        self.precision = resolve_precision(self.cfg.precision, device)
+        _log.info("training precision: %s (asked: %s)", self.precision, self.cfg.precision)
         self.model: nn.Module = DiffusionLoss(policy)
         if self.dist.enabled:
             ids = [device.index] if device.type == "cuda" else None
@@ -123,12 +125,9 @@ class Trainer:
         return batch.to(self.device, non_blocking=True)
 
     def _optimise(self, batch: TensorDictBase) -> dict[str, torch.Tensor]:
-        autocast = (
-            torch.autocast("cuda", dtype=torch.bfloat16)
-            if self.cfg.amp and self.device.type == "cuda"
-            else contextlib.nullcontext()
-        )
-        with autocast:
+        # Autocast covers forward and loss only: backward follows the forward's dtypes, and the
+        # optimiser and EMA then work on the float32 master weights.
+        with autocast(self.device, self.precision):
             out = self.model(batch)
         loss = out["loss"]
         if not all_finite(loss, self.dist):

@@ -8,6 +8,8 @@ does all three itself and works for unbatched (batch []) and batched (batch [K])
 
 from __future__ import annotations
 
+import copy
+
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
@@ -16,6 +18,7 @@ from torch import Tensor
 from mmil.errors import ConfigError, PolicyInputError
 from mmil.keys import ACTION, PROPRIO, attention_key, rgb_key
 from mmil.policies.policy import DiffusionPolicy
+from mmil.precision import inference_dtype
 
 IS_INIT = "is_init"
 
@@ -46,6 +49,9 @@ class ChunkedActor(TensorDictModuleBase):
         n_action_steps: actions executed per chunk (default ``config.n_action_steps``).
         num_inference_steps: DDIM steps per chunk (default ``config.num_inference_steps``).
         write_attention: also write the attention maps (``am`` policies only).
+        precision: ``auto``, ``fp32`` or ``bf16`` (:func:`mmil.precision.inference_dtype`:
+            ``auto`` is bf16 on CUDA, fp32 on CPU). bf16 runs a copy of the policy whose
+            networks are cast to bfloat16 once; ``policy`` itself is left untouched.
 
     Examples:
         >>> from mmil.policies import PolicyConfig
@@ -65,9 +71,13 @@ class ChunkedActor(TensorDictModuleBase):
         n_action_steps: int | None = None,
         write_attention: bool = False,
         num_inference_steps: int | None = None,
+        precision: str = "auto",
     ) -> None:
         super().__init__()
         cfg = policy.config
+        self.precision = inference_dtype(precision, policy.device)
+        if self.precision == "bf16" and policy.compute_dtype != torch.bfloat16:
+            policy = copy.deepcopy(policy).to_compute_dtype(torch.bfloat16)
         max_ta = cfg.horizon - cfg.n_obs_steps + 1
         ta = cfg.n_action_steps if n_action_steps is None else n_action_steps
         if not 1 <= ta <= max_ta:

@@ -103,6 +103,23 @@ class DiffusionPolicy(nn.Module):
     def device(self) -> torch.device:
         return next(self.parameters()).device
 
+    @property
+    def compute_dtype(self) -> torch.dtype:
+        """dtype of the networks' weights: float32, or bfloat16 after :meth:`to_compute_dtype`."""
+        return next(self.unet.parameters()).dtype
+
+    def to_compute_dtype(self, dtype: torch.dtype) -> DiffusionPolicy:
+        """Cast the encoders and the UNet (not the scheduler or normalizer) to ``dtype``, in place.
+
+        For inference only ("weights cast once"): casting per call, as autocast does, costs more
+        than bfloat16 saves on a batch-1 chunk. Inputs are cast to ``dtype`` on the way in and
+        features, noise predictions and attention maps back to float32, so the DDIM arithmetic
+        and the normalisation stay float32. Train in float32 weights (autocast) instead.
+        """
+        self.encoders.to(dtype)
+        self.unet.to(dtype)
+        return self
+
     def _steps(self, value: Tensor, name: object, tail: tuple[int, ...]) -> Tensor:
         """Check [B, T>=To, *tail] and keep the last To steps."""
         to = self.config.n_obs_steps
@@ -124,15 +141,17 @@ class DiffusionPolicy(nn.Module):
         parts = []
         kl = proprio.new_zeros(())
         attention = {}
+        dtype = self.compute_dtype
         for cam, encoder in self.encoders.items():
             images = self._steps(obs[rgb_key(cam)], rgb_key(cam), (3, *cfg.image_shape))
-            flat = Normalizer.normalize_image(images.flatten(0, 1))
+            flat = Normalizer.normalize_image(images.flatten(0, 1)).to(dtype)
             out = encoder(flat)
-            parts.append(out.feature.view(batch, cfg.n_obs_steps, -1))
+            parts.append(out.feature.float().view(batch, cfg.n_obs_steps, -1))
             if out.kl is not None:
-                kl = kl + out.kl.mean()
+                kl = kl + out.kl.float().mean()
             if out.attention is not None:
-                attention[cam] = out.attention.unflatten(0, (batch, cfg.n_obs_steps))[:, -1]
+                maps = out.attention.float().unflatten(0, (batch, cfg.n_obs_steps))
+                attention[cam] = maps[:, -1]
         parts.append(self.normalizer.normalize_proprio(proprio))
         global_cond = torch.cat(parts, -1).flatten(1)
         return Encoded(global_cond, kl, attention)
@@ -193,17 +212,23 @@ class DiffusionPolicy(nn.Module):
         shape = (global_cond.shape[0], cfg.horizon, cfg.action_dim)
         x = randn(shape, generator, global_cond.device, global_cond.dtype)
         if sampler == "ddpm":
-            for t in range(cfg.num_train_timesteps - 1, -1, -1):
-                eps = self.unet(x, torch.tensor(t, device=x.device), global_cond)
+            steps = list(range(cfg.num_train_timesteps - 1, -1, -1))
+        else:
+            steps = self.scheduler.ddim_timesteps(num_steps or cfg.num_inference_steps).tolist()
+        # The condition is fixed within a chunk: every step's FiLM scales and biases in one go.
+        dtype = self.compute_dtype
+        films = self.unet.film_params(
+            torch.tensor(steps, device=x.device)[:, None], global_cond.to(dtype)[None]
+        )
+        for i, (t, prev_t) in enumerate(zip(steps, [*steps[1:], -1])):
+            eps = self.unet.denoise(x.to(dtype), [film[i] for film in films]).to(x.dtype)
+            if sampler == "ddpm":
                 x = self.scheduler.ddpm_step(eps, t, x, generator)
-            return x
-        steps = self.scheduler.ddim_timesteps(num_steps or cfg.num_inference_steps).tolist()
-        for t, prev_t in zip(steps, [*steps[1:], -1]):
-            eps = self.unet(x, torch.tensor(t, device=x.device), global_cond)
-            x = self.scheduler.ddim_step(eps, t, prev_t, x)
+            else:
+                x = self.scheduler.ddim_step(eps, t, prev_t, x)
         return x
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def predict_action_chunk(
         self,
         obs: TensorDictBase,

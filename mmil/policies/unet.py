@@ -58,7 +58,11 @@ class FiLMResidualBlock(nn.Module):
 
     def forward(self, x: Tensor, cond: Tensor) -> Tensor:
         """x [B, in_ch, T], cond [B, cond_dim] -> [B, out_ch, T]."""
-        scale, bias = self.film(cond).unsqueeze(-1).chunk(2, dim=1)
+        return self.forward_film(x, self.film(cond))
+
+    def forward_film(self, x: Tensor, film: Tensor) -> Tensor:
+        """x [B, in_ch, T], precomputed ``self.film(cond)`` [B, 2 * out_ch] -> [B, out_ch, T]."""
+        scale, bias = film.unsqueeze(-1).chunk(2, dim=1)
         h = self.block1(x) * scale + bias
         return self.block2(h) + self.skip(x)
 
@@ -126,16 +130,39 @@ class ConditionalUnet1D(nn.Module):
         """sample [B, Tp, A], timesteps [B] (or scalar), global_cond [B, G] -> eps [B, Tp, A]."""
         if timesteps.ndim == 0:
             timesteps = timesteps.expand(sample.shape[0])
-        cond = torch.cat([self.step_encoder(timesteps), global_cond], -1)
+        return self.denoise(sample, self.film_params(timesteps, global_cond))
+
+    def blocks(self) -> list[FiLMResidualBlock]:
+        """Every FiLM block in the order :meth:`denoise` applies them."""
+        out = [b for level in self.down for b in level[:2]]
+        out += list(self.mid)
+        return out + [b for level in self.up for b in level[:2]]
+
+    def film_params(self, timesteps: Tensor, global_cond: Tensor) -> list[Tensor]:
+        """Every block's FiLM scale and bias [..., 2 * C] for steps [...] and conditions [..., G].
+
+        Leading dimensions broadcast, so a sampler can condition all its denoising steps at once
+        (steps [S, 1], condition [1, B, G] -> [S, B, 2C] per block) instead of running the step
+        MLP and the FiLM layers again at every step: the condition does not change within a chunk.
+        """
+        sinusoid = self.step_encoder[0](timesteps.reshape(-1)).to(global_cond.dtype)
+        embedding = self.step_encoder[1:](sinusoid).view(*timesteps.shape, -1)
+        shape = torch.broadcast_shapes(embedding.shape[:-1], global_cond.shape[:-1])
+        cond = torch.cat([embedding.expand(*shape, -1), global_cond.expand(*shape, -1)], -1)
+        return [block.film(cond) for block in self.blocks()]
+
+    def denoise(self, sample: Tensor, films: list[Tensor]) -> Tensor:
+        """sample [B, Tp, A] and :meth:`film_params` of one step ([B, 2C] each) -> eps [B, Tp, A]."""
+        film = iter(films)
         x = sample.transpose(1, 2)
         skips = []
         for block1, block2, downsample in self.down:
-            x = block2(block1(x, cond), cond)
+            x = block2.forward_film(block1.forward_film(x, next(film)), next(film))
             skips.append(x)
             x = downsample(x)
         for mid_block in self.mid:
-            x = mid_block(x, cond)
+            x = mid_block.forward_film(x, next(film))
         for block1, block2, upsample in self.up:
             x = torch.cat([x, skips.pop()], 1)
-            x = upsample(block2(block1(x, cond), cond))
+            x = upsample(block2.forward_film(block1.forward_film(x, next(film)), next(film)))
         return self.head(x).transpose(1, 2)
