@@ -7,6 +7,14 @@ self-mask follow by table lookup (pixel-accurate: the same rasterisation as the 
 The OpenGL context is created on the first render, not in the constructor: forking a process
 after it owns an EGL context hangs the child, so an env built in a parent and used in a worker
 must not have rendered yet.
+
+Both frames of a camera come from one ``mujoco.Renderer`` (one OpenGL context, one scene update):
+the RGB pass, then the same scene again with MuJoCo's segment / id-colour flags, read back as
+raw bytes and decoded here. ``mujoco.Renderer``'s own segmentation mode needs a second renderer
+(a second context to switch to for every frame) and decodes ids through a per-frame Python pass
+over every pixel's three channels; on llvmpipe the context switches alone cost more than the
+second pass (``benchmarks/env_step.py``). The decoding follows MuJoCo's convention: a geom of
+segment id ``s`` is drawn in colour ``s + 1`` (little-endian RGB), background is 0.
 """
 
 from __future__ import annotations
@@ -62,15 +70,30 @@ class CameraRig:
         self._labels = np.zeros(model.ngeom + 1, dtype=np.uint8)
         self._labels[np.asarray(task_geoms) + 1] = _TASK
         self._labels[np.asarray(robot_geoms) + 1] = _ROBOT
-        self._rgb: mujoco.Renderer | None = None
-        self._seg: mujoco.Renderer | None = None
+        self._gl: mujoco.GLContext | None = None
+        self._context: mujoco.MjrContext | None = None
+        self._scene = mujoco.MjvScene(model, maxgeom=10_000)
+        self._option = mujoco.MjvOption()
+        self._camera = mujoco.MjvCamera()
+        self._camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
+        self._camera_ids = {}
+        for cam in cameras:
+            cam_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, cam)
+            if cam_id < 0:
+                names = [model.camera(i).name for i in range(model.ncam)]
+                raise SimulationError(f"camera {cam!r} does not exist. Available cameras: {names}")
+            self._camera_ids[cam] = cam_id
+        self._rect = mujoco.MjrRect(0, 0, width, height)
+        self._bytes = np.empty((height, width, 3), dtype=np.uint8)
 
     def _open(self) -> None:
         # The model's offscreen buffer must be at least the image size.
         self.model.vis.global_.offwidth = max(self.model.vis.global_.offwidth, self.width)
         self.model.vis.global_.offheight = max(self.model.vis.global_.offheight, self.height)
         try:
-            self._rgb = mujoco.Renderer(self.model, self.height, self.width)
+            self._gl = mujoco.GLContext(self.width, self.height)
+            self._gl.make_current()
+            self._context = mujoco.MjrContext(self.model, mujoco.mjtFontScale.mjFONTSCALE_150)
         except mujoco.FatalError as error:
             backend = os.environ.get("MUJOCO_GL", "(unset)")
             raise SimulationError(
@@ -78,35 +101,66 @@ class CameraRig:
                 "MuJoCo fixes its backend when first imported; import mmil before mujoco or "
                 "torchrl.envs, or set MUJOCO_GL=egl (headless) or glfw (with a display)"
             ) from error
-        if self.masks:
-            self._seg = mujoco.Renderer(self.model, self.height, self.width)
-            self._seg.enable_segmentation_rendering()
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._context)
+
+    def _draw(self) -> np.ndarray:
+        """Render the current scene and read it back, bottom row first, into ``self._bytes``."""
+        mujoco.mjr_render(self._rect, self._scene, self._context)
+        mujoco.mjr_readPixels(self._bytes, None, self._rect, self._context)
+        return self._bytes
+
+    def _labels_of_pixels(self) -> np.ndarray:
+        """Segment pass of the current scene -> per-pixel label (0, _TASK, _ROBOT), top row first."""
+        scene = self._scene
+        flags = scene.flags
+        flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = 1
+        try:
+            pixels = self._draw()
+        finally:
+            flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = 0
+        # Colour s + 1 <- scene geom of segment id s; only geoms of the model carry labels.
+        by_colour = np.zeros(scene.ngeom + 1, dtype=np.uint8)
+        for geom in scene.geoms[: scene.ngeom]:
+            if geom.segid >= 0 and geom.objtype == _GEOM:
+                by_colour[geom.segid + 1] = self._labels[geom.objid + 1]
+        if scene.ngeom < 255:
+            colour = pixels[..., 0]
+        else:
+            colour = pixels[..., 0].astype(np.int64) | (pixels[..., 1].astype(np.int64) << 8)
+            colour |= pixels[..., 2].astype(np.int64) << 16
+        return by_colour[np.minimum(colour, scene.ngeom)][::-1]
 
     def render(self, data: mujoco.MjData) -> dict[str, tuple]:
         """Per camera: RGB uint8 [3, H, W], task mask bool [1, H, W], robot mask bool [1, H, W]
         (the masks are None without ``masks``)."""
-        if self._rgb is None:
+        if self._gl is None:
             self._open()
+        self._gl.make_current()
         out = {}
         for cam in self.cameras:
-            self._rgb.update_scene(data, cam)
-            rgb = np.ascontiguousarray(self._rgb.render().transpose(2, 0, 1))
-            if self._seg is None:
+            self._camera.fixedcamid = self._camera_ids[cam]
+            mujoco.mjv_updateScene(
+                self.model,
+                data,
+                self._option,
+                None,
+                self._camera,
+                mujoco.mjtCatBit.mjCAT_ALL,
+                self._scene,
+            )
+            # One copy: flip to top row first and go channels-first at once.
+            rgb = np.ascontiguousarray(self._draw()[::-1].transpose(2, 0, 1))
+            if not self.masks:
                 out[cam] = (rgb, None, None)
                 continue
-            self._seg.update_scene(data, cam)
-            seg = self._seg.render()
-            ids = np.where(seg[..., 1] == _GEOM, seg[..., 0] + 1, 0)
-            labels = self._labels[ids]
-            out[cam] = (
-                rgb,
-                (labels == _TASK)[None],
-                (labels == _ROBOT)[None],
-            )
+            labels = self._labels_of_pixels()
+            out[cam] = (rgb, (labels == _TASK)[None], (labels == _ROBOT)[None])
         return out
 
     def close(self) -> None:
-        for renderer in (self._rgb, self._seg):
-            if renderer is not None:
-                renderer.close()
-        self._rgb = self._seg = None
+        if self._context is not None:
+            self._gl.make_current()
+            self._context.free()
+        if self._gl is not None:
+            self._gl.free()
+        self._gl = self._context = None

@@ -153,7 +153,9 @@ class TrainConfig:
     device: str = "auto"
     """Torch device: auto (cuda if available), cpu, cuda, cuda:N."""
     num_threads: int = 0
-    """torch intra-op threads (0: leave torch's default)."""
+    """torch intra-op threads on CPU; 0: adaptive, every core while the machine is quiet and
+    fewer while other processes hold some (mmil.threads; a shared 2-core CPU otherwise slows
+    training 10x or more). Fix it for bit-exact reruns on a busy machine."""
     num_workers: int = 0
     """Batches prepared ahead in background threads by the replay buffer (0: none; on a 2-core
     CPU a prefetch thread only competes with the training threads)."""
@@ -198,7 +200,14 @@ class TrainConfig:
         ):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("warmup_steps", "eval_every", "eval_episodes", "num_workers", "aug_copies"):
+        for name in (
+            "warmup_steps",
+            "eval_every",
+            "eval_episodes",
+            "num_workers",
+            "aug_copies",
+            "num_threads",
+        ):
             if getattr(self, name) < 0:
                 raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.keep_checkpoints < 1:
@@ -274,6 +283,7 @@ _PRESET_VALUES: dict[str, dict[str, Any]] = {
         aug_copies=1,
         num_fractals=8,
         num_workers=0,
+        num_threads=1,  # tiny tensors: a second thread only oversubscribes a busy test machine
     ),
     "cpu": dict(),
     "paper": dict(

@@ -29,6 +29,7 @@ from tqdm.auto import tqdm
 from mmil.errors import CheckpointConfigError, TrainingError
 from mmil.policies import DiffusionLoss
 from mmil.precision import autocast, resolve_precision
+from mmil.threads import AdaptiveThreads
 
 _log = logging.getLogger(__name__)
 
@@ -89,6 +90,9 @@ class Trainer:
             ids = [device.index] if device.type == "cuda" else None
             self.model = DistributedDataParallel(self.model, device_ids=ids)
         self.logger = make_logger(self.cfg.logger, self.run_dir) if self.dist.is_main else None
+        # Under DDP each rank owns its share of the cores; adapting there would fight the split.
+        adaptive = device.type == "cpu" and self.cfg.num_threads == 0 and not self.dist.enabled
+        self.threads = AdaptiveThreads() if adaptive else None
         self._timing = {"data": 0.0, "total": 0.0, "steps": 0.0}
 
     # -- the loop -------------------------------------------------------------------------
@@ -104,6 +108,8 @@ class Trainer:
         )
         with bar:
             while self.step < self.cfg.steps:
+                if self.threads is not None:
+                    self.threads.update()
                 start = time.perf_counter()
                 batch = self._next_batch()
                 data_done = time.perf_counter()
@@ -157,6 +163,7 @@ class Trainer:
             metrics["lr"] = self.optimizer.param_groups[0]["lr"]
             metrics["data_share"] = self._timing["data"] / max(self._timing["total"], 1e-9)
             metrics["steps_per_s"] = self._timing["steps"] / max(self._timing["total"], 1e-9)
+            metrics["threads"] = float(torch.get_num_threads())
             self._timing = {"data": 0.0, "total": 0.0, "steps": 0.0}
             if self.dist.is_main:
                 self._log_metrics(metrics)
