@@ -4,8 +4,10 @@ Runs the TorchRL env from ``mmil.envs.make_env`` with small random relative acti
 320x240, and times each part of a step in the same run: the cameras (RGB + segmentation for
 ``head`` and ``in_hand``), the 50 physics substeps, the IK solve, and the rest (TorchRL
 bookkeeping, tensor conversion). Settings: the full observation (RGB + masks), RGB only
-(``masks=False``), and the baseline: the same env with rendering switched off, so the printed
-ratios say how much of a step the cameras take.
+(``masks=False``), the same env with rendering switched off (how much of a step the cameras
+take), and the baseline of the renderer's speed-up: the same two settings through the previous
+camera rig (``mujoco.Renderer`` for RGB plus a second one in segmentation mode, two OpenGL
+contexts).
 
 The figures are noisy on a shared CPU; rerun on a quiet machine for the record.
 
@@ -25,6 +27,43 @@ from mmil.envs import TASKS, make_env
 from mmil import keys
 
 GOAL_STEPS_PER_S = 100.0
+GOAL_RGB_STEPS_PER_S = 150.0
+
+
+class TwoRendererRig:
+    """The camera rig before one context served both passes: the baseline of the speed-up."""
+
+    def __init__(self, rig) -> None:
+        self.rig = rig
+        self.rgb = self.seg = None
+
+    def render(self, data):
+        import mujoco
+
+        rig = self.rig
+        if self.rgb is None:
+            self.rgb = mujoco.Renderer(rig.model, rig.height, rig.width)
+            if rig.masks:
+                self.seg = mujoco.Renderer(rig.model, rig.height, rig.width)
+                self.seg.enable_segmentation_rendering()
+        out = {}
+        for cam in rig.cameras:
+            self.rgb.update_scene(data, cam)
+            rgb = np.ascontiguousarray(self.rgb.render().transpose(2, 0, 1))
+            if self.seg is None:
+                out[cam] = (rgb, None, None)
+                continue
+            self.seg.update_scene(data, cam)
+            seg = self.seg.render()
+            ids = np.where(seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM), seg[..., 0] + 1, 0)
+            labels = rig._labels[ids]
+            out[cam] = (rgb, (labels == 1)[None], (labels == 2)[None])
+        return out
+
+    def close(self) -> None:
+        for renderer in (self.rgb, self.seg):
+            if renderer is not None:
+                renderer.close()
 
 
 def _actions(n: int, seed: int) -> list[torch.Tensor]:
@@ -97,10 +136,18 @@ def main() -> None:
     header = f"{'setting':>22} {'steps/s':>8} {'step ms':>8} {'render':>7} {'physics':>8} {'IK':>6} {'other':>6}"
     print(header)
     results = {}
-    settings = (("no render", True, False), ("2 cams rgb", False, True), ("2 cams", True, True))
+    settings = (
+        ("no render", True, False, False),
+        ("old rig rgb", False, True, True),
+        ("old rig", True, True, True),
+        ("2 cams rgb", False, True, False),
+        ("2 cams", True, True, False),
+    )
     for height, width in ((96, 128), (240, 320)):
-        for name, masks, render in settings:
+        for name, masks, render, old in settings:
             env = make_env(args.task, args.variant, image_size=(height, width), seed=0, masks=masks)
+            if old:
+                env.base_env.cameras = TwoRendererRig(env.base_env.cameras)
             _run(env, 10, render)  # warm-up: GL context, shader compile, caches
             r = _run(env, args.steps, render)
             label = f"{width}x{height} {name}"
@@ -111,6 +158,9 @@ def main() -> None:
             )
             env.close()
     for width in (128, 320):
+        for new, old in (("2 cams rgb", "old rig rgb"), ("2 cams", "old rig")):
+            ratio = results[(width, new)]["steps_per_s"] / results[(width, old)]["steps_per_s"]
+            print(f"{width}: {new}: {ratio:.2f}x the steps/s of the old two-renderer rig")
         without = results[(width, "no render")]["steps_per_s"]
         full, rgb = (
             results[(width, "2 cams")]["steps_per_s"],
@@ -120,6 +170,11 @@ def main() -> None:
             f"{width}: steps/s with cameras+masks / without rendering = {full / without:.2f}x, "
             f"RGB only / without = {rgb / without:.2f}x"
         )
+    rgb = results[(128, "2 cams rgb")]["steps_per_s"]
+    print(
+        f"128x96 RGB only: {rgb:.1f} steps/s ({rgb / GOAL_RGB_STEPS_PER_S:.2f}x the "
+        f"{GOAL_RGB_STEPS_PER_S:.0f} steps/s goal)"
+    )
     small = results[(128, "2 cams")]
     bound = max(("render", "physics", "ik", "other"), key=lambda k: small[k])
     print(

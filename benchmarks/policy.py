@@ -2,8 +2,11 @@
 
 For each preset it measures, in the same run:
 
-- chunk inference latency with 8 DDIM steps (the paper's, and the goal's: cpu chunk < 50 ms) and
-  with the preset's own count where it differs (cpu: 16), batch 1, ``eval()`` mode;
+- chunk inference latency with 8 DDIM steps (the paper's) and with the preset's own count where
+  it differs (cpu: 16), batch 1, ``eval()`` mode, fp32, at 1 and 2 threads;
+- the same chunk through the old sampling path, the baseline of the speed-up: the UNet called
+  step by step with the step MLP and every FiLM layer recomputed at each denoising step;
+- the chunk with the networks cast to bfloat16 once (``ChunkedActor(precision="bf16")``);
 - the baseline: ancestral DDPM sampling over all 100 training steps (what DP without DDIM does),
   reported as a ratio DDPM / DDIM;
 - one training step (forward, backward, AdamW step) at the given batch size.
@@ -17,6 +20,7 @@ Usage: ``python benchmarks/policy.py [--presets cpu paper] [--threads 2] [--batc
 from __future__ import annotations
 
 import argparse
+import copy
 import statistics
 import time
 from collections.abc import Callable
@@ -44,25 +48,58 @@ def median_seconds(fn: Callable[[], object], repeats: int, device: torch.device)
     return statistics.median(times)
 
 
+@torch.inference_mode()
+def stepwise_chunk(policy: DiffusionPolicy, obs, gen, num_steps: int) -> torch.Tensor:
+    """The sampling path before the FiLM conditions were batched: one full UNet call per step."""
+    cond = policy.encode(obs).global_cond
+    cfg = policy.config
+    x = torch.randn(cond.shape[0], cfg.horizon, cfg.action_dim, generator=gen)
+    steps = policy.scheduler.ddim_timesteps(num_steps).tolist()
+    for t, prev_t in zip(steps, [*steps[1:], -1]):
+        eps = policy.unet(x, torch.tensor(t), cond)
+        x = policy.scheduler.ddim_step(eps, t, prev_t, x)
+    return policy.normalizer.unnormalize_action(x)
+
+
 def bench_preset(
-    name: str, method: str, batch: int, repeats: int, ddpm_repeats: int, device: torch.device
-) -> dict[str, float]:
+    name: str, method: str, batch: int, repeats: int, ddpm_repeats: int, device: torch.device,
+    threads: int,
+) -> dict[str, float]:  # fmt: skip
     cfg = PolicyConfig.preset(name, method=method)
     torch.manual_seed(0)
     policy = DiffusionPolicy(cfg).to(device)
     obs = random_batch(cfg, 1, with_action=False).to(device)
     gen = torch.Generator(device=device).manual_seed(0)
+    own_steps = cfg.num_inference_steps
 
     policy.eval()
-    ddim = median_seconds(
-        lambda: policy.predict_action_chunk(obs, gen, num_steps=PAPER_DDIM_STEPS), repeats, device
-    )
-    own = ddim
-    if cfg.num_inference_steps != PAPER_DDIM_STEPS:
-        own = median_seconds(lambda: policy.predict_action_chunk(obs, gen), repeats, device)
+    out: dict[str, float] = {}
+    for n in sorted({1, threads}):
+        torch.set_num_threads(n)
+        out[f"ddim_t{n}"] = median_seconds(
+            lambda: policy.predict_action_chunk(obs, gen, num_steps=PAPER_DDIM_STEPS),
+            repeats,
+            device,
+        )
+        out[f"own_t{n}"] = median_seconds(
+            lambda: policy.predict_action_chunk(obs, gen, num_steps=own_steps), repeats, device
+        )
+        if device.type == "cpu":
+            out[f"old_t{n}"] = median_seconds(
+                lambda: stepwise_chunk(policy, obs, gen, own_steps), repeats, device
+            )
+    torch.set_num_threads(threads)
+    ddim, own = out[f"ddim_t{threads}"], out[f"own_t{threads}"]
     ddpm = median_seconds(
         lambda: policy.predict_action_chunk(obs, gen, sampler="ddpm"), ddpm_repeats, device
     )
+    cast = copy.deepcopy(policy).to_compute_dtype(torch.bfloat16)
+    for n in sorted({1, threads}):
+        torch.set_num_threads(n)
+        out[f"bf16_t{n}"] = median_seconds(
+            lambda: cast.predict_action_chunk(obs, gen, num_steps=own_steps), repeats, device
+        )
+    torch.set_num_threads(threads)
 
     policy.train()
     optimizer = torch.optim.AdamW(policy.parameters(), lr=1e-4, weight_decay=1e-6)
@@ -76,7 +113,7 @@ def bench_preset(
 
     step = median_seconds(train_step, max(1, repeats // 4), device)
     params = sum(p.numel() for p in policy.parameters())
-    return {"params": params, "ddim": ddim, "own": own, "ddpm": ddpm, "train": step}
+    return {"params": params, "ddim": ddim, "own": own, "ddpm": ddpm, "train": step, **out}
 
 
 def main() -> None:
@@ -101,7 +138,9 @@ def main() -> None:
         heavy = name == "paper" and device.type == "cpu"
         batch = args.paper_batch if heavy else args.batch
         repeats = 2 if heavy else args.repeats
-        result = bench_preset(name, args.method, batch, repeats, 1 if heavy else 2, device)
+        result = bench_preset(
+            name, args.method, batch, repeats, 1 if heavy else 2, device, args.threads
+        )
         cfg = PolicyConfig.preset(name)
         own = (
             f" (preset's DDIM-{cfg.num_inference_steps}: {result['own'] * 1e3:.1f} ms)"
@@ -114,6 +153,20 @@ def main() -> None:
             f" {result['ddpm'] * 1e3:.1f} ms (ratio DDPM/DDIM {result['ddpm'] / result['ddim']:.1f}x)"
             f" | train step batch {batch} {result['train'] * 1e3:.0f} ms"
         )
+        steps = cfg.num_inference_steps
+        for n in sorted({1, args.threads}):
+            old = result.get(f"old_t{n}")
+            fastest = min(result[f"own_t{n}"], result[f"bf16_t{n}"])
+            line = (
+                f"[{name}] {n} thread(s), DDIM-{steps} chunk: fp32 {result[f'own_t{n}'] * 1e3:.1f}"
+                f" ms, bf16 weights {result[f'bf16_t{n}'] * 1e3:.1f} ms"
+            )
+            if old is not None:
+                line += (
+                    f", baseline (UNet step by step, fp32) {old * 1e3:.1f} ms: fastest "
+                    f"{old / fastest:.2f}x the baseline"
+                )
+            print(line)
     if device.type == "cpu":
         print("GPU timing of the paper preset: not measured (no GPU in this run)")
 

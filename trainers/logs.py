@@ -13,6 +13,7 @@ from pathlib import Path
 from mmil.trainers.config import LOGGERS
 from torchrl.record.loggers import CSVLogger, Logger, TensorboardLogger
 
+from mmil.atomic import atomic_write
 from mmil.errors import ConfigError, check_choice
 
 LOG_DIR = "logs"
@@ -53,29 +54,46 @@ def read_scalar_csv(run_dir: Path, name: str) -> list[tuple[int, float]]:
 
 def plot_loss(run_dir: Path, name: str = "loss") -> Path | None:
     """Write ``RUN_DIR/loss.png`` from the CSV log (None if nothing was logged yet)."""
-    rows = read_scalar_csv(run_dir, name)
-    if not rows:
+    run_dir = Path(run_dir)
+    if not read_scalar_csv(run_dir, name):
         return None
+    return plot_runs(
+        {run_dir.name: run_dir}, run_dir / LOSS_PLOT, name, f"{run_dir.name}: training {name}"
+    )
+
+
+def plot_runs(
+    runs: dict[str, Path], out: Path, name: str = "loss", title: str | None = None
+) -> Path:
+    """One PNG with the logged scalar ``name`` of several runs overlaid, ``{label: run dir}``.
+
+    Raises:
+        ConfigError: a run has no CSV log of ``name``.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     from matplotlib import pyplot as plt
 
-    steps, values = zip(*rows)
     fig, ax = plt.subplots(figsize=(6, 3.5), dpi=100)
-    ax.plot(steps, values, lw=1.2)
+    for label, run_dir in runs.items():
+        rows = read_scalar_csv(Path(run_dir), name)
+        if not rows:
+            plt.close(fig)
+            raise ConfigError(f"run {str(run_dir)!r} has no CSV log of {name!r}")
+        steps, values = zip(*rows)
+        ax.plot(steps, values, lw=1.2, label=label)
     ax.set_yscale("log")
     ax.set_xlabel("gradient step")
     ax.set_ylabel(name)
-    ax.set_title(f"{Path(run_dir).name}: training {name}")
+    ax.set_title(title or f"training {name}")
     ax.grid(alpha=0.3)
+    if len(runs) > 1:
+        ax.legend()
     fig.tight_layout()
-    out = Path(run_dir) / LOSS_PLOT
-    tmp = out.with_name(f".{out.name}.tmp.png")
-    fig.savefig(tmp)
+    atomic_write(out, lambda handle: fig.savefig(handle, format="png"))
     plt.close(fig)
-    tmp.replace(out)
-    return out
+    return Path(out)
 
 
 class LossPlotHook:

@@ -35,10 +35,47 @@ class SinusoidalStepEmbedding(nn.Module):
         return emb
 
 
+class SequenceConv1d(nn.Conv1d):
+    """``nn.Conv1d`` (same weights, same results) that runs as one matrix product at inference.
+
+    Why: a rollout denoises one short sequence (batch 1, 4-16 steps) 16 times per chunk, and for
+    such inputs torch's CPU convolution takes its generic im2col path (``thnn_conv2d``), which
+    re-packs the whole weight on every call: 94 us per call, 60 % of a cpu-preset chunk. Written as
+    ``unfold`` + ``linear`` on a view of the weight it took 46-51 us for the largest layer
+    (256 -> 256 channels, kernel 5, 4 steps), the same result to float rounding. With gradients
+    enabled (training, GradCAM) it is the plain convolution, which is faster on training batches.
+
+    Examples:
+        >>> conv = SequenceConv1d(4, 6, 5, padding=2)
+        >>> x = torch.randn(2, 4, 8)
+        >>> with torch.no_grad():
+        ...     fast = conv(x)
+        >>> torch.allclose(fast, nn.Conv1d.forward(conv, x), atol=1e-6)
+        True
+    """
+
+    def forward(self, x: Tensor) -> Tensor:
+        if torch.is_grad_enabled() or self.groups != 1 or self.dilation != (1,):
+            return super().forward(x)
+        (k,), (stride,), (pad,) = self.kernel_size, self.stride, self.padding
+        batch, channels, _ = x.shape
+        if pad:
+            x = nn.functional.pad(x, (pad, pad))
+        # [B, Cin, T', k] -> [B, T', Cin, k]: each output step's window, channel-major like the weight.
+        windows = x.unfold(2, k, stride).transpose(1, 2)
+        steps = windows.shape[1]
+        out = nn.functional.linear(
+            windows.reshape(batch * steps, channels * k),
+            self.weight.view(self.out_channels, channels * k),
+            self.bias,
+        )
+        return out.view(batch, steps, self.out_channels).transpose(1, 2)
+
+
 def conv_block(in_ch: int, out_ch: int, kernel_size: int, n_groups: int) -> nn.Sequential:
     """Conv1d ('same' padding) -> GroupNorm -> Mish."""
     return nn.Sequential(
-        nn.Conv1d(in_ch, out_ch, kernel_size, padding=kernel_size // 2),
+        SequenceConv1d(in_ch, out_ch, kernel_size, padding=kernel_size // 2),
         nn.GroupNorm(n_groups, out_ch),
         nn.Mish(),
     )
@@ -54,7 +91,7 @@ class FiLMResidualBlock(nn.Module):
         self.block1 = conv_block(in_ch, out_ch, kernel_size, n_groups)
         self.block2 = conv_block(out_ch, out_ch, kernel_size, n_groups)
         self.film = nn.Sequential(nn.Mish(), nn.Linear(cond_dim, 2 * out_ch))
-        self.skip = nn.Conv1d(in_ch, out_ch, 1) if in_ch != out_ch else nn.Identity()
+        self.skip = SequenceConv1d(in_ch, out_ch, 1) if in_ch != out_ch else nn.Identity()
 
     def forward(self, x: Tensor, cond: Tensor) -> Tensor:
         """x [B, in_ch, T], cond [B, cond_dim] -> [B, out_ch, T]."""
@@ -112,7 +149,7 @@ class ConditionalUnet1D(nn.Module):
         self.down = nn.ModuleList()
         for level, (i, o) in enumerate(pairs):
             last = level == len(pairs) - 1
-            resample = nn.Identity() if last else nn.Conv1d(o, o, 3, stride=2, padding=1)
+            resample = nn.Identity() if last else SequenceConv1d(o, o, 3, stride=2, padding=1)
             self.down.append(nn.ModuleList([block(i, o), block(o, o), resample]))
         mid = down_dims[-1]
         self.mid = nn.ModuleList([block(mid, mid), block(mid, mid)])
@@ -123,7 +160,7 @@ class ConditionalUnet1D(nn.Module):
             self.up.append(nn.ModuleList([block(2 * o, i), block(i, i), upsample]))
         start = down_dims[0]
         self.head = nn.Sequential(
-            conv_block(start, start, kernel_size, n_groups), nn.Conv1d(start, input_dim, 1)
+            conv_block(start, start, kernel_size, n_groups), SequenceConv1d(start, input_dim, 1)
         )
 
     def forward(self, sample: Tensor, timesteps: Tensor, global_cond: Tensor) -> Tensor:
