@@ -4,7 +4,8 @@ For each preset it measures, in the same run:
 
 - chunk inference latency with 8 DDIM steps (the paper's) and with the preset's own count where
   it differs (cpu: 16), batch 1, ``eval()`` mode, fp32, at 1 and 2 threads;
-- the same chunk through the old sampling path, the baseline of the speed-up: the UNet called
+- the same chunk through the old sampling path, the baseline of the speed-up: a copy of the
+  policy whose UNet convolutions are plain ``nn.Conv1d`` again (torch's generic CPU path), called
   step by step with the step MLP and every FiLM layer recomputed at each denoising step;
 - the chunk with the networks cast to bfloat16 once (``ChunkedActor(precision="bf16")``);
 - the baseline: ancestral DDPM sampling over all 100 training steps (what DP without DDIM does),
@@ -26,8 +27,10 @@ import time
 from collections.abc import Callable
 
 import torch
+from torch import nn
 
 from mmil.policies import METHODS, PRESETS, DiffusionPolicy, PolicyConfig, random_batch
+from mmil.policies.unet import SequenceConv1d
 
 #: DDIM steps of the paper's Table I, at which the chunk-latency goal is stated.
 PAPER_DDIM_STEPS = 8
@@ -46,6 +49,15 @@ def median_seconds(fn: Callable[[], object], repeats: int, device: torch.device)
             torch.cuda.synchronize()
         times.append(time.perf_counter() - start)
     return statistics.median(times)
+
+
+def legacy_copy(policy: DiffusionPolicy) -> DiffusionPolicy:
+    """The same weights with the UNet's convolutions back to plain ``nn.Conv1d`` (old path)."""
+    legacy = copy.deepcopy(policy)
+    for module in legacy.modules():
+        if isinstance(module, SequenceConv1d):
+            module.__class__ = nn.Conv1d  # same parameters and attributes, the parent's forward
+    return legacy
 
 
 @torch.inference_mode()
@@ -73,6 +85,7 @@ def bench_preset(
     own_steps = cfg.num_inference_steps
 
     policy.eval()
+    legacy = legacy_copy(policy)
     out: dict[str, float] = {}
     for n in sorted({1, threads}):
         torch.set_num_threads(n)
@@ -86,7 +99,7 @@ def bench_preset(
         )
         if device.type == "cpu":
             out[f"old_t{n}"] = median_seconds(
-                lambda: stepwise_chunk(policy, obs, gen, own_steps), repeats, device
+                lambda: stepwise_chunk(legacy, obs, gen, own_steps), repeats, device
             )
     torch.set_num_threads(threads)
     ddim, own = out[f"ddim_t{threads}"], out[f"own_t{threads}"]

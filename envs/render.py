@@ -41,8 +41,8 @@ class CameraRig:
         width: image width (pixels).
         task_geoms: geom ids of the task objects.
         robot_geoms: geom ids of the robot.
-        masks: also render the segmentation frames the masks come from (else the masks are
-            None, which saves about 40 % of the rendering time).
+        masks: also render the segment pass the masks come from (else the masks are None, which
+            saved about 35 % of the rendering time at 128x96 in ``benchmarks/env_step.py``).
 
     Examples:
         >>> from mmil.envs.scene import build_scene

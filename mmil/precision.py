@@ -12,9 +12,11 @@ precision. bfloat16 keeps float32's exponent range, so no loss scaling is needed
   later), where oneDNN runs bfloat16 convolutions and matmuls natively. On this project's 2-core
   CI CPU (``amx_bf16``) the cpu preset's training step ran about 2x faster (``benchmarks/train.py``).
 
-Inference resolves ``auto`` differently (:func:`inference_dtype`): on a CPU a batch-1 chunk is
-dominated by small ops for which autocast's casts cost more than bfloat16 saves (measured 2x
-*slower*, ``benchmarks/policy.py``), so CPU inference stays fp32 unless bf16 is asked for.
+Inference resolves ``auto`` differently (:func:`inference_dtype`): on a CPU a batch-1 chunk of the
+cpu preset ran slower in bfloat16, whether through autocast (casts dominate: 63 -> 126 ms) or with
+the weights cast once (``benchmarks/policy.py``: 107-132 ms against 72-116 ms in fp32), so CPU
+inference stays fp32 unless bf16 is asked for. The paper preset's large UNet is the exception:
+bf16 weights ran its CPU chunk 1.73x faster, so pass ``--precision bf16`` there.
 
 Examples:
     >>> resolve_precision("fp32", torch.device("cpu"))
