@@ -25,7 +25,7 @@ import numpy as np
 
 from .robot import add_robot
 from .textures import Texture, texture_image
-from .variants import PICK, Distractor, ShelfStructure, Variant
+from .variants import PICK, Distractor, Room, ShelfStructure, Variant
 
 TIMESTEP = 0.002
 #: Free objects not in use wait here, outside every camera's view.
@@ -68,7 +68,7 @@ def _add_material(spec: mujoco.MjSpec, name: str, tex: Texture, repeat: tuple[fl
     return material
 
 
-def _add_settings(spec: mujoco.MjSpec, light: float) -> None:
+def _add_settings(spec: mujoco.MjSpec, light: float, light_rgb=(1.0, 1.0, 1.0)) -> None:
     spec.option.timestep = TIMESTEP
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
@@ -84,7 +84,7 @@ def _add_settings(spec: mujoco.MjSpec, light: float) -> None:
     spec.visual.headlight.ambient = [0.25, 0.25, 0.25]
     world = spec.worldbody
     world.add_light(
-        name="sun", pos=[0, 0, 3], dir=[0, 0, -1], diffuse=[light] * 3,
+        name="sun", pos=[0, 0, 3], dir=[0, 0, -1], diffuse=[light * c for c in light_rgb],
         type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL, castshadow=False,
     )  # fmt: skip
     world.add_light(
@@ -125,6 +125,32 @@ def _add_shelf(spec: mujoco.MjSpec, shelf: ShelfStructure, texture: Texture) -> 
                 [0.015, 0.015, top / 2],
                 [sx * (hx - 0.015), sy * (hy - 0.015), top / 2],
             )
+
+
+def _add_room(spec: mujoco.MjSpec, room: Room, wall: Texture) -> None:
+    """Four walls, a ceiling and the room's furniture (static geoms of the world body)."""
+    _add_material(spec, "wall", wall, (1.0, 1.0))
+    box = mujoco.mjtGeom.mjGEOM_BOX
+    (x0, x1), (y0, y1), h, t = room.x_range, room.y_range, room.height, 0.05
+    cx, cy, hx, hy = (x0 + x1) / 2, (y0 + y1) / 2, (x1 - x0) / 2 + t, (y1 - y0) / 2 + t
+    walls = {
+        "wall_back": ([t, hy, h / 2], [x1 + t, cy, h / 2]),
+        "wall_front": ([t, hy, h / 2], [x0 - t, cy, h / 2]),
+        "wall_left": ([hx, t, h / 2], [cx, y1 + t, h / 2]),
+        "wall_right": ([hx, t, h / 2], [cx, y0 - t, h / 2]),
+        "ceiling": ([hx, hy, t], [cx, cy, h + t]),
+    }
+    for name, (size, pos) in walls.items():
+        geom = spec.worldbody.add_geom(name=name, type=box, size=size, pos=pos, material="wall")
+        _set_world_contact(geom)
+    for item in room.furniture:
+        material = f"furniture_{item.name}"
+        _add_material(spec, material, item.texture, (2.0, 2.0))
+        geom = spec.worldbody.add_geom(
+            name=material, type=box, size=list(item.size), material=material,
+            pos=[*item.xy, item.size[2]], quat=[np.cos(item.yaw / 2), 0, 0, np.sin(item.yaw / 2)],
+        )  # fmt: skip
+        _set_world_contact(geom)
 
 
 def _free_body(spec: mujoco.MjSpec, name: str, index: int) -> mujoco.MjsBody:
@@ -196,8 +222,10 @@ def build_scene(variant: Variant, *, with_objects: bool = True) -> mujoco.MjSpec
     """
     spec = mujoco.MjSpec()
     spec.modelname = f"mmil_{variant.task}_{variant.name}"
-    _add_settings(spec, variant.appearance.light)
+    _add_settings(spec, variant.appearance.light, variant.appearance.light_rgb)
     _add_floor(spec, variant)
+    if variant.room is not None:
+        _add_room(spec, variant.room, variant.appearance.wall)
     add_robot(spec)
     if variant.task == PICK:
         _add_shelf(spec, variant.shelf, variant.appearance.shelf)

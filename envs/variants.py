@@ -21,6 +21,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from mmil.errors import ConfigError, UnknownTaskError, UnknownVariantError, check_choice
 
 from .textures import Texture
@@ -39,6 +41,8 @@ class Appearance:
         floor_repeat: how many times the floor texture tiles across 10 m.
         shelf: texture of the shelf boards and walls.
         light: diffuse intensity of the main (overhead) light.
+        light_rgb: colour of the main light (multiplies ``light``).
+        wall: texture of the room's walls (see :class:`Room`).
     """
 
     floor: Texture = field(
@@ -53,6 +57,91 @@ class Appearance:
         )
     )
     light: float = 0.7
+    light_rgb: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    wall: Texture = field(
+        default_factory=lambda: Texture(
+            kind="noise", rgb1=(0.78, 0.75, 0.68), rgb2=(0.70, 0.67, 0.60), seed=11
+        )
+    )
+
+
+@dataclass(frozen=True)
+class Furniture:
+    """A static box standing on the floor of the room (cabinet, sofa, bookcase, crate...).
+
+    Attributes:
+        name: geom name suffix (unique within a room).
+        size: half extents (x, y, z) in m; it stands on the floor, so its centre is at z = size[2].
+        xy: position of its centre (world frame, m).
+        texture: how it looks.
+        yaw: rotation about z (rad).
+    """
+
+    name: str
+    size: tuple[float, float, float]
+    xy: tuple[float, float]
+    texture: Texture
+    yaw: float = 0.0
+
+    def __post_init__(self) -> None:
+        if len(self.size) != 3 or min(self.size) <= 0:
+            raise ConfigError(f"furniture {self.name!r}: size needs 3 positive half extents")
+
+
+@dataclass(frozen=True)
+class Room:
+    """Walls around the scene and furniture along them: what the cameras see beyond the task.
+
+    Without a room the cameras look into a black void beyond the floor and the shelf; the paper's
+    scenes are rooms, and what an unknown room changes is what fractal PixMix should teach the
+    policy to ignore. The robot starts near the origin; everything here stays >= 1.5 m from it,
+    out of every expert's path.
+
+    Attributes:
+        x_range: (min, max) x of the inner wall faces (m).
+        y_range: (min, max) y of the inner wall faces (m).
+        height: wall height (m).
+        furniture: static boxes in the room.
+    """
+
+    x_range: tuple[float, float] = (-2.2, 2.6)
+    y_range: tuple[float, float] = (-2.4, 2.4)
+    height: float = 2.4
+    furniture: tuple[Furniture, ...] = ()
+
+    def __post_init__(self) -> None:
+        (x0, x1), (y0, y1) = self.x_range, self.y_range
+        if not (x0 < -1.5 and x1 > 1.5 and y0 < -1.5 and y1 > 1.5):
+            raise ConfigError(
+                f"room x_range={self.x_range}, y_range={self.y_range}: the walls must stay "
+                "beyond 1.5 m of the robot's start at the origin"
+            )
+        for item in self.furniture:
+            c, s = abs(np.cos(item.yaw)), abs(np.sin(item.yaw))
+            ex, ey = c * item.size[0] + s * item.size[1], s * item.size[0] + c * item.size[1]
+            gap = np.hypot(max(abs(item.xy[0]) - ex, 0.0), max(abs(item.xy[1]) - ey, 0.0))
+            if gap < 1.5:
+                raise ConfigError(
+                    f"furniture {item.name!r} at {item.xy} comes within 1.5 m of the robot's start"
+                )
+
+
+def _wood(rgb1, rgb2, seed=0) -> Texture:
+    return Texture(kind="wood", rgb1=rgb1, rgb2=rgb2, seed=seed)
+
+
+#: The room of the ID scenes: a cabinet and a bookcase behind the shelf's side, a sofa and a
+#: low crate behind the robot, a door panel on the left wall.
+DEFAULT_FURNITURE: tuple[Furniture, ...] = (
+    Furniture("cabinet", (0.25, 0.45, 0.45), (2.3, 1.5), _wood((0.42, 0.30, 0.2), (0.33, 0.22, 0.14), 1)),
+    Furniture("bookcase", (0.18, 0.5, 0.9), (2.35, -1.6), _wood((0.6, 0.5, 0.38), (0.5, 0.4, 0.3), 2)),
+    Furniture(
+        "sofa", (0.35, 0.8, 0.4), (-1.85, 1.3), Texture("noise", (0.3, 0.36, 0.45), (0.24, 0.3, 0.4), seed=4)
+    ),
+    Furniture("crate", (0.3, 0.3, 0.3), (-1.4, -1.9), Texture("tiles", (0.55, 0.5, 0.42), (0.3, 0.27, 0.22), seed=5)),
+    Furniture("door", (0.45, 0.03, 1.0), (0.9, 2.37), _wood((0.7, 0.62, 0.5), (0.62, 0.55, 0.44), 6)),
+)  # fmt: skip
+DEFAULT_ROOM = Room(furniture=DEFAULT_FURNITURE)
 
 
 @dataclass(frozen=True)
@@ -132,6 +221,7 @@ class Variant:
         shelf: shelf structure (pick task only).
         distractor_count: inclusive range of how many distractors each episode draws.
         distractors: the pool they are drawn from (without repetition).
+        room: walls and furniture around the scene (None: no room, the cameras see a void).
 
     Examples:
         >>> from dataclasses import replace
@@ -146,6 +236,7 @@ class Variant:
     shelf: ShelfStructure = field(default_factory=ShelfStructure)
     distractor_count: tuple[int, int] = (0, 0)
     distractors: tuple[Distractor, ...] = DEFAULT_DISTRACTORS
+    room: Room | None = DEFAULT_ROOM
 
     def __post_init__(self) -> None:
         check_choice("task", self.task, (PICK, PLACE), UnknownTaskError)
@@ -157,11 +248,15 @@ class Variant:
             )
 
 
+# The unknown shelf of the paper's OOD-shelf: another structure (corner posts instead of walls,
+# four thicker boards, narrower and deeper) and another look, with the bottle's board at the ID
+# height and the same front edge, so the bottle's pose distribution is ID's: the variant changes
+# what the cameras see, not where the hand must go.
 _OOD_SHELF = ShelfStructure(
-    front_x=0.80,
-    width=0.7,
+    front_x=0.82,
+    width=0.76,
     depth=0.42,
-    board_heights=(0.22, 0.62, 1.02, 1.35),
+    board_heights=(0.26, 0.70, 1.06, 1.38),
     bottle_board=1,
     board_thickness=0.03,
     side_walls=False,
@@ -174,18 +269,46 @@ _OOD_FLOOR_LOOK = Appearance(
     floor=Texture(kind="tiles", rgb1=(0.62, 0.48, 0.36), rgb2=(0.2, 0.18, 0.16), seed=7),
     floor_repeat=12.0,
 )
+# The visual-shift suite (beyond the paper): each changes one aspect of the look, never a pose.
+_LIGHT_LOOK = Appearance(light=0.45, light_rgb=(1.0, 0.78, 0.55))
+_COLOUR_LOOK = Appearance(
+    floor=Texture(kind="checker", rgb1=(0.85, 0.1, 0.55), rgb2=(0.1, 0.75, 0.3)),
+    floor_repeat=14.0,
+    wall=Texture(kind="noise", rgb1=(0.95, 0.55, 0.05), rgb2=(0.15, 0.2, 0.85), seed=22),
+    shelf=Texture(kind="checker", rgb1=(0.1, 0.85, 0.9), rgb2=(0.95, 0.9, 0.1)),
+)
+#: The visual-shift suite, the same for both tasks: dim warm light, and strongly coloured floor,
+#: walls and shelf (the colours fractal PixMix is meant to cover). Other walls and extra furniture
+#: were tried and left out: the cameras hardly see the room at the start of either task
+#: (``examples/variant_gallery.py``), so those variants looked like ``id``.
+SUITE: dict[str, dict[str, object]] = {
+    "ood_light": {"appearance": _LIGHT_LOOK},
+    "ood_colour": {"appearance": _COLOUR_LOOK},
+}
 
-#: Built-in variants per task, in the order of ``mmil.envs.TASKS``.
+#: Built-in variants per task, in the order of ``mmil.envs.TASKS``: the paper's first, then the
+#: visual-shift suite. Every OOD variant keeps the task objects' pose distribution of ``id``
+#: (pick: base +-5 cm / +-0.1 rad, bottle 0.86-0.92 m deep, +-0.2 m sideways on the 0.70 m
+#: board; place: base +-0.1 m, any heading, plate 0.4-1.1 m away, 0.2-0.8 rad right);
+#: ``tests/test_variants.py`` checks it by sampling.
 VARIANTS: dict[str, dict[str, Variant]] = {
     PICK: {
         "id": Variant("id", PICK),
         "ood_distractor": Variant("ood_distractor", PICK, distractor_count=(2, 5)),
         "ood_shelf": Variant("ood_shelf", PICK, appearance=_OOD_SHELF_LOOK, shelf=_OOD_SHELF),
+        **{name: Variant(name, PICK, **kw) for name, kw in SUITE.items()},
     },
     PLACE: {
         "id": Variant("id", PLACE),
         "ood_floor": Variant("ood_floor", PLACE, appearance=_OOD_FLOOR_LOOK),
+        **{name: Variant(name, PLACE, **kw) for name, kw in SUITE.items()},
     },
+}
+
+#: The paper's variants of each task (its Tables II-IV); the rest of VARIANTS is the suite.
+PAPER_VARIANTS: dict[str, tuple[str, ...]] = {
+    PICK: ("id", "ood_distractor", "ood_shelf"),
+    PLACE: ("id", "ood_floor"),
 }
 
 

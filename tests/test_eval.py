@@ -191,7 +191,7 @@ def test_cli_reports_bad_inference_steps_with_the_valid_range(tmp_path, capsys):
 
 
 def test_default_variants_are_all_of_the_tasks():
-    assert resolve_variants(PLACE, None) == ["id", "ood_floor"]
+    assert resolve_variants(PLACE, None) == ["id", "ood_floor", "ood_light", "ood_colour"]
 
 
 def test_method_labels_follow_the_paper_rows():

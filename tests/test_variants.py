@@ -8,8 +8,10 @@ import numpy as np
 import pytest
 import torch
 from mmil.envs import TASKS, make_env, privileged_state
+from mmil.envs.scene import TASK_OBJECTS
 from mmil.envs.textures import Texture, texture_image
 from mmil.envs.variants import (
+    PAPER_VARIANTS,
     PICK,
     PLACE,
     VARIANTS,
@@ -33,9 +35,30 @@ def _first_head_frame(variant) -> torch.Tensor:
     return frame
 
 
-def test_tasks_lists_the_built_in_variants():
-    assert TASKS == {PICK: ("id", "ood_distractor", "ood_shelf"), PLACE: ("id", "ood_floor")}
+def test_tasks_lists_the_paper_variants_first_then_the_visual_shift_suite():
+    suite = ("ood_light", "ood_colour")
+    assert {
+        PICK: ("id", "ood_distractor", "ood_shelf", *suite),
+        PLACE: ("id", "ood_floor", *suite),
+    } == TASKS
     assert set(VARIANTS) == set(TASKS)
+    assert {t: TASKS[t][: len(v)] for t, v in PAPER_VARIANTS.items()} == PAPER_VARIANTS
+
+
+@pytest.mark.parametrize(("task", "name"), [(t, v) for t in TASKS for v in TASKS[t] if v != "id"])
+def test_every_ood_variant_keeps_the_id_poses_of_robot_and_task_objects(task, name):
+    """OOD variants change the look (or add distractors), never where the hand must go."""
+    from mmil.envs.sim import HsrSim
+    from mmil.envs.tasks import TASK_CLASSES
+
+    samplers = {v: TASK_CLASSES[task](HsrSim(get_variant(task, v))) for v in ("id", name)}
+    objects = TASK_OBJECTS[task]
+    for seed in range(30):
+        ref, ood = (samplers[v].sample(seed) for v in ("id", name))
+        np.testing.assert_array_equal(ood.robot_qpos, ref.robot_qpos)
+        for body in objects:
+            if body in ref.objects:
+                np.testing.assert_array_equal(ood.objects[body][0], ref.objects[body][0])
 
 
 def test_get_variant_rejects_unknown_names_with_the_valid_choices():
@@ -136,3 +159,22 @@ def test_ood_shelf_differs_in_structure_and_keeps_the_bottle_reachable():
     bottle = privileged_state(env)["objects"]["bottle"][0]
     assert bottle[2] == pytest.approx(shelf_ood.board_heights[1] + 0.1, abs=0.01)
     assert td[keys.gt_mask_key(keys.HEAD)].any()
+
+
+@pytest.mark.parametrize(("task", "name"), [(t, v) for t in TASKS for v in TASKS[t]])
+def test_no_camera_sees_the_void_beyond_the_room(task, name):
+    env = make_env(task, name, seed=0, image_size=(48, 64), masks=False)
+    td = env.reset(SEED.clone())
+    env.close()
+    for cam in keys.CAMERAS:
+        rgb = td[keys.rgb_key(cam)]
+        assert (rgb.sum(0) == 0).float().mean() < 0.002, f"{cam} sees the black background"
+
+
+def test_room_keeps_its_walls_and_furniture_away_from_the_robot():
+    from mmil.envs.variants import Furniture, Room
+
+    with pytest.raises(ConfigError, match="furniture 'desk' at"):
+        Room(furniture=(Furniture("desk", (0.3, 0.3, 0.4), (1.0, 0.5), Texture()),))
+    with pytest.raises(ConfigError, match="beyond 1.5 m"):
+        Room(x_range=(-1.0, 2.0))

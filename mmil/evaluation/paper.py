@@ -15,6 +15,8 @@ VARIANT_TITLES: dict[str, str] = {
     "ood_distractor": "OOD (distractor)",
     "ood_shelf": "OOD (shelf)",
     "ood_floor": "OOD (floor)",
+    "ood_light": "OOD (light)",
+    "ood_colour": "OOD (colour)",
 }
 
 #: Row headers in the paper's layout.
