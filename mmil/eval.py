@@ -82,6 +82,7 @@ def evaluate(
     n_action_steps: int | None = None,
     num_inference_steps: int | None = None,
     precision: str = "auto",
+    sampler: str | None = None,
 ) -> EvalResult:
     """Roll a checkpoint's policy out over variants and write the report.
 
@@ -105,6 +106,7 @@ def evaluate(
         num_inference_steps: DDIM denoising steps per chunk (default: the policy's).
         precision: arithmetic of the rollouts' policy, ``auto`` (bf16 on CUDA, fp32 on CPU),
             ``fp32`` or ``bf16`` (see :class:`~mmil.policies.ChunkedActor`).
+        sampler: ``ddim`` or ``dpm`` (default: the policy's).
 
     Returns:
         The :class:`EvalResult` (also written to ``out/results.json``).
@@ -143,6 +145,7 @@ def evaluate(
         write_attention=attention,
         num_inference_steps=num_inference_steps,
         precision=precision,
+        sampler=sampler,
     )
     result = EvalResult(
         loaded.task,
@@ -256,6 +259,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="policy arithmetic: auto (bf16 on CUDA, fp32 on CPU, where bf16 measured slower "
         "for a batch-1 chunk), fp32 or bf16 (weights cast once)",
     )
+    parser.add_argument(
+        "--sampler",
+        choices=("ddim", "dpm"),
+        default=None,
+        help="denoising sampler: ddim or dpm (DPM-Solver++(2M)); default: the policy's",
+    )
     return parser
 
 
@@ -281,6 +290,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             n_action_steps=args.action_steps,
             num_inference_steps=args.inference_steps,
             precision=args.precision,
+            sampler=args.sampler,
         )
     except MmilError as exc:
         print(f"error: {exc}")

@@ -297,3 +297,37 @@ def test_networks_cast_to_bf16_give_float32_chunks_close_to_fp32():
     assert bf16.dtype == torch.float32 and policy.last_attention["head"].dtype == torch.float32
     assert (bf16 - fp32).abs().max() < 0.1 * (fp32.abs().max() + 1e-3)
     assert not torch.equal(bf16, fp32)
+
+
+@pytest.mark.parametrize("sampler", ["ddim", "dpm"])
+@pytest.mark.parametrize("num_steps", [2, 8])
+def test_samplers_recover_the_clean_sample_given_the_exact_noise(sampler, num_steps):
+    """With an oracle noise predictor (one known clean sample) every sampler ends on it."""
+    from mmil.policies import NoiseScheduler
+
+    sched = NoiseScheduler(100, clip_sample=False)
+    clean = torch.linspace(-0.8, 0.8, 14).view(1, 2, 7)
+    x = torch.randn(1, 2, 7, generator=torch.Generator().manual_seed(0))
+    steps = sched.ddim_timesteps(num_steps).tolist()
+    previous = None
+    for t, prev_t in zip(steps, [*steps[1:], -1]):
+        abar = sched.alphas_cumprod[t].float()
+        eps = (x - abar.sqrt() * clean) / (1 - abar).sqrt()
+        if sampler == "dpm":
+            x, previous = sched.dpm_solver_step(eps, t, prev_t, x, previous)
+        else:
+            x = sched.ddim_step(eps, t, prev_t, x)
+    torch.testing.assert_close(x, clean, atol=1e-4, rtol=1e-4)
+
+
+def test_dpm_sampler_is_deterministic_and_differs_from_ddim():
+    cfg = PolicyConfig.preset("smoke", proprio_dim=3, sampler="dpm")
+    policy = DiffusionPolicy(cfg).eval()
+    obs = random_batch(cfg, 2, with_action=False)
+    a = policy.predict_action_chunk(obs, torch.Generator().manual_seed(1))
+    b = policy.predict_action_chunk(obs, torch.Generator().manual_seed(1))
+    ddim = policy.predict_action_chunk(obs, torch.Generator().manual_seed(1), sampler="ddim")
+    assert torch.equal(a, b) and torch.isfinite(a).all()
+    assert not torch.equal(a, ddim)
+    with pytest.raises(ConfigError, match="unknown sampler 'heun'. Valid choices: ddim, dpm, ddpm"):
+        PolicyConfig.preset("smoke", sampler="heun")

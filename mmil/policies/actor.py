@@ -15,7 +15,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torch import Tensor
 
-from mmil.errors import ConfigError, PolicyInputError
+from mmil.errors import ConfigError, PolicyInputError, check_choice
 from mmil.keys import ACTION, PROPRIO, attention_key, rgb_key
 from mmil.policies.policy import DiffusionPolicy
 from mmil.precision import inference_dtype
@@ -49,6 +49,8 @@ class ChunkedActor(TensorDictModuleBase):
         n_action_steps: actions executed per chunk (default ``config.n_action_steps``).
         num_inference_steps: DDIM steps per chunk (default ``config.num_inference_steps``).
         write_attention: also write the attention maps (``am`` policies only).
+        sampler: ``ddim`` or ``dpm`` (default ``config.sampler``; see
+            :meth:`DiffusionPolicy.sample`).
         precision: ``auto``, ``fp32`` or ``bf16`` (:func:`mmil.precision.inference_dtype`:
             ``auto`` is bf16 on CUDA, fp32 on CPU). bf16 runs a copy of the policy whose
             networks are cast to bfloat16 once; ``policy`` itself is left untouched.
@@ -72,9 +74,12 @@ class ChunkedActor(TensorDictModuleBase):
         write_attention: bool = False,
         num_inference_steps: int | None = None,
         precision: str = "auto",
+        sampler: str | None = None,
     ) -> None:
         super().__init__()
         cfg = policy.config
+        self.sampler = sampler or cfg.sampler
+        check_choice("sampler", self.sampler, ("ddim", "dpm"))
         self.precision = inference_dtype(precision, policy.device)
         if self.precision == "bf16" and policy.compute_dtype != torch.bfloat16:
             policy = copy.deepcopy(policy).to_compute_dtype(torch.bfloat16)
@@ -164,7 +169,10 @@ class ChunkedActor(TensorDictModuleBase):
         cfg = self.policy.config
         history = self._history[envs]
         chunk = self.policy.predict_action_chunk(
-            history, generator=self.generator, num_steps=self.num_inference_steps
+            history,
+            generator=self.generator,
+            sampler=self.sampler,
+            num_steps=self.num_inference_steps,
         )
         start = cfg.n_obs_steps - 1
         self._queue[envs] = chunk[:, start : start + self.n_action_steps].to(self._queue.dtype)

@@ -26,6 +26,7 @@ ENCODERS: tuple[str, ...] = ("small_cnn", "resnet18_gn")
 POOLINGS: tuple[str, ...] = ("spatial_softmax", "avgpool")
 BETA_SCHEDULES: tuple[str, ...] = ("squaredcos_cap_v2", "linear")
 PRESETS: tuple[str, ...] = ("smoke", "cpu", "paper")
+SAMPLERS: tuple[str, ...] = ("ddim", "dpm", "ddpm")
 
 # Which cameras carry a VIB for each VIB method (o_h is the in-hand camera, o_f the head camera).
 _VIB_VIEWS: dict[str, tuple[str, ...]] = {
@@ -92,7 +93,10 @@ class PolicyConfig:
     num_train_timesteps: int = 100
     """DDPM steps in training."""
     num_inference_steps: int = 8
-    """DDIM steps at inference."""
+    """Denoising steps at inference."""
+    sampler: str = "ddim"
+    """Inference sampler: ddim (first order, the paper's) or dpm (DPM-Solver++(2M), second order
+    at the same cost per step); ddpm (all training steps) is for reference only."""
     beta_schedule: str = "squaredcos_cap_v2"
     """One of :data:`BETA_SCHEDULES`."""
     clip_sample: bool = True
@@ -119,6 +123,7 @@ class PolicyConfig:
         check_choice("encoder", self.encoder, ENCODERS)
         check_choice("pooling", self.pooling, POOLINGS)
         check_choice("beta_schedule", self.beta_schedule, BETA_SCHEDULES)
+        check_choice("sampler", self.sampler, SAMPLERS)
         if not self.views:
             raise ConfigError(f"views must name at least one camera of {CAMERAS}, got ()")
         for cam in self.views:

@@ -20,13 +20,11 @@ from torch.nn import functional as F
 
 from mmil.errors import ConfigError, PolicyInputError
 from mmil.keys import ACTION, PROPRIO, rgb_key
-from mmil.policies.config import PolicyConfig
+from mmil.policies.config import SAMPLERS, PolicyConfig
 from mmil.policies.encoders import ViewEncoder
 from mmil.policies.normalizer import Normalizer
 from mmil.policies.scheduler import NoiseScheduler, randn
 from mmil.policies.unet import ConditionalUnet1D
-
-SAMPLERS: tuple[str, ...] = ("ddim", "ddpm")
 
 
 class Encoded(NamedTuple):
@@ -197,15 +195,17 @@ class DiffusionPolicy(nn.Module):
         self,
         global_cond: Tensor,
         generator: torch.Generator | None = None,
-        sampler: str = "ddim",
+        sampler: str | None = None,
         num_steps: int | None = None,
     ) -> Tensor:
         """Denoise pure noise into normalised actions [B, Tp, A].
 
-        ``sampler="ddim"`` runs ``num_steps`` (default ``config.num_inference_steps``)
-        deterministic DDIM steps; ``"ddpm"`` runs all training steps ancestrally (the slow
-        reference the benchmark compares against).
+        ``sampler`` (default ``config.sampler``): ``"ddim"`` runs ``num_steps`` (default
+        ``config.num_inference_steps``) deterministic DDIM steps, ``"dpm"`` as many
+        DPM-Solver++(2M) steps on the same timesteps; ``"ddpm"`` runs all training steps
+        ancestrally (the slow reference the benchmark compares against).
         """
+        sampler = sampler or self.config.sampler
         if sampler not in SAMPLERS:
             raise ConfigError(f"unknown sampler {sampler!r}. Valid choices: {', '.join(SAMPLERS)}")
         cfg = self.config
@@ -213,17 +213,20 @@ class DiffusionPolicy(nn.Module):
         x = randn(shape, generator, global_cond.device, global_cond.dtype)
         if sampler == "ddpm":
             steps = list(range(cfg.num_train_timesteps - 1, -1, -1))
-        else:
+        else:  # ddim and dpm share the timestep spacing
             steps = self.scheduler.ddim_timesteps(num_steps or cfg.num_inference_steps).tolist()
         # The condition is fixed within a chunk: every step's FiLM scales and biases in one go.
         dtype = self.compute_dtype
         films = self.unet.film_params(
             torch.tensor(steps, device=x.device)[:, None], global_cond.to(dtype)[None]
         )
+        previous = None
         for i, (t, prev_t) in enumerate(zip(steps, [*steps[1:], -1])):
             eps = self.unet.denoise(x.to(dtype), [film[i] for film in films]).to(x.dtype)
             if sampler == "ddpm":
                 x = self.scheduler.ddpm_step(eps, t, x, generator)
+            elif sampler == "dpm":
+                x, previous = self.scheduler.dpm_solver_step(eps, t, prev_t, x, previous)
             else:
                 x = self.scheduler.ddim_step(eps, t, prev_t, x)
         return x
@@ -233,7 +236,7 @@ class DiffusionPolicy(nn.Module):
         self,
         obs: TensorDictBase,
         generator: torch.Generator | None = None,
-        sampler: str = "ddim",
+        sampler: str | None = None,
         num_steps: int | None = None,
     ) -> Tensor:
         """Observations (last To steps used) -> unnormalised actions [B, Tp, A].

@@ -1,4 +1,4 @@
-"""DDPM noise schedule for training and DDIM / DDPM samplers for inference.
+"""DDPM noise schedule for training and DDIM / DPM-Solver++ / DDPM samplers for inference.
 
 Written here instead of depending on ``diffusers``: the policy needs a few dozen lines (one beta
 schedule, epsilon prediction, sample clipping, deterministic DDIM), and ``diffusers`` would add a
@@ -118,6 +118,40 @@ class NoiseScheduler(nn.Module):
         x0 = self._predict_x0(eps, t_tensor, sample)
         abar_prev = self._abar(torch.tensor([prev_t], device=sample.device), sample)
         return abar_prev.sqrt() * x0 + (1 - abar_prev).sqrt() * eps
+
+    def dpm_solver_step(
+        self, eps: Tensor, t: int, prev_t: int, sample: Tensor, previous: tuple[Tensor, int] | None
+    ) -> tuple[Tensor, tuple[Tensor, int]]:
+        """One step of DPM-Solver++(2M) (Lu et al. 2022, multistep, data prediction) t -> prev_t.
+
+        It extrapolates the clean-sample prediction linearly in log-SNR from this step's and the
+        previous step's (``previous`` = (x0, t) of the last call, None at the first step), which
+        makes it second order where DDIM is first order, at the same cost per step. The first
+        step and the last (to ``prev_t == -1``, where the noise level is 0) are first order,
+        i.e. DDIM, as the reference implementation does for few steps ("lower order final").
+
+        Returns:
+            ``(x at prev_t, (x0, t))``; pass the second item as ``previous`` to the next call.
+        """
+        dev = sample.device
+        x0 = self._predict_x0(eps, torch.tensor([t], device=dev), sample)
+        if prev_t < 0:
+            return x0, (x0, t)
+        abar_t = self._abar(torch.tensor([t], device=dev), sample)
+        abar_next = self._abar(torch.tensor([prev_t], device=dev), sample)
+        lam_t = 0.5 * (abar_t.log() - (1 - abar_t).log())
+        lam_next = 0.5 * (abar_next.log() - (1 - abar_next).log())
+        h = lam_next - lam_t
+        data = x0
+        if previous is not None:
+            x0_prev, t_prev = previous
+            abar_prev = self._abar(torch.tensor([t_prev], device=dev), sample)
+            lam_prev = 0.5 * (abar_prev.log() - (1 - abar_prev).log())
+            r = (lam_t - lam_prev) / h
+            data = (1 + 1 / (2 * r)) * x0 - (1 / (2 * r)) * x0_prev
+        ratio = ((1 - abar_next) / (1 - abar_t)).sqrt()
+        x_next = ratio * sample - abar_next.sqrt() * torch.expm1(-h) * data
+        return x_next, (x0, t)
 
     def ddpm_step(
         self, eps: Tensor, t: int, sample: Tensor, generator: torch.Generator | None = None
