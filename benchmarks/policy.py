@@ -34,6 +34,8 @@ from mmil.policies.unet import SequenceConv1d
 
 #: DDIM steps of the paper's Table I, at which the chunk-latency goal is stated.
 PAPER_DDIM_STEPS = 8
+#: DDIM steps of each preset's chunk before the dpm sampler (the baseline of the speed-up).
+BASELINE_DDIM_STEPS = {"smoke": 8, "cpu": 16, "paper": 8}
 
 
 def median_seconds(fn: Callable[[], object], repeats: int, device: torch.device) -> float:
@@ -90,7 +92,9 @@ def bench_preset(
     for n in sorted({1, threads}):
         torch.set_num_threads(n)
         out[f"ddim_t{n}"] = median_seconds(
-            lambda: policy.predict_action_chunk(obs, gen, num_steps=PAPER_DDIM_STEPS),
+            lambda: policy.predict_action_chunk(
+                obs, gen, sampler="ddim", num_steps=PAPER_DDIM_STEPS
+            ),
             repeats,
             device,
         )
@@ -99,7 +103,9 @@ def bench_preset(
         )
         if device.type == "cpu":
             out[f"old_t{n}"] = median_seconds(
-                lambda: stepwise_chunk(legacy, obs, gen, own_steps), repeats, device
+                lambda: stepwise_chunk(legacy, obs, gen, BASELINE_DDIM_STEPS[name]),
+                repeats,
+                device,
             )
     torch.set_num_threads(threads)
     ddim, own = out[f"ddim_t{threads}"], out[f"own_t{threads}"]
@@ -156,8 +162,8 @@ def main() -> None:
         )
         cfg = PolicyConfig.preset(name)
         own = (
-            f" (preset's DDIM-{cfg.num_inference_steps}: {result['own'] * 1e3:.1f} ms)"
-            if cfg.num_inference_steps != PAPER_DDIM_STEPS
+            f" (preset's {cfg.sampler}-{cfg.num_inference_steps}: {result['own'] * 1e3:.1f} ms)"
+            if (cfg.sampler, cfg.num_inference_steps) != ("ddim", PAPER_DDIM_STEPS)
             else ""
         )
         print(
@@ -171,12 +177,14 @@ def main() -> None:
             old = result.get(f"old_t{n}")
             fastest = min(result[f"own_t{n}"], result[f"bf16_t{n}"])
             line = (
-                f"[{name}] {n} thread(s), DDIM-{steps} chunk: fp32 {result[f'own_t{n}'] * 1e3:.1f}"
+                f"[{name}] {n} thread(s), {cfg.sampler}-{steps} chunk: fp32 "
+                f"{result[f'own_t{n}'] * 1e3:.1f}"
                 f" ms, bf16 weights {result[f'bf16_t{n}'] * 1e3:.1f} ms"
             )
             if old is not None:
                 line += (
-                    f", baseline (UNet step by step, fp32) {old * 1e3:.1f} ms: fastest "
+                    f", baseline (old path: DDIM-{BASELINE_DDIM_STEPS[name]}, thnn conv1d, UNet "
+                    f"step by step, fp32) {old * 1e3:.1f} ms: fastest "
                     f"{old / fastest:.2f}x the baseline"
                 )
             print(line)

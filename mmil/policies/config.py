@@ -5,8 +5,8 @@ The presets encode the three scales the project runs at:
 - ``"smoke"``: a few thousand parameters, for unit tests (seconds on CPU).
 - ``"cpu"``: the calibrated CPU model of REFERENCE.md (4-conv small CNN 16-32-64-64, strides
   2-2-2-1, GroupNorm, spatial softmax with 32 keypoints -> 64-d, UNet (64, 128, 256)). Cameras
-  record 96x128 and training takes ~90 % random crops, so the policy input is 88x116; 16 DDIM
-  steps at inference (measured better than 8 for this model).
+  record 96x128 and training takes ~90 % random crops, so the policy input is 88x116; 8
+  DPM-Solver++(2M) steps at inference (as good as 16 DDIM steps for this model, measured).
 - ``"paper"``: the paper's Table I: ResNet18-GN trunk per camera, 288x216 crops of 320x240 frames
   (``image_shape=(216, 288)``), UNet [256, 512, 1024], kernel 5, 8 groups, step embedding 128.
 """
@@ -265,10 +265,10 @@ class PolicyConfig:
                 vib_latent_dim=16,
             )
         elif name == "cpu":
-            # 16 DDIM steps, not the paper's 8: the small model's 8-step samples land the hand a
-            # few cm off; on the same 50 ID trials of one checkpoint 16 steps gave 64 % vs 40 %
-            # (32 steps 62 %); the chunk takes about twice as long (README, "default run").
-            base = dict(image_shape=(88, 116), num_inference_steps=16)
+            # 8 DPM-Solver++(2M) steps: the small model's 8 DDIM steps land the hand a few cm
+            # off. On the same 50 ID trials of one checkpoint (benchmarks/sampler_success.py):
+            # DDIM-16 64 %, DPM-8 62 %, DPM-6 56 %, DDIM-8 38 %; DPM-8 costs half of DDIM-16.
+            base = dict(image_shape=(88, 116), num_inference_steps=8, sampler="dpm")
         else:
             base = dict(
                 encoder="resnet18_gn",
