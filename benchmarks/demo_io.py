@@ -2,7 +2,7 @@
 
 Baseline, measured in the same run: the same episodes in a ``LazyMemmapStorage`` preallocated with
 the same capacity in a temporary scratch folder and then ``dumps()``-ed into the dataset folder,
-the pattern REFERENCE.md measured copying the whole preallocated capacity.
+the pattern docs/CALIBRATION.md measured copying the whole preallocated capacity.
 
 Usage::
 

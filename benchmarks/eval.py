@@ -4,7 +4,7 @@ Runs :func:`mmil.evaluation.rollout.run_variant` (the collector path ``python -m
 uses) with an untrained policy of the chosen preset on the real env (its chunks are computed, but
 by default the robot holds still so that every episode lasts ``--max-steps``), the same trials
 for every setting, and prints episodes/minute, env steps/second and the ratio against one serial env
-measured in the same run. REFERENCE.md found SerialEnv as fast as ParallelEnv on 2 cores.
+measured in the same run. docs/CALIBRATION.md found SerialEnv as fast as ParallelEnv on 2 cores.
 
     python benchmarks/eval.py [--task place_banana_on_plate] [--preset cpu] [--episodes 6]
         [--max-steps 30] [--settings serial:1,serial:2,parallel:2]

@@ -21,7 +21,6 @@ import mmil  # noqa: F401  (selects MUJOCO_GL=egl before torchrl imports mujoco)
 
 import argparse
 import dataclasses
-import functools
 import statistics
 import time
 from pathlib import Path
@@ -74,7 +73,7 @@ def main(argv=None) -> None:
             out=out,
             sampler=sampler,
             num_inference_steps=int(steps),
-            env_fn=functools.partial(env_without_room) if args.no_room else None,
+            env_fn=env_without_room if args.no_room else None,
             env_kwargs={"masks": False} if args.no_room else None,
             progress=False,
         ).variants[0]

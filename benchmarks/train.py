@@ -216,7 +216,8 @@ def precision_section(args, tmp: Path) -> None:
 
 
 # -- contention: the training step beside other processes ---------------------------------------
-#: Thread policies compared: (name, extra environment, how the worker sets its threads).
+#: Thread policies compared: (name, extra environment of the worker); the worker picks its thread
+#: setting from the name's start.
 POLICIES: tuple[tuple[str, dict[str, str]], ...] = (
     ("2 threads (torch default)", {}),
     ("2 threads, OMP_WAIT_POLICY=PASSIVE", {"OMP_WAIT_POLICY": "PASSIVE"}),

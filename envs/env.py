@@ -2,7 +2,7 @@
 
 Native ``EnvBase`` rather than ``GymWrapper``: the observation is nested
 (``("observation", cam, "rgb")``...), which a gymnasium ``Dict`` space and TorchRL's info-dict
-reader only approximate, and a native env measured on this CPU (REFERENCE.md) ran 215-250
+reader only approximate, and a native env measured on this CPU (docs/CALIBRATION.md) ran 215-250
 steps/s against ~200 for the same simulation behind ``GymEnv``: no per-step dict-to-tensordict
 conversion of a gym space, and the nested keys come out as they are stored. The 7-D relative end-effector action of the paper is layered on top by
 :class:`~mmil.envs.ik_action.RelativeEEAction`; :func:`mmil.envs.make_env` builds both.

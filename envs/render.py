@@ -8,9 +8,10 @@ The OpenGL context is created on the first render, not in the constructor: forki
 after it owns an EGL context hangs the child, so an env built in a parent and used in a worker
 must not have rendered yet.
 
-Both frames of a camera come from one ``mujoco.Renderer`` (one OpenGL context, one scene update):
-the RGB pass, then the same scene again with MuJoCo's segment / id-colour flags, read back as
-raw bytes and decoded here. ``mujoco.Renderer``'s own segmentation mode needs a second renderer
+Both frames of a camera come from one OpenGL context and one scene update (MuJoCo's ``mjr_*`` /
+``mjv_*`` calls, not ``mujoco.Renderer``): the RGB pass, then the same scene again with MuJoCo's
+segment / id-colour flags, read back as raw bytes and decoded here. ``mujoco.Renderer``'s own
+segmentation mode needs a second renderer
 (a second context to switch to for every frame) and decodes ids through a per-frame Python pass
 over every pixel's three channels; on llvmpipe the context switches alone cost more than the
 second pass (``benchmarks/env_step.py``). The decoding follows MuJoCo's convention: a geom of

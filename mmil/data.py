@@ -7,7 +7,7 @@ Layout of a demonstration directory ``DIR``::
                       initial_distance, success). The source of truth: only the first
                       ``num_steps`` steps of the storage are valid.
     DIR/storage/      LazyMemmapStorage whose ``scratch_dir`` is this folder, so dumping and
-                      loading never copy the data (REFERENCE.md: dumping elsewhere copies the
+                      loading never copy the data (docs/CALIBRATION.md: dumping elsewhere copies the
                       whole preallocated capacity).
 
 Every stored step carries ``episode`` and ``step`` (int64), every root observation key of the

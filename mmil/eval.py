@@ -34,6 +34,7 @@ from mmil.evaluation.results import EpisodeRecord, EvalResult, VariantResult
 from mmil.evaluation.rollout import BACKENDS, RolloutConfig, run_variant
 from mmil.evaluation.video import write_episode_video
 from mmil.keys import CAMERAS
+from mmil.policies.config import ROLLOUT_SAMPLERS
 from mmil.precision import PRECISIONS
 
 log = logging.getLogger(__name__)
@@ -103,7 +104,7 @@ def evaluate(
         env_kwargs: extra keyword arguments of ``env_fn``.
         worker_timeout_s: a parallel worker silent for longer counts as dead.
         n_action_steps: actions executed per predicted chunk (default: the policy's Ta).
-        num_inference_steps: DDIM denoising steps per chunk (default: the policy's).
+        num_inference_steps: denoising steps per chunk (default: the policy's).
         precision: arithmetic of the rollouts' policy, ``auto`` (bf16 on CUDA, fp32 on CPU),
             ``fp32`` or ``bf16`` (see :class:`~mmil.policies.ChunkedActor`).
         sampler: ``ddim`` or ``dpm`` (default: the policy's).
@@ -250,7 +251,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--inference-steps",
         type=int,
         default=None,
-        help="DDIM denoising steps per chunk (default: the policy's)",
+        help="denoising steps per chunk (default: the policy's)",
     )
     parser.add_argument(
         "--precision",
@@ -261,7 +262,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--sampler",
-        choices=("ddim", "dpm"),
+        choices=ROLLOUT_SAMPLERS,
         default=None,
         help="denoising sampler: ddim or dpm (DPM-Solver++(2M)); default: the policy's",
     )

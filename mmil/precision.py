@@ -12,7 +12,7 @@ precision. bfloat16 keeps float32's exponent range, so no loss scaling is needed
   later), where oneDNN runs bfloat16 convolutions and matmuls natively. On this project's 2-core
   CI CPU (``amx_bf16``) the cpu preset's training step ran about 2x faster (``benchmarks/train.py``).
 
-Inference resolves ``auto`` differently (:func:`inference_dtype`): on a CPU a batch-1 chunk of the
+Inference resolves ``auto`` differently (:func:`resolve_inference_precision`): on a CPU a batch-1 chunk of the
 cpu preset ran slower in bfloat16, whether through autocast (casts dominate: 63 -> 126 ms) or with
 the weights cast once (``benchmarks/policy.py``: 107-132 ms against 72-116 ms in fp32), so CPU
 inference stays fp32 unless bf16 is asked for. The paper preset's large UNet is the exception:
@@ -76,7 +76,7 @@ def resolve_precision(precision: str, device: torch.device) -> str:
     return precision
 
 
-def inference_dtype(precision: str, device: torch.device) -> str:
+def resolve_inference_precision(precision: str, device: torch.device) -> str:
     """``"fp32"`` or ``"bf16"`` for rollouts: ``auto`` is bf16 on CUDA only (see module doc)."""
     check_choice("precision", precision, PRECISIONS)
     if precision == "auto":

@@ -15,14 +15,14 @@ CPU = torch.device("cpu")
 @pytest.mark.parametrize("name", ["fp32", "bf16"])
 def test_explicit_precisions_pass_through(name):
     assert prec.resolve_precision(name, CPU) == name
-    assert prec.inference_dtype(name, CPU) == name
+    assert prec.resolve_inference_precision(name, CPU) == name
 
 
 @pytest.mark.parametrize("fast", [True, False])
 def test_auto_follows_the_cpus_bf16_support_for_training_but_not_for_inference(monkeypatch, fast):
     monkeypatch.setattr(prec, "cpu_has_fast_bf16", lambda: fast)
     assert prec.resolve_precision("auto", CPU) == ("bf16" if fast else "fp32")
-    assert prec.inference_dtype("auto", CPU) == "fp32"
+    assert prec.resolve_inference_precision("auto", CPU) == "fp32"
 
 
 def test_unknown_precision_names_the_choices():

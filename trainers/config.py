@@ -10,7 +10,7 @@ Presets (every value can be overridden by a flag, see :mod:`mmil.trainers.flags`
 
 - ``smoke``: seconds; tiny images, a handful of steps. For tests.
 - ``cpu``: the embedded default (``python -m mmil.train``). Budgeted in gradient steps from
-  REFERENCE.md's calibration (a plain image DP reached 78 % after 2,668 steps at 96x128 on this
+  docs/CALIBRATION.md's calibration (a plain image DP reached 78 % after 2,668 steps at 96x128 on this
   2-core CPU): 3,000 steps of batch 64 with ~90 % random crops, AdamW 3e-4, 100 warm-up steps,
   EMA max decay 0.999. PixMix runs online on each sampled batch: with the fused C kernel of
   :mod:`mmil.transforms.pixmix` it costs a small share of a step (``benchmarks/train.py``).

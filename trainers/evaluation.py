@@ -3,7 +3,7 @@
 The rollouts themselves belong to :mod:`mmil.eval` (``evaluate(checkpoint_dir, variants=...,
 episodes=...)``); this module exports the EMA weights where that function reads them
 (``RUN_DIR/policy.pt``), calls it, logs the success rates and prints the table. Rollouts never run
-concurrently with training (on 2 cores a chunk took 75x longer in REFERENCE.md's measurement), so
+concurrently with training (on 2 cores a chunk took 75x longer in docs/CALIBRATION.md's measurement), so
 the periodic hook simply pauses training.
 """
 

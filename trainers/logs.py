@@ -55,11 +55,12 @@ def read_scalar_csv(run_dir: Path, name: str) -> list[tuple[int, float]]:
 def plot_loss(run_dir: Path, name: str = "loss") -> Path | None:
     """Write ``RUN_DIR/loss.png`` from the CSV log (None if nothing was logged yet)."""
     run_dir = Path(run_dir)
-    if not read_scalar_csv(run_dir, name):
+    try:
+        return plot_runs(
+            {run_dir.name: run_dir}, run_dir / LOSS_PLOT, name, f"{run_dir.name}: training {name}"
+        )
+    except ConfigError:  # nothing logged yet
         return None
-    return plot_runs(
-        {run_dir.name: run_dir}, run_dir / LOSS_PLOT, name, f"{run_dir.name}: training {name}"
-    )
 
 
 def plot_runs(
@@ -70,17 +71,17 @@ def plot_runs(
     Raises:
         ConfigError: a run has no CSV log of ``name``.
     """
+    series = {label: read_scalar_csv(Path(run_dir), name) for label, run_dir in runs.items()}
+    for label, rows in series.items():
+        if not rows:
+            raise ConfigError(f"run {str(runs[label])!r} has no CSV log of {name!r}")
     import matplotlib
 
     matplotlib.use("Agg")
     from matplotlib import pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6, 3.5), dpi=100)
-    for label, run_dir in runs.items():
-        rows = read_scalar_csv(Path(run_dir), name)
-        if not rows:
-            plt.close(fig)
-            raise ConfigError(f"run {str(run_dir)!r} has no CSV log of {name!r}")
+    for label, rows in series.items():
         steps, values = zip(*rows)
         ax.plot(steps, values, lw=1.2, label=label)
     ax.set_yscale("log")

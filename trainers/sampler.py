@@ -11,7 +11,7 @@ only when an episode is shorter than the slice, never samples past an episode en
 The sampler returns storage indices of shape ``[B, Tp]``. :class:`WindowStorage` turns them into a
 TensorDict of batch ``[B]`` whose observation keys hold only the To observation steps and whose
 action keys hold all Tp steps: gathering images for 16 steps instead of 2 was 17 vs 314
-batches/s in REFERENCE.md's measurement. It wraps the demo storage (no copy) and is read-only.
+batches/s in docs/CALIBRATION.md's measurement. It wraps the demo storage (no copy) and is read-only.
 """
 
 from __future__ import annotations

@@ -11,7 +11,7 @@ group is processed in one batched call:
 - rotate, shear and translate: one inverse affine map per image, sampled at the nearest source
   pixel by a single ``gather`` (fill 0, as PIL). torchvision's ``affine`` takes one parameter set
   per call and goes through float ``grid_sample``; nearest sampling keeps the work in uint8, which
-  matters because the CPU path is memory-bound (REFERENCE.md), at the price of PIL's bilinear
+  matters because the CPU path is memory-bound (docs/CALIBRATION.md), at the price of PIL's bilinear
   smoothing (irrelevant for a texture augmentation).
 
 Examples:

@@ -8,7 +8,7 @@ with ``add`` or ``multiply`` at random; weights ``a ~ Beta(beta, 1), b ~ Beta(1,
 ``a = 1 + Beta(1, beta), b = -Beta(1, beta)`` with equal probability; clip to [0, 1] after each
 round. Only pixels whose mask is False are replaced: task pixels are copied bit-exact.
 
-How it is fast (REFERENCE.md, "Calibration: batched masked PixMix"): the random plan (ops,
+How it is fast (docs/CALIBRATION.md, "PixMix of the non-task pixels"): the random plan (ops,
 levels, weights, which picture each round mixes) is drawn for the whole batch first, on a CPU
 generator. Two backends then execute it:
 

@@ -11,9 +11,9 @@ paths compute::
 
 The multiply runs in the log domain with its exponent floored at -60: results below e^-60 round
 to 0 anyway, and the floor keeps every intermediate a normal float (denormals ran 6x slower,
-REFERENCE.md) without touching the process-wide ``torch.set_flush_denormal`` state.
+docs/CALIBRATION.md) without touching the process-wide ``torch.set_flush_denormal`` state.
 
-Why a C kernel: on the CPU the batched torch path is memory-bound (REFERENCE.md measured careful
+Why a C kernel: on the CPU the batched torch path is memory-bound (docs/CALIBRATION.md: careful
 eager torch at 1.7x / 0.5x the per-image PIL loop). The kernel walks each image in blocks of a few
 thousand pixels held in a float buffer that stays in L1 cache, runs every round on the block, and
 writes uint8 straight into the output, so no full-batch float tensor ever exists. Per round the

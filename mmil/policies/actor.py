@@ -17,8 +17,9 @@ from torch import Tensor
 
 from mmil.errors import ConfigError, PolicyInputError, check_choice
 from mmil.keys import ACTION, PROPRIO, attention_key, rgb_key
+from mmil.policies.config import ROLLOUT_SAMPLERS
 from mmil.policies.policy import DiffusionPolicy
-from mmil.precision import inference_dtype
+from mmil.precision import resolve_inference_precision
 
 IS_INIT = "is_init"
 
@@ -47,11 +48,11 @@ class ChunkedActor(TensorDictModuleBase):
         policy: the trained policy.
         seed: seed of the actor's ``torch.Generator`` (re-applied by :meth:`reset`).
         n_action_steps: actions executed per chunk (default ``config.n_action_steps``).
-        num_inference_steps: DDIM steps per chunk (default ``config.num_inference_steps``).
+        num_inference_steps: denoising steps per chunk (default ``config.num_inference_steps``).
         write_attention: also write the attention maps (``am`` policies only).
         sampler: ``ddim`` or ``dpm`` (default ``config.sampler``; see
             :meth:`DiffusionPolicy.sample`).
-        precision: ``auto``, ``fp32`` or ``bf16`` (:func:`mmil.precision.inference_dtype`:
+        precision: ``auto``, ``fp32`` or ``bf16`` (:func:`mmil.precision.resolve_inference_precision`:
             ``auto`` is bf16 on CUDA, fp32 on CPU). bf16 runs a copy of the policy whose
             networks are cast to bfloat16 once; ``policy`` itself is left untouched.
 
@@ -79,8 +80,8 @@ class ChunkedActor(TensorDictModuleBase):
         super().__init__()
         cfg = policy.config
         self.sampler = sampler or cfg.sampler
-        check_choice("sampler", self.sampler, ("ddim", "dpm"))
-        self.precision = inference_dtype(precision, policy.device)
+        check_choice("sampler", self.sampler, ROLLOUT_SAMPLERS)
+        self.precision = resolve_inference_precision(precision, policy.device)
         if self.precision == "bf16" and policy.compute_dtype != torch.bfloat16:
             policy = copy.deepcopy(policy).to_compute_dtype(torch.bfloat16)
         max_ta = cfg.horizon - cfg.n_obs_steps + 1

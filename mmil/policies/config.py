@@ -3,7 +3,7 @@
 The presets encode the three scales the project runs at:
 
 - ``"smoke"``: a few thousand parameters, for unit tests (seconds on CPU).
-- ``"cpu"``: the calibrated CPU model of REFERENCE.md (4-conv small CNN 16-32-64-64, strides
+- ``"cpu"``: the calibrated CPU model of docs/CALIBRATION.md (4-conv small CNN 16-32-64-64, strides
   2-2-2-1, GroupNorm, spatial softmax with 32 keypoints -> 64-d, UNet (64, 128, 256)). Cameras
   record 96x128 and training takes ~90 % random crops, so the policy input is 88x116; 8
   DPM-Solver++(2M) steps at inference (as good as 16 DDIM steps for this model, measured).
@@ -27,6 +27,8 @@ POOLINGS: tuple[str, ...] = ("spatial_softmax", "avgpool")
 BETA_SCHEDULES: tuple[str, ...] = ("squaredcos_cap_v2", "linear")
 PRESETS: tuple[str, ...] = ("smoke", "cpu", "paper")
 SAMPLERS: tuple[str, ...] = ("ddim", "dpm", "ddpm")
+#: Samplers fit for rollouts (ddpm runs all training steps: a reference, not a controller).
+ROLLOUT_SAMPLERS: tuple[str, ...] = ("ddim", "dpm")
 
 # Which cameras carry a VIB for each VIB method (o_h is the in-hand camera, o_f the head camera).
 _VIB_VIEWS: dict[str, tuple[str, ...]] = {

@@ -134,20 +134,22 @@ class NoiseScheduler(nn.Module):
             ``(x at prev_t, (x0, t))``; pass the second item as ``previous`` to the next call.
         """
         dev = sample.device
+
+        def abar_and_log_snr(step: int) -> tuple[Tensor, Tensor]:
+            # lambda = log(alpha / sigma) = 0.5 * log(abar / (1 - abar))
+            abar = self._abar(torch.tensor([step], device=dev), sample)
+            return abar, 0.5 * (abar.log() - (1 - abar).log())
+
         x0 = self._predict_x0(eps, torch.tensor([t], device=dev), sample)
         if prev_t < 0:
             return x0, (x0, t)
-        abar_t = self._abar(torch.tensor([t], device=dev), sample)
-        abar_next = self._abar(torch.tensor([prev_t], device=dev), sample)
-        lam_t = 0.5 * (abar_t.log() - (1 - abar_t).log())
-        lam_next = 0.5 * (abar_next.log() - (1 - abar_next).log())
+        abar_t, lam_t = abar_and_log_snr(t)
+        abar_next, lam_next = abar_and_log_snr(prev_t)
         h = lam_next - lam_t
         data = x0
         if previous is not None:
             x0_prev, t_prev = previous
-            abar_prev = self._abar(torch.tensor([t_prev], device=dev), sample)
-            lam_prev = 0.5 * (abar_prev.log() - (1 - abar_prev).log())
-            r = (lam_t - lam_prev) / h
+            r = (lam_t - abar_and_log_snr(t_prev)[1]) / h
             data = (1 + 1 / (2 * r)) * x0 - (1 / (2 * r)) * x0_prev
         ratio = ((1 - abar_next) / (1 - abar_t)).sqrt()
         x_next = ratio * sample - abar_next.sqrt() * torch.expm1(-h) * data
