@@ -12,7 +12,8 @@ every region then pays a sleep and a wake-up (``benchmarks/train.py`` measures b
 seconds it reads the machine's busy time (``/proc/stat``) minus this process's own CPU time
 (``/proc/self/stat``), and sets ``torch.set_num_threads`` to the cores left over (at least one).
 On a quiet machine it keeps every core; beside a busy process it drops the thread that would only
-wait. Where ``/proc`` is missing (not Linux) it leaves the thread count alone.
+wait. Processes started with ``nice`` do not count while this one runs at niceness 0: they
+yield their core to ours (a ``nice -n 19`` test run beside a training used to halve it). Where ``/proc`` is missing (not Linux) it leaves the thread count alone.
 
 Examples:
     >>> threads = AdaptiveThreads(max_threads=2)
@@ -42,8 +43,15 @@ def available_cores() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def _machine_busy_s() -> float | None:
-    """Seconds of CPU time all processes used since boot (None without ``/proc/stat``)."""
+def _machine_busy_s(count_niced: bool = True) -> float | None:
+    """Seconds of CPU time all processes used since boot (None without ``/proc/stat``).
+
+    Args:
+        count_niced: include the time of processes running at a positive niceness (the
+            ``nice`` column). A process at niceness 0 leaves it out: the scheduler gives a
+            niceness-19 process ~1.5 % of a core against a niceness-0 one, so it takes no core
+            from us and our threads should not make way for it.
+    """
     try:
         first = Path("/proc/stat").read_text().split("\n", 1)[0].split()
     except OSError:
@@ -51,7 +59,17 @@ def _machine_busy_s() -> float | None:
     # cpu user nice system idle iowait irq softirq steal ...
     values = [int(v) for v in first[1:9]]
     busy = sum(values) - values[3] - values[4]
+    if not count_niced:
+        busy -= values[1]
     return busy / _CLOCK_TICKS
+
+
+def _own_niceness() -> int:
+    """This process's niceness (0 where the OS has none)."""
+    try:
+        return os.nice(0)
+    except (AttributeError, OSError):
+        return 0
 
 
 def _own_cpu_s() -> float:
@@ -95,7 +113,8 @@ class AdaptiveThreads:
         torch.set_num_threads(self.threads)
 
     def _reading(self) -> tuple[float, float, float] | None:
-        busy = _machine_busy_s()
+        # At a positive niceness our own time lands in the nice column too: count it then.
+        busy = _machine_busy_s(count_niced=_own_niceness() > 0)
         return None if busy is None else (time.monotonic(), busy, _own_cpu_s())
 
     def update(self) -> int:
