@@ -17,9 +17,13 @@ approach axis along the shelf's depth, +x), approach, close, lift 7 cm, retract 
 shelf. The approach corridor in front of the bottle is kept free of distractors by the task, and
 the hand moves along it, so distractors beside and behind the bottle are not touched.
 
-``place_banana_on_plate``: carry the banana to 8 cm above its release point over the plate (base
-and arm together), descend until the banana is 1.2 cm above the plate, open, rise 15 cm, then
-wait while the banana settles. The goal corrects for where the banana sits in the hand.
+``place_banana_on_plate``: carry the banana level, at the height it starts at, until it is over
+the plate (base and arm together), descend straight down until it is 1.2 cm above the plate, open,
+rise 15 cm, then wait while the banana settles. The goal corrects for where the banana sits in the
+hand. Carrying level and descending only over the plate gives the policy one visual cue for the
+descent (the plate under the banana in the hand camera); the earlier plan descended on a diagonal
+whose slope depended on the plate's distance, and a policy that got the slope wrong put the
+banana on the floor before the plate (0/30 ID, see the README).
 """
 
 from __future__ import annotations
@@ -42,9 +46,6 @@ from .variants import PICK, PLACE
 #: Per-step clip of the expert's motion (m, rad).
 MAX_STEP_TRANSLATION, MAX_STEP_ROTATION = 0.02, 0.1
 OPEN, CLOSE = 1.0, -1.0
-#: Height (m) of the banana above its release point while it is carried to the plate: low enough
-#: to keep episodes short (the task truncates at 80 steps), high enough to clear the plate's rim.
-CARRY_HEIGHT = 0.08
 #: Hand orientation for the side grasp: approach axis (hand z) along world +x, fingers open along y.
 R_SIDE_GRASP = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
 
@@ -164,8 +165,8 @@ class PlaceBananaExpert(Expert):
         hand_above_banana = hand[2] - banana[2]
         release_z = 2 * PLATE_HALF_HEIGHT + BANANA_RADIUS + 0.012 + hand_above_banana
         waypoints = [
-            Waypoint("carry", np.r_[goal_xy, release_z + CARRY_HEIGHT], CLOSE, 0.02, 60),
-            Waypoint("lower", np.r_[goal_xy, release_z], CLOSE, 0.008, 20),
+            Waypoint("carry", np.r_[goal_xy, hand[2]], CLOSE, 0.02, 60),
+            Waypoint("lower", np.r_[goal_xy, release_z], CLOSE, 0.008, 25),
             Waypoint("open", None, OPEN, max_steps=6),
             Waypoint("rise", np.r_[goal_xy, release_z + 0.15], OPEN, 0.02, 30),
         ]
