@@ -9,6 +9,9 @@ keep working.
 from __future__ import annotations
 
 import dataclasses
+import math
+import types
+import typing
 from collections.abc import Iterable
 
 
@@ -64,6 +67,26 @@ class TrainingError(MmilError, RuntimeError):
     """Training cannot continue (e.g. a NaN/inf loss)."""
 
 
+class TrainingInterrupted(TrainingError):
+    """Training stopped on SIGTERM or SIGINT after writing a checkpoint of the current step.
+
+    Attributes:
+        signum: the signal's number; the CLI exits with ``128 + signum`` as shells do.
+    """
+
+    def __init__(self, message: str, signum: int) -> None:
+        super().__init__(message)
+        self.signum = signum
+
+
+class OutputPathError(MmilError, OSError):
+    """A folder or file mmil should write cannot be created or written."""
+
+
+class LockedError(MmilError, RuntimeError):
+    """A folder is being written by another process (its ``.lock`` is held)."""
+
+
 def format_choices(choices: Iterable[object]) -> str:
     """Comma-separated list of valid choices for error messages."""
     return ", ".join(str(c) for c in choices)
@@ -77,6 +100,79 @@ def check_fields(cls: type, data: Iterable[str]) -> None:
         raise ConfigError(
             f"unknown {cls.__name__} fields {unknown}. Valid fields: {', '.join(sorted(names))}"
         )
+
+
+def check_field_types(config: object) -> None:
+    """Raise :class:`ConfigError` naming the first field of dataclass ``config`` whose value does
+    not have its annotated type (``int``, ``float``, ``str``, ``bool``, ``tuple[...]``, ``dict``,
+    ``X | None``); floats must be finite, and an ``int`` given for a ``float`` field becomes one.
+
+    Call it from ``__post_init__`` once sequences have become tuples: a config then refuses
+    ``"steps": "ten"`` from a JSON file or ``--set`` as it is built, not in the middle of a run.
+
+    Examples:
+        >>> @dataclasses.dataclass
+        ... class Cfg:
+        ...     steps: int = 1
+        >>> check_field_types(Cfg(steps="ten"))
+        Traceback (most recent call last):
+        ...
+        mmil.errors.ConfigError: Cfg.steps must be an int, got 'ten' (str)
+    """
+    hints = typing.get_type_hints(type(config))
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        expected = hints[f.name]
+        if not _has_type(value, expected):
+            raise ConfigError(
+                f"{type(config).__name__}.{f.name} must be {_type_name(expected)}, got "
+                f"{value!r} ({type(value).__name__})"
+            )
+        if expected is float and isinstance(value, int):
+            setattr(config, f.name, float(value))
+
+
+def _has_type(value: object, expected: object) -> bool:
+    origin, args = typing.get_origin(expected), typing.get_args(expected)
+    if origin in (typing.Union, types.UnionType):
+        return any(_has_type(value, a) for a in args)
+    if expected is type(None):
+        return value is None
+    if expected is typing.Any:
+        return True
+    if expected is bool:
+        return isinstance(value, bool)
+    if expected is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    if expected is float:
+        number = isinstance(value, (int, float)) and not isinstance(value, bool)
+        return number and math.isfinite(value)
+    if expected is str:
+        return isinstance(value, str)
+    if origin is tuple:
+        if not isinstance(value, tuple):
+            return False
+        if len(args) == 2 and args[1] is Ellipsis:
+            return all(_has_type(v, args[0]) for v in value)
+        return len(value) == len(args) and all(_has_type(v, a) for v, a in zip(value, args))
+    if origin is dict or expected is dict:
+        return isinstance(value, dict)
+    return isinstance(value, expected) if isinstance(expected, type) else True
+
+
+def _type_name(expected: object, article: bool = True) -> str:
+    origin, args = typing.get_origin(expected), typing.get_args(expected)
+    if origin in (typing.Union, types.UnionType):
+        return " or ".join(_type_name(a, article) for a in args)
+    if origin is tuple:
+        if len(args) == 2 and args[1] is Ellipsis:
+            return f"a list of {_type_name(args[0], False)} values"
+        return f"a list of {len(args)} values ({', '.join(_type_name(a, False) for a in args)})"
+    name = {type(None): "null", float: "finite float"}.get(expected)
+    name = name or getattr(expected, "__name__", str(expected))
+    if not article or expected is type(None):
+        return name
+    return f"an {name}" if name[0] in "aeiou" else f"a {name}"
 
 
 def check_choice(

@@ -34,3 +34,34 @@ def test_check_choice_raises_the_requested_subclass():
 def test_config_errors_are_value_errors_for_generic_handlers():
     assert issubclass(errors.ConfigError, ValueError)
     assert issubclass(errors.DatasetError, ValueError)
+
+
+def test_check_field_types_names_class_field_value_and_expected_type():
+    import dataclasses
+
+    @dataclasses.dataclass
+    class Cfg:
+        views: tuple[str, ...] = ("head",)
+        size: tuple[int, int] = (1, 2)
+        rate: float = 1.0
+        name: str | None = None
+
+    with pytest.raises(
+        errors.ConfigError, match=r"Cfg.views must be a list of str values, got \(1,\)"
+    ):
+        errors.check_field_types(Cfg(views=(1,)))
+    with pytest.raises(
+        errors.ConfigError, match=r"Cfg.size must be a list of 2 values \(int, int\)"
+    ):
+        errors.check_field_types(Cfg(size=(1,)))
+    with pytest.raises(errors.ConfigError, match="Cfg.rate must be a finite float, got nan"):
+        errors.check_field_types(Cfg(rate=float("nan")))
+    with pytest.raises(errors.ConfigError, match="Cfg.name must be a str or null, got 3"):
+        errors.check_field_types(Cfg(name=3))
+    errors.check_field_types(Cfg(name="x"))
+
+
+def test_output_path_and_lock_errors_are_os_and_runtime_errors():
+    assert issubclass(errors.OutputPathError, OSError)
+    assert issubclass(errors.LockedError, RuntimeError)
+    assert errors.TrainingInterrupted("stopped", 15).signum == 15

@@ -102,3 +102,45 @@ def test_warmup_cosine_schedule_and_ema_decay():
 def test_vib_on_a_camera_outside_the_views_fails_before_any_data_work():
     with pytest.raises(ConfigError, match="in_hand"):
         parse_args(["--method", "vib_h", "--views", "head"])
+
+
+@pytest.mark.parametrize(
+    ("overrides", "match"),
+    [
+        ({"steps": "10"}, r"TrainConfig.steps must be an int, got '10' \(str\)"),
+        ({"lr": float("nan")}, "TrainConfig.lr must be a finite float, got nan"),
+        ({"lr": float("inf")}, "TrainConfig.lr must be a finite float, got inf"),
+        ({"progress": 1}, "TrainConfig.progress must be a bool, got 1"),
+        (
+            {"image_size": (28, "36")},
+            r"TrainConfig.image_size must be a list of 2 values \(int, int\)",
+        ),
+        ({"seed": -1}, "seed must be >= 0, got -1"),
+        ({"betas": (0.9, 1.5)}, r"betas must lie in \[0, 1\)"),
+        ({"weight_decay": -1.0}, "weight_decay must be >= 0"),
+    ],
+)
+def test_wrong_types_and_values_are_refused_naming_the_field(overrides, match):
+    with pytest.raises(ConfigError, match=match):
+        TrainConfig.preset("smoke", **overrides)
+
+
+def test_an_int_for_a_float_field_becomes_a_float():
+    assert TrainConfig.preset("smoke", lr=1).lr == 1.0
+    assert isinstance(TrainConfig.preset("smoke", lr=1).lr, float)
+
+
+def test_ill_typed_run_config_is_refused_at_load_with_the_field_name():
+    data = RunConfig.resolve(TrainConfig.preset("smoke"), 4).to_dict()
+    data["train"]["steps"] = "ten"
+    with pytest.raises(ConfigError, match="TrainConfig.steps must be an int, got 'ten'"):
+        RunConfig.from_dict(data)
+    data["train"]["steps"] = 4
+    data["policy"]["horizon"] = 8.5
+    with pytest.raises(ConfigError, match="PolicyConfig.horizon must be an int, got 8.5"):
+        RunConfig.from_dict(data)
+
+
+def test_lr_nan_flag_is_a_config_error():
+    with pytest.raises(ConfigError, match="lr must be a finite float, got nan"):
+        parse_args(["--preset", "smoke", "--lr", "nan"])

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from mmil.errors import ConfigError, check_choice, check_fields
+from mmil.errors import ConfigError, check_choice, check_field_types, check_fields
 from mmil.keys import CAMERAS
 from mmil.policies.config import METHODS, PolicyConfig
 from mmil.precision import PRECISIONS
@@ -172,6 +172,7 @@ class TrainConfig:
             if isinstance(value, str):
                 value = tuple(v for v in value.split(",") if v)
             setattr(self, name, tuple(value))
+        check_field_types(self)
         check_choice("method", self.method, METHODS)
         check_choice("aug", self.aug, AUGMENTATIONS)
         check_choice("aug mode", self.aug_mode, AUG_MODES)
@@ -207,6 +208,8 @@ class TrainConfig:
             "num_workers",
             "aug_copies",
             "num_threads",
+            "seed",
+            "eval_seed",
         ):
             if getattr(self, name) < 0:
                 raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)}")
@@ -218,6 +221,13 @@ class TrainConfig:
             raise ConfigError(f"aug_p must lie in [0, 1], got {self.aug_p}")
         if self.lr <= 0 or self.grad_clip < 0:
             raise ConfigError(f"lr must be > 0 and grad_clip >= 0, got {self.lr}, {self.grad_clip}")
+        if self.weight_decay < 0 or self.ema_power <= 0:
+            raise ConfigError(
+                f"weight_decay must be >= 0 and ema_power > 0, got {self.weight_decay}, "
+                f"{self.ema_power}"
+            )
+        if not all(0.0 <= b < 1.0 for b in self.betas):
+            raise ConfigError(f"betas must lie in [0, 1), got {self.betas}")
         # Catch method/view/crop combinations the policy refuses before any data work starts.
         PolicyConfig.preset(
             self.preset_name, method=self.method, views=self.views, image_shape=self.crop_size

@@ -17,7 +17,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
-from mmil.errors import ConfigError, check_choice, check_fields
+from mmil.errors import ConfigError, check_choice, check_field_types, check_fields
 from mmil.keys import ACTION_DIM, CAMERAS, HEAD, IN_HAND
 
 #: Policy variants of the paper: original DP, VIB on z_h / z_f / both, spatial attention (AM).
@@ -121,6 +121,7 @@ class PolicyConfig:
                 setattr(self, name, tuple(value))
             else:
                 raise ConfigError(f"{name} must be a sequence, got {value!r}")
+        check_field_types(self)
         check_choice("method", self.method, METHODS)
         check_choice("encoder", self.encoder, ENCODERS)
         check_choice("pooling", self.pooling, POOLINGS)
