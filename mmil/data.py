@@ -21,6 +21,15 @@ replaced atomically (temp file in the same folder, fsync, ``os.replace``). A col
 any moment keeps every episode whose record reached ``meta.json``; steps written beyond it are
 ignored by :func:`load_demos` and overwritten when the collection resumes.
 
+Damage detection (:mod:`mmil.integrity`): each episode's record carries a CRC-32 per storage file
+of its rows, committed in the same atomic ``meta.json`` write as the record. Every open checks
+the size of every storage file, the episode and step columns and those checksums before anything
+maps a file, and refuses a damaged dataset with a :class:`~mmil.errors.DatasetError` that names
+the files and the episodes affected; nothing here ever grows or zero-fills a file it reads.
+``python -m mmil.data verify DIR`` reports the damage and ``--repair`` drops the damaged episodes
+(``python -m mmil.collect`` with the same arguments then collects them again, from the same
+seeds). Datasets written before checksums existed get the size and row checks only.
+
 Capacity: episodes arrive one by one with unknown lengths. The writer preallocates the capacity it
 is told (the collector passes ``episodes_left * max_steps``; memmap files are sparse, so unused
 capacity costs no disk blocks), doubles it by copying into a fresh storage if it runs out, and
@@ -32,15 +41,19 @@ swaps folders in an order that a crash at any point can be recovered from.
 
 from __future__ import annotations
 
-import fcntl
+import argparse
 import json
+import logging
 import math
 import os
 import shutil
-from dataclasses import asdict, dataclass, field
+import sys
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import (
@@ -52,7 +65,15 @@ from torchrl.data import (
 
 from mmil import keys
 from mmil.atomic import atomic_write_json, fsync_dir
-from mmil.errors import DatasetError
+from mmil.errors import DatasetError, MmilError
+from mmil.integrity import (
+    StorageReport,
+    check_storage,
+    episode_checksums,
+    read_rows,
+    storage_files,
+)
+from mmil.locks import DirectoryLock
 
 #: Bumped whenever the on-disk layout changes incompatibly.
 FORMAT_VERSION = 1
@@ -63,7 +84,9 @@ NEXT_FLAGS: tuple[str, ...] = ("reward", "done", "terminated", "truncated", keys
 # Temporary folders of a storage rebuild (see _rebuild_storage for the swap order).
 _NEW_DIR = "storage.new"
 _OLD_DIR = "storage.old"
-_LOCK_FILE = ".lock"
+# The meta.json of an interrupted repair, committed once its storage is in place.
+_PENDING_META = ".meta.repair.json"
+_log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -71,12 +94,16 @@ class EpisodeRecord:
     """Metadata of one stored episode.
 
     Attributes:
-        episode: index of the episode in the dataset (equals the stored ``episode`` key).
+        episode: id of the episode (equals the stored ``episode`` key): its index in collection
+            order, from which the collector derives its seed. Ids are unique; after a repair
+            dropped episodes the ids have gaps, which the next collection fills.
         seed: env seed that generated the episode.
         attempt: which try of this episode index succeeded (0 = first seed).
         length: number of stored steps.
         initial_distance: robot-to-target distance at reset in metres (NaN if unknown).
         success: whether the expert solved the task.
+        checksums: CRC-32 of the episode's rows per storage file (``{"action.memmap":
+            "1c291ca3", ...}``); None for episodes stored before mmil wrote checksums.
     """
 
     episode: int
@@ -85,6 +112,7 @@ class EpisodeRecord:
     length: int
     initial_distance: float
     success: bool
+    checksums: dict[str, str] | None = field(default=None, hash=False)
 
 
 @dataclass
@@ -116,6 +144,11 @@ class DemoMeta:
         """Number of stored episodes."""
         return len(self.episodes)
 
+    def free_episode_id(self) -> int:
+        """The smallest episode id not stored (the next one to collect)."""
+        used = {r.episode for r in self.episodes}
+        return next(i for i in range(len(used) + 1) if i not in used)
+
     def to_json(self) -> dict[str, Any]:
         """A JSON-serialisable dict (NaN distances become null, which strict JSON readers accept)."""
         out = asdict(self)
@@ -139,6 +172,7 @@ class DemoMeta:
                 if r["initial_distance"] is None
                 else float(r["initial_distance"]),
                 success=bool(r["success"]),
+                checksums=_checksums_from_json(r.get("checksums")),
             )
             for r in raw["episodes"]
         ]
@@ -155,6 +189,14 @@ class DemoMeta:
         if int(raw["num_steps"]) != meta.num_steps:
             raise TypeError(f"num_steps {raw['num_steps']} != sum of episode lengths")
         return meta
+
+
+def _checksums_from_json(raw: Any) -> dict[str, str] | None:
+    if raw is None:
+        return None
+    if not isinstance(raw, dict) or not all(isinstance(v, str) for v in raw.values()):
+        raise TypeError(f"checksums must map file names to hex strings, got {raw!r}")
+    return {str(k): v for k, v in raw.items()}
 
 
 def read_meta(directory: str | Path) -> DemoMeta:
@@ -195,7 +237,7 @@ def _valid_storage_dir(directory: Path) -> Path | None:
 
 
 def _recover_storage(directory: Path) -> None:
-    """Finish or undo a storage rebuild that a crash interrupted (writers only)."""
+    """Finish or undo a storage rebuild or repair that a crash interrupted (writers only)."""
     if not (directory / STORAGE_DIR).is_dir() and (directory / _OLD_DIR).is_dir():
         if (directory / _NEW_DIR).is_dir():
             os.replace(directory / _NEW_DIR, directory / STORAGE_DIR)
@@ -203,20 +245,53 @@ def _recover_storage(directory: Path) -> None:
             os.replace(directory / _OLD_DIR, directory / STORAGE_DIR)
     for stale in (_NEW_DIR, _OLD_DIR):
         shutil.rmtree(directory / stale, ignore_errors=True)
+    pending = directory / _PENDING_META
+    if pending.is_file():
+        # A repair writes its meta.json here, swaps the storage, then renames it over meta.json:
+        # if the storage already holds the repaired rows, finish the rename, else undo.
+        try:
+            meta = DemoMeta.from_json(json.loads(pending.read_text()))
+            report = check_storage(directory / STORAGE_DIR, meta.episodes, checksums=False)
+        except (OSError, ValueError, KeyError, TypeError, DatasetError):
+            report = None
+        if report is not None and (not meta.episodes or not report.damages):
+            os.replace(pending, directory / META_FILE)
+            fsync_dir(directory)
+        else:
+            pending.unlink()
 
 
-def _load_steps(storage_dir: Path, num_steps: int) -> TensorDictBase:
-    """Memory-mapped view of the first ``num_steps`` stored steps (no copy)."""
+def _check_steps(directory: Path, storage_dir: Path, meta: DemoMeta) -> StorageReport:
+    """Check the storage against ``meta`` (:mod:`mmil.integrity`); refuse it if damaged.
+
+    Raises:
+        DatasetError: naming every damaged file and the episodes affected.
+    """
+    report = check_storage(storage_dir, meta.episodes)
+    if report.damages:
+        raise DatasetError(
+            f"the demonstration dataset '{directory}' is damaged: "
+            + "; ".join(str(d) for d in report.damages)
+            + f". Run `python -m mmil.data verify {directory}` for the report and add --repair "
+            "to drop the damaged episodes (python -m mmil.collect then collects them again)"
+        )
+    if report.unchecked:
+        _log.info(
+            "%d of %d episodes in '%s' have no checksums (collected before mmil stored them): "
+            "only their file sizes and rows are checked",
+            len(report.unchecked), meta.num_episodes, directory,
+        )  # fmt: skip
+    return report
+
+
+def _load_steps(directory: Path, storage_dir: Path, meta: DemoMeta) -> TensorDictBase:
+    """Memory-mapped view of the steps ``meta`` records (no copy), checked before mapping."""
+    _check_steps(directory, storage_dir, meta)
     try:
         steps = TensorDict.load_memmap(storage_dir)
     except Exception as err:  # tensordict raises several types on damaged folders
         raise DatasetError(f"corrupt storage in '{storage_dir}': {err!r}") from err
-    if steps.batch_size[0] < num_steps:
-        raise DatasetError(
-            f"storage in '{storage_dir}' holds {steps.batch_size[0]} steps but "
-            f"{META_FILE} records {num_steps}"
-        )
-    return steps[:num_steps]
+    return steps[: meta.num_steps]
 
 
 def _rebuild_storage(directory: Path, steps: TensorDictBase, capacity: int) -> LazyMemmapStorage:
@@ -266,25 +341,22 @@ class DemoWriter:
         if capacity < 1:
             raise DatasetError(f"capacity must be >= 1 step, got {capacity}")
         self.directory = Path(directory)
-        self.directory.mkdir(parents=True, exist_ok=True)
-        self._lock = open(self.directory / _LOCK_FILE, "w")  # noqa: SIM115 (held until close)
-        try:
-            fcntl.flock(self._lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError as err:
-            self._lock.close()
-            raise DatasetError(f"'{directory}' is being written by another process") from err
+        self._lock = lock_dataset(self.directory)
         try:
             self._open(meta, capacity)
         except BaseException:
-            self._lock.close()  # releases the lock: a failed open leaves the directory usable
+            self._lock.release()  # a failed open leaves the directory usable
             raise
 
     def _open(self, meta: DemoMeta, capacity: int) -> None:
         _recover_storage(self.directory)
-        if (self.directory / META_FILE).is_file():
-            self.meta = read_meta(self.directory)
-            check_same_dataset(self.directory, self.meta, meta)
+        found = read_meta(self.directory) if (self.directory / META_FILE).is_file() else None
+        if found is not None and found.num_episodes > 0:
+            check_same_dataset(self.directory, found, meta)
+            self.meta = found
         else:
+            # Nothing is stored under an episode-less meta.json (e.g. a collection that failed
+            # before its first episode): it does not pin the task or the seed.
             self.meta = DemoMeta(
                 meta.task, meta.variant, tuple(meta.image_size), meta.control_hz, meta.seed,
                 extra=dict(meta.extra),
@@ -292,7 +364,7 @@ class DemoWriter:
         self._storage: LazyMemmapStorage | None = None
         n = self.meta.num_steps
         if n > 0:
-            steps = _load_steps(self.directory / STORAGE_DIR, n)
+            steps = _load_steps(self.directory, self.directory / STORAGE_DIR, self.meta)
             self._storage = _rebuild_storage(self.directory, steps, n + capacity)
         else:
             # Nothing valid yet: whatever a crashed first episode left behind is garbage.
@@ -304,6 +376,11 @@ class DemoWriter:
     def num_episodes(self) -> int:
         """Episodes stored so far (including those found when resuming)."""
         return self.meta.num_episodes
+
+    @property
+    def next_index(self) -> int:
+        """Id the next :meth:`add_episode` gives its episode (the smallest one not stored)."""
+        return self.meta.free_episode_id()
 
     def add_episode(
         self,
@@ -317,7 +394,8 @@ class DemoWriter:
         """Store one episode (batch ``[T]``, an env rollout) and commit it to ``meta.json``.
 
         Root entries are stored as they are; of ``next`` only :data:`NEXT_FLAGS`. The
-        ``episode`` and ``step`` keys are added here.
+        ``episode`` (:attr:`next_index`) and ``step`` keys are added here, and the record
+        carries the CRC-32 of the written rows of every storage file.
 
         Raises:
             DatasetError: empty or non-1-D episode, no ``action``, wrong image size, or keys,
@@ -325,7 +403,7 @@ class DemoWriter:
         """
         steps = self._select(episode)
         length = steps.batch_size[0]
-        index = self.meta.num_episodes
+        index = self.next_index
         steps[keys.EPISODE] = torch.full((length,), index, dtype=torch.int64)
         steps[keys.STEP] = torch.arange(length, dtype=torch.int64)
         start = self.meta.num_steps
@@ -339,9 +417,12 @@ class DemoWriter:
                 grown = max(2 * self._storage.max_size, start + length)
                 self._storage = _rebuild_storage(self.directory, self._stored(), grown)
         self._storage.set(range(start, start + length), steps)
-        self._storage.dumps(self.directory / STORAGE_DIR)
+        storage_dir = self.directory / STORAGE_DIR
+        self._storage.dumps(storage_dir)
+        # Read back from the files, the bytes every later check reads.
+        checksums = episode_checksums(storage_dir, storage_files(storage_dir), start, length)
         record = EpisodeRecord(index, int(seed), int(attempt), length, float(initial_distance),
-                               bool(success))  # fmt: skip
+                               bool(success), checksums)  # fmt: skip
         self.meta.episodes.append(record)
         write_meta_atomic(self.directory, self.meta)
         return record
@@ -354,14 +435,13 @@ class DemoWriter:
 
     def close(self) -> None:
         """Compact the storage to the stored steps and release the directory lock."""
-        if self._lock.closed:
+        if not self._lock.held:
             return
         n = self.meta.num_steps
         if self._storage is not None and n < self._storage.max_size:
             self._storage = _rebuild_storage(self.directory, self._stored(), n)
         self._storage = None
-        fcntl.flock(self._lock, fcntl.LOCK_UN)
-        self._lock.close()
+        self._lock.release()
 
     def __enter__(self) -> DemoWriter:
         return self
@@ -391,6 +471,20 @@ class DemoWriter:
                     f"{(height, width)}"
                 )
         return steps
+
+
+def lock_dataset(directory: Path) -> DirectoryLock:
+    """The exclusive lock of a dataset folder (created if missing) that every writer holds.
+
+    Raises:
+        DatasetError: another process (a collection, a repair) holds it.
+    """
+    return DirectoryLock(
+        directory,
+        "demonstration dataset",
+        error=DatasetError,
+        advice="wait for that collection or repair to finish, or choose another --out",
+    )
 
 
 def check_same_dataset(
@@ -489,7 +583,8 @@ def load_demos(
         **buffer_kwargs: forwarded to ``TensorDictReplayBuffer`` (e.g. ``sampler``).
 
     Raises:
-        DatasetError: the folder, ``meta.json`` or the storage is missing, empty or corrupt.
+        DatasetError: the folder, ``meta.json`` or the storage is missing, empty or damaged
+            (the message names the damaged files and the episodes affected).
     """
     directory = Path(directory)
     meta = read_meta(directory)
@@ -498,7 +593,7 @@ def load_demos(
     storage_dir = _valid_storage_dir(directory)
     if storage_dir is None:
         raise DatasetError(f"'{directory}' has {META_FILE} but no {STORAGE_DIR}/ folder")
-    steps = _load_steps(storage_dir, meta.num_steps)
+    steps = _load_steps(directory, storage_dir, meta)
     if keys.EPISODE not in steps or keys.ACTION not in steps:
         raise DatasetError(f"storage in '{storage_dir}' lacks the 'episode' or 'action' entries")
     if in_memory:
@@ -510,3 +605,126 @@ def load_demos(
         storage = TensorStorage(steps)
     buffer = TensorDictReplayBuffer(storage=storage, batch_size=batch_size, **buffer_kwargs)
     return DemoDataset(meta, buffer)
+
+
+def verify_demos(directory: str | Path, *, repair: bool = False) -> StorageReport:
+    """Check every episode of a dataset (:mod:`mmil.integrity`); with ``repair``, drop the
+    damaged ones.
+
+    A repair copies the intact episodes into a fresh storage (crash-safely, under the dataset's
+    lock), keeps their ids and lists the dropped ones in ``meta.extra["dropped_episodes"]``;
+    ``python -m mmil.collect`` with the same arguments then collects them again from their
+    seeds.
+
+    Returns:
+        The report of the dataset as it was found (before any repair).
+
+    Raises:
+        DatasetError: there is no dataset at ``directory``, or (repair) another process writes it.
+    """
+    directory = Path(directory)
+    if not repair:
+        meta = read_meta(directory)
+        if meta.num_episodes == 0:
+            return StorageReport()
+        storage_dir = _valid_storage_dir(directory) or directory / STORAGE_DIR
+        return check_storage(storage_dir, meta.episodes)
+    with lock_dataset(directory):
+        _recover_storage(directory)
+        meta = read_meta(directory)
+        if meta.num_episodes == 0:
+            return StorageReport()
+        report = check_storage(directory / STORAGE_DIR, meta.episodes)
+        if report.damages:
+            _drop_episodes(directory, meta, report)
+    return report
+
+
+def _drop_episodes(directory: Path, meta: DemoMeta, report: StorageReport) -> None:
+    """Rewrite the storage with the episodes ``report`` leaves intact, then commit the meta."""
+    damaged = set(report.damaged_episodes)
+    starts = np.cumsum([0] + [r.length for r in meta.episodes])
+    kept = [(r, s) for r, s in zip(meta.episodes, starts) if r.episode not in damaged]
+    dropped = [
+        {"episode": r.episode, "seed": r.seed, "attempt": r.attempt}
+        for r in meta.episodes
+        if r.episode in damaged
+    ]
+    extra = {**meta.extra, "dropped_episodes": [*meta.extra.get("dropped_episodes", []), *dropped]}
+    repaired = replace(meta, episodes=[r for r, _ in kept], extra=extra)
+    # Committed by a rename once the storage holds exactly the kept rows; _recover_storage
+    # finishes the rename if a crash comes in between.
+    pending = directory / _PENDING_META
+    atomic_write_json(pending, repaired.to_json(), indent=1)
+    if kept:
+        rows = np.concatenate([np.arange(s, s + r.length) for r, s in kept])
+        steps = read_rows(directory / STORAGE_DIR, report.files, rows)
+        _rebuild_storage(directory, steps, len(rows))
+    else:
+        shutil.rmtree(directory / STORAGE_DIR, ignore_errors=True)
+    os.replace(pending, directory / META_FILE)
+    fsync_dir(directory)
+
+
+def format_report(directory: Path, meta: DemoMeta, report: StorageReport) -> str:
+    """The text ``python -m mmil.data verify`` prints for ``report``."""
+    lines = [f"{directory}: {meta.num_episodes} episodes, {meta.num_steps} steps"]
+    lines += [f"  damaged: {damage}" for damage in report.damages]
+    damaged = report.damaged_episodes
+    if report.damages:
+        lines.append(
+            f"{len(damaged)} of {meta.num_episodes} episodes damaged"
+            + (f": {', '.join(map(str, damaged))}" if damaged else "")
+        )
+    else:
+        lines.append("intact")
+    if report.unchecked:
+        lines.append(
+            f"{len(report.unchecked)} episodes have no checksums (collected before mmil stored "
+            "them): only their file sizes and rows were checked"
+        )
+    return "\n".join(lines)
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="python -m mmil.data",
+        description="Check demonstration datasets written by python -m mmil.collect.",
+    )
+    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    verify = commands.add_parser(
+        "verify",
+        help="check file sizes, episode rows and checksums; exit 1 if anything is damaged",
+        description="Check every storage file's size, every episode's rows and its checksums.",
+    )
+    verify.add_argument("directory", type=Path, metavar="DIR", help="the dataset folder")
+    verify.add_argument(
+        "--repair",
+        action="store_true",
+        help="drop the damaged episodes (python -m mmil.collect with the same arguments then "
+        "collects them again)",
+    )
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``python -m mmil.data``: 0 intact (or repaired), 1 damaged, 2 error."""
+    args = _parser().parse_args(argv)
+    logging.getLogger("torchrl").setLevel(logging.WARNING)
+    try:
+        before = read_meta(args.directory)
+        report = verify_demos(args.directory, repair=args.repair)
+        print(format_report(args.directory, before, report))
+        if args.repair and report.damages:
+            after = read_meta(args.directory)
+            report = verify_demos(args.directory)
+            print(f"repaired: kept {after.num_episodes} episodes, {after.num_steps} steps")
+            print(format_report(args.directory, after, report))
+    except MmilError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    return 1 if report.damages else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -20,8 +20,10 @@ from mmil.data import (
     DemoWriter,
     load_demos,
     read_meta,
+    verify_demos,
     write_meta_atomic,
 )
+from mmil.data import main as data_main
 from mmil.errors import DatasetError
 
 H, W = 12, 16
@@ -128,7 +130,7 @@ def test_steps_beyond_meta_are_invisible_and_overwritten_on_resume(tmp_path):
     committed = read_meta(tmp_path)
     writer.add_episode(make_episode(5, fill=9), seed=1)
     write_meta_atomic(tmp_path, committed)
-    writer._lock.close()  # the process "dies" holding its lock; the kernel releases it
+    writer._lock.release()  # the process "dies" holding its lock; the kernel releases it
     demos = load_demos(tmp_path)
     assert demos.num_episodes == 1 and len(demos) == 3
     with DemoWriter(tmp_path, header(), capacity=10) as resumed:
@@ -229,7 +231,9 @@ def test_load_raises_on_meta_claiming_more_steps_than_stored(tmp_path):
     raw["episodes"][0]["length"] = 50
     raw["num_steps"] = 50
     (tmp_path / META_FILE).write_text(json.dumps(raw))
-    with pytest.raises(DatasetError, match="holds 2 steps"):
+    with pytest.raises(
+        DatasetError, match="declares 2 steps but the dataset.s meta.json records 50"
+    ):
         load_demos(tmp_path)
 
 
@@ -259,3 +263,128 @@ def test_in_memory_load_matches_memmap_load(tmp_path):
     write(tmp_path, [2, 3])
     mapped, in_ram = load_demos(tmp_path), load_demos(tmp_path, in_memory=True)
     assert (mapped.episode(1) == in_ram.episode(1)).all()
+
+
+def _truncate(path: Path, size: int) -> None:
+    with open(path, "r+b") as handle:
+        handle.truncate(size)
+
+
+def test_load_refuses_a_truncated_file_naming_it_and_the_episodes_and_never_grows_it(tmp_path):
+    write(tmp_path, [3, 5, 4])
+    action = tmp_path / STORAGE_DIR / "action.memmap"
+    _truncate(action, 100)
+    with pytest.raises(DatasetError, match=r"storage/action.memmap is 100 bytes.*\(episodes 1-2\)"):
+        load_demos(tmp_path)
+    assert action.stat().st_size == 100  # torch.from_file would have zero-filled it back
+
+
+def test_load_refuses_content_damage_found_by_the_checksums(tmp_path):
+    write(tmp_path, [3, 5])
+    with open(tmp_path / STORAGE_DIR / "action.memmap", "r+b") as handle:
+        handle.seek(4 * 28)
+        handle.write(b"\xff\xff\xff\xff")
+    with pytest.raises(DatasetError, match=r"action.memmap content differs.*\(episodes 1\)"):
+        load_demos(tmp_path)
+
+
+def _drop_checksums(directory: Path) -> None:
+    raw = json.loads((directory / META_FILE).read_text())
+    for record in raw["episodes"]:
+        del record["checksums"]
+    (directory / META_FILE).write_text(json.dumps(raw))
+
+
+def test_old_dataset_without_checksums_loads_with_the_size_check_and_says_so(tmp_path, caplog):
+    write(tmp_path, [3, 5])
+    _drop_checksums(tmp_path)
+    with caplog.at_level("INFO", logger="mmil.data"):
+        assert len(load_demos(tmp_path)) == 8
+    assert "2 of 2 episodes" in caplog.text and "only their file sizes and rows" in caplog.text
+    _truncate(tmp_path / STORAGE_DIR / "step.memmap", 8)
+    with pytest.raises(DatasetError, match="step.memmap is 8 bytes"):
+        load_demos(tmp_path)
+
+
+def test_resuming_a_damaged_dataset_is_refused_before_copying_it(tmp_path):
+    write(tmp_path, [3, 5])
+    _truncate(tmp_path / STORAGE_DIR / "action.memmap", 10)
+    with pytest.raises(DatasetError, match="--repair"):
+        DemoWriter(tmp_path, header(), capacity=10)
+    # The refused open released the lock: a second try fails on the damage again, not the lock.
+    with pytest.raises(DatasetError, match="damaged"):
+        DemoWriter(tmp_path, header(), capacity=10)
+
+
+def test_repair_drops_damaged_episodes_keeps_ids_and_the_next_episode_refills_the_gap(tmp_path):
+    write(tmp_path, [3, 5, 4])
+    with open(tmp_path / STORAGE_DIR / "observation" / "proprio.memmap", "r+b") as handle:
+        handle.seek(4 * 20)  # a step of episode 1 (proprio is float32 [5])
+        handle.write(b"\x01\x02\x03\x04")
+    report = verify_demos(tmp_path, repair=True)
+    assert report.damaged_episodes == [1]
+    meta = read_meta(tmp_path)
+    assert [r.episode for r in meta.episodes] == [0, 2]
+    assert meta.extra["dropped_episodes"] == [{"episode": 1, "seed": 11, "attempt": 0}]
+    demos = load_demos(tmp_path)
+    assert len(demos) == 7 and (demos.episode(1)[keys.ACTION] == 2).all()
+    assert demos.episode(1)[keys.EPISODE].tolist() == [2] * 4
+    with DemoWriter(tmp_path, header(), capacity=10) as writer:
+        assert writer.next_index == 1
+        writer.add_episode(make_episode(2, fill=7), seed=11)
+    assert [r.episode for r in load_demos(tmp_path).meta.episodes] == [0, 2, 1]
+
+
+def test_repair_of_an_intact_dataset_changes_nothing(tmp_path):
+    write(tmp_path, [3])
+    before = (tmp_path / META_FILE).read_text()
+    assert verify_demos(tmp_path, repair=True).damages == []
+    assert (tmp_path / META_FILE).read_text() == before
+
+
+def test_repair_interrupted_after_the_storage_swap_is_finished_by_the_next_writer(
+    tmp_path, monkeypatch
+):
+    write(tmp_path, [3, 5])
+    _truncate(tmp_path / STORAGE_DIR / "action.memmap", 3 * 28)
+    real_replace = os.replace
+
+    def crash_on_meta(src, dst):
+        if Path(dst).name == META_FILE:
+            raise OSError("killed")
+        real_replace(src, dst)
+
+    monkeypatch.setattr(os, "replace", crash_on_meta)
+    with pytest.raises(OSError, match="killed"):
+        verify_demos(tmp_path, repair=True)
+    monkeypatch.undo()
+    with pytest.raises(DatasetError, match="damaged"):  # storage and meta.json disagree
+        load_demos(tmp_path)
+    verify_demos(tmp_path, repair=True)  # finishes the interrupted repair, loses nothing more
+    assert [r.episode for r in load_demos(tmp_path).meta.episodes] == [0]
+
+
+def test_repair_waits_for_no_writer(tmp_path):
+    write(tmp_path, [3])
+    with DemoWriter(tmp_path, header(), capacity=10), pytest.raises(DatasetError, match="pid"):
+        verify_demos(tmp_path, repair=True)
+
+
+def test_verify_cli_reports_damage_with_exit_1_and_repairs_with_exit_0(tmp_path, capsys):
+    write(tmp_path, [3, 5])
+    assert data_main(["verify", str(tmp_path)]) == 0
+    assert "intact" in capsys.readouterr().out
+    _truncate(tmp_path / STORAGE_DIR / "action.memmap", 3 * 28)
+    assert data_main(["verify", str(tmp_path)]) == 1
+    out = capsys.readouterr().out
+    assert (
+        "damaged: storage/action.memmap is 84 bytes" in out and "1 of 2 episodes damaged: 1" in out
+    )
+    assert data_main(["verify", str(tmp_path), "--repair"]) == 0
+    assert "repaired: kept 1 episodes, 3 steps" in capsys.readouterr().out
+
+
+def test_verify_cli_on_a_folder_without_dataset_exits_2_on_stderr(tmp_path, capsys):
+    assert data_main(["verify", str(tmp_path / "nowhere")]) == 2
+    out = capsys.readouterr()
+    assert "meta.json is missing" in out.err and not out.out
