@@ -23,6 +23,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import IO, Any
 
+from mmil.errors import OutputPathError
+
 
 def fsync_dir(directory: str | os.PathLike) -> None:
     """Flush a folder's entries (a rename inside it) to disk."""
@@ -72,3 +74,72 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
 def atomic_write_json(path: str | os.PathLike, obj: Any, indent: int = 2) -> Path:
     """Atomically replace ``path`` with ``obj`` as JSON."""
     return atomic_write_text(path, json.dumps(obj, indent=indent))
+
+
+def atomic_write_png(path: str | os.PathLike, rgb: Any) -> Path:
+    """Atomically replace ``path`` with the RGB uint8 ``[H, W, 3]`` numpy image as a PNG.
+
+    Raises:
+        OutputPathError: the image cannot be encoded (``cv2.imwrite`` would only return False).
+    """
+    import cv2
+
+    ok, encoded = cv2.imencode(".png", rgb[..., ::-1])
+    if not ok:
+        raise OutputPathError(f"cannot encode a {getattr(rgb, 'shape', '?')} image as PNG {path}")
+    data = encoded.tobytes()
+    return atomic_write(path, lambda handle: handle.write(data))
+
+
+def ensure_writable_dir(path: str | os.PathLike, what: str = "output folder") -> Path:
+    """Create ``path`` if needed and check that files can be written in it, before any work.
+
+    CLIs call this on their output paths first, so that a bad ``--out`` fails in a second with
+    a clear message instead of a traceback after minutes of rollouts.
+
+    Raises:
+        OutputPathError: ``path`` is a file, or the folder cannot be created or written.
+
+    Examples:
+        >>> ensure_writable_dir("/proc/mmil", "--out")
+        Traceback (most recent call last):
+        ...
+        mmil.errors.OutputPathError: --out '/proc/mmil' cannot be created or written (...); ...
+    """
+    path = Path(path)
+    problem = folder_problem(path)
+    if problem:
+        raise OutputPathError(f"{what} '{path}' {problem}; {_VALID_FOLDERS}")
+    return path
+
+
+def ensure_writable_file(path: str | os.PathLike, what: str = "output file") -> Path:
+    """Check that ``path`` can be written as a file (its folder is created if needed).
+
+    Raises:
+        OutputPathError: ``path`` is a folder, or its folder cannot be created or written.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise OutputPathError(f"{what} '{path}' is a folder; give a file path inside it")
+    problem = folder_problem(path.parent)
+    if problem:
+        raise OutputPathError(f"{what} '{path}': its folder {problem}; {_VALID_FOLDERS}")
+    return path
+
+
+_VALID_FOLDERS = "valid choices: a folder you can write, or a new path inside one"
+
+
+def folder_problem(path: str | os.PathLike) -> str | None:
+    """Why no file can be written in folder ``path`` (created if missing), or None if one can."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        return "is a file, not a folder"
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=path):
+            pass
+    except OSError as err:
+        return f"cannot be created or written ({err.strerror or err})"
+    return None

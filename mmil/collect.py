@@ -28,6 +28,7 @@ from tensordict import TensorDict, TensorDictBase
 from tqdm import tqdm
 
 from mmil import keys
+from mmil.atomic import ensure_writable_dir
 from mmil.data import (
     META_FILE,
     DemoDataset,
@@ -40,7 +41,7 @@ from mmil.data import (
 from mmil.envs import make_env
 from mmil.envs.experts import Expert, ExpertPolicy, make_expert
 from mmil.envs.variants import get_variant
-from mmil.errors import DatasetError, ExpertError, MmilError
+from mmil.errors import ConfigError, DatasetError, ExpertError, MmilError
 
 DEFAULT_TASK = "pick_bottle_from_shelf"
 DEFAULT_VARIANT = "id"
@@ -111,6 +112,8 @@ def collect(
 
     Raises:
         UnknownTaskError, UnknownVariantError: listing the valid names.
+        ConfigError: a negative seed.
+        OutputPathError: ``out`` is a file or cannot be created or written.
         DatasetError: ``out`` holds a dataset of another task, variant or image size.
         ExpertError: an episode failed on all ``max_attempts`` seeds (stored episodes are kept).
     """
@@ -118,16 +121,18 @@ def collect(
     image_size = (int(image_size[0]), int(image_size[1]))
     if episodes < 1 or max_attempts < 1:
         raise DatasetError(f"episodes ({episodes}) and max_attempts ({max_attempts}) must be >= 1")
+    if seed < 0:
+        raise ConfigError(f"seed must be >= 0 (it seeds numpy's SeedSequence), got {seed}")
     out = Path(out) if out is not None else default_out_dir(task, variant_name, image_size)
     existing = 0
-    if (out / META_FILE).is_file():
-        found = read_meta(out)
+    if (out / META_FILE).is_file() and (found := read_meta(out)).num_episodes > 0:
         wanted = DemoMeta(task, variant_name, image_size, 0.0, seed)
         check_same_dataset(out, found, wanted, ("task", "variant", "image_size"))
         existing = found.num_episodes
         if existing >= episodes:
             return load_demos(out)
         check_same_dataset(out, found, wanted)  # appending: the seed must match as well
+    ensure_writable_dir(out, "dataset folder --out")
     env = make_env(task, variant, image_size=image_size)
     expert = make_expert(task)
     max_steps = int(env.max_steps)
@@ -146,7 +151,10 @@ def collect(
         ) as bar:
             bar.set_description(f"{task}/{variant_name}")
             steps, start = 0, time.perf_counter()
-            for index in range(writer.num_episodes, episodes):
+            while writer.num_episodes < episodes:
+                # The smallest id not stored: after a repair dropped episodes, their ids (and so
+                # their seeds) come first.
+                index = writer.next_index
                 rollout = _collect_one(env, expert, writer, index, seed, max_steps, max_attempts)
                 steps += rollout.batch_size[0]
                 bar.update(1)
@@ -224,6 +232,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except MmilError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("interrupted: the stored episodes are kept; rerun to resume", file=sys.stderr)
+        return 130
     print(f"{dataset} in {time.perf_counter() - start:.1f} s")
     return 0
 

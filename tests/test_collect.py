@@ -10,12 +10,20 @@ import sys
 import time
 
 import pytest
+import torch
+from tensordict import TensorDict
 
 import mmil.collect as collect_module
 from mmil import keys
 from mmil.collect import collect, default_out_dir, episode_seed, main
-from mmil.data import DemoMeta, DemoWriter, load_demos, read_meta
-from mmil.errors import DatasetError, UnknownTaskError, UnknownVariantError
+from mmil.data import DemoMeta, DemoWriter, load_demos, read_meta, verify_demos
+from mmil.errors import (
+    ConfigError,
+    DatasetError,
+    OutputPathError,
+    UnknownTaskError,
+    UnknownVariantError,
+)
 
 SMALL = (24, 32)
 PLACE = "place_banana_on_plate"  # shorter episodes than the pick
@@ -44,16 +52,41 @@ def test_unknown_variant_lists_the_task_variants(tmp_path):
         collect(PLACE, "ood_shelf", out=tmp_path)
 
 
+def _one_episode_dataset(directory, seed: int = 0) -> None:
+    with DemoWriter(directory, DemoMeta(PLACE, "id", SMALL, 10.0, seed=seed), capacity=2) as w:
+        w.add_episode(TensorDict({keys.ACTION: torch.zeros(2, 7)}, [2]), seed=5)
+
+
 def test_refuses_to_append_to_a_dataset_of_another_variant(tmp_path):
-    DemoWriter(tmp_path, DemoMeta(PLACE, "id", SMALL, 10.0, seed=0), capacity=1).close()
+    _one_episode_dataset(tmp_path)
     with pytest.raises(DatasetError, match="variant 'id' \\(requested 'ood_floor'\\)"):
         collect(PLACE, "ood_floor", out=tmp_path, image_size=SMALL)
 
 
 def test_appending_with_another_collection_seed_is_refused(tmp_path):
-    DemoWriter(tmp_path, DemoMeta(PLACE, "id", SMALL, 10.0, seed=0), capacity=1).close()
+    _one_episode_dataset(tmp_path)
     with pytest.raises(DatasetError, match="seed 0 \\(requested 1\\)"):
-        collect(PLACE, episodes=1, seed=1, out=tmp_path, image_size=SMALL)
+        collect(PLACE, episodes=2, seed=1, out=tmp_path, image_size=SMALL)
+
+
+def test_negative_seed_is_refused_before_anything_is_written(tmp_path):
+    with pytest.raises(ConfigError, match="seed must be >= 0.*got -1"):
+        collect(PLACE, seed=-1, out=tmp_path / "demos", image_size=SMALL)
+    assert not (tmp_path / "demos").exists()
+
+
+def test_a_meta_json_without_episodes_does_not_pin_the_seed(tmp_path, monkeypatch):
+    # What a collection that died before its first episode leaves behind.
+    DemoWriter(tmp_path, DemoMeta(PLACE, "id", SMALL, 10.0, seed=7), capacity=1).close()
+    monkeypatch.setattr(collect_module, "_collect_one", _fake_collect_one)
+    demos = collect(PLACE, episodes=1, seed=0, out=tmp_path, image_size=SMALL, progress=False)
+    assert demos.meta.seed == 0 and demos.num_episodes == 1
+
+
+def _fake_collect_one(env, expert, writer, index, seed, max_steps, max_attempts):
+    rollout = TensorDict({keys.ACTION: torch.zeros(3, 7)}, [3])
+    writer.add_episode(rollout, seed=episode_seed(seed, index, 0))
+    return rollout
 
 
 def test_existing_complete_dataset_is_returned_without_simulating(tmp_path, monkeypatch):
@@ -145,3 +178,25 @@ def test_killed_subprocess_collection_resumes_to_the_uninterrupted_dataset(tmp_p
     assert resumed.meta.episodes == fresh.meta.episodes
     for i in range(3):
         assert (resumed.episode(i)[keys.ACTION] == fresh.episode(i)[keys.ACTION]).all()
+
+
+def test_out_that_is_a_file_is_refused_before_any_simulation(tmp_path, monkeypatch):
+    (tmp_path / "file").write_text("")
+    monkeypatch.setattr(collect_module, "make_env", None)  # calling it would fail the test
+    with pytest.raises(OutputPathError, match="is a file, not a folder"):
+        collect(PLACE, out=tmp_path / "file", image_size=SMALL)
+
+
+def test_collection_after_a_repair_collects_the_dropped_episodes_from_their_seeds(
+    tmp_path, monkeypatch
+):
+    monkeypatch.setattr(collect_module, "_collect_one", _fake_collect_one)
+    collect(PLACE, episodes=3, out=tmp_path, image_size=SMALL, progress=False)
+    with open(tmp_path / "storage" / "action.memmap", "r+b") as handle:
+        handle.seek(4 * 28)  # episode 1 (steps 3-5)
+        handle.write(b"\x01")
+    verify_demos(tmp_path, repair=True)
+    demos = collect(PLACE, episodes=3, out=tmp_path, image_size=SMALL, progress=False)
+    assert [(r.episode, r.seed) for r in demos.meta.episodes] == [
+        (i, episode_seed(0, i, 0)) for i in (0, 2, 1)
+    ]

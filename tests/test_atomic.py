@@ -1,0 +1,69 @@
+"""Tests of mmil.atomic: atomic writes and the output-path checks the CLIs run first."""
+
+from __future__ import annotations
+
+import os
+
+import cv2
+import numpy as np
+import pytest
+
+from mmil.atomic import (
+    atomic_write_json,
+    atomic_write_png,
+    ensure_writable_dir,
+    ensure_writable_file,
+    folder_problem,
+)
+from mmil.errors import OutputPathError
+
+
+def test_atomic_write_json_leaves_no_temp_file(tmp_path):
+    atomic_write_json(tmp_path / "a.json", {"x": 1})
+    assert os.listdir(tmp_path) == ["a.json"]
+
+
+def test_atomic_write_png_round_trips_rgb(tmp_path):
+    rgb = np.zeros((4, 5, 3), np.uint8)
+    rgb[..., 0] = 200  # red
+    atomic_write_png(tmp_path / "x.png", rgb)
+    assert (cv2.imread(str(tmp_path / "x.png"))[..., ::-1] == rgb).all()
+
+
+def test_ensure_writable_dir_creates_missing_folders(tmp_path):
+    assert ensure_writable_dir(tmp_path / "a" / "b") == tmp_path / "a" / "b"
+    assert (tmp_path / "a" / "b").is_dir() and folder_problem(tmp_path) is None
+
+
+@pytest.mark.parametrize(
+    ("path", "match"),
+    [
+        ("/proc/mmil-x", r"--out '/proc/mmil-x' cannot be created or written"),
+        ("FILE", "is a file, not a folder"),
+        ("FILE/sub", "cannot be created or written"),
+    ],
+)
+def test_ensure_writable_dir_refuses_naming_the_path_and_what_is_valid(tmp_path, path, match):
+    (tmp_path / "FILE").write_text("")
+    target = path if path.startswith("/") else tmp_path / path
+    with pytest.raises(OutputPathError, match=match) as info:
+        ensure_writable_dir(target, "--out")
+    assert "valid choices: a folder you can write" in str(info.value)
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes read-only folders")
+def test_ensure_writable_dir_refuses_a_read_only_folder(tmp_path):
+    tmp_path.chmod(0o500)
+    try:
+        with pytest.raises(OutputPathError, match="Permission denied"):
+            ensure_writable_dir(tmp_path / "x")
+    finally:
+        tmp_path.chmod(0o700)
+
+
+def test_ensure_writable_file_refuses_a_folder_and_an_unwritable_parent(tmp_path):
+    with pytest.raises(OutputPathError, match="is a folder"):
+        ensure_writable_file(tmp_path, "--out")
+    with pytest.raises(OutputPathError, match="its folder cannot be created or written"):
+        ensure_writable_file("/proc/x.png", "--out")
+    assert ensure_writable_file(tmp_path / "new" / "x.png") == tmp_path / "new" / "x.png"
