@@ -2,8 +2,13 @@
 
 Usage::
 
-    python -m mmil.eval --checkpoint RUN_DIR [--variants id,ood_distractor] [--episodes 15]
-        [--num-envs K] [--backend auto|serial|parallel] [--videos N] [--seed S] [--out DIR]
+    python -m mmil.eval --checkpoint RUN_DIR [--step N] [--variants id,ood_distractor]
+        [--episodes 15] [--num-envs K] [--backend auto|serial|parallel] [--videos N] [--seed S]
+        [--out DIR]
+
+It scores exactly the weights it names: a run's exported ``policy.pt`` (or ``--step N``'s
+checkpoint, or the newest checkpoint of a run still training), and ``results.json`` records the
+file and its step. ``--out`` and ``--device`` are checked before the first rollout.
 
 Writes ``results.json`` (one record per variant, with per-episode records), ``results.md``
 (the paper's table layout, stratified by initial distance for place_banana_on_plate),
@@ -18,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -26,7 +32,14 @@ import torch
 from torchrl.envs import EnvBase
 from tqdm import tqdm
 
-from mmil.errors import MmilError, UnknownTaskError, UnknownVariantError, check_choice
+from mmil.atomic import ensure_writable_dir
+from mmil.errors import (
+    ConfigError,
+    MmilError,
+    UnknownTaskError,
+    UnknownVariantError,
+    check_choice,
+)
 from mmil.evaluation.checkpoint import LoadedCheckpoint, load_checkpoint
 from mmil.evaluation.episodes import EpisodeTrace
 from mmil.evaluation.report import write_report
@@ -84,6 +97,7 @@ def evaluate(
     num_inference_steps: int | None = None,
     precision: str = "auto",
     sampler: str | None = None,
+    step: int | None = None,
 ) -> EvalResult:
     """Roll a checkpoint's policy out over variants and write the report.
 
@@ -108,6 +122,7 @@ def evaluate(
         precision: arithmetic of the rollouts' policy, ``auto`` (bf16 on CUDA, fp32 on CPU),
             ``fp32`` or ``bf16`` (see :class:`~mmil.policies.ChunkedActor`).
         sampler: ``ddim`` or ``dpm`` (default: the policy's).
+        step: of a run directory, the checkpoint step to score (default: its ``policy.pt``).
 
     Returns:
         The :class:`EvalResult` (also written to ``out/results.json``).
@@ -115,15 +130,16 @@ def evaluate(
     Raises:
         CheckpointError: the checkpoint cannot be loaded.
         UnknownVariantError: a variant is not one of the task's.
+        ConfigError: an unavailable device or a ``max_steps`` below 1.
+        OutputPathError: ``out`` cannot be written (checked before any rollout).
     """
     from mmil.policies import ChunkedActor
+    from mmil.trainers.distributed import DistInfo, resolve_device
 
-    loaded = (
-        checkpoint
-        if isinstance(checkpoint, LoadedCheckpoint)
-        else load_checkpoint(checkpoint, device)
-    )
-    names = resolve_variants(loaded.task, variants)
+    device = str(resolve_device(device, DistInfo()))
+    max_steps = (env_kwargs or {}).get("max_steps")
+    if max_steps is not None and (type(max_steps) is not int or max_steps < 1):
+        raise ConfigError(f"max_steps must be an integer >= 1, got {max_steps!r}")
     cfg = RolloutConfig(
         episodes=episodes,
         num_envs=num_envs,
@@ -133,7 +149,15 @@ def evaluate(
         worker_timeout_s=worker_timeout_s,
         device=device,
     )
-    out_dir = Path(out) if out is not None else loaded.run_dir / EVAL_DIR
+    loaded = (
+        checkpoint
+        if isinstance(checkpoint, LoadedCheckpoint)
+        else load_checkpoint(checkpoint, device, step=step)
+    )
+    names = resolve_variants(loaded.task, variants)
+    out_dir = ensure_writable_dir(
+        Path(out) if out is not None else loaded.run_dir / EVAL_DIR, "evaluation output --out"
+    )
     if env_fn is None:
         env_fn = _default_env_fn()
         # Rollouts never read the masks: rendering only RGB halves the render time per step.
@@ -153,6 +177,8 @@ def evaluate(
         loaded.method,
         checkpoint=str(getattr(checkpoint, "run_dir", checkpoint)),
         seed=seed,
+        weights=str(loaded.weights.resolve()) if loaded.weights is not None else "",
+        step=loaded.step if loaded.step >= 0 else None,
     )
     bar = tqdm(total=episodes * len(names), desc="eval", unit="ep", disable=not progress)
     try:
@@ -209,6 +235,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--checkpoint",
         required=True,
         help="training run directory (or a checkpoint/policy .pt file)",
+    )
+    parser.add_argument(
+        "--step",
+        type=int,
+        default=None,
+        help="of a run directory, the checkpoint step to evaluate (default: its policy.pt, "
+        "else its newest checkpoint)",
     )
     parser.add_argument(
         "--variants", default="", help="comma-separated variants (default: all of the task's)"
@@ -270,12 +303,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point; returns the exit code (2 for a user error, printed on stderr)."""
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
-    if args.threads > 0:
-        torch.set_num_threads(args.threads)
     variants = [v.strip() for v in args.variants.split(",") if v.strip()]
     try:
+        if args.threads < 0:
+            raise ConfigError(f"--threads must be >= 0 (0: torch's default), got {args.threads}")
+        if args.threads > 0:
+            torch.set_num_threads(args.threads)
         result = evaluate(
             args.checkpoint,
             variants or None,
@@ -292,10 +328,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             num_inference_steps=args.inference_steps,
             precision=args.precision,
             sampler=args.sampler,
+            step=args.step,
         )
     except MmilError as exc:
-        print(f"error: {exc}")
+        print(f"error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("interrupted: no results were written", file=sys.stderr)
+        return 130
     from mmil.evaluation.report import markdown_report
 
     print(markdown_report([result]))

@@ -45,7 +45,10 @@ def _run_dir(tmp_path, seed: int = 0):
     with torch.no_grad():
         for p in ema.module.parameters():
             p.add_(1.0)
-    train = {"task": PICK, "method": "original", "aug": "none", "image_size": list(IMAGE_SIZE)}
+    from mmil.trainers.config import TrainConfig
+
+    train = TrainConfig.preset("smoke", task=PICK, method="original", aug="none").to_dict()
+    assert tuple(train["image_size"]) == IMAGE_SIZE
     run = tmp_path / "run"
     payload = {
         "config": {"train": train, "policy": cfg.to_dict()},
@@ -181,13 +184,15 @@ def test_raises_if_variant_is_not_one_of_the_tasks(tmp_path):
 def test_cli_reports_bad_variant_with_choices(tmp_path, capsys):
     ckpt = _policy_file(tmp_path / "p.pt", 0)
     assert main(["--checkpoint", str(ckpt), "--variants", "ood_shelf"]) == 2
-    assert "Valid choices: id, ood_floor" in capsys.readouterr().out
+    out = capsys.readouterr()
+    assert "Valid choices: id, ood_floor" in out.err and not out.out
 
 
 def test_cli_reports_bad_inference_steps_with_the_valid_range(tmp_path, capsys):
     ckpt = _policy_file(tmp_path / "p.pt", 0)
     assert main(["--checkpoint", str(ckpt), "--inference-steps", "0"]) == 2
-    assert "num_inference_steps must be in 1.." in capsys.readouterr().out
+    out = capsys.readouterr()
+    assert "num_inference_steps must be in 1.." in out.err and not out.out
 
 
 def test_default_variants_are_all_of_the_tasks():
@@ -217,3 +222,103 @@ def test_cli_help_lists_the_flags(capsys):
         "--inference-steps",
     ):
         assert flag in out
+
+
+def _damage(path):
+    path.write_bytes(path.read_bytes()[:100])
+
+
+def test_run_directory_scores_its_policy_file_even_when_the_newest_step_is_damaged(tmp_path):
+    run, _ = _run_dir(tmp_path)
+    torch.manual_seed(3)
+    exported = DiffusionPolicy(PolicyConfig.preset("smoke", method="original", proprio_dim=9))
+    save_policy(run / "policy.pt", exported, step=5)
+    from mmil.trainers import checkpoint as ckpt
+
+    _damage(ckpt.list_checkpoints(run)[-1])
+    loaded = load_checkpoint(run)
+    assert loaded.weights == run / "policy.pt" and loaded.step == 5
+
+
+def test_damaged_newest_checkpoint_is_an_error_not_an_older_step(tmp_path):
+    from mmil.trainers import checkpoint as ckpt
+
+    run, _ = _run_dir(tmp_path)
+    payload = ckpt.load_checkpoint_file(ckpt.list_checkpoints(run)[-1])
+    ckpt.save_checkpoint(run, 9, {k: v for k, v in payload.items() if k not in ("format", "step")})
+    _damage(run / "checkpoints" / "step_000009.pt")
+    with pytest.raises(CheckpointError, match=r"step_000009.pt is corrupt.*--step N.*: 5, 9"):
+        load_checkpoint(run)
+    assert load_checkpoint(run, step=5).step == 5
+
+
+def test_step_selects_a_checkpoint_and_an_unknown_step_lists_the_valid_ones(tmp_path):
+    run, _ = _run_dir(tmp_path)
+    save_policy(run / "policy.pt", DiffusionPolicy(PolicyConfig.preset("smoke", proprio_dim=9)))
+    loaded = load_checkpoint(run, step=5)
+    assert loaded.weights == run / "checkpoints" / "step_000005.pt" and loaded.step == 5
+    with pytest.raises(CheckpointError, match="no checkpoint of step 7. Valid choices: 5"):
+        load_checkpoint(run, step=7)
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "match"),
+    [
+        ("stepz", 1, "unknown TrainConfig fields \\['stepz'\\]"),
+        ("steps", "ten", "steps must be an int"),
+    ],
+)
+def test_run_config_with_unknown_or_ill_typed_fields_is_refused(tmp_path, field, value, match):
+    run, _ = _run_dir(tmp_path)
+    raw = json.loads((run / "config.json").read_text())
+    raw["train"][field] = value
+    (run / "config.json").write_text(json.dumps(raw))
+    with pytest.raises(CheckpointError, match=f"config.json is not a valid run config: .*{match}"):
+        load_checkpoint(run)
+
+
+def test_results_record_the_weights_file_and_step(tmp_path, capsys):
+    run, _ = _run_dir(tmp_path)
+    args = ["--checkpoint", str(run), "--variants", "id", "--episodes", "1", "--max-steps", "2"]
+    assert main([*args, "--step", "5"]) == 0
+    data = json.loads((run / "eval" / "results.json").read_text())
+    assert data["weights"] == str((run / "checkpoints" / "step_000005.pt").resolve())
+    assert data["step"] == 5
+
+
+def test_unwritable_out_fails_before_the_first_rollout(tmp_path, monkeypatch, capsys):
+    import mmil.eval as eval_module
+
+    def no_rollouts(*args, **kwargs):
+        raise AssertionError("a rollout ran before --out was checked")
+
+    monkeypatch.setattr(eval_module, "run_variant", no_rollouts)
+    ckpt = _policy_file(tmp_path / "p.pt", 0)
+    assert main(["--checkpoint", str(ckpt), "--out", "/proc/mmil-eval"]) == 2
+    assert "'/proc/mmil-eval' cannot be created or written" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("flags", "match"),
+    [
+        (["--max-steps", "0"], "max_steps must be an integer >= 1, got 0"),
+        (["--threads", "-1"], "--threads must be >= 0"),
+        (["--seed", "-1"], "seed must be >= 0"),
+        (["--worker-timeout", "nan"], "worker_timeout_s a finite number > 0"),
+        (["--device", "tpu"], "unknown device 'tpu'. Valid choices: auto, cpu, cuda"),
+    ],
+)
+def test_cli_refuses_out_of_range_values_on_stderr(tmp_path, capsys, flags, match):
+    ckpt = _policy_file(tmp_path / "p.pt", 0)
+    assert main(["--checkpoint", str(ckpt), *flags]) == 2
+    out = capsys.readouterr()
+    assert match in out.err and not out.out
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="needs a machine without CUDA")
+def test_cuda_device_without_a_gpu_is_a_clear_error(tmp_path, capsys):
+    ckpt = _policy_file(tmp_path / "p.pt", 0)
+    assert main(["--checkpoint", str(ckpt), "--device", "cuda"]) == 2
+    assert "device 'cuda' requested but CUDA is not available. Valid: cpu, auto" in (
+        capsys.readouterr().err
+    )

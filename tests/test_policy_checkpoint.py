@@ -12,6 +12,7 @@ from mmil.policies import (
     PolicyConfig,
     load_policy,
     random_batch,
+    read_policy,
     save_policy,
 )
 
@@ -83,3 +84,9 @@ def test_raises_checkpoint_error_when_weights_do_not_match_config(tmp_path):
     torch.save(payload, path)
     with pytest.raises(CheckpointError, match="invalid policy config"):
         load_policy(path)
+
+
+def test_step_saved_with_the_weights_is_read_back(tmp_path):
+    policy = _trained_like_policy()
+    assert read_policy(save_policy(tmp_path / "a.pt", policy, step=250))[1] == 250
+    assert read_policy(save_policy(tmp_path / "b.pt", policy))[1] is None

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 import torch
-from mmil.trainers.config import config_identity
+from mmil.trainers.config import RunConfig, config_identity
 
 from mmil.atomic import atomic_write
 from mmil.errors import CheckpointConfigError, CheckpointError
@@ -63,6 +63,21 @@ def read_config(run_dir: Path) -> dict[str, Any]:
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise CheckpointError(
             f"{path} is not valid JSON ({exc}); the run directory is corrupt"
+        ) from exc
+
+
+def read_run_config(run_dir: Path) -> RunConfig:
+    """``RUN_DIR/config.json`` as a validated :class:`RunConfig`.
+
+    Raises:
+        CheckpointError: the file is missing or malformed, or a field is unknown or of the wrong
+            type (the message names the file and the field).
+    """
+    try:
+        return RunConfig.from_dict(read_config(run_dir))
+    except (ValueError, TypeError, AttributeError) as exc:  # ConfigError is a ValueError
+        raise CheckpointError(
+            f"{Path(run_dir) / CONFIG_FILE} is not a valid run config: {exc}"
         ) from exc
 
 

@@ -52,6 +52,11 @@ def resolve_device(name: str, info: DistInfo) -> torch.device:
             )
         if name == "cuda":
             name = f"cuda:{info.local_rank}"
+        count = torch.cuda.device_count()
+        index = name.partition(":")[2]
+        if not index.isdigit() or int(index) >= count:
+            valid = ", ".join(["auto", "cpu", "cuda", *(f"cuda:{i}" for i in range(count))])
+            raise ConfigError(f"unknown device {name!r}. Valid choices: {valid}")
     elif name != "cpu":
         raise ConfigError(f"unknown device {name!r}. Valid choices: auto, cpu, cuda, cuda:N")
     return torch.device(name)
@@ -82,6 +87,22 @@ def all_finite(value: torch.Tensor, info: DistInfo) -> bool:
         flag = flag.to(value.device)
         dist.all_reduce(flag, op=dist.ReduceOp.MIN)
     return bool(flag.item() > 0)
+
+
+def any_rank(flag: bool, info: DistInfo) -> bool:
+    """Whether ``flag`` is set on any rank (all ranks agree, so they stop at the same step)."""
+    if not info.enabled:
+        return flag
+    value = torch.tensor([float(flag)], device=_collective_device(info))
+    dist.all_reduce(value, op=dist.ReduceOp.MAX)
+    return bool(value.item() > 0)
+
+
+def _collective_device(info: DistInfo) -> torch.device:
+    # nccl reduces only CUDA tensors, gloo only CPU ones.
+    if dist.get_backend() == "nccl":
+        return torch.device("cuda", info.local_rank)
+    return torch.device("cpu")
 
 
 def mean_over_ranks(value: torch.Tensor, info: DistInfo) -> float:

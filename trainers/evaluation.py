@@ -37,8 +37,10 @@ def evaluate_run(
     variants: tuple[str, ...] | None = None,
     episodes: int | None = None,
     out: Path | None = None,
+    step: int | None = None,
 ) -> Any | None:
-    """Evaluate ``RUN_DIR``'s exported policy on ``variants`` (default: all) and print the table.
+    """Evaluate ``RUN_DIR``'s exported policy (or its checkpoint of ``step``) on ``variants``
+    (default: all) and print the table.
 
     Returns:
         The evaluation result of :func:`mmil.eval.evaluate`, or None when that is unavailable.
@@ -57,6 +59,8 @@ def evaluate_run(
     }
     if out is not None:
         kwargs["out"] = out
+    if step is not None:
+        kwargs["step"] = step
     result = evaluate(run_dir, **kwargs)
     table = _table(result)
     if table:
@@ -100,8 +104,7 @@ class PeriodicEvaluation:
             trainer.last_checkpoint is None
             or trainer.last_checkpoint.name != f"step_{trainer.step:06d}.pt"
         ):
-            # mmil.eval evaluates a run's newest checkpoint: make it this step's EMA weights.
-            trainer.save()
+            trainer.save()  # the checkpoint of this step holds the EMA weights to evaluate
         out = trainer.run_dir / "eval" / f"step_{trainer.step:06d}"
         result = evaluate_run(
             trainer.run_dir,
@@ -109,6 +112,7 @@ class PeriodicEvaluation:
             variants=("id",),
             episodes=trainer.cfg.eval_episodes,
             out=out,
+            step=trainer.step,
         )
         for variant, rate in success_rates(result).items():
             trainer.logger.log_scalar(f"success/{variant}", rate, step=trainer.step)

@@ -3,15 +3,21 @@
 Accepted ``checkpoint`` paths:
 
 - a training run directory (``RUN_DIR/config.json`` + ``RUN_DIR/checkpoints/``, written by
-  ``python -m mmil.train``): ``RUN_DIR/policy.pt``, the EMA policy the trainer exports, or
-  the newest checkpoint's **EMA** weights when that checkpoint is newer (mid-training);
+  ``python -m mmil.train``): with ``step=N`` the **EMA** weights of ``checkpoints/step_N.pt``;
+  else ``RUN_DIR/policy.pt``, the EMA policy the trainer exports at the end, when it exists;
+  else the newest checkpoint's EMA weights (mid-training). Exactly that file is scored: a
+  damaged one is an error, never replaced by an older step;
 - one ``RUN_DIR/checkpoints/step_*.pt`` file of such a run;
 - a policy file written by :func:`mmil.policies.save_policy`; its task and image size come from
   ``PolicyConfig.extra`` (keys ``task``, ``image_size``) or from the caller.
+
+:class:`LoadedCheckpoint` names the file (``weights``) and ``step`` it holds, which
+``results.json`` records.
 """
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -19,7 +25,9 @@ from typing import Any
 import torch
 
 from mmil.errors import CheckpointError, ConfigError, MmilError
-from mmil.policies import DiffusionPolicy, PolicyConfig, load_policy
+from mmil.policies import DiffusionPolicy, PolicyConfig, read_policy
+
+_log = logging.getLogger(__name__)
 
 _EMA_PREFIX = "module."
 #: The EMA policy a run exports beside its checkpoints (``mmil.trainers.run.POLICY_FILE``).
@@ -37,6 +45,7 @@ class LoadedCheckpoint:
         image_size: (H, W) the env renders (the training frames' size).
         run_dir: directory the evaluation output goes under by default.
         step: gradient steps of the checkpoint (-1 if unknown).
+        weights: the file the weights were read from.
     """
 
     policy: DiffusionPolicy
@@ -45,6 +54,7 @@ class LoadedCheckpoint:
     image_size: tuple[int, int]
     run_dir: Path
     step: int = -1
+    weights: Path | None = None
 
     @property
     def crop(self) -> tuple[int, int]:
@@ -87,6 +97,7 @@ def load_checkpoint(
     device: str | torch.device = "cpu",
     task: str | None = None,
     image_size: tuple[int, int] | None = None,
+    step: int | None = None,
 ) -> LoadedCheckpoint:
     """Load a run directory, a training checkpoint file or a policy file (see module doc).
 
@@ -95,9 +106,12 @@ def load_checkpoint(
         device: device of the returned policy.
         task: overrides (or, for a bare policy file without notes, supplies) the task.
         image_size: overrides the env image size (H, W).
+        step: of a run directory, the checkpoint ``checkpoints/step_<step>.pt`` to load.
 
     Raises:
-        CheckpointError: the path does not exist, or is not one of the accepted kinds.
+        CheckpointError: the path does not exist, is not one of the accepted kinds, the named
+            file is damaged, ``step`` names no checkpoint of the run (the message lists those
+            there are), or the run's ``config.json`` is invalid.
     """
     from mmil.trainers import checkpoint as ckpt
 
@@ -107,23 +121,27 @@ def load_checkpoint(
             f"checkpoint {str(path)!r} does not exist. Valid choices: a training run directory "
             f"(config.json + checkpoints/), a checkpoints/step_*.pt file, or a policy .pt file"
         )
-    step = -1
+    if step is not None and not path.is_dir():
+        raise ConfigError(f"step={step} selects a checkpoint of a run directory, not of {path}")
     if path.is_dir():
         run_dir = path
-        exported = path / FINAL_POLICY
-        newest = ckpt.list_checkpoints(path)[-1:]
-        # The trainer exports the final EMA policy; a resumed run's newer checkpoints win over it.
-        if exported.is_file() and all(
-            exported.stat().st_mtime >= c.stat().st_mtime for c in newest
-        ):
-            policy, train = load_policy(exported), ckpt.read_config(path)["train"]
-        else:
-            data = ckpt.load_latest(path)
-            if data is None:
-                raise CheckpointError(f"run directory {str(path)!r} has no checkpoint yet")
-            policy = _policy_from_training(data, path)
-            train, step = data["config"]["train"], int(data["step"])
+        train = ckpt.read_run_config(path).train.to_dict()  # unknown or ill-typed fields raise
+        weights = _run_weights(path, step)
+        try:
+            if weights.name == FINAL_POLICY:
+                policy, saved_step = read_policy(weights)
+                step = -1 if saved_step is None else saved_step
+            else:
+                data = ckpt.load_checkpoint_file(weights)
+                policy, step = _policy_from_training(data, weights), int(data["step"])
+        except CheckpointError as exc:
+            steps = [int(p.stem.removeprefix("step_")) for p in ckpt.list_checkpoints(path)]
+            raise CheckpointError(
+                f"{exc}. Evaluation scores exactly this file; choose another with --step N "
+                f"(checkpoints of this run: {', '.join(map(str, steps)) or 'none'})"
+            ) from exc
     else:
+        weights = path
         try:
             data = torch.load(path, map_location="cpu", weights_only=True)
         except Exception as exc:  # torch raises many types for corrupt or foreign files
@@ -137,7 +155,8 @@ def load_checkpoint(
             )
             run_dir = path.parent.parent if path.parent.name == ckpt.CHECKPOINT_DIR else path.parent
         else:
-            policy = load_policy(path)
+            policy, saved_step = read_policy(path)
+            step = -1 if saved_step is None else saved_step
             train = {
                 "method": policy.config.method,
                 "aug": policy.config.extra.get("aug", "none"),
@@ -161,4 +180,33 @@ def load_checkpoint(
         image_size=(int(size[0]), int(size[1])),
         run_dir=run_dir,
         step=step,
+        weights=weights,
     )
+
+
+def _run_weights(run_dir: Path, step: int | None) -> Path:
+    """The one file of a run directory that :func:`load_checkpoint` scores (module doc)."""
+    from mmil.trainers import checkpoint as ckpt
+
+    found = ckpt.list_checkpoints(run_dir)
+    steps = [int(p.stem.removeprefix("step_")) for p in found]
+    if step is not None:
+        wanted = run_dir / ckpt.CHECKPOINT_DIR / ckpt.checkpoint_name(step)
+        if wanted not in found:
+            raise CheckpointError(
+                f"run directory {str(run_dir)!r} has no checkpoint of step {step}. Valid "
+                f"choices: {', '.join(map(str, steps)) or 'none (no checkpoint yet)'}"
+            )
+        return wanted
+    exported = run_dir / FINAL_POLICY
+    if exported.is_file():
+        if found and found[-1].stat().st_mtime > exported.stat().st_mtime:
+            _log.warning(
+                "evaluating %s, the policy exported when training last finished; the run has "
+                "newer checkpoints (steps %s): pass --step N to evaluate one of them",
+                exported, ", ".join(map(str, steps)),
+            )  # fmt: skip
+        return exported
+    if not found:
+        raise CheckpointError(f"run directory {str(run_dir)!r} has no checkpoint yet")
+    return found[-1]

@@ -2,7 +2,8 @@
 
 ``results.json`` layout (``EvalResult.to_dict``)::
 
-    {"format": 1, "task": ..., "method": ..., "checkpoint": ..., "seed": ...,
+    {"format": 1, "task": ..., "method": ..., "checkpoint": ..., "weights": ..., "step": ...,
+     "seed": ...,
      "variants": [{"name", "episodes", "successes", "rate", "interval": [lo, hi],
                    "mean_length", "records": [{"trial", "seed", "success", "length",
                                                "initial_distance", "reason"}, ...]}, ...]}
@@ -145,6 +146,10 @@ class EvalResult:
     variants: list[VariantResult] = field(default_factory=list)
     checkpoint: str = ""
     seed: int = 0
+    weights: str = ""
+    """The file whose weights were scored (absolute path)."""
+    step: int | None = None
+    """Gradient steps behind those weights (None if the file does not say)."""
 
     def variant(self, name: str) -> VariantResult:
         """The result of variant ``name`` (KeyError-compatible ``CheckpointError`` if absent)."""
@@ -161,6 +166,8 @@ class EvalResult:
             "task": self.task,
             "method": self.method,
             "checkpoint": self.checkpoint,
+            "weights": self.weights,
+            "step": self.step,
             "seed": self.seed,
             "variants": [v.to_dict() for v in self.variants],
         }
@@ -173,6 +180,8 @@ class EvalResult:
             variants=[VariantResult.from_dict(v) for v in data["variants"]],
             checkpoint=data.get("checkpoint", ""),
             seed=data.get("seed", 0),
+            weights=data.get("weights", ""),
+            step=data.get("step"),
         )
 
     def save_json(self, path: Path) -> Path:

@@ -15,6 +15,7 @@ on fresh workers; a trial in flight at ``max_attempts`` crashes is recorded as a
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -79,10 +80,14 @@ class RolloutConfig:
         for name in ("episodes", "num_envs", "steps_per_batch", "max_attempts"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if self.videos < 0 or self.worker_timeout_s <= 0:
+        if self.videos < 0 or not 0 < self.worker_timeout_s < math.inf:
             raise ConfigError(
-                f"videos must be >= 0 and worker_timeout_s > 0, got {self.videos}, "
-                f"{self.worker_timeout_s}"
+                f"videos must be >= 0 and worker_timeout_s a finite number > 0, got "
+                f"{self.videos}, {self.worker_timeout_s}"
+            )
+        if self.seed < 0:
+            raise ConfigError(
+                f"seed must be >= 0 (it seeds the envs' numpy generators), got {self.seed}"
             )
 
 

@@ -13,7 +13,7 @@ Examples:
 from mmil.policies.actor import ChunkedActor
 from mmil.policies.attention import SpatialAttention
 from mmil.policies.batch import observation_keys, random_batch
-from mmil.policies.checkpoint import load_policy, save_policy
+from mmil.policies.checkpoint import load_policy, read_policy, save_policy
 from mmil.policies.config import METHODS, PRESETS, PolicyConfig
 from mmil.policies.encoders import SmallCNN, SpatialSoftmax, ViewEncoder, resnet18_gn_trunk
 from mmil.policies.loss import DiffusionLoss
@@ -41,6 +41,7 @@ __all__ = [
     "VariationalBottleneck",
     "ViewEncoder",
     "load_policy",
+    "read_policy",
     "make_chunk_module",
     "observation_keys",
     "random_batch",

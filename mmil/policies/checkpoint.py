@@ -22,8 +22,11 @@ FORMAT = "mmil.policy"
 VERSION = 1
 
 
-def save_policy(path: str | os.PathLike, policy: DiffusionPolicy) -> Path:
+def save_policy(path: str | os.PathLike, policy: DiffusionPolicy, step: int | None = None) -> Path:
     """Write ``policy`` (config, normalizer, weights) to ``path`` atomically; returns the path.
+
+    ``step`` (the gradient steps behind the weights) is stored beside them; :func:`read_policy`
+    returns it, and evaluation reports it.
 
     Examples:
         >>> import tempfile, pathlib
@@ -41,6 +44,8 @@ def save_policy(path: str | os.PathLike, policy: DiffusionPolicy) -> Path:
         "config": json.dumps(policy.config.to_dict()),
         "state_dict": {k: v.detach().cpu() for k, v in policy.state_dict().items()},
     }
+    if step is not None:
+        payload["step"] = int(step)
     return atomic_write(path, lambda handle: torch.save(payload, handle))
 
 
@@ -48,6 +53,13 @@ def load_policy(
     path: str | os.PathLike, map_location: str | torch.device | None = None
 ) -> DiffusionPolicy:
     """Rebuild a policy saved by :func:`save_policy`; any bad file raises CheckpointError."""
+    return read_policy(path, map_location)[0]
+
+
+def read_policy(
+    path: str | os.PathLike, map_location: str | torch.device | None = None
+) -> tuple[DiffusionPolicy, int | None]:
+    """:func:`load_policy` plus the step stored with the weights (None if it was not given)."""
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"policy checkpoint {str(path)!r} does not exist")
@@ -72,4 +84,5 @@ def load_policy(
         raise CheckpointError(f"{str(path)!r} weights do not match its config: {err}") from err
     if map_location is not None:
         policy.to(map_location)
-    return policy
+    step = payload.get("step")
+    return policy, int(step) if isinstance(step, int) else None
