@@ -22,7 +22,7 @@ import logging
 import sys
 from collections.abc import Sequence
 
-from mmil.errors import MmilError
+from mmil.errors import MmilError, TrainingInterrupted
 from mmil.policies.config import PolicyConfig
 from mmil.trainers.config import PRESETS, TrainConfig
 from mmil.trainers.flags import add_dataclass_flags, collect_overrides
@@ -79,7 +79,8 @@ def parse_args(argv: Sequence[str] | None = None):
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point; returns the process exit code (2 for a user error, printed on stderr)."""
+    """Entry point; returns the process exit code (2 for a user error, printed on stderr;
+    128 + the signal's number when SIGTERM/SIGINT stopped training after a checkpoint)."""
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     from mmil.trainers.run import train
 
@@ -91,9 +92,15 @@ def main(argv: Sequence[str] | None = None) -> int:
             resume=resume,
             resume_overrides=resume_overrides,
         )
+    except TrainingInterrupted as exc:
+        print(f"interrupted: {exc}", file=sys.stderr)
+        return 128 + exc.signum
     except MmilError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("interrupted before training started; nothing to resume yet", file=sys.stderr)
+        return 130
     if outcome.policy_path is not None:
         print(f"run directory: {outcome.run_dir}  ({outcome.steps} steps)")
         print(f"EMA policy:    {outcome.policy_path}")

@@ -1,9 +1,11 @@
-"""``python -m mmil.train`` end to end in subprocesses: smoke run, resume after kill -9, DDP, errors."""
+"""``python -m mmil.train`` end to end: smoke run, resume after kill -9 / SIGTERM / from another
+working directory, the run-directory lock, DDP, errors."""
 
 from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -13,7 +15,10 @@ from pathlib import Path
 import pytest
 import torch
 from mmil.trainers import checkpoint as ckpt
+from mmil.trainers.config import TrainConfig
+from mmil.trainers.trainer import Trainer
 
+from mmil.locks import DirectoryLock
 from mmil.policies import load_policy
 from mmil.train import main
 
@@ -159,3 +164,152 @@ def test_offline_augmented_copies_are_written_once_and_reused(tmp_path, demos):
     assert main([*args, "--run-dir", str(tmp_path / "b")]) == 0
     assert copies.stat().st_mtime_ns == stamp
     assert ckpt.load_latest(tmp_path / "b")["step"] == 4
+
+
+def test_second_training_or_resume_into_a_run_directory_in_use_is_refused(tmp_path, demos, capsys):
+    run = tmp_path / "run"
+    args = [*SMOKE, "--dataset-dir", str(demos), "--aug", "none"]
+    assert main([*args, "--run-dir", str(run), "--steps", "2"]) == 0
+    with DirectoryLock(run, "run directory"):  # what a running training holds
+        assert main([*args, "--run-dir", str(run)]) == 2
+        assert "is being written by another process (pid" in capsys.readouterr().err
+        assert main(["--resume", str(run), "--steps", "4"]) == 2
+        assert "is being written by another process" in capsys.readouterr().err
+    assert main(["--resume", str(run), "--steps", "4", "--no-progress"]) == 0
+
+
+def test_sigterm_checkpoints_the_step_reached_and_resume_logs_every_step_once(
+    tmp_path, demos, monkeypatch, capsys
+):
+    run = tmp_path / "run"
+    real = Trainer._optimise
+
+    def optimise_then_sigterm(self, batch):
+        out = real(self, batch)
+        if self.step == 2:  # during step 3
+            signal.raise_signal(signal.SIGTERM)
+        return out
+
+    monkeypatch.setattr(Trainer, "_optimise", optimise_then_sigterm)
+    args = [*SMOKE, "--dataset-dir", str(demos), "--aug", "none", "--run-dir", str(run)]
+    assert main([*args, "--steps", "50", "--checkpoint-every", "100"]) == 128 + signal.SIGTERM
+    assert "stopped by SIGTERM at step 3 of 50" in capsys.readouterr().err
+    assert [p.name for p in ckpt.list_checkpoints(run)] == ["step_000003.pt"]
+    monkeypatch.undo()
+    loss = run / "logs" / "scalars" / "loss.csv"
+    # Rows a kill -9 would leave behind: logged after the checkpoint, redone on resume.
+    loss.write_text(loss.read_text() + "4,9.0\n5,9.0\n")
+    assert main(["--resume", str(run), "--steps", "5", "--no-progress"]) == 0
+    steps = [int(line.split(",")[0]) for line in loss.read_text().splitlines()]
+    assert steps == [1, 2, 3, 4, 5]
+    assert "9.0" not in loss.read_text()
+
+
+def test_resume_and_eval_work_from_another_working_directory(tmp_path, demos, monkeypatch):
+    start, elsewhere = tmp_path / "start", tmp_path / "elsewhere"
+    start.mkdir()
+    elsewhere.mkdir()
+    monkeypatch.chdir(start)
+    relative = os.path.relpath(demos, start)
+    args = [*SMOKE, "--dataset-dir", relative, "--aug", "none", "--run-dir", "run", "--steps", "2"]
+    assert main(args) == 0
+    saved = ckpt.read_config(start / "run")["train"]
+    assert saved["dataset_dir"] == str(demos) and saved["run_dir"] == str(start / "run")
+    monkeypatch.chdir(elsewhere)
+    assert main(["--resume", str(start / "run"), "--steps", "4", "--dataset-dir", str(demos)]) == 0
+    assert ckpt.load_latest(start / "run")["step"] == 4
+    assert not (elsewhere / "data").exists()  # nothing collected here
+    from mmil.eval import main as eval_main
+
+    run = os.path.relpath(start / "run", elsewhere)
+    assert (
+        eval_main(["--checkpoint", run, "--variants", "id", "--episodes", "1", "--max-steps", "2"])
+        == 0
+    )
+    assert (start / "run" / "eval" / "results.json").is_file()
+
+
+def test_resume_of_a_run_with_a_relative_dataset_dir_elsewhere_is_a_clear_error(
+    tmp_path, demos, monkeypatch, capsys
+):
+    run = tmp_path / "run"
+    assert main([*SMOKE, "--dataset-dir", str(demos), "--aug", "none", "--run-dir", str(run)]) == 0
+    config = json.loads((run / "config.json").read_text())
+    config["train"]["dataset_dir"] = "data/demos"  # as runs before absolute paths stored it
+    (run / "config.json").write_text(json.dumps(config))
+    monkeypatch.chdir(tmp_path)
+    assert main(["--resume", str(run), "--steps", "6"]) == 2
+    err = capsys.readouterr().err
+    assert "relative to the folder training started in" in err
+    assert not (tmp_path / "data").exists()  # a resume never collects new demonstrations
+
+
+def test_resume_with_an_ill_typed_config_names_the_file_and_field(tmp_path, demos, capsys):
+    run = tmp_path / "run"
+    assert main([*SMOKE, "--dataset-dir", str(demos), "--aug", "none", "--run-dir", str(run)]) == 0
+    config = json.loads((run / "config.json").read_text())
+    config["train"]["steps"] = "ten"
+    (run / "config.json").write_text(json.dumps(config))
+    assert main(["--resume", str(run)]) == 2
+    err = capsys.readouterr().err
+    assert "config.json is not a valid run config" in err and "steps must be an int" in err
+
+
+def test_unwritable_run_dir_and_a_damaged_dataset_are_clear_errors(tmp_path, demos, capsys):
+    assert main([*SMOKE, "--dataset-dir", str(demos), "--run-dir", "/proc/mmil-run"]) == 2
+    assert "--run-dir '/proc/mmil-run' cannot be created or written" in capsys.readouterr().err
+    damaged = tmp_path / "damaged"
+    shutil.copytree(demos, damaged)
+    with open(damaged / "storage" / "action.memmap", "r+b") as handle:
+        handle.truncate(100)
+    args = [
+        *SMOKE,
+        "--dataset-dir",
+        str(damaged),
+        "--aug",
+        "none",
+        "--run-dir",
+        str(tmp_path / "r"),
+    ]
+    assert main(args) == 2
+    assert "storage/action.memmap is 100 bytes" in capsys.readouterr().err
+    assert (damaged / "storage" / "action.memmap").stat().st_size == 100
+
+
+def test_batch_larger_than_the_dataset_warns(demos, caplog):
+    from mmil.trainers.pipeline import open_demos
+
+    cfg = TrainConfig.preset("smoke", dataset_dir=str(demos), batch_size=5000)
+    with caplog.at_level("WARNING", logger="mmil.trainers.pipeline"):
+        _, steps = open_demos(demos, cfg)
+    assert f"--batch-size 5000 exceeds the {steps} steps of the 2 training episodes" in caplog.text
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_from_outside_checkpoints_before_the_process_exits(tmp_path, demos, sig):
+    run = tmp_path / "run"
+    args = ["--dataset-dir", str(demos), "--aug", "none", "--run-dir", str(run)]
+    long = ["--steps", "300", "--checkpoint-every", "1000", "--batch-size", "2"]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "mmil.train", *SMOKE, *args, *long],
+        cwd=tmp_path,
+        env=ENV,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    loss = run / "logs" / "scalars" / "loss.csv"
+    deadline = time.time() + 240
+    while not (loss.is_file() and loss.read_text().count("\n") >= 3) and time.time() < deadline:
+        if proc.poll() is not None:
+            pytest.fail(f"training exited early: {proc.stderr.read()[-3000:]}")
+        time.sleep(0.2)
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + sig, err[-3000:]
+    assert "Traceback" not in err and f"stopped by {sig.name}" in err
+    state = ckpt.load_latest(run, ckpt.read_config(run))
+    rows = [int(line.split(",")[0]) for line in loss.read_text().splitlines()]
+    assert 3 <= state["step"] < 300  # the step it was stopped at, not a periodic checkpoint
+    assert rows == list(range(1, state["step"] + 1))  # the checkpoint holds every logged step

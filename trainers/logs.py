@@ -3,17 +3,23 @@
 ``csv`` (the default, no dependency) writes ``RUN_DIR/logs/scalars/<name>.csv`` rows of
 ``step,value``; ``tensorboard`` writes event files under ``RUN_DIR/logs`` and needs the
 ``tensorboard`` package (``pip install mmil[tensorboard]``).
+
+Exactly one row per logged step: the trainer flushes the logger to disk before each checkpoint
+(:func:`flush_logger`) and a resumed run first drops the CSV rows after its checkpoint's step
+(:func:`truncate_logs`), which the redone steps log again. TensorBoard event files are not
+rewritten; TensorBoard shows the later of two events of one step.
 """
 
 from __future__ import annotations
 
 import importlib.util
+import os
 from pathlib import Path
 
 from mmil.trainers.config import LOGGERS
 from torchrl.record.loggers import CSVLogger, Logger, TensorboardLogger
 
-from mmil.atomic import atomic_write
+from mmil.atomic import atomic_write, atomic_write_text
 from mmil.errors import ConfigError, check_choice
 
 LOG_DIR = "logs"
@@ -37,6 +43,43 @@ def make_logger(kind: str, run_dir: Path) -> Logger:
             )
         return TensorboardLogger(exp_name=LOG_DIR, log_dir=str(run_dir))
     return CSVLogger(exp_name=LOG_DIR, log_dir=str(run_dir))
+
+
+def flush_logger(logger: Logger | None) -> None:
+    """Put every row logged so far on disk (fsync), e.g. before a checkpoint is written."""
+    if isinstance(logger, CSVLogger):
+        # CSVExperiment keeps one open file per scalar in ``files``.
+        for handle in getattr(logger.experiment, "files", {}).values():
+            if not handle.closed:
+                handle.flush()
+                os.fsync(handle.fileno())
+    elif isinstance(logger, TensorboardLogger):
+        logger.experiment.flush()
+
+
+def truncate_logs(run_dir: Path, step: int) -> list[Path]:
+    """Drop the rows after ``step`` from every CSV scalar of a run (atomically per file).
+
+    Returns:
+        The files that lost rows.
+    """
+    folder = Path(run_dir) / LOG_DIR / "scalars"
+    changed = []
+    for path in sorted(folder.glob("**/*.csv")) if folder.is_dir() else []:
+        lines = path.read_text().splitlines(keepends=True)
+        kept = [line for line in lines if not _row_after(line, step)]
+        if len(kept) != len(lines):
+            atomic_write_text(path, "".join(kept))
+            changed.append(path)
+    return changed
+
+
+def _row_after(line: str, step: int) -> bool:
+    parts = line.split(",")
+    try:
+        return len(parts) == 2 and int(float(parts[0])) > step
+    except ValueError:
+        return False
 
 
 def read_scalar_csv(run_dir: Path, name: str) -> list[tuple[int, float]]:

@@ -29,19 +29,24 @@ from mmil.policies import Normalizer
 _log = logging.getLogger(__name__)
 
 
-def prepare_demos(cfg: TrainConfig) -> Path:
+def prepare_demos(cfg: TrainConfig, *, collect: bool = True) -> Path:
     """The dataset directory, collected first when it is the (missing) default one.
 
+    Args:
+        cfg: the training config.
+        collect: collect the default dataset if it has fewer than ``n_demos`` episodes (off
+            on resume).
+
     Raises:
-        DatasetError: an explicit ``--dataset-dir`` is missing or holds no episode.
+        DatasetError: the dataset is missing or holds no episode (and is not to be collected).
     """
     directory = cfg.resolved_dataset_dir()
     have = read_meta(directory).num_episodes if (directory / META_FILE).is_file() else 0
-    if not cfg.dataset_dir and have < cfg.n_demos:
-        from mmil.collect import collect
+    if collect and not cfg.dataset_dir and have < cfg.n_demos:
+        from mmil.collect import collect as collect_demos
 
         _log.info("collecting %d demonstrations into %s", cfg.n_demos - have, directory)
-        collect(
+        collect_demos(
             cfg.task,
             "id",
             episodes=cfg.n_demos,
@@ -52,8 +57,15 @@ def prepare_demos(cfg: TrainConfig) -> Path:
         )
         return directory
     if have == 0:
+        where = str(directory.resolve())
+        hint = (
+            "; the run's config.json names it relative to the folder training started in "
+            "(runs written before mmil stored absolute paths): resume from that folder"
+            if not collect and not directory.is_absolute()
+            else ""
+        )
         raise DatasetError(
-            f"dataset directory {str(directory)!r} is missing or holds no demonstrations; "
+            f"dataset directory {where!r} is missing or holds no demonstrations{hint}; "
             f"collect some with: python -m mmil.collect --task {cfg.task} --out {directory}"
         )
     return directory
@@ -76,6 +88,12 @@ def open_demos(directory: Path, cfg: TrainConfig) -> tuple[DemoDataset, int]:
     if used < cfg.n_demos:
         _log.warning("dataset has %d episodes, fewer than --n-demos %d", used, cfg.n_demos)
     steps = sum(r.length for r in meta.episodes[:used])
+    if cfg.batch_size > steps:
+        _log.warning(
+            "--batch-size %d exceeds the %d steps of the %d training episodes: every batch "
+            "repeats the same windows many times over",
+            cfg.batch_size, steps, used,
+        )  # fmt: skip
     return dataset, steps
 
 

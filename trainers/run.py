@@ -1,9 +1,15 @@
 """One training run end to end: config -> data -> policy -> trainer -> exported EMA policy -> eval.
 
 :func:`train` is what ``python -m mmil.train`` calls; it reads top to bottom through a handful of
-named helpers (``resolve_run``, ``prepare_data``, ``make_policy``, ``make_trainer``,
+named helpers (``resolve_run``, ``claim_run_dir``, ``prepare_data``, ``make_policy``,
 ``finish``). Under ``torchrun`` every rank runs it; rank 0 alone collects, computes masks, writes
 files and evaluates, the others wait at barriers.
+
+A run directory has one writer: rank 0 holds ``RUN_DIR/.lock`` (:class:`mmil.locks.DirectoryLock`)
+from before the data work until the final evaluation, so a second training or a ``--resume``
+into it while it runs is refused at once. ``config.json`` stores the dataset and run folders as
+absolute paths, so ``--resume RUN_DIR`` and ``python -m mmil.eval`` work from any working
+directory; a resume never collects demonstrations.
 """
 
 from __future__ import annotations
@@ -27,12 +33,14 @@ from mmil.trainers.distributed import (
     shutdown,
 )
 from mmil.trainers.evaluation import PeriodicEvaluation, evaluate_run
-from mmil.trainers.logs import LossPlotHook
+from mmil.trainers.logs import LossPlotHook, truncate_logs
 from mmil.trainers.pipeline import fit_normalizer, make_train_buffer, open_demos, prepare_demos
 from mmil.trainers.trainer import Trainer
 
+from mmil.atomic import ensure_writable_dir
 from mmil.errors import CheckpointConfigError
 from mmil.keys import PROPRIO
+from mmil.locks import DirectoryLock
 from mmil.policies import DiffusionPolicy, save_policy
 
 _log = logging.getLogger(__name__)
@@ -73,13 +81,22 @@ def resolve_run(
 ) -> tuple[RunConfig | None, TrainConfig]:
     """The training config of a new run, or the saved one of ``resume`` with allowed overrides.
 
+    On resume, ``dataset_dir`` may be given when it names the saved folder (``config.json``
+    may store it relative, as runs written before absolute paths do).
+
     Raises:
+        CheckpointError: ``RUN_DIR/config.json`` is missing, malformed or ill-typed.
         CheckpointConfigError: ``resume_overrides`` change a field outside RESUMABLE_FIELDS.
     """
     if resume is None:
         return None, cfg
-    saved = RunConfig.from_dict(ckpt.read_config(resume))
-    bad = {k: v for k, v in resume_overrides.items() if k not in RESUMABLE_FIELDS}
+    saved = ckpt.read_run_config(resume)
+    overrides = dict(resume_overrides)
+    if "dataset_dir" in overrides and _same_folder(
+        overrides["dataset_dir"], saved.train.resolved_dataset_dir()
+    ):
+        del overrides["dataset_dir"]
+    bad = {k: v for k, v in overrides.items() if k not in RESUMABLE_FIELDS}
     bad = {k: v for k, v in bad.items() if getattr(saved.train, k) != v}
     if bad or policy_overrides:
         changed = [f"{k}: {getattr(saved.train, k)!r} -> {v!r}" for k, v in bad.items()]
@@ -88,8 +105,13 @@ def resolve_run(
             f"--resume {resume} would continue under another configuration ({'; '.join(changed)}). "
             f"Only these fields may change on resume: {', '.join(RESUMABLE_FIELDS)}"
         )
-    train = replace(saved.train, **resume_overrides, run_dir=str(resume))
+    overrides = {k: v for k, v in overrides.items() if k in RESUMABLE_FIELDS}
+    train = replace(saved.train, **overrides, run_dir=str(Path(resume).resolve()))
     return RunConfig(train, saved.policy), train
+
+
+def _same_folder(a: str | Path, b: str | Path) -> bool:
+    return Path(a).resolve() == Path(b).resolve()
 
 
 def train(
@@ -100,6 +122,11 @@ def train(
     resume_overrides: dict[str, Any] | None = None,
 ) -> TrainOutcome:
     """Train (or resume) a run; see the module docstring.
+
+    Raises:
+        LockedError: another process is writing the run directory.
+        TrainingInterrupted: SIGTERM or SIGINT stopped training (a checkpoint of the current
+            step was written first).
 
     Examples:
         >>> outcome = train(TrainConfig.preset("smoke", run_dir="runs/smoke"))  # doctest: +SKIP
@@ -114,7 +141,12 @@ def train(
     if cfg.num_threads:
         torch.set_num_threads(cfg.num_threads)
     try:
-        return _train(cfg, run, policy_overrides, resume, info, device)
+        run_dir, lock = claim_run_dir(cfg, resume, info)
+        try:
+            return _train(cfg, run, policy_overrides, run_dir, resume is not None, info, device)
+        finally:
+            if lock is not None:
+                lock.release()
     finally:
         shutdown(info)
 
@@ -123,16 +155,22 @@ def _train(
     cfg: TrainConfig,
     run: RunConfig | None,
     policy_overrides: dict[str, Any],
-    resume: Path | None,
+    run_dir: Path,
+    resuming: bool,
     info: DistInfo,
     device: torch.device,
 ) -> TrainOutcome:
     seed_everything(cfg.seed + info.rank)
-    dataset, num_steps, (sources, extra_keys, transforms) = prepare_data(cfg, info)
+    dataset, num_steps, (sources, extra_keys, transforms) = prepare_data(
+        cfg, info, collect=not resuming
+    )
     if run is None:
+        # Absolute folders: --resume and mmil.eval then work from any working directory.
+        cfg = replace(
+            cfg, dataset_dir=str(cfg.resolved_dataset_dir().resolve()), run_dir=str(run_dir)
+        )
         proprio_dim = int(dataset.buffer.storage.get(slice(0, 1)).get(PROPRIO).shape[-1])
         run = RunConfig.resolve(cfg, proprio_dim, policy_overrides)
-    run_dir = Path(resume) if resume is not None else _shared_run_dir(cfg, info)
     policy = make_policy(run, dataset, num_steps, device)
     buffer = make_train_buffer(
         dataset,
@@ -147,25 +185,34 @@ def _train(
     if cfg.eval_every:
         hooks.append(PeriodicEvaluation(cfg.eval_every))
     trainer = Trainer(run, policy, buffer, run_dir, device, info, hooks)
-    if resume is not None:
+    if resuming:
         state = ckpt.load_latest(run_dir, run.to_dict())
         if state is not None:
             trainer.load_state_dict(state)
             _log.info("resumed %s at step %d", run_dir, trainer.step)
+        if info.is_main:
+            # Rows logged after that checkpoint are logged again by the steps that redo them.
+            truncate_logs(run_dir, trainer.step)
     if info.is_main:
         ckpt.write_config(run_dir, run.to_dict())
     trainer.train()
     return finish(trainer, run_dir, info)
 
 
-def prepare_data(cfg: TrainConfig, info: DistInfo):
+def prepare_data(cfg: TrainConfig, info: DistInfo, *, collect: bool = True):
     """Rank 0 collects / masks / augments (cached on disk); then every rank opens the result.
+
+    Args:
+        cfg: the training config.
+        info: this process's rank.
+        collect: collect the default dataset when it is missing (never on resume: a resumed
+            run trains on the demonstrations it started with).
 
     Returns:
         ``(dataset, steps used, (aligned step tables, their keys, sample-time transforms))``.
     """
     if info.is_main:
-        directory = prepare_demos(cfg)
+        directory = prepare_demos(cfg, collect=collect)
         prepare_augmentation(directory, cfg, build=True)
     barrier(info)
     directory = cfg.resolved_dataset_dir()
@@ -181,20 +228,37 @@ def make_policy(
     return DiffusionPolicy(run.policy, fit_normalizer(dataset, num_steps)).to(device)
 
 
-def _shared_run_dir(cfg: TrainConfig, info: DistInfo) -> Path:
-    """Rank 0 picks the (date-stamped) run directory; the others read it from rank 0."""
-    chosen = [str(cfg.resolved_run_dir())]
+def claim_run_dir(
+    cfg: TrainConfig, resume: Path | None, info: DistInfo
+) -> tuple[Path, DirectoryLock | None]:
+    """The absolute run directory (rank 0 picks the date-stamped default and the others read it
+    from rank 0), locked by rank 0 for the whole run.
+
+    Raises:
+        OutputPathError: a new run's directory cannot be created or written.
+        LockedError: another process is writing it.
+        CheckpointConfigError: a new run's directory already holds checkpoints.
+    """
+    chosen = [str(resume if resume is not None else cfg.resolved_run_dir())]
     if info.enabled:
         torch.distributed.broadcast_object_list(chosen, src=0)
-    run_dir = Path(chosen[0])
-    if info.is_main:
-        if ckpt.list_checkpoints(run_dir):
-            raise CheckpointConfigError(
-                f"run directory {str(run_dir)!r} already holds checkpoints; continue it with "
-                f"--resume {run_dir} or choose another --run-dir"
-            )
-        run_dir.mkdir(parents=True, exist_ok=True)
-    return run_dir
+    run_dir = Path(chosen[0]).resolve()
+    if not info.is_main:
+        return run_dir, None
+    ensure_writable_dir(run_dir, "--resume" if resume is not None else "--run-dir")
+    lock = DirectoryLock(
+        run_dir,
+        "run directory",
+        advice="wait for that training to finish (then --resume continues it) or choose "
+        "another --run-dir",
+    )
+    if resume is None and ckpt.list_checkpoints(run_dir):
+        lock.release()
+        raise CheckpointConfigError(
+            f"run directory {str(run_dir)!r} already holds checkpoints; continue it with "
+            f"--resume {run_dir} or choose another --run-dir"
+        )
+    return run_dir, lock
 
 
 def finish(trainer: Trainer, run_dir: Path, info: DistInfo) -> TrainOutcome:
@@ -203,7 +267,7 @@ def finish(trainer: Trainer, run_dir: Path, info: DistInfo) -> TrainOutcome:
     barrier(info)
     if not info.is_main:
         return outcome
-    outcome.policy_path = save_policy(run_dir / POLICY_FILE, trainer.ema.module)
+    outcome.policy_path = save_policy(run_dir / POLICY_FILE, trainer.ema.module, trainer.step)
     _log.info("saved the EMA policy to %s", outcome.policy_path)
     if trainer.cfg.final_eval:
         outcome.evaluation = evaluate_run(

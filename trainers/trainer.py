@@ -4,11 +4,18 @@
 transforms, transfer; timed as data work), ``_optimise`` (forward, finite check, backward, clip,
 step), ``_after_step`` (EMA, logs, checkpoint, hooks). Hooks receive the trainer and are how
 periodic evaluation and the loss plot plug in without growing the loop.
+
+SIGTERM and SIGINT (Ctrl-C) during :meth:`Trainer.train` do not kill the process mid-step: the
+current step finishes, rank 0 writes its checkpoint and flushes the logs, and
+:class:`~mmil.errors.TrainingInterrupted` is raised; ``--resume`` continues from exactly that
+step. Every DDP rank stops at the same step. A second signal acts at once, as usual.
 """
 
 from __future__ import annotations
 
 import logging
+import signal
+import threading
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -17,8 +24,8 @@ from typing import Any, Protocol
 import torch
 from mmil.trainers import checkpoint as ckpt
 from mmil.trainers.config import RunConfig
-from mmil.trainers.distributed import DistInfo, all_finite, mean_over_ranks
-from mmil.trainers.logs import make_logger
+from mmil.trainers.distributed import DistInfo, all_finite, any_rank, mean_over_ranks
+from mmil.trainers.logs import flush_logger, make_logger
 from mmil.trainers.optim import make_ema, make_optimizer, make_scheduler
 from tensordict import TensorDictBase
 from torch import nn
@@ -26,7 +33,7 @@ from torch.nn.parallel import DistributedDataParallel
 from torchrl.data import ReplayBuffer
 from tqdm.auto import tqdm
 
-from mmil.errors import CheckpointConfigError, TrainingError
+from mmil.errors import CheckpointConfigError, TrainingError, TrainingInterrupted
 from mmil.policies import DiffusionLoss
 from mmil.precision import autocast, resolve_precision
 from mmil.threads import AdaptiveThreads
@@ -97,7 +104,12 @@ class Trainer:
 
     # -- the loop -------------------------------------------------------------------------
     def train(self) -> list[dict[str, float]]:
-        """Run until ``cfg.steps`` gradient steps are done; returns the logged metrics."""
+        """Run until ``cfg.steps`` gradient steps are done; returns the logged metrics.
+
+        Raises:
+            TrainingInterrupted: SIGTERM or SIGINT arrived; the checkpoint of the step reached
+                is written first.
+        """
         self.policy.train()
         bar = tqdm(
             total=self.cfg.steps,
@@ -106,8 +118,10 @@ class Trainer:
             disable=not (self.cfg.progress and self.dist.is_main),
             dynamic_ncols=True,
         )
-        with bar:
+        with bar, StopSignals() as stop:
             while self.step < self.cfg.steps:
+                if any_rank(stop.received is not None, self.dist):
+                    self._interrupt(stop.received or signal.SIGTERM)
                 if self.threads is not None:
                     self.threads.update()
                 start = time.perf_counter()
@@ -181,6 +195,17 @@ class Trainer:
         for name, value in metrics.items():
             self.logger.log_scalar(name, value, step=self.step)
 
+    def _interrupt(self, signum: int) -> None:
+        if self.dist.is_main and self._last_saved != self.step:
+            self.save()
+        name = signal.Signals(signum).name
+        raise TrainingInterrupted(
+            f"training stopped by {name} at step {self.step} of {self.cfg.steps}; its checkpoint "
+            f"is in {self.run_dir / ckpt.CHECKPOINT_DIR}. Continue with: python -m mmil.train "
+            f"--resume {self.run_dir}",
+            signum,
+        )
+
     def _fail(self, what: str) -> None:
         where = (
             f"the last good checkpoint is {self.last_checkpoint}"
@@ -242,7 +267,12 @@ class Trainer:
         self.step = self._last_saved = int(data["step"])
 
     def save(self) -> Path:
-        """Write a checkpoint of the current step (rank 0) and notify hooks."""
+        """Write a checkpoint of the current step (rank 0) and notify hooks.
+
+        The logs are flushed to disk first, so a checkpoint never claims steps whose rows a
+        crash could still lose.
+        """
+        flush_logger(self.logger)
         path = ckpt.save_checkpoint(
             self.run_dir, self.step, self.state_dict(), keep=self.cfg.keep_checkpoints
         )
@@ -250,6 +280,47 @@ class Trainer:
         for hook in self.hooks:
             _call(hook, "on_checkpoint", self, path)
         return path
+
+
+class StopSignals:
+    """Within its ``with`` block, SIGTERM and SIGINT only set :attr:`received` (the training
+    loop stops at the next step); a second signal restores the previous handlers and is
+    delivered to them. Outside the main thread (where Python cannot install handlers) it does
+    nothing.
+
+    Examples:
+        >>> with StopSignals() as stop:
+        ...     signal.raise_signal(signal.SIGTERM)
+        >>> stop.received == signal.SIGTERM
+        True
+    """
+
+    SIGNALS = (signal.SIGTERM, signal.SIGINT)
+
+    def __init__(self) -> None:
+        self.received: int | None = None
+        self._previous: dict[int, Any] = {}
+
+    def __enter__(self) -> StopSignals:
+        if threading.current_thread() is threading.main_thread():
+            self._previous = {s: signal.signal(s, self._handle) for s in self.SIGNALS}
+        return self
+
+    def _handle(self, signum: int, frame: Any) -> None:
+        if self.received is not None:
+            self._restore()
+            signal.raise_signal(signum)
+            return
+        self.received = signum
+        _log.warning("%s received: stopping after this step", signal.Signals(signum).name)
+
+    def _restore(self) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+        self._previous = {}
+
+    def __exit__(self, *exc: object) -> None:
+        self._restore()
 
 
 def _call(hook: object, name: str, *args: Any) -> None:
