@@ -53,6 +53,19 @@ PROPRIO_NAMES: tuple[str, ...] = (
 JOINT_TARGET_DIM = len(IK_JOINTS) + 1
 
 
+def check_action_dtype(action: torch.Tensor, spec: str) -> None:
+    """Raise :class:`ActionError` unless ``action`` is float32, the action specs' dtype.
+
+    A float64, integer or bool action would run (numpy casts it) but come back unchanged in the
+    step's output tensordict, against the spec; the caller casts once, e.g. ``action.float()``.
+    """
+    if action.dtype != torch.float32:
+        raise ActionError(
+            f"action of dtype {action.dtype}: the action spec is {spec}. Valid choices: "
+            "torch.float32 (convert with action.float())"
+        )
+
+
 class HsrEnv(EnvBase):
     """One task variant with joint position targets as actions.
 
@@ -183,6 +196,7 @@ class HsrEnv(EnvBase):
         return self._observe(diverged=False, success=False, done=None)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        check_action_dtype(tensordict.get(keys.ACTION), f"float32 [{JOINT_TARGET_DIM}]")
         action = tensordict.get(keys.ACTION).detach().cpu().numpy().astype(float)
         if action.shape != (JOINT_TARGET_DIM,) or not np.isfinite(action).all():
             raise ActionError(

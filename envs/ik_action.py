@@ -7,8 +7,9 @@ gripper command in [-1 (close), 1 (open)]; inside, :class:`~mmil.envs.env.HsrEnv
 (the commanded hand pose) per episode and resynchronises it from the physics on reset.
 
 Out-of-range commands are clipped to the action bounds, infeasible ones are held by the IK's
-limits and anti-windup; both set ``("info", "ik_clipped")``. A NaN/inf action or a wrong shape
-raises :class:`~mmil.errors.ActionError`.
+limits and anti-windup; both set ``("info", "ik_clipped")``. A NaN/inf action, a wrong shape or
+a dtype other than the spec's float32 (float64, int, bool...: it would otherwise come back in the
+output tensordict) raises :class:`~mmil.errors.ActionError`.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from torchrl.envs import Transform
 from mmil import keys
 from mmil.errors import ActionError
 
+from .env import check_action_dtype
 from .ik import WholeBodyIK
 from .robot import GRIPPER_OPEN
 
@@ -95,6 +97,7 @@ class RelativeEEAction(Transform):
 
     def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get(keys.ACTION)
+        check_action_dtype(action, f"float32 [{keys.ACTION_DIM}]")
         if tuple(action.shape) != (keys.ACTION_DIM,):
             raise ActionError(
                 f"action of shape {tuple(action.shape)}: need ({keys.ACTION_DIM},) = dx, dy, dz, "

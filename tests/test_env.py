@@ -62,6 +62,26 @@ def test_raises_action_error_on_nan_action(pick_env):
         pick_env.step(td)
 
 
+@pytest.mark.parametrize("dtype", [torch.float64, torch.int64, torch.bool, torch.float16])
+def test_action_of_another_dtype_than_float32_is_refused_naming_it(pick_env, dtype):
+    td = pick_env.reset()
+    td[keys.ACTION] = torch.zeros(7, dtype=dtype)
+    with pytest.raises(
+        ActionError, match=f"action of dtype {dtype}: the action spec is float32 \\[7\\]"
+    ):
+        pick_env.step(td)
+
+
+def test_joint_target_action_of_the_base_env_must_be_float32_too(pick_env):
+    base = pick_env.base_env
+    td = base.reset()
+    td[keys.ACTION] = base.action_spec.zero().double()
+    with pytest.raises(ActionError, match="float32 \\[9\\]"):
+        base.step(td)
+    td[keys.ACTION] = base.action_spec.zero()
+    assert base.step(td)[keys.ACTION].dtype == torch.float32
+
+
 def test_unknown_task_lists_valid_tasks():
     with pytest.raises(UnknownTaskError, match="place_banana_on_plate"):
         make_env("juggle")
