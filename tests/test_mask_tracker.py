@@ -20,6 +20,7 @@ from mmil.errors import DatasetError, TransformInputError
 from mmil.keys import ACTION, gt_mask_key, mask_key, rgb_key, robot_mask_key
 
 CAMS = ("head", "in_hand")
+PICK = "pick_bottle_from_shelf"  # the synthetic blob is blue, like the pick task's bottle
 
 
 class BlobEnv(EnvBase):
@@ -91,7 +92,7 @@ def test_fills_mask_for_every_step_of_an_episode_from_gt_detection():
 
 def test_default_detector_needs_no_ground_truth():
     td = blob_tensordict(CAMS).exclude(*[gt_mask_key(c) for c in CAMS])
-    out = MaskTracker()(td)
+    out = MaskTracker(task=PICK)(td)
     assert out[mask_key("head")][0].sum() > 50
 
 
@@ -108,8 +109,8 @@ def test_tracker_never_sees_ground_truth_after_t0():
 def test_leading_batch_dims_are_independent_episodes(lead):
     ep = blob_tensordict(("head",))
     td = ep.expand(*lead, *ep.batch_size).clone()
-    out = MaskTracker(cameras=["head"])(td)
-    ref = MaskTracker(cameras=["head"])(ep.clone())[mask_key("head")]
+    out = MaskTracker(cameras=["head"], task=PICK)(td)
+    ref = MaskTracker(cameras=["head"], task=PICK)(ep.clone())[mask_key("head")]
     assert out[mask_key("head")].shape == (*lead, *ref.shape)
     assert (out[mask_key("head")] == ref.expand(*lead, *ref.shape)).all()
 
@@ -118,7 +119,7 @@ def test_untouched_keys_stay_identical_and_inside_compose():
     td = blob_tensordict(CAMS)
     td["other"] = torch.arange(td.batch_size[0])
     before = td.clone()
-    out = Compose(MaskTracker(), RenameTransform(["other"], ["renamed"]))(td)
+    out = Compose(MaskTracker(task=PICK), RenameTransform(["other"], ["renamed"]))(td)
     assert (out["renamed"] == before["other"]).all()
     for key in before.keys(True, True):
         if key != "other":
@@ -156,7 +157,7 @@ def test_replay_buffer_episode_application_leaves_the_source_unchanged():
     rb = ReplayBuffer(storage=LazyTensorStorage(len(steps)))
     rb.extend(steps)
     source = rb.storage.get(range(len(rb))).clone()
-    masks = mask_episodes(rb.storage.get(range(len(rb))), MaskTracker(), progress=False)
+    masks = mask_episodes(rb.storage.get(range(len(rb))), MaskTracker(task=PICK), progress=False)
     assert masks.batch_size == steps.batch_size
     assert set(masks.keys(True, True)) >= {mask_key(c) for c in CAMS}
     assert (rb.storage.get(range(len(rb))) == source).all()
@@ -251,3 +252,41 @@ def test_compute_masks_tracks_every_stored_camera_and_rejects_unknown_ones(tmp_p
     assert compute_masks(directory, progress=False) == path
     with pytest.raises(DatasetError, match="wrist"):
         compute_masks(directory, cameras=["wrist"], progress=False)
+
+
+def test_without_task_or_detector_offline_is_a_clear_error():
+    with pytest.raises(TransformInputError, match="no task to take its detection prompts from"):
+        MaskTracker()(blob_tensordict(CAMS))
+
+
+def test_without_task_the_env_variant_names_it():
+    from types import SimpleNamespace
+
+    class PickBlobEnv(BlobEnv):
+        variant = SimpleNamespace(task=PICK)
+
+    env = TransformedEnv(PickBlobEnv(), MaskTracker())
+    assert env.reset()[mask_key("head")].sum() > 50
+    assert env.transform.detector.prompts == ("blue bottle with grey cap",)
+
+
+def test_empty_detection_in_every_camera_is_an_error_naming_cameras_and_prompts():
+    # The place task's prompts on the blue blob: nothing matches, as on place demos with the
+    # pick prompts, and PixMix would overwrite the objects themselves.
+    td = blob_tensordict(CAMS)
+    with pytest.raises(
+        TransformInputError,
+        match=r"no task object in any camera \(head, in_hand\) with prompts 'yellow banana",
+    ):
+        MaskTracker(task="place_banana_on_plate")(td.clone())
+    with pytest.warns(UserWarning, match=r"no task object in any camera \(head, in_hand\)"):
+        out = MaskTracker(task="place_banana_on_plate", allow_empty=True)(td)
+    assert not out[mask_key("head")].any()
+
+
+def test_empty_detection_in_one_camera_warns_naming_it():
+    td = blob_tensordict(CAMS)
+    td[rgb_key("in_hand")][:] = 120  # the object is out of this camera's view
+    with pytest.warns(UserWarning, match="nothing in camera 'in_hand' with prompts 'blue bottle"):
+        out = MaskTracker(task=PICK)(td)
+    assert out[mask_key("head")][0].any() and not out[mask_key("in_hand")][0].any()

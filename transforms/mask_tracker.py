@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import warnings
 from collections.abc import Sequence
 
 import numpy as np
@@ -14,7 +15,7 @@ from torchrl.envs.transforms import Transform
 from mmil.errors import TransformInputError
 from mmil.keys import CAMERAS, gt_mask_key, mask_key, rgb_key, robot_mask_key
 
-from .detectors import CameraFrame, ColorPromptDetector, Detector
+from .detectors import TASK_PROMPTS, CameraFrame, ColorPromptDetector, Detector
 from .trackers import FlowColorTracker, Tracker
 
 
@@ -76,7 +77,16 @@ class MaskTracker(Transform):
             privileged data).
         tracker: Tracker prototype, deep-copied per episode stream (default
             :class:`FlowColorTracker`).
-        task: Task whose default prompts the default detector uses (a key of :data:`TASK_PROMPTS`).
+        task: Task whose prompts the default detector uses (a key of :data:`TASK_PROMPTS`).
+            Not given, it comes from the data: the env's variant online, the dataset's
+            ``meta.json`` in :func:`~mmil.transforms.compute_masks`; offline on bare tensors it
+            must be given (there is no silent default task).
+        allow_empty: accept a t=0 detection that finds nothing in any camera (with a warning).
+            By default that is a :class:`TransformInputError`: empty masks would let PixMix
+            overwrite the task objects themselves, as a wrong task's prompts do.
+
+    A camera whose t=0 detection is empty while another camera's is not gets a warning naming
+    the camera and the prompts (the tracker picks the objects up there once they come into view).
 
     Examples:
         >>> import torch
@@ -97,16 +107,59 @@ class MaskTracker(Transform):
         cameras: Sequence[str] = CAMERAS,
         detector: Detector | None = None,
         tracker: Tracker | None = None,
-        task: str = "pick_bottle_from_shelf",
+        task: str | None = None,
+        allow_empty: bool = False,
     ) -> None:
         cameras = list(cameras)
         super().__init__(
             in_keys=[rgb_key(c) for c in cameras], out_keys=[mask_key(c) for c in cameras]
         )
         self.cameras = cameras
-        self.detector = detector if detector is not None else ColorPromptDetector(task)
+        if detector is None and task is not None:
+            detector = ColorPromptDetector(task)
+        self.detector: Detector | None = detector
         self.tracker = tracker if tracker is not None else FlowColorTracker()
+        self.allow_empty = allow_empty
         self._online: list[Tracker] = []
+
+    def _detect(self, frames: dict[str, CameraFrame]) -> dict[str, np.ndarray]:
+        """The t=0 detection, checked: nothing found anywhere is an error, in one camera a warning."""
+        if self.detector is None:
+            self.detector = self._detector_from_env()
+        detected = self.detector.detect(frames)
+        empty = [cam for cam in self.cameras if not detected[cam].any()]
+        if not empty:
+            return detected
+        what = _describe_detector(self.detector)
+        if len(empty) == len(self.cameras):
+            message = (
+                f"the t=0 detection found no task object in any camera ({', '.join(empty)}) with "
+                f"{what}: the masks would be empty and PixMix would overwrite the task objects. "
+                f"Check the task (valid: {', '.join(TASK_PROMPTS)})"
+            )
+            if not self.allow_empty:
+                raise TransformInputError(f"{message} or pass allow_empty=True")
+            warnings.warn(f"MaskTracker: {message}", stacklevel=3)
+            return detected
+        for cam in empty:
+            warnings.warn(
+                f"MaskTracker: the t=0 detection found nothing in camera {cam!r} with {what}; "
+                "its mask stays empty until the tracker picks the objects up",
+                stacklevel=3,
+            )
+        return detected
+
+    def _detector_from_env(self) -> Detector:
+        """The default detector for the task of the env this transform is appended to."""
+        variant = getattr(getattr(self.parent, "base_env", None), "variant", None)
+        task = getattr(variant, "task", None)
+        if task is None:
+            raise TransformInputError(
+                "MaskTracker has no task to take its detection prompts from: pass task= (one of "
+                f"{', '.join(TASK_PROMPTS)}) or detector=; compute_masks(DIR) reads the task "
+                "from the dataset's meta.json, and on an env the env's variant names it"
+            )
+        return ColorPromptDetector(task)
 
     # ------------------------------------------------------------------ offline (episodes)
     def track_episode(self, episode: TensorDictBase) -> dict[str, torch.Tensor]:
@@ -125,7 +178,7 @@ class MaskTracker(Transform):
         tracker = copy.deepcopy(self.tracker)
         masks = {cam: np.zeros(images[cam][1].shape, bool) for cam in self.cameras}
         first = _frames(episode[0], self.cameras, with_gt=True)
-        detected = self.detector.detect(first)
+        detected = self._detect(first)
         tracker.start(_strip(first), detected)
         for cam in self.cameras:
             masks[cam][0] = detected[cam]
@@ -175,7 +228,7 @@ class MaskTracker(Transform):
         for i, (element, tracker) in enumerate(zip(elements, self._online)):
             first = _frames(element, self.cameras, with_gt=True)
             if flags[i]:
-                detected = self.detector.detect(first)
+                detected = self._detect(first)
                 tracker.reset()
                 tracker.start(_strip(first), detected)
             else:
@@ -211,6 +264,13 @@ class MaskTracker(Transform):
                 else Binary(shape=shape, device=rgb.device, dtype=torch.bool)
             )
         return observation_spec
+
+
+def _describe_detector(detector: Detector) -> str:
+    prompts = getattr(detector, "prompts", None)
+    if prompts:
+        return "prompts " + ", ".join(repr(p) for p in prompts)
+    return f"detector {type(detector).__name__}"
 
 
 def _strip(frames: dict[str, CameraFrame]) -> dict[str, CameraFrame]:
