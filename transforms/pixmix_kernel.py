@@ -21,10 +21,13 @@ mixer's contribution is a 256-entry table (``b y + (1-a-b)/2`` or ``b log max(2y
 so only ``(2x)^a`` needs ``expf``/``logf``, vectorised by gcc under ``-ffast-math``.
 
 It is plain C (no torch headers), so gcc builds it in well under a second at first use, into a
-cache folder keyed by the source, flags and CPU; it is called through ``ctypes`` with raw data
-pointers. If no compiler is found or the build fails, or tensors are not on the CPU, the torch
-path runs instead (same formulas; results agree to +-1 grey level where float rounding differs).
-Set ``MMIL_PIXMIX_NO_KERNEL=1`` to force the torch path.
+cache folder keyed by the source, flags and CPU (``$MMIL_CACHE/kernels``, default
+``~/.cache/mmil/kernels``; if that cannot be written, a private ``mmil-<uid>`` folder in the temp
+directory, with a warning); it is called through ``ctypes`` with raw data pointers. If no compiler
+is found or the build fails, the torch path runs instead (same formulas; results agree to +-1 grey
+level where float rounding differs) and a ``RuntimeWarning`` says why, since that path is 4-6x
+slower; tensors off the CPU take it too. Set ``MMIL_PIXMIX_NO_KERNEL=1`` to choose the torch path
+(no warning).
 """
 
 from __future__ import annotations
@@ -36,6 +39,7 @@ import platform
 import shutil
 import subprocess
 import tempfile
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -190,12 +194,44 @@ def _cpu_tag() -> str:
     return platform.machine() + flags
 
 
-def _build() -> ctypes.CDLL | None:
+def _cache_root() -> Path:
+    """The kernel cache folder (see the module doc); warns when it falls back to the temp dir.
+
+    Raises:
+        OSError: neither folder can be written safely.
+    """
+    from mmil.atomic import folder_problem
+
+    preferred = Path(os.environ.get("MMIL_CACHE", Path.home() / ".cache" / "mmil")) / "kernels"
+    reason = folder_problem(preferred)
+    if reason is None:
+        return preferred
+    problem = f"the PixMix kernel cache {preferred} {reason}"
+    # Private to this user: a library loaded from a folder others can write would run their code.
+    private = Path(tempfile.gettempdir()) / f"mmil-{os.getuid()}"
+    private.mkdir(mode=0o700, exist_ok=True)
+    info = private.lstat()
+    if info.st_uid != os.getuid() or info.st_mode & 0o077 or private.is_symlink():
+        raise OSError(f"{problem}, and the fallback {private} is not a private folder of this user")
+    fallback = private / "kernels"
+    if folder_problem(fallback):
+        raise OSError(f"{problem}, and the fallback {fallback} {folder_problem(fallback)}")
+    warnings.warn(
+        f"{problem}; the fused kernel is cached in {fallback} instead (set MMIL_CACHE to a "
+        "writable folder to keep it across reboots)",
+        RuntimeWarning,
+        stacklevel=2,
+    )
+    return fallback
+
+
+def _build() -> tuple[ctypes.CDLL | None, str]:
+    """The compiled kernel, or None and the reason it could not be built."""
     compiler = shutil.which("gcc") or shutil.which("cc")
     if compiler is None:
-        return None
-    root = Path(os.environ.get("MMIL_CACHE", Path.home() / ".cache" / "mmil")) / "kernels"
-    root.mkdir(parents=True, exist_ok=True)
+        return None, "no C compiler (gcc or cc) on PATH"
+    root = _cache_root()
+    errors = []
     for flags in _FLAG_SETS:
         tag = hashlib.sha1((_SOURCE + " ".join(flags) + _cpu_tag()).encode()).hexdigest()[:16]
         target = root / f"pixmix_{tag}.so"
@@ -205,33 +241,50 @@ def _build() -> ctypes.CDLL | None:
                 src.write_text(_SOURCE)
                 lib = Path(tmp) / "pixmix.so"
                 cmd = [compiler, "-shared", "-fPIC", str(src), "-o", str(lib), *flags]
-                if subprocess.run(cmd, capture_output=True, timeout=120).returncode != 0:
+                done = subprocess.run(cmd, capture_output=True, timeout=120)
+                if done.returncode != 0:
+                    errors.append(
+                        f"{' '.join(flags)}: {done.stderr.decode(errors='replace')[:200]}"
+                    )
                     continue
                 # Atomic publish: concurrent first uses never load a half-written library.
                 os.replace(lib, target)
         try:
             library = ctypes.CDLL(str(target))
-        except OSError:
+        except OSError as err:
+            errors.append(f"{target}: {err}")
             continue
         library.pixmix_mix.restype = None
         library.pixmix_mix.argtypes = [ctypes.c_int64] * 5 + [ctypes.c_void_p] * 8
         library.pixmix_augment.restype = None
         library.pixmix_augment.argtypes = [ctypes.c_int64] * 5 + [ctypes.c_void_p] * 4
-        return library
-    return None
+        return library, ""
+    return None, f"{compiler} failed with every flag set: " + " | ".join(errors)
 
 
 def kernel_available() -> bool:
-    """Whether the fused C kernel is (or can be) built here; builds it on first call."""
+    """Whether the fused C kernel is (or can be) built here; builds it on first call.
+
+    Warns (``RuntimeWarning``, once) when it cannot be built, unless
+    ``MMIL_PIXMIX_NO_KERNEL=1`` asked for the torch path.
+    """
     global _library, _build_failed
     if os.environ.get("MMIL_PIXMIX_NO_KERNEL") == "1":
         return False
     if _library is None and not _build_failed:
         try:
-            _library = _build()
-        except (OSError, subprocess.SubprocessError):  # e.g. read-only cache, compiler crash
-            _library = None
+            _library, reason = _build()
+        except (OSError, subprocess.SubprocessError) as err:  # e.g. compiler crash
+            _library, reason = None, str(err)
         _build_failed = _library is None
+        if _build_failed:
+            warnings.warn(
+                f"FractalPixMix: the fused C kernel is unavailable ({reason}); PixMix runs on "
+                "the torch path, 4-6x slower. Set MMIL_PIXMIX_NO_KERNEL=1 to choose that path "
+                "without this warning",
+                RuntimeWarning,
+                stacklevel=2,
+            )
     return _library is not None
 
 
