@@ -26,6 +26,7 @@ from tensordict import TensorDict
 from torchrl.envs.utils import step_mdp
 from tqdm import tqdm
 
+from mmil.atomic import atomic_write_png, ensure_writable_file
 from mmil.errors import ConfigError, MmilError
 from mmil.evaluation.checkpoint import load_checkpoint
 from mmil.evaluation.gradcam import gradcam
@@ -57,15 +58,26 @@ def attribution_strip(
     from mmil.envs import make_env
     from mmil.eval import EVAL_DIR, resolve_variants
     from mmil.policies import ChunkedActor
+    from mmil.trainers.distributed import DistInfo, resolve_device
 
+    device = str(resolve_device(device, DistInfo()))
     loaded = load_checkpoint(checkpoint, device)
     resolve_variants(loaded.task, [variant])
     cfg = loaded.policy.config
     every = cfg.n_action_steps if every is None else every
-    if trial < 0 or every < 1 or max_columns < 1:
+    if trial < 0 or every < 1 or max_columns < 1 or seed < 0:
         raise ConfigError(
-            f"need trial >= 0, every >= 1, max_columns >= 1; got {trial}, {every}, {max_columns}"
+            f"need trial >= 0, every >= 1, max_columns >= 1, seed >= 0; got {trial}, {every}, "
+            f"{max_columns}, {seed}"
         )
+    if max_steps is not None and max_steps < 1:
+        raise ConfigError(f"max_steps must be >= 1, got {max_steps}")
+    path = (
+        Path(out)
+        if out is not None
+        else loaded.run_dir / EVAL_DIR / f"gradcam_{variant}_trial{trial:02d}.png"
+    )
+    ensure_writable_file(path, "--out")
     kwargs = {
         "task": loaded.task,
         "variant": variant,
@@ -139,15 +151,7 @@ def attribution_strip(
         cv2.LINE_AA,
     )
     strip = np.concatenate([bar_img, strip], axis=0)
-    path = (
-        Path(out)
-        if out is not None
-        else loaded.run_dir / EVAL_DIR / f"gradcam_{variant}_trial{trial:02d}.png"
-    )
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp.png")
-    cv2.imwrite(str(tmp), cv2.cvtColor(strip, cv2.COLOR_RGB2BGR))
-    tmp.replace(path)
+    atomic_write_png(path, strip)
     env.close()
     return path
 
@@ -203,6 +207,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except MmilError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("interrupted: nothing was written", file=sys.stderr)
+        return 130
     print(path)
     return 0
 

@@ -32,7 +32,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
-from mmil.errors import ConfigError, MmilError, check_choice
+from mmil.atomic import atomic_write_text, ensure_writable_dir
+from mmil.errors import ConfigError, MmilError, TrainingInterrupted, check_choice
 from mmil.evaluation.paper import (
     PAPER_DISTANCE_STRATA,
     PAPER_RESULTS,
@@ -189,6 +190,10 @@ def run_experiment(
     if not seeds:
         raise ConfigError("seeds must name at least one training seed, e.g. --seeds 0,1,2")
     plan = plan_runs(experiment, task, preset, seeds, Path(runs_dir), dict(overrides or {}))
+    if not dry_run:
+        # Before hours of training, not when the table is written at the end.
+        ensure_writable_dir(runs_dir, "--runs-dir")
+        ensure_writable_dir(out if out is not None else runs_dir, "--out")
     train_fn = train_fn or default_train
     eval_fn = eval_fn or evaluate
     results: dict[str, list[EvalResult]] = {row.label: [] for row in ROWS[experiment]}
@@ -268,10 +273,19 @@ def write_comparison(
     out.mkdir(parents=True, exist_ok=True)
     md = out / f"{experiment}_{task}.md"
     title = f"# {experiment}: {task}\n\nSuccess rate % (mean ± sample std over training seeds; paper: 15 trials, one seed)\n\n"
-    md.write_text(title + comparison_table(experiment, task, variants, results))
+    atomic_write_text(md, title + comparison_table(experiment, task, variants, results))
     payload = {label: [r.to_dict() for r in runs] for label, runs in results.items()}
-    (out / f"{experiment}_{task}.json").write_text(json.dumps(payload, indent=2))
+    atomic_write_text(out / f"{experiment}_{task}.json", json.dumps(payload, indent=2))
     return md
+
+
+def _parse_seeds(text: str) -> list[int]:
+    try:
+        return [int(s) for s in text.split(",") if s.strip()]
+    except ValueError as exc:
+        raise ConfigError(
+            f"--seeds expects comma-separated integers such as 0,1,2, got {text!r}"
+        ) from exc
 
 
 def _parse_set(items: Sequence[str]) -> dict[str, Any]:
@@ -344,7 +358,7 @@ def main(argv: Sequence[str] | None = None, train_fn: Callable[[Any], Path] | No
             overrides["steps"] = args.steps
         if args.device is not None:
             overrides["device"] = args.device
-        seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
+        seeds = _parse_seeds(args.seeds)
         variants = [v for v in args.variants.split(",") if v]
         results = run_experiment(
             args.experiment,
@@ -362,9 +376,15 @@ def main(argv: Sequence[str] | None = None, train_fn: Callable[[Any], Path] | No
             dry_run=args.dry_run,
             max_steps=args.max_steps,
         )
-    except (MmilError, ValueError) as exc:
+    except TrainingInterrupted as exc:
+        print(f"interrupted: {exc}; rerun the same command to continue", file=sys.stderr)
+        return 128 + exc.signum
+    except MmilError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("interrupted; rerun the same command to continue", file=sys.stderr)
+        return 130
     if not args.dry_run:
         names = variants or None
         from mmil.eval import resolve_variants

@@ -14,6 +14,7 @@ ground-truth outline (magenta, for reference only), and the augmented image.
 from __future__ import annotations
 
 import argparse
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -22,6 +23,8 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 
+from mmil.atomic import atomic_write_png, ensure_writable_file
+from mmil.errors import ConfigError, MmilError
 from mmil.keys import ACTION, CAMERAS, NEXT, OBSERVATION, gt_mask_key, mask_key, rgb_key
 
 COLUMNS = ("image", "mask (green) / gt outline", "FractalPixMix")
@@ -94,11 +97,9 @@ def preview_grid(episode: TensorDictBase, steps: Sequence[int], scale: int = 2) 
     return np.concatenate(rows, 0)
 
 
-def main(argv: Sequence[str] | None = None) -> Path:
-    """Entry point of ``python -m mmil.preview``; returns the written PNG's path."""
-    from mmil.transforms import FractalPixMix, MaskTracker
-
+def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
+        prog="python -m mmil.preview",
         description="PNG grid of camera images, tracked task masks and FractalPixMix output.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
@@ -115,29 +116,74 @@ def main(argv: Sequence[str] | None = None) -> Path:
     parser.add_argument("--image-size", type=int, nargs=2, default=(96, 128), metavar=("H", "W"))
     parser.add_argument("--scale", type=int, default=2, help="pixel upscaling in the grid")
     parser.add_argument("--out", type=Path, default=Path("preview.png"), help="PNG to write")
-    args = parser.parse_args(argv)
+    return parser
 
-    episode = expert_episode(args.task, args.variant, args.seed, args.image_size)
-    episode = MaskTracker(task=args.task)(episode)
+
+def preview(
+    task: str,
+    variant: str = "id",
+    *,
+    seed: int = 0,
+    steps: Sequence[int] | None = None,
+    image_size: Sequence[int] = (96, 128),
+    scale: int = 2,
+    out: Path = Path("preview.png"),
+) -> tuple[Path, list[int], int]:
+    """Write the preview PNG of one expert episode; returns (path, steps shown, episode length).
+
+    Raises:
+        UnknownTaskError, UnknownVariantError: listing the valid names.
+        ConfigError: a negative seed, a scale below 1, or a step outside the episode.
+        OutputPathError: ``out`` cannot be written (checked before the rollout).
+    """
+    from mmil.envs.variants import get_variant
+    from mmil.transforms import FractalPixMix, MaskTracker
+
+    get_variant(task, variant)  # validates both names
+    if seed < 0 or scale < 1:
+        raise ConfigError(f"need --seed >= 0 and --scale >= 1, got {seed}, {scale}")
+    if steps is not None and min(steps) < 0:
+        raise ConfigError(f"--steps must be >= 0, got {list(steps)}")
+    ensure_writable_file(out, "--out")
+    episode = expert_episode(task, variant, seed, image_size)
+    # OOD variants may hide the objects from the colour prompts: show that, do not refuse it.
+    episode = MaskTracker(task=task, allow_empty=True)(episode)
     pixmix = FractalPixMix(
         in_keys=[rgb_key(c) for c in CAMERAS],
         out_keys=[("augmented", c) for c in CAMERAS],
         num_fractals=32,
         fractal_size=128,
-        seed=args.seed,
+        seed=seed,
     )
     episode = pixmix(episode)
     length = episode.batch_size[0]
-    steps = args.steps or np.linspace(0, length - 1, 5).astype(int).tolist()
-    steps = [s for s in steps if 0 <= s < length] or [0]
-    grid = preview_grid(episode, steps, args.scale)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.out.with_name(f".{args.out.name}.tmp.png")
-    cv2.imwrite(str(tmp), grid[..., ::-1])
-    tmp.replace(args.out)
-    print(f"wrote {args.out} ({len(steps)} steps of a {length}-step episode)")
-    return args.out
+    chosen = list(steps) if steps else np.linspace(0, length - 1, 5).astype(int).tolist()
+    outside = [t for t in chosen if t >= length]
+    if outside:
+        raise ConfigError(
+            f"--steps {outside} lie outside the {length}-step episode; valid steps: 0..{length - 1}"
+        )
+    atomic_write_png(out, preview_grid(episode, chosen, scale))
+    return Path(out), chosen, length
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``python -m mmil.preview``; returns the exit code (2 for a user error)."""
+    args = _parser().parse_args(argv)
+    try:
+        path, steps, length = preview(
+            args.task, args.variant, seed=args.seed, steps=args.steps,
+            image_size=args.image_size, scale=args.scale, out=args.out,
+        )  # fmt: skip
+    except MmilError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted: nothing was written", file=sys.stderr)
+        return 130
+    print(f"wrote {path} ({len(steps)} steps of a {length}-step episode)")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -97,3 +97,19 @@ def test_cli_reports_unknown_variant(tmp_path, capsys):
         from mmil.attribution import attribution_strip
 
         attribution_strip(ckpt, "ood_shelf", 0)
+
+
+def test_cli_checks_out_and_values_before_the_rollout(tmp_path, capsys, monkeypatch):
+    import mmil.attribution as attribution
+
+    monkeypatch.setattr(attribution, "worker_env", None)  # a rollout would fail the test
+    extra = {"task": "place_banana_on_plate", "image_size": [28, 36]}
+    ckpt = save_policy(
+        tmp_path / "p.pt", DiffusionPolicy(PolicyConfig.preset("smoke", proprio_dim=9, extra=extra))
+    )
+    assert main(["--checkpoint", str(ckpt), "--out", "/proc/mmil.png"]) == 2
+    assert "--out '/proc/mmil.png': its folder cannot be created" in capsys.readouterr().err
+    assert main(["--checkpoint", str(ckpt), "--max-steps", "0"]) == 2
+    assert "max_steps must be >= 1, got 0" in capsys.readouterr().err
+    assert main(["--checkpoint", str(ckpt), "--device", "gpu"]) == 2
+    assert "unknown device 'gpu'. Valid choices" in capsys.readouterr().err

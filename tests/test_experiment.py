@@ -149,3 +149,21 @@ def test_cli_reports_bad_training_field(tmp_path, capsys):
     )
     assert code == 2
     assert "colour" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("flags", "match"),
+    [
+        (["--set", "steps=abc"], "TrainConfig.steps must be an int, got 'abc'"),
+        (["--set", "lr=nan"], "TrainConfig.lr must be a finite float"),
+        (["--seeds", "0,x"], "--seeds expects comma-separated integers such as 0,1,2, got '0,x'"),
+        (["--runs-dir", "/proc/mmil-runs"], "--runs-dir '/proc/mmil-runs' cannot be created"),
+    ],
+)
+def test_cli_refuses_bad_values_before_training_anything(tmp_path, capsys, flags, match):
+    trainer = FakeTrainer()
+    args = ["overall", "--task", PICK, "--preset", "smoke", "--runs-dir", str(tmp_path)]
+    assert main([*args, *flags], train_fn=trainer) == 2
+    out = capsys.readouterr()
+    assert match in out.err and not out.out
+    assert trainer.configs == []
