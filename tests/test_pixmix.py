@@ -237,3 +237,36 @@ def test_raises_if_image_is_float():
 def test_raises_on_bad_parameters(bad):
     with pytest.raises(ConfigError):
         make_transform(**bad)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_frames_of_a_window_share_the_plan_with_sample_dims(backend):
+    td = make_batch((4, 2))
+    for cam in CAMERAS:  # both frames of every window show the same picture
+        td[rgb_key(cam)][:, 1] = td[rgb_key(cam)][:, 0]
+    shared = make_transform(backend=backend, sample_dims=1)(td.clone())
+    independent = make_transform(backend=backend)(td.clone())
+    key = rgb_key(CAMERAS[0])
+    assert torch.equal(shared[key][:, 0], shared[key][:, 1])
+    assert not torch.equal(shared[key][0, 0], shared[key][1, 0])  # samples still differ
+    assert not torch.equal(independent[key][:, 0], independent[key][:, 1])
+
+
+def test_one_group_per_image_draws_what_no_groups_draws():
+    from mmil.transforms.pixmix import fractal_pixmix
+
+    td = make_batch((6,))
+    image, mask = td[rgb_key("head")], td[mask_key("head")]
+    fractals = BANK.resized(H, W, image.device)
+    a = fractal_pixmix(image, mask, fractals, torch.Generator().manual_seed(1), backend="torch")
+    b = fractal_pixmix(
+        image, mask, fractals, torch.Generator().manual_seed(1), backend="torch",
+        groups=torch.arange(6),
+    )  # fmt: skip
+    assert torch.equal(a, b)
+    with pytest.raises(ConfigError, match="groups must be int64"):
+        fractal_pixmix(image, mask, fractals, torch.Generator(), groups=torch.zeros(5).long())
+    with pytest.raises(ConfigError, match="sample_dims"):
+        make_transform(sample_dims=-1)
+    with pytest.raises(TransformInputError, match="sample_dims=2"):
+        make_transform(sample_dims=2)(make_batch((3,)))

@@ -78,3 +78,15 @@ def test_aug_p_out_of_range_is_rejected():
 
     with pytest.raises(ConfigError, match="aug_p must lie in"):
         TrainConfig.preset("smoke", aug_p=1.5)
+
+
+@pytest.mark.parametrize("same_window", [True, False])
+def test_online_pixmix_gives_the_frames_of_a_window_one_plan_when_asked(demos, same_window):
+    cfg = TrainConfig.preset("smoke", crop_size=SIZE, aug_same_window=same_window, progress=False)
+    _, _, transforms = prepare_augmentation(demos, cfg, build=True)
+    frames = _frames(demos)[:6]
+    windows = torch.stack([frames, frames], dim=1)  # [6, To=2]: both frames show the same step
+    out = Compose(*transforms)(windows)
+    for cam in cfg.views:
+        image = out.get(keys.rgb_key(cam))
+        assert torch.equal(image[:, 0], image[:, 1]) == same_window

@@ -185,3 +185,6 @@ def test_a_config_written_with_amp_loads_with_the_matching_precision():
     del old["precision"]
     assert TrainConfig.from_dict({**old, "amp": False}).precision == "fp32"
     assert TrainConfig.from_dict({**old, "amp": True}).precision == "bf16"
+    del old["aug_same_window"]
+    assert TrainConfig.from_dict(old).aug_same_window is False  # trained with a plan per frame
+    assert TrainConfig.preset("cpu").aug_same_window is True

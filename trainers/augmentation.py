@@ -62,9 +62,10 @@ def prepare_augmentation(
     if cfg.aug_mode == "online":
         # Crop first (images and masks at one offset): PixMix then works on fewer pixels.
         crop = RandomCrop(h, w, in_keys=image_keys + mask_keys + robot_keys, seed=seed)
+        # Batches are [B, To, ...]: one plan per window when the frames share it.
         pixmix = _pixmix(
             dataset_dir, cfg, seed + 1, in_keys=image_keys, mask_keys=mask_keys,
-            keep_keys=robot_keys or None,
+            keep_keys=robot_keys or None, sample_dims=1 if cfg.aug_same_window else None,
         )  # fmt: skip
         return [masks], mask_keys + robot_keys, [crop, pixmix]
     from mmil.transforms.augmented_dataset import (

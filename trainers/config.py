@@ -91,6 +91,12 @@ class TrainConfig:
     """Augmented copies per frame written by the offline mode."""
     aug_p: float = 1.0
     """Probability that a frame is PixMixed at all (the others stay as recorded)."""
+    aug_same_window: bool = True
+    """Give both frames of an observation window the same PixMix plan (ops, levels, weights,
+    fractal), as the random crop shares its offset; off, each frame draws its own and the
+    background changes between two frames 0.1 s apart, which no camera ever shows. Online mode
+    only (the offline copies were drawn per frame). Run configs written before this field
+    existed load with it off, as they were trained."""
     aug_keep_robot: bool = False
     """Also keep the robot's own pixels (the demos' robot masks) out of PixMix, so the policy
     still sees its gripper; off by default as in the paper (object-only masks), since the
@@ -262,11 +268,13 @@ class TrainConfig:
         """Build from :meth:`to_dict`'s output; unknown fields raise :class:`ConfigError`.
 
         Configs written before ``precision`` existed carry ``amp`` (bf16 autocast on CUDA only);
-        they load with ``precision`` = bf16 (amp on) or fp32 (amp off).
+        they load with ``precision`` = bf16 (amp on) or fp32 (amp off); configs written before
+        ``aug_same_window`` existed load with it off.
         """
         data = dict(data)
         if "amp" in data and "precision" not in data:
             data["precision"] = "bf16" if data.pop("amp") else "fp32"
+        data.setdefault("aug_same_window", False)  # older runs drew one plan per frame
         check_fields(cls, data)
         return cls(**data)
 

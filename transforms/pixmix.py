@@ -50,7 +50,7 @@ from ._base import (
     make_generator,
     sibling_mask_key,
 )
-from .augment_ops import apply_augment, op_coefficients, sample_augment_params
+from .augment_ops import AugmentParams, apply_augment, op_coefficients, sample_augment_params
 from .fractals import FractalBank
 from .pixmix_kernel import (
     augment_kernel,
@@ -91,6 +91,7 @@ def fractal_pixmix(
     start_augment_p: float = 0.5,
     mix_augment_p: float = 0.5,
     backend: str = "auto",
+    groups: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """PixMix the non-task pixels of uint8 ``images`` [N, C, H, W] (``masks`` bool [N, 1, H, W]).
 
@@ -107,6 +108,10 @@ def fractal_pixmix(
         mix_augment_p: Probability that a round mixes ``augment(orig)`` rather than the fractal.
         backend: ``"auto"`` (C kernel on CPU when it builds, else torch), ``"kernel"`` or
             ``"torch"``.
+        groups: int64 [N] group id (0..G-1) per image; images of one group share the whole
+            random plan (whether they are augmented, the ops and their levels, the weights,
+            the fractal), e.g. the frames of one observation window. None: one group per
+            image (the same draws as ``groups = arange(N)``).
 
     Returns:
         A new uint8 tensor shaped like ``images``.
@@ -115,7 +120,13 @@ def fractal_pixmix(
         raise ConfigError(f"fractal_pixmix: k={k} is out of range [0, {MAX_ROUNDS}]")
     check_choice("backend", backend, BACKENDS)
     n_all = images.shape[0]
-    chosen = torch.rand(n_all, generator=generator) < p
+    groups = _check_groups(groups, n_all)
+    n_groups = int(groups.max()) + 1 if n_all else 0
+    # The plan is drawn per group, then read by every image through its group.
+    chosen_groups = (torch.rand(n_groups, generator=generator) < p).nonzero().flatten()
+    position = torch.full((n_groups,), -1)
+    position[chosen_groups] = torch.arange(chosen_groups.numel())
+    chosen = position[groups] >= 0
     rows = chosen.nonzero().flatten()
     n = rows.numel()
     # Chosen rows are written completely by the mixing step: copy only the others.
@@ -125,20 +136,36 @@ def fractal_pixmix(
         out[skipped] = images[skipped]
     if n == 0:
         return out
-    start_aug = torch.rand(n, generator=generator) < start_augment_p
-    rounds = torch.randint(0, k + 1, (n,), generator=generator)
+    g = chosen_groups.numel()
+    start_aug_g = torch.rand(g, generator=generator) < start_augment_p
+    rounds = torch.randint(0, k + 1, (g,), generator=generator)
     used = torch.arange(k) < rounds[:, None]
-    mix_aug = (torch.rand(n, k, generator=generator) < mix_augment_p) & used
-    op = torch.where(used, torch.randint(0, 2, (n, k), generator=generator), -1)
-    a, b = _beta_weights((n, k), beta, generator)
-    fractal = torch.randint(0, fractals.shape[0], (n,), generator=generator)
-    # Every augmented picture the plan asks for, as rows of one pool: starts first, then mixers.
+    mix_aug_g = (torch.rand(g, k, generator=generator) < mix_augment_p) & used
+    op = torch.where(used, torch.randint(0, 2, (g, k), generator=generator), -1)
+    a, b = _beta_weights((g, k), beta, generator)
+    fractal = torch.randint(0, fractals.shape[0], (g,), generator=generator)
+    # Augment requests per group: starts first, then mixers (the pool's order below).
+    group_start = torch.full((g,), -1)
+    group_start[start_aug_g] = torch.arange(int(start_aug_g.sum()))
+    group_mix = torch.full((g, k), -1)
+    group_mix[mix_aug_g] = int(start_aug_g.sum()) + torch.arange(int(mix_aug_g.sum()))
+    group_params = sample_augment_params(
+        int(start_aug_g.sum() + mix_aug_g.sum()), severity, generator
+    )
+    of_row = position[groups[rows]]
+    start_aug, mix_aug = start_aug_g[of_row], mix_aug_g[of_row]
+    op, a, b, fractal = op[of_row], a[of_row], b[of_row], fractal[of_row]
+    # Every augmented picture the plan asks for, as rows of one pool: starts first, then mixers
+    # (each image augments its own pixels with its group's request).
     start_slot = torch.full((n,), -1)
     start_slot[start_aug] = torch.arange(int(start_aug.sum()))
     mix_slot = torch.full((n, k), -1)
     mix_slot[mix_aug] = int(start_aug.sum()) + torch.arange(int(mix_aug.sum()))
     sources = torch.cat([rows[start_aug], rows[:, None].expand(n, k)[mix_aug]])
-    params = sample_augment_params(sources.numel(), severity, generator)
+    request = torch.cat([group_start[of_row][start_aug], group_mix[of_row][mix_aug]])
+    params = AugmentParams(
+        group_params.op[request], group_params.level[request], group_params.sign[request]
+    )
 
     use_kernel = backend != "torch" and images.device.type == "cpu" and kernel_available()
     if backend == "kernel" and not use_kernel:
@@ -165,6 +192,18 @@ def fractal_pixmix(
             images, masks, out, pool, fractals, rows, start_slot, mix_slot, fractal, op, a, b
         )
     return out
+
+
+def _check_groups(groups: torch.Tensor | None, n: int) -> torch.Tensor:
+    if groups is None:
+        return torch.arange(n)
+    groups = torch.as_tensor(groups)
+    if groups.shape != (n,) or groups.dtype != torch.int64 or (n and int(groups.min()) < 0):
+        raise ConfigError(
+            f"fractal_pixmix: groups must be int64 [{n}] with ids >= 0, got "
+            f"{groups.dtype} {list(groups.shape)}"
+        )
+    return groups.cpu()
 
 
 def _run_kernel(images, masks, out, pool, fractals, rows, start_slot, mix_slot, fractal, op, a, b):
@@ -253,6 +292,11 @@ class FractalPixMix(ImageTransform):
         seed: Seed of the plan generator (ignored if ``generator`` is given).
         generator: CPU generator for the random plan.
         backend: ``"auto"``, ``"kernel"`` (fused C kernel, CPU) or ``"torch"``.
+        sample_dims: Leading dims that index independent samples; the images of the dims after
+            them (the time steps of an observation window) share their sample's random plan, so
+            the frames of a window get the same texture, as a camera would see them (and as
+            :class:`~mmil.transforms.RandomCrop` shares its offset). None: every image draws its
+            own plan.
 
     Examples:
         >>> from tensordict import TensorDict
@@ -287,6 +331,7 @@ class FractalPixMix(ImageTransform):
         seed: int | None = None,
         generator: torch.Generator | None = None,
         backend: str = "auto",
+        sample_dims: int | None = None,
     ) -> None:
         in_keys = list(in_keys) if in_keys is not None else default_image_keys(CAMERAS)
         out_keys = list(out_keys) if out_keys is not None else list(in_keys)
@@ -312,6 +357,8 @@ class FractalPixMix(ImageTransform):
         ):
             if not lo <= value <= hi:
                 raise ConfigError(f"FractalPixMix: {name}={value!r} is out of range [{lo}, {hi}]")
+        if sample_dims is not None and sample_dims < 0:
+            raise ConfigError(f"FractalPixMix: sample_dims must be >= 0 or None, got {sample_dims}")
         if generator is not None and generator.device.type != "cpu":
             raise ConfigError(f"FractalPixMix: generator must be on cpu, got {generator.device}")
         super().__init__(in_keys=in_keys, out_keys=out_keys)
@@ -320,6 +367,7 @@ class FractalPixMix(ImageTransform):
         self.k, self.beta, self.severity, self.p = k, beta, severity, p
         self.start_augment_p, self.mix_augment_p = start_augment_p, mix_augment_p
         self.backend = backend
+        self.sample_dims = sample_dims
         if isinstance(fractals, torch.Tensor):
             fractals = FractalBank.from_images(fractals)
         self._bank = fractals
@@ -364,9 +412,21 @@ class FractalPixMix(ImageTransform):
             flat, flat_mask, fractals, self.generator,
             k=self.k, beta=self.beta, severity=self.severity, p=self.p,
             start_augment_p=self.start_augment_p, mix_augment_p=self.mix_augment_p,
-            backend=self.backend,
+            backend=self.backend, groups=self._groups(shape[:-3]),
         )  # fmt: skip
         return out.view(shape)
+
+    def _groups(self, lead: torch.Size) -> torch.Tensor | None:
+        if self.sample_dims is None:
+            return None
+        if len(lead) < self.sample_dims:
+            raise TransformInputError(
+                f"{type(self).__name__}: image batch dims {list(lead)} have fewer than "
+                f"sample_dims={self.sample_dims} dims"
+            )
+        samples = int(np.prod(lead[: self.sample_dims], dtype=np.int64))
+        frames = int(np.prod(lead[self.sample_dims :], dtype=np.int64))
+        return torch.arange(samples).repeat_interleave(frames)
 
     def transform_observation_spec(self, observation_spec):
         for in_key, out_key in zip(self.in_keys, self.out_keys):
