@@ -108,9 +108,16 @@ class EvalFn(Protocol):
 
 
 def default_train(config: Any) -> Path:
-    """Train with the trainer's Python entry point, ``mmil.trainers.run.train``."""
+    """Train with the trainer's Python entry point, ``mmil.trainers.run.train``; a run directory
+    that already holds checkpoints (a run stopped by a signal or a crash) is resumed."""
+    from mmil.trainers.checkpoint import list_checkpoints
+    from mmil.trainers.config import RESUMABLE_FIELDS
     from mmil.trainers.run import train
 
+    run_dir = Path(config.run_dir)
+    if list_checkpoints(run_dir):
+        overrides = {k: getattr(config, k) for k in RESUMABLE_FIELDS if k != "run_dir"}
+        return Path(train(resume=run_dir, resume_overrides=overrides).run_dir)
     return Path(train(config).run_dir)
 
 

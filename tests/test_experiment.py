@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 from mmil.errors import ConfigError, UnknownVariantError
@@ -167,3 +169,28 @@ def test_cli_refuses_bad_values_before_training_anything(tmp_path, capsys, flags
     out = capsys.readouterr()
     assert match in out.err and not out.out
     assert trainer.configs == []
+
+
+def test_default_train_resumes_a_run_that_was_stopped(tmp_path, monkeypatch):
+    from types import SimpleNamespace
+
+    from mmil.trainers import run as run_module
+    from mmil.trainers.checkpoint import checkpoint_name
+
+    from mmil.experiment import default_train
+
+    calls = []
+    monkeypatch.setattr(
+        run_module,
+        "train",
+        lambda cfg=None, **kw: calls.append((cfg, kw)) or SimpleNamespace(run_dir=tmp_path),
+    )
+    (_, _, cfg), *_ = plan_runs("regions", PICK, "smoke", [0], tmp_path, {})
+    default_train(cfg)
+    assert calls[-1] == (cfg, {})  # a fresh run
+    (Path(cfg.run_dir) / "checkpoints").mkdir(parents=True)
+    (Path(cfg.run_dir) / "checkpoints" / checkpoint_name(2)).write_bytes(b"")
+    default_train(cfg)
+    config, kwargs = calls[-1]
+    assert config is None and kwargs["resume"] == Path(cfg.run_dir)
+    assert kwargs["resume_overrides"]["steps"] == cfg.steps
