@@ -27,7 +27,7 @@ from torchrl.envs.utils import step_mdp
 from tqdm import tqdm
 
 from mmil.atomic import atomic_write_png, ensure_writable_file
-from mmil.errors import ConfigError, MmilError
+from mmil.errors import ConfigError, run_cli
 from mmil.evaluation.checkpoint import load_checkpoint
 from mmil.evaluation.gradcam import gradcam
 from mmil.evaluation.rollout import worker_env
@@ -192,7 +192,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    try:
+
+    def body() -> int:
         path = attribution_strip(
             args.checkpoint,
             args.variant,
@@ -204,14 +205,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             max_steps=args.max_steps,
             device=args.device,
         )
-    except MmilError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("interrupted: nothing was written", file=sys.stderr)
-        return 130
-    print(path)
-    return 0
+        print(path)
+        return 0
+
+    return run_cli(body)
 
 
 if __name__ == "__main__":

@@ -41,7 +41,7 @@ from mmil.data import (
 from mmil.envs import make_env
 from mmil.envs.experts import Expert, ExpertPolicy, make_expert
 from mmil.envs.variants import get_variant
-from mmil.errors import ConfigError, DatasetError, ExpertError, MmilError
+from mmil.errors import ConfigError, DatasetError, ExpertError, run_cli
 
 DEFAULT_TASK = "pick_bottle_from_shelf"
 DEFAULT_VARIANT = "id"
@@ -223,20 +223,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     # torchrl logs each storage initialisation at INFO, which would break the progress bar.
     logging.getLogger("torchrl").setLevel(logging.WARNING)
     start = time.perf_counter()
-    try:
+
+    def body() -> int:
         dataset = collect(
             args.task, args.variant, episodes=args.episodes, seed=args.seed, out=args.out,
             image_size=args.image_size, max_attempts=args.max_attempts,
             progress=not args.no_progress,
         )  # fmt: skip
-    except MmilError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("interrupted: the stored episodes are kept; rerun to resume", file=sys.stderr)
-        return 130
-    print(f"{dataset} in {time.perf_counter() - start:.1f} s")
-    return 0
+        print(f"{dataset} in {time.perf_counter() - start:.1f} s")
+        return 0
+
+    return run_cli(body, "the stored episodes are kept; rerun the command to resume")
 
 
 if __name__ == "__main__":

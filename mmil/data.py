@@ -65,7 +65,7 @@ from torchrl.data import (
 
 from mmil import keys
 from mmil.atomic import atomic_write_json, fsync_dir
-from mmil.errors import DatasetError, MmilError
+from mmil.errors import DatasetError, run_cli
 from mmil.integrity import (
     StorageReport,
     check_storage,
@@ -711,7 +711,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``python -m mmil.data``: 0 intact (or repaired), 1 damaged, 2 error."""
     args = _parser().parse_args(argv)
     logging.getLogger("torchrl").setLevel(logging.WARNING)
-    try:
+
+    def body() -> int:
         before = read_meta(args.directory)
         report = verify_demos(args.directory, repair=args.repair)
         print(format_report(args.directory, before, report))
@@ -720,10 +721,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             report = verify_demos(args.directory)
             print(f"repaired: kept {after.num_episodes} episodes, {after.num_steps} steps")
             print(format_report(args.directory, after, report))
-    except MmilError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    return 1 if report.damages else 0
+        return 1 if report.damages else 0
+
+    return run_cli(body, "a repair in progress is finished or undone by the next writer")
 
 
 if __name__ == "__main__":

@@ -10,9 +10,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import sys
 import types
 import typing
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 
 
 class MmilError(Exception):
@@ -85,6 +86,27 @@ class OutputPathError(MmilError, OSError):
 
 class LockedError(MmilError, RuntimeError):
     """A folder is being written by another process (its ``.lock`` is held)."""
+
+
+def run_cli(body: Callable[[], int], interrupted: str = "nothing was written") -> int:
+    """The exit code of a CLI whose work is ``body`` (which returns its own code on success).
+
+    A :class:`MmilError` is printed as ``error: <message>`` on stderr and gives 2; a
+    :class:`TrainingInterrupted` (its checkpoint is written) gives ``128 + signal`` as shells
+    do; Ctrl-C anywhere else prints ``interrupted: <interrupted>`` and gives 130. Anything
+    else is a bug and keeps its traceback.
+    """
+    try:
+        return body()
+    except TrainingInterrupted as exc:
+        print(f"interrupted: {exc}", file=sys.stderr)
+        return 128 + exc.signum
+    except MmilError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"interrupted: {interrupted}", file=sys.stderr)
+        return 130
 
 
 def format_choices(choices: Iterable[object]) -> str:

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -35,10 +34,10 @@ from tqdm import tqdm
 from mmil.atomic import ensure_writable_dir
 from mmil.errors import (
     ConfigError,
-    MmilError,
     UnknownTaskError,
     UnknownVariantError,
     check_choice,
+    run_cli,
 )
 from mmil.evaluation.checkpoint import LoadedCheckpoint, load_checkpoint
 from mmil.evaluation.episodes import EpisodeTrace
@@ -307,7 +306,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     variants = [v.strip() for v in args.variants.split(",") if v.strip()]
-    try:
+
+    def body() -> int:
         if args.threads < 0:
             raise ConfigError(f"--threads must be >= 0 (0: torch's default), got {args.threads}")
         if args.threads > 0:
@@ -330,16 +330,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             sampler=args.sampler,
             step=args.step,
         )
-    except MmilError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("interrupted: no results were written", file=sys.stderr)
-        return 130
-    from mmil.evaluation.report import markdown_report
+        from mmil.evaluation.report import markdown_report
 
-    print(markdown_report([result]))
-    return 0
+        print(markdown_report([result]))
+        return 0
+
+    return run_cli(body, "no results were written")
 
 
 if __name__ == "__main__":

@@ -33,7 +33,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from mmil.atomic import atomic_write_text, ensure_writable_dir
-from mmil.errors import ConfigError, MmilError, TrainingInterrupted, check_choice
+from mmil.errors import ConfigError, check_choice, run_cli
 from mmil.evaluation.paper import (
     PAPER_DISTANCE_STRATA,
     PAPER_RESULTS,
@@ -359,7 +359,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None, train_fn: Callable[[Any], Path] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    try:
+
+    def body() -> int:
         overrides = _parse_set(args.set)
         if args.steps is not None:
             overrides["steps"] = args.steps
@@ -383,25 +384,14 @@ def main(argv: Sequence[str] | None = None, train_fn: Callable[[Any], Path] | No
             dry_run=args.dry_run,
             max_steps=args.max_steps,
         )
-    except TrainingInterrupted as exc:
-        print(f"interrupted: {exc}; rerun the same command to continue", file=sys.stderr)
-        return 128 + exc.signum
-    except MmilError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("interrupted; rerun the same command to continue", file=sys.stderr)
-        return 130
-    if not args.dry_run:
-        names = variants or None
-        from mmil.eval import resolve_variants
+        if not args.dry_run:
+            from mmil.eval import resolve_variants
 
-        print(
-            comparison_table(
-                args.experiment, args.task, resolve_variants(args.task, names), results
-            )
-        )
-    return 0
+            names = resolve_variants(args.task, variants or None)
+            print(comparison_table(args.experiment, args.task, names, results))
+        return 0
+
+    return run_cli(body, "finished runs are kept; rerun the same command to continue")
 
 
 if __name__ == "__main__":

@@ -24,7 +24,7 @@ import torch
 from tensordict import TensorDictBase
 
 from mmil.atomic import atomic_write_png, ensure_writable_file
-from mmil.errors import ConfigError, MmilError
+from mmil.errors import ConfigError, run_cli
 from mmil.keys import ACTION, CAMERAS, NEXT, OBSERVATION, gt_mask_key, mask_key, rgb_key
 
 COLUMNS = ("image", "mask (green) / gt outline", "FractalPixMix")
@@ -170,19 +170,16 @@ def preview(
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``python -m mmil.preview``; returns the exit code (2 for a user error)."""
     args = _parser().parse_args(argv)
-    try:
+
+    def body() -> int:
         path, steps, length = preview(
             args.task, args.variant, seed=args.seed, steps=args.steps,
             image_size=args.image_size, scale=args.scale, out=args.out,
         )  # fmt: skip
-    except MmilError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("interrupted: nothing was written", file=sys.stderr)
-        return 130
-    print(f"wrote {path} ({len(steps)} steps of a {length}-step episode)")
-    return 0
+        print(f"wrote {path} ({len(steps)} steps of a {length}-step episode)")
+        return 0
+
+    return run_cli(body)
 
 
 if __name__ == "__main__":

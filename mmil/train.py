@@ -22,7 +22,7 @@ import logging
 import sys
 from collections.abc import Sequence
 
-from mmil.errors import MmilError, TrainingInterrupted
+from mmil.errors import run_cli
 from mmil.policies.config import PolicyConfig
 from mmil.trainers.config import PRESETS, TrainConfig
 from mmil.trainers.flags import add_dataclass_flags, collect_overrides
@@ -84,7 +84,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     from mmil.trainers.run import train
 
-    try:
+    def body() -> int:
         cfg, policy_overrides, resume, resume_overrides = parse_args(argv)
         outcome = train(
             cfg,
@@ -92,19 +92,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             resume=resume,
             resume_overrides=resume_overrides,
         )
-    except TrainingInterrupted as exc:
-        print(f"interrupted: {exc}", file=sys.stderr)
-        return 128 + exc.signum
-    except MmilError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("interrupted before training started; nothing to resume yet", file=sys.stderr)
-        return 130
-    if outcome.policy_path is not None:
-        print(f"run directory: {outcome.run_dir}  ({outcome.steps} steps)")
-        print(f"EMA policy:    {outcome.policy_path}")
-    return 0
+        if outcome.policy_path is not None:
+            print(f"run directory: {outcome.run_dir}  ({outcome.steps} steps)")
+            print(f"EMA policy:    {outcome.policy_path}")
+        return 0
+
+    return run_cli(body, "outside the training loop (no checkpoint of this session)")
 
 
 if __name__ == "__main__":

@@ -65,3 +65,30 @@ def test_output_path_and_lock_errors_are_os_and_runtime_errors():
     assert issubclass(errors.OutputPathError, OSError)
     assert issubclass(errors.LockedError, RuntimeError)
     assert errors.TrainingInterrupted("stopped", 15).signum == 15
+
+
+@pytest.mark.parametrize(
+    ("raised", "code", "stderr"),
+    [
+        (errors.ConfigError("bad value 'x'"), 2, "error: bad value 'x'"),
+        (
+            errors.TrainingInterrupted("stopped at step 3", 15),
+            143,
+            "interrupted: stopped at step 3",
+        ),
+        (KeyboardInterrupt(), 130, "interrupted: nothing was written"),
+    ],
+)
+def test_run_cli_maps_errors_to_exit_codes_on_stderr(capsys, raised, code, stderr):
+    def body() -> int:
+        raise raised
+
+    assert errors.run_cli(body) == code
+    out = capsys.readouterr()
+    assert out.err.strip() == stderr and not out.out
+
+
+def test_run_cli_returns_the_body_code_and_lets_bugs_through():
+    assert errors.run_cli(lambda: 1) == 1
+    with pytest.raises(ZeroDivisionError):
+        errors.run_cli(lambda: 1 // 0)

@@ -40,6 +40,18 @@ def _train(args, cwd, **kwargs) -> subprocess.CompletedProcess:
     )
 
 
+def _start_training(args, cwd) -> subprocess.Popen:
+    """A training subprocess (stderr piped, for the failure message)."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "mmil.train", *SMOKE, *args],
+        cwd=cwd,
+        env=ENV,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
 @pytest.fixture(scope="module")
 def demos(tmp_path_factory) -> Path:
     """Two collected smoke episodes (what the default run collects when its dataset is empty)."""
@@ -72,14 +84,7 @@ def test_smoke_run_collects_masks_trains_checkpoints_and_loads(tmp_path):
 def test_resume_after_kill_continues_step_count_and_optimiser_state(tmp_path, demos):
     args = ["--dataset-dir", str(demos), "--aug", "none", "--run-dir", str(tmp_path / "run")]
     long = ["--steps", "100000", "--checkpoint-every", "3", "--batch-size", "2"]
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "mmil.train", *SMOKE, *args, *long],
-        cwd=tmp_path,
-        env=ENV,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    proc = _start_training([*args, *long], cwd=tmp_path)
     try:
         deadline = time.time() + 240
         while len(ckpt.list_checkpoints(tmp_path / "run")) < 2 and time.time() < deadline:
@@ -291,14 +296,7 @@ def test_a_signal_from_outside_checkpoints_before_the_process_exits(tmp_path, de
     run = tmp_path / "run"
     args = ["--dataset-dir", str(demos), "--aug", "none", "--run-dir", str(run)]
     long = ["--steps", "300", "--checkpoint-every", "1000", "--batch-size", "2"]
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "mmil.train", *SMOKE, *args, *long],
-        cwd=tmp_path,
-        env=ENV,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    proc = _start_training([*args, *long], cwd=tmp_path)
     loss = run / "logs" / "scalars" / "loss.csv"
     deadline = time.time() + 240
     while not (loss.is_file() and loss.read_text().count("\n") >= 3) and time.time() < deadline:
