@@ -9,7 +9,7 @@ previous file or the complete new one, plus at worst a stray hidden temp file.
 Examples:
     >>> import tempfile, pathlib
     >>> path = pathlib.Path(tempfile.mkdtemp()) / "meta.json"
-    >>> atomic_write_json(path, {"task": "pick_bottle_from_shelf"})
+    >>> _ = atomic_write_json(path, {"task": "pick_bottle_from_shelf"})
     >>> path.read_text()
     '{\\n  "task": "pick_bottle_from_shelf"\\n}'
 """
