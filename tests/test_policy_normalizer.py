@@ -60,3 +60,28 @@ def test_fit_raises_on_empty_or_nan_data():
     bad[0, 0] = float("nan")
     with pytest.raises(DatasetError, match="NaN"):
         Normalizer.fit(bad, torch.zeros(4, 2))
+
+
+def test_constant_action_dimension_decodes_to_its_value_whatever_the_model_samples():
+    actions = torch.rand(20, 7)
+    actions[:, 3:6] = 0.0  # demos that never rotate the hand
+    norm = Normalizer.fit(actions, torch.rand(20, 3))
+    sampled = torch.empty(2, 7).uniform_(-1, 1)
+    sampled[0, 3:6], sampled[1, 3:6] = 1.0, -1.0
+    decoded = norm.unnormalize_action(sampled)
+    assert decoded[:, 3:6].abs().max() <= 1e-4 / 2 + 1e-7
+    assert decoded[:, :3].abs().max() > 0.01  # the varying dims still follow the model
+
+
+def test_proprio_dimension_with_a_tiny_range_is_not_magnified():
+    proprio = torch.rand(50, 2)
+    proprio[:, 1] = 0.003 * torch.rand(50)  # a joint the demos barely moved (3 mrad)
+    norm = Normalizer.fit(torch.rand(50, 7), proprio)
+    centre = (proprio[:, 1].min() + proprio[:, 1].max()) / 2
+    drifted = torch.tensor([[0.5, centre + 0.01]])  # 10 mrad beyond the demos' centre
+    out = norm.normalize_proprio(drifted)
+    assert out[0, 1] == pytest.approx(0.01 * 2 / 0.05, rel=1e-4)  # 0.4, not ~7
+    assert norm.normalize_proprio(proprio)[:, 0].abs().max() <= 1.0 + 1e-6  # wide dims unchanged
+    torch.testing.assert_close(norm.unnormalize_proprio(norm.normalize_proprio(proprio)), proprio)
+    with pytest.raises(DatasetError, match="proprio_min_span"):
+        Normalizer.fit(torch.rand(5, 7), proprio[:5], proprio_min_span=0)

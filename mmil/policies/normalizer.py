@@ -13,14 +13,33 @@ from mmil.errors import DatasetError, PolicyInputError
 from mmil.keys import ACTION_DIM
 
 
-def _affine(low: Tensor, high: Tensor, eps: float) -> tuple[Tensor, Tensor]:
-    """Scale and offset mapping [low, high] to [-1, 1]; constant dims map to 0 instead."""
+def _pinned_affine(low: Tensor, high: Tensor, eps: float) -> tuple[Tensor, Tensor]:
+    """Scale and offset mapping [low, high] to [-1, 1]; a constant dim maps to 0 and decodes to
+    its value whatever the model says.
+
+    A constant dim's scale is ``2 / eps``, so a normalized output anywhere in [-1, 1] maps back
+    to within ``eps / 2`` of the constant. With a unit scale (what this project used before, and
+    what the Diffusion Policy reference's normalizer does) the place policy, whose demos never
+    rotate the hand, sampled 0.04-0.25 rad of hand rotation per step: the arm rolled out of
+    every demo's range within one chunk and the policy dropped the banana (0/30 ID).
+    """
     span = high - low
     constant = span < eps
-    # A constant dimension would divide by ~0: keep unit scale and centre it on its value.
-    scale = torch.where(constant, torch.ones_like(span), 2.0 / span.clamp(min=eps))
-    offset = torch.where(constant, -(high + low) / 2, -1.0 - scale * low)
+    scale = torch.where(constant, torch.full_like(span, 2.0 / eps), 2.0 / span.clamp(min=eps))
+    offset = torch.where(constant, -scale * (high + low) / 2, -1.0 - scale * low)
     return scale, offset
+
+
+def _floored_affine(low: Tensor, high: Tensor, min_span: float) -> tuple[Tensor, Tensor]:
+    """Map [centre - s/2, centre + s/2] to [-1, 1] with ``s = max(high - low, min_span)``."""
+    span = (high - low).clamp(min=min_span)
+    scale = 2.0 / span
+    offset = -scale * (high + low) / 2
+    return scale, offset
+
+
+#: Smallest proprio range the normalizer scales to [-1, 1] (m, rad, m/s: the proprio's units).
+PROPRIO_MIN_SPAN = 0.05
 
 
 class Normalizer(nn.Module):
@@ -57,11 +76,21 @@ class Normalizer(nn.Module):
         return self.proprio_scale.numel()
 
     @classmethod
-    def fit(cls, actions: Tensor, proprio: Tensor, eps: float = 1e-4) -> Normalizer:
+    def fit(
+        cls,
+        actions: Tensor,
+        proprio: Tensor,
+        eps: float = 1e-4,
+        proprio_min_span: float = PROPRIO_MIN_SPAN,
+    ) -> Normalizer:
         """Fit min-max statistics from demo steps: actions [N, A], proprio [N, P].
 
-        Dimensions whose range is below ``eps`` (e.g. an unused gripper channel) are centred
-        on 0 without scaling, so they never divide by zero.
+        An action dimension whose range is below ``eps`` (e.g. the hand rotation of demos that
+        never turn it) maps to 0 and decodes to its constant, whatever the model samples. A
+        proprio dimension is scaled as if its range were at least ``proprio_min_span``, so a
+        joint the demos barely moved is not magnified into huge inputs by the drift a rollout
+        adds (the place demos' arm roll spans 6 mrad: min-max alone turned a 0.5 rad roll into
+        a normalized value of 160).
         """
         for name, value in (("actions", actions), ("proprio", proprio)):
             if value.ndim != 2 or value.shape[0] == 0:
@@ -71,8 +100,14 @@ class Normalizer(nn.Module):
             if not torch.isfinite(value).all():
                 raise DatasetError(f"{name} contains NaN or inf; cannot fit the normalizer")
         norm = cls(actions.shape[1], proprio.shape[1])
-        a_scale, a_offset = _affine(actions.amin(0).float(), actions.amax(0).float(), eps)
-        p_scale, p_offset = _affine(proprio.amin(0).float(), proprio.amax(0).float(), eps)
+        if not (eps > 0 and proprio_min_span > 0):
+            raise DatasetError(
+                f"eps and proprio_min_span must be > 0, got {eps}, {proprio_min_span}"
+            )
+        a_scale, a_offset = _pinned_affine(actions.amin(0).float(), actions.amax(0).float(), eps)
+        p_scale, p_offset = _floored_affine(
+            proprio.amin(0).float(), proprio.amax(0).float(), proprio_min_span
+        )
         norm.action_scale.copy_(a_scale)
         norm.action_offset.copy_(a_offset)
         norm.proprio_scale.copy_(p_scale)
