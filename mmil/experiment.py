@@ -4,7 +4,8 @@ Usage::
 
     python -m mmil.experiment overall    --task pick_bottle_from_shelf [--preset cpu] [--seeds 0,1,2]
     python -m mmil.experiment viewpoints --task place_banana_on_plate
-    python -m mmil.experiment regions    --task pick_bottle_from_shelf [--episodes 15] [--dry-run]
+    python -m mmil.experiment regions    --task pick_bottle_from_shelf [--episodes 30] [--dry-run]
+    python -m mmil.experiment regions    --task pick_bottle_from_shelf --render
 
 Rows per experiment (the paper's tables):
 
@@ -16,8 +17,12 @@ Each (row, training seed) is one training run in ``--runs-dir``, named after a h
 resolved training config: the same config always maps to the same directory, and a run whose
 final checkpoint exists is not trained again. Every run is evaluated with the same
 ``--eval-seed``, so trial i starts from the same state for every row and seed (paired). The
-output folder gets ``<experiment>_<task>.md`` (ours: mean +- spread over seeds, beside the
-paper's numbers) and ``<experiment>_<task>.json`` (every run's results).
+``--out`` folder (default ``results/``) gets ``<experiment>_<task>.json`` (every run's trials,
+:mod:`mmil.evaluation.comparison`), ``.md`` (the table beside the paper's numbers, with Wilson
+intervals, and the paper's claims judged on paired trials, :mod:`mmil.evaluation.claims`) and
+``.png``. A (row, seed) found in the ``.json`` is not trained or evaluated again, so a grid can
+be completed over several sittings; ``--render`` redraws the ``.md`` and ``.png`` from the
+``.json`` alone.
 """
 
 from __future__ import annotations
@@ -32,17 +37,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
-from mmil.atomic import atomic_write_text, ensure_writable_dir
-from mmil.errors import ConfigError, check_choice, run_cli
-from mmil.evaluation.paper import (
-    PAPER_DISTANCE_STRATA,
-    PAPER_RESULTS,
-    PLACE,
-    ROW_TITLES,
-    VARIANT_TITLES,
+from mmil.atomic import ensure_writable_dir
+from mmil.errors import CheckpointError, ConfigError, check_choice, run_cli
+from mmil.evaluation.comparison import (
+    ExperimentRecords,
+    RunRecord,
+    comparison_table,
+    render,
 )
 from mmil.evaluation.results import EvalResult, VariantResult
-from mmil.evaluation.stats import mean_and_spread
 from mmil.keys import CAMERAS, HEAD, IN_HAND
 
 log = logging.getLogger(__name__)
@@ -174,7 +177,7 @@ def run_experiment(
     *,
     preset: str = "cpu",
     seeds: Sequence[int] = (0,),
-    episodes: int = 15,
+    episodes: int = 30,
     variants: Sequence[str] | None = None,
     eval_seed: int = 0,
     num_envs: int = 1,
@@ -185,11 +188,20 @@ def run_experiment(
     eval_fn: EvalFn | None = None,
     dry_run: bool = False,
     max_steps: int | None = None,
-) -> dict[str, list[EvalResult]]:
-    """Train what is missing, evaluate every run, write the comparison table.
+    rows: Sequence[str] | None = None,
+) -> dict[str, dict[int, EvalResult]]:
+    """Train what is missing, evaluate what has no record yet, write the records and the table.
+
+    A (row, seed) whose record with this protocol (``episodes``, ``eval_seed``) is in
+    ``out/<experiment>_<task>.json`` is neither trained nor evaluated again, even when its run
+    directory is gone; a finished run directory is evaluated without training; a run's own
+    ``eval/results.json`` with this protocol (the trainer's final evaluation) is reused. The
+    records, the Markdown table and the chart are rewritten after every run, so an interrupted
+    grid keeps what it measured. ``rows`` (labels) limits what is trained and evaluated now; the
+    table still shows every row that has records.
 
     Returns:
-        row label -> one :class:`EvalResult` per training seed (empty lists for a dry run).
+        row label -> training seed -> :class:`EvalResult` (empty for a dry run).
     """
     from mmil.eval import evaluate, resolve_variants
 
@@ -197,93 +209,102 @@ def run_experiment(
     if not seeds:
         raise ConfigError("seeds must name at least one training seed, e.g. --seeds 0,1,2")
     plan = plan_runs(experiment, task, preset, seeds, Path(runs_dir), dict(overrides or {}))
+    for label in rows or ():
+        check_choice("row", label, [row.label for row in ROWS[experiment]])
+    out = Path(out) if out is not None else Path(runs_dir)
     if not dry_run:
         # Before hours of training, not when the table is written at the end.
         ensure_writable_dir(runs_dir, "--runs-dir")
-        ensure_writable_dir(out if out is not None else runs_dir, "--out")
+        ensure_writable_dir(out, "--out")
+    records_path = ExperimentRecords.path(out, experiment, task)
+    records = (
+        ExperimentRecords.load(records_path)
+        if records_path.is_file()
+        else ExperimentRecords(experiment, task)
+    )
+    records.variants = list(names)
+    records.plan = [(row.label, seed, run_identity(cfg)) for row, seed, cfg in plan]
     train_fn = train_fn or default_train
     eval_fn = eval_fn or evaluate
-    results: dict[str, list[EvalResult]] = {row.label: [] for row in ROWS[experiment]}
     for row, seed, cfg in plan:
         run_dir = Path(cfg.run_dir)
+        key = (row.label, seed, run_identity(cfg), episodes, eval_seed)
+        record = records.find(key)
+        have = {v.name for v in record.result.variants} if record is not None else set()
+        missing = [n for n in names if n not in have]
         done = is_finished(run_dir, cfg.steps)
-        log.info("%s seed %d: %s (%s)", row.label, seed, run_dir, "reused" if done else "to train")
+        state = "measured" if not missing else "finished" if done else "train"
+        if rows and row.label not in rows:
+            state = "skipped: not in --rows"
+            missing = []
+        log.info("%s seed %d: %s (%s)", row.label, seed, run_dir, state)
         if dry_run:
-            print(f"{row.label:12s} seed {seed}: {run_dir} [{'finished' if done else 'train'}]")
+            print(f"{row.label:12s} seed {seed}: {run_dir} [{state}]")
+            continue
+        if not missing:
             continue
         if not done:
             run_dir = Path(train_fn(cfg))
-        res = eval_fn(
-            run_dir,
-            variants=names,
-            episodes=episodes,
-            num_envs=num_envs,
-            seed=eval_seed,
-            out=run_dir / "eval",
-            env_kwargs=None if max_steps is None else {"max_steps": max_steps},
-        )
+        measured = _own_evaluation(run_dir, missing, episodes, eval_seed, cfg.steps, max_steps)
+        todo = [n for n in missing if n not in {v.name for v in measured}]
+        if todo:
+            res = eval_fn(
+                run_dir,
+                variants=todo,
+                episodes=episodes,
+                num_envs=num_envs,
+                seed=eval_seed,
+                out=run_dir / "eval",
+                env_kwargs=None if max_steps is None else {"max_steps": max_steps},
+            )
+            measured += [v for v in res.variants if v.name in todo]
+        else:
+            res = EvalResult(task, row.label, seed=eval_seed, checkpoint=str(run_dir))
+        kept = [v for v in record.result.variants] if record is not None else []
+        res.variants = kept + measured
         res.method = row.label
-        results[row.label].append(res)
+        records.put(RunRecord(row.label, seed, key[2], run_dir.name, episodes, eval_seed, res))
+        records.save(records_path)
+        render(records, out)
+    results = {} if dry_run else records.planned()
     if not dry_run:
-        out = Path(out) if out is not None else Path(runs_dir)
-        write_comparison(experiment, task, names, results, out)
+        records.save(records_path)
+        render(records, out)
     return results
 
 
-def _rate_cell(rates: list[float]) -> str:
-    if not rates:
-        return "-"
-    mean, spread = mean_and_spread([100 * r for r in rates])
-    return f"{mean:.1f}" if len(rates) == 1 else f"{mean:.1f} ± {spread:.1f}"
-
-
-def comparison_table(
-    experiment: str, task: str, variants: Sequence[str], results: dict[str, list[EvalResult]]
-) -> str:
-    """Markdown: one row per method, per variant our mean ± spread over seeds and the paper's."""
-    header = ["method", "seeds"]
-    for v in variants:
-        header += [f"{VARIANT_TITLES.get(v, v)} (ours)", f"{VARIANT_TITLES.get(v, v)} (paper)"]
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    for label, runs in results.items():
-        cells = [ROW_TITLES.get(label, label), str(len(runs))]
-        for v in variants:
-            rates = [r.variant(v).rate for r in runs]
-            paper = PAPER_RESULTS.get(experiment, {}).get(label, {}).get(task, {}).get(v)
-            cells += [_rate_cell(rates), "-" if paper is None else f"{paper:.1f}"]
-        lines.append("| " + " | ".join(cells) + " |")
-    text = "\n".join(lines) + "\n"
-    if task == PLACE:
-        text += "\nBy initial robot-plate distance (all variants pooled):\n\n"
-        text += "| method | < 0.7 m (ours) | < 0.7 m (paper) | >= 0.7 m (ours) | >= 0.7 m (paper) |\n|---|---|---|---|---|\n"
-        for label, runs in results.items():
-            near, far = [], []
-            for r in runs:
-                pooled = VariantResult("all", [e for v in r.variants for e in v.records])
-                n, f = pooled.stratified()
-                near += [n.rate] if n.episodes else []
-                far += [f.rate] if f.episodes else []
-            paper = PAPER_DISTANCE_STRATA.get(label) if experiment == "viewpoints" else None
-            pn, pf = ("-", "-") if paper is None else (f"{paper[0]:.1f}", f"{paper[1]:.1f}")
-            text += f"| {ROW_TITLES.get(label, label)} | {_rate_cell(near)} | {pn} | {_rate_cell(far)} | {pf} |\n"
-    return text
-
-
-def write_comparison(
-    experiment: str,
-    task: str,
+def _own_evaluation(
+    run_dir: Path,
     variants: Sequence[str],
-    results: dict[str, list[EvalResult]],
-    out: Path,
-) -> Path:
-    """Write ``<experiment>_<task>.md`` and ``.json`` into ``out``; returns the Markdown path."""
-    out.mkdir(parents=True, exist_ok=True)
-    md = out / f"{experiment}_{task}.md"
-    title = f"# {experiment}: {task}\n\nSuccess rate % (mean ± sample std over training seeds; paper: 15 trials, one seed)\n\n"
-    atomic_write_text(md, title + comparison_table(experiment, task, variants, results))
-    payload = {label: [r.to_dict() for r in runs] for label, runs in results.items()}
-    atomic_write_text(out / f"{experiment}_{task}.json", json.dumps(payload, indent=2))
-    return md
+    episodes: int,
+    eval_seed: int,
+    steps: int,
+    max_steps: int | None,
+) -> list[VariantResult]:
+    """The variants of ``run_dir/eval/results.json`` measured with this protocol on the final
+    weights (the trainer's final evaluation writes that file), else none."""
+    path = run_dir / "eval" / "results.json"
+    if max_steps is not None or not path.is_file():
+        return []
+    try:
+        res = EvalResult.load_json(path)
+    except CheckpointError:
+        return []
+    if res.seed != eval_seed or res.step != steps:
+        return []
+    return [v for v in res.variants if v.name in variants and v.episodes == episodes]
+
+
+def render_experiment(experiment: str, task: str, out: Path) -> dict[str, Path]:
+    """Redraw ``out/<experiment>_<task>.md`` and ``.png`` from its ``.json`` records alone."""
+    check_choice("experiment", experiment, EXPERIMENTS)
+    path = ExperimentRecords.path(out, experiment, task)
+    if not path.is_file():
+        raise ConfigError(
+            f"no records to render: {str(path)!r} does not exist (run the experiment first, "
+            f"or point --out at the folder that holds {path.name})"
+        )
+    return render(ExperimentRecords.load(path), out)
 
 
 def _parse_seeds(text: str) -> list[int]:
@@ -330,8 +351,16 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="FIELD=VALUE",
         help="any other TrainConfig field, e.g. --set n_demos=30",
     )
-    parser.add_argument("--episodes", type=int, default=15, help="evaluation trials per variant")
+    parser.add_argument(
+        "--episodes", type=int, default=30, help="evaluation trials per variant (default 30)"
+    )
     parser.add_argument("--variants", default="", help="comma-separated variants (default: all)")
+    parser.add_argument(
+        "--rows",
+        default="",
+        help="comma-separated row labels to train and evaluate now, e.g. am,am+aug (default: "
+        "all); the table shows every row with records",
+    )
     parser.add_argument(
         "--eval-seed",
         type=int,
@@ -348,10 +377,20 @@ def build_parser() -> argparse.ArgumentParser:
         "--runs-dir", default="runs/experiments", help="where runs live (and are reused)"
     )
     parser.add_argument(
-        "--out", default=None, help="folder of the comparison table (default: --runs-dir)"
+        "--out",
+        default="results",
+        help="folder of the records <experiment>_<task>.json, the .md table and the .png chart; "
+        "records found there are reused (default: results)",
     )
     parser.add_argument(
-        "--dry-run", action="store_true", help="list the runs and whether they are finished"
+        "--dry-run",
+        action="store_true",
+        help="list the runs and whether they are measured, finished or to train",
+    )
+    parser.add_argument(
+        "--render",
+        action="store_true",
+        help="only redraw the .md table and the .png chart from the .json records in --out",
     )
     return parser
 
@@ -361,6 +400,10 @@ def main(argv: Sequence[str] | None = None, train_fn: Callable[[Any], Path] | No
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
 
     def body() -> int:
+        if args.render:
+            paths = render_experiment(args.experiment, args.task, Path(args.out))
+            print(Path(paths["markdown"]).read_text())
+            return 0
         overrides = _parse_set(args.set)
         if args.steps is not None:
             overrides["steps"] = args.steps
@@ -378,17 +421,19 @@ def main(argv: Sequence[str] | None = None, train_fn: Callable[[Any], Path] | No
             eval_seed=args.eval_seed,
             num_envs=args.num_envs,
             runs_dir=Path(args.runs_dir),
-            out=Path(args.out) if args.out else None,
+            out=Path(args.out),
             overrides=overrides,
             train_fn=train_fn,
             dry_run=args.dry_run,
             max_steps=args.max_steps,
+            rows=[r for r in args.rows.split(",") if r] or None,
         )
         if not args.dry_run:
             from mmil.eval import resolve_variants
 
             names = resolve_variants(args.task, variants or None)
             print(comparison_table(args.experiment, args.task, names, results))
+            print(f"records, table and chart in {args.out}")
         return 0
 
     return run_cli(body, "finished runs are kept; rerun the same command to continue")

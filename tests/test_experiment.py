@@ -92,17 +92,22 @@ def test_trains_missing_runs_reuses_finished_ones_and_evaluates_all_with_one_see
     run_experiment("regions", PICK, **kwargs)
     assert len(trainer.configs) == 6  # nothing trained the second time
     text = (tmp_path / f"regions_{PICK}.md").read_text()
-    # seed 0 -> 2/4, seed 1 -> 3/4: mean 62.5, sample std 17.7; paper AM ID = 100.0
-    assert "| AM | 2 | 62.5 ± 17.7 | 100.0 |" in text
+    # seed 0 -> 2/4, seed 1 -> 3/4: mean 62.5, sample std 17.7, pooled 5/8 in Wilson
+    # [30.6, 86.3]; paper AM ID = 100.0 (15/15)
+    assert "| AM | 2 | 62.5 ± 17.7 [30.6, 86.3] | 100.0 [79.6, 100.0] |" in text
     assert (tmp_path / f"regions_{PICK}.json").is_file()
 
 
 def test_place_comparison_adds_the_distance_strata_with_paper_numbers():
     res = FakeEvaluator()("r-s0-x", variants=["id", "ood_floor"])
-    text = comparison_table("viewpoints", PLACE, ["id", "ood_floor"], {"both": [res]})
+    text = comparison_table("viewpoints", PLACE, ["id", "ood_floor"], {"both": {0: res}})
     assert "< 0.7 m (ours)" in text
-    # near (< 0.7 m): trial 0, a success; far: trials 1-3, one success. Paper: 100.0 / 85.7.
-    assert "| o_h, o_f, o_p (proposal) | 100.0 | 100.0 | 33.3 | 85.7 |" in text
+    # Pooled over both variants: near (< 0.7 m) trial 0, 2/2; far trials 1-3, 2/6 (Wilson
+    # [34.2, 100] and [9.7, 70.0]). Paper: 100.0 / 85.7.
+    assert (
+        "| o_h, o_f, o_p (proposal) | 100.0 [34.2, 100.0] | 100.0 | 33.3 [9.7, 70.0] | 85.7 |"
+        in text
+    )
 
 
 def test_dry_run_trains_nothing(tmp_path, capsys):
@@ -194,3 +199,91 @@ def test_default_train_resumes_a_run_that_was_stopped(tmp_path, monkeypatch):
     config, kwargs = calls[-1]
     assert config is None and kwargs["resume"] == Path(cfg.run_dir)
     assert kwargs["resume_overrides"]["steps"] == cfg.steps
+
+
+def _kwargs(tmp_path, trainer, evaluator, **extra):
+    return dict(
+        preset="smoke",
+        seeds=[0],
+        episodes=4,
+        runs_dir=tmp_path / "runs",
+        out=tmp_path / "results",
+        train_fn=trainer,
+        eval_fn=evaluator,
+        **extra,
+    )
+
+
+def test_records_in_out_are_reused_even_without_the_run_dirs(tmp_path):
+    import shutil
+
+    trainer, evaluator = FakeTrainer(), FakeEvaluator()
+    run_experiment("regions", PICK, **_kwargs(tmp_path, trainer, evaluator))
+    assert len(trainer.configs) == 3 and len(evaluator.calls) == 3
+    shutil.rmtree(tmp_path / "runs")  # a new sitting: checkpoints gone, results/ committed
+    again = run_experiment("regions", PICK, **_kwargs(tmp_path, FakeTrainer(), FakeEvaluator()))
+    assert again["am"][0].variant("id").successes == 2
+    trainer2, evaluator2 = FakeTrainer(), FakeEvaluator()
+    run_experiment("regions", PICK, **_kwargs(tmp_path, trainer2, evaluator2))
+    assert trainer2.configs == [] and evaluator2.calls == []
+    # Another protocol (more trials) is a new measurement of the same runs.
+    run_experiment("regions", PICK, **{**_kwargs(tmp_path, trainer2, evaluator2), "episodes": 6})
+    assert len(trainer2.configs) == 3 and len(evaluator2.calls) == 3
+
+
+def test_only_variants_without_a_record_are_evaluated(tmp_path):
+    trainer, evaluator = FakeTrainer(), FakeEvaluator()
+    run_experiment("regions", PICK, **_kwargs(tmp_path, trainer, evaluator, variants=["id"]))
+    evaluator.calls.clear()
+    results = run_experiment(
+        "regions", PICK, **_kwargs(tmp_path, trainer, evaluator, variants=["id", "ood_shelf"])
+    )
+    assert len(trainer.configs) == 3
+    assert all(kw["variants"] == ["ood_shelf"] for _, kw in evaluator.calls)
+    assert [v.name for v in results["am+aug"][0].variants] == ["id", "ood_shelf"]
+
+
+def test_the_trainers_own_final_evaluation_is_reused_when_its_protocol_matches(tmp_path):
+    from mmil.trainers.config import TrainConfig
+
+    trainer, evaluator = FakeTrainer(), FakeEvaluator()
+    plan = plan_runs("regions", PICK, "smoke", [0], tmp_path / "runs", {})
+    steps = TrainConfig.preset("smoke").steps
+    for row, _, cfg in plan:
+        trainer(cfg)
+        records = [EpisodeRecord(i, i, row.label == "am", 5) for i in range(4)]
+        EvalResult(PICK, row.label, [VariantResult("id", records)], seed=0, step=steps).save_json(
+            Path(cfg.run_dir) / "eval" / "results.json"
+        )
+    results = run_experiment(
+        "regions", PICK, **_kwargs(tmp_path, FakeTrainer(), evaluator, variants=["id", "ood_shelf"])
+    )
+    assert all(kw["variants"] == ["ood_shelf"] for _, kw in evaluator.calls)
+    assert results["am"][0].variant("id").successes == 4
+    assert results["am+aug"][0].variant("id").successes == 0
+
+
+def test_render_redraws_from_the_records_alone_and_says_when_there_are_none(tmp_path, capsys):
+    run_experiment("regions", PICK, **_kwargs(tmp_path, FakeTrainer(), FakeEvaluator()))
+    md = tmp_path / "results" / f"regions_{PICK}.md"
+    before = md.read_text()
+    md.unlink()
+    (tmp_path / "results" / f"regions_{PICK}.png").unlink()
+    argv = ["regions", "--task", PICK, "--out", str(tmp_path / "results"), "--render"]
+    assert main(argv) == 0
+    assert md.read_text() == before
+    assert (tmp_path / "results" / f"regions_{PICK}.png").is_file()
+    capsys.readouterr()
+    assert main(["overall", "--task", PICK, "--out", str(tmp_path / "results"), "--render"]) == 2
+    assert "no records to render" in capsys.readouterr().err
+
+
+def test_rows_limit_what_is_trained_and_a_bad_row_is_named(tmp_path):
+    trainer = FakeTrainer()
+    results = run_experiment(
+        "regions", PICK, **_kwargs(tmp_path, trainer, FakeEvaluator(), rows=["am+aug"])
+    )
+    assert [c.method for c in trainer.configs] == ["am"] and trainer.configs[0].aug == "fractal"
+    assert results["am"] == {} and 0 in results["am+aug"]
+    with pytest.raises(ConfigError, match="'dp'.*am, aug, am\\+aug"):
+        run_experiment("regions", PICK, **_kwargs(tmp_path, trainer, FakeEvaluator(), rows=["dp"]))

@@ -7,7 +7,12 @@ import math
 import pytest
 
 from mmil.errors import ConfigError
-from mmil.evaluation.stats import Z_95, mean_and_spread, wilson_interval
+from mmil.evaluation.stats import (
+    Z_95,
+    mean_and_spread,
+    paired_difference_interval,
+    wilson_interval,
+)
 
 
 def _score_statistic(p: float, successes: int, trials: int) -> float:
@@ -68,3 +73,31 @@ def test_mean_and_spread_uses_sample_standard_deviation():
     assert mean_and_spread([0.5]) == (0.5, 0.0)
     with pytest.raises(ConfigError):
         mean_and_spread([])
+
+
+def test_paired_difference_matches_the_bonett_price_formula():
+    # 30 trials: 10 both, 12 only A, 1 only B, 7 neither.
+    diff, lo, hi = paired_difference_interval(10, 12, 1, 7)
+    p12, p21 = 13 / 32, 2 / 32
+    half = Z_95 * math.sqrt((p12 + p21 - (p12 - p21) ** 2) / 32)
+    assert diff == pytest.approx(11 / 30)
+    assert (lo, hi) == pytest.approx((p12 - p21 - half, p12 - p21 + half))
+
+
+def test_paired_difference_is_antisymmetric_and_stays_in_range():
+    d, lo, hi = paired_difference_interval(3, 5, 9, 13)
+    d2, lo2, hi2 = paired_difference_interval(3, 9, 5, 13)
+    assert (d, lo, hi) == pytest.approx((-d2, -hi2, -lo2))
+    assert paired_difference_interval(0, 30, 0, 0)[2] == 1.0
+    assert paired_difference_interval(0, 0, 30, 0)[1] == -1.0
+
+
+def test_paired_difference_of_identical_outcomes_keeps_a_width():
+    d, lo, hi = paired_difference_interval(15, 0, 0, 15)
+    assert d == 0.0 and lo < -0.05 and hi > 0.05
+
+
+@pytest.mark.parametrize("counts", [(-1, 0, 0, 3), (0, 0, 0, 0)])
+def test_paired_difference_raises_on_impossible_counts(counts):
+    with pytest.raises(ConfigError, match="pair counts"):
+        paired_difference_interval(*counts)

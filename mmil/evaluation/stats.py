@@ -72,3 +72,52 @@ def mean_and_spread(values: Sequence[float]) -> tuple[float, float]:
         return mean, 0.0
     var = sum((v - mean) ** 2 for v in values) / (len(values) - 1)
     return mean, math.sqrt(var)
+
+
+def paired_difference_interval(
+    both: int, only_a: int, only_b: int, neither: int, z: float = Z_95
+) -> tuple[float, float, float]:
+    """Difference of two success rates measured on the same trials, with its 95 % interval.
+
+    Trial ``i`` of method A and trial ``i`` of method B start from the same state, so their
+    outcomes are paired and only the discordant trials carry the difference. The interval is the
+    adjusted Wald interval of D. G. Bonett and R. M. Price ("Adjusted Wald confidence interval for
+    a difference of binomial proportions based on paired data", Journal of Educational and
+    Behavioral Statistics 37, 2012): one pseudo-trial added to each discordant cell, which keeps
+    its coverage near 95 % at 30 trials and, unlike Newcombe's hybrid score interval, never
+    collapses to a point when the two methods agree on every trial.
+
+    Args:
+        both: trials both methods solved.
+        only_a: trials only A solved.
+        only_b: trials only B solved.
+        neither: trials neither solved.
+        z: standard-normal quantile of the confidence level.
+
+    Returns:
+        ``(difference, lo, hi)``: rate of A minus rate of B (as measured) and its interval,
+        clipped to [-1, 1].
+
+    Raises:
+        ConfigError: a negative count or no trials at all.
+
+    Examples:
+        >>> d, lo, hi = paired_difference_interval(10, 12, 1, 7)
+        >>> round(d, 3), round(lo, 3), round(hi, 3)
+        (0.367, 0.139, 0.549)
+        >>> [round(x, 3) for x in paired_difference_interval(15, 0, 0, 15)]
+        [0.0, -0.087, 0.087]
+    """
+    counts = (both, only_a, only_b, neither)
+    if min(counts) < 0 or sum(counts) == 0:
+        raise ConfigError(
+            f"need non-negative pair counts with at least one trial, got both={both}, "
+            f"only_a={only_a}, only_b={only_b}, neither={neither}"
+        )
+    if z <= 0:
+        raise ConfigError(f"z must be positive, got {z}")
+    n = sum(counts)
+    p_a_only, p_b_only = (only_a + 1) / (n + 2), (only_b + 1) / (n + 2)
+    centre = p_a_only - p_b_only
+    half = z * math.sqrt((p_a_only + p_b_only - centre**2) / (n + 2))
+    return (only_a - only_b) / n, max(-1.0, centre - half), min(1.0, centre + half)

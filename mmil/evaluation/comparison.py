@@ -1,0 +1,327 @@
+"""An experiment's records and what is drawn from them: tables, chart and the claims' verdicts.
+
+``<experiment>_<task>.json`` (:class:`ExperimentRecords`) holds one record per (row, training
+seed, config identity, evaluation protocol) with every trial's outcome; it is the only input of
+the Markdown table, the PNG chart and the claims, so ``python -m mmil.experiment ... --render``
+redraws them without a checkpoint, and a grid can be completed over several sittings: a record
+found there is not trained or evaluated again. Layout::
+
+    {"format": 2, "experiment": "regions", "task": ..., "variants": [...],
+     "plan": [{"row", "seed", "identity"}, ...],          # the rows the table shows
+     "runs": [{"row", "seed", "identity", "run", "episodes", "eval_seed",
+               "result": <EvalResult.to_dict()>}, ...]}     # every record ever measured
+
+Cells are pooled over training seeds: ``mean ± sd`` of the per-seed rates when there are several
+seeds, then the Wilson 95 % interval of all their trials together; the paper's cells carry the
+Wilson interval of its 15 trials.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from mmil.atomic import atomic_write, atomic_write_text
+from mmil.errors import CheckpointError
+from mmil.evaluation.claims import claims_for, claims_table, goal_verdicts, judge
+from mmil.evaluation.paper import (
+    PAPER_DISTANCE_STRATA,
+    PAPER_RESULTS,
+    PLACE,
+    ROW_TITLES,
+    VARIANT_TITLES,
+)
+from mmil.evaluation.results import EvalResult, VariantResult
+from mmil.evaluation.stats import mean_and_spread, wilson_interval
+
+RECORDS_FORMAT = 2
+
+#: Trials per environment in the paper's tables.
+PAPER_TRIALS = 15
+
+
+@dataclass
+class RunRecord:
+    """One training run's evaluation inside an experiment.
+
+    Attributes:
+        row: the experiment row's label (``am+aug``, ``original``, ...).
+        seed: the training seed.
+        identity: hash of the training config fields that decide what is learned.
+        run: the run directory's name (in the experiment's ``--runs-dir``).
+        episodes: trials per variant.
+        eval_seed: seed of the evaluation trials (the same for every run: paired trials).
+        result: the evaluation, one :class:`VariantResult` per variant.
+    """
+
+    row: str
+    seed: int
+    identity: str
+    run: str
+    episodes: int
+    eval_seed: int
+    result: EvalResult
+
+    def key(self) -> tuple[str, int, str, int, int]:
+        return (self.row, self.seed, self.identity, self.episodes, self.eval_seed)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "row": self.row,
+            "seed": self.seed,
+            "identity": self.identity,
+            "run": self.run,
+            "episodes": self.episodes,
+            "eval_seed": self.eval_seed,
+            "result": self.result.to_dict(),
+        }
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> RunRecord:
+        return cls(
+            row=data["row"],
+            seed=int(data["seed"]),
+            identity=data["identity"],
+            run=data.get("run", ""),
+            episodes=int(data["episodes"]),
+            eval_seed=int(data["eval_seed"]),
+            result=EvalResult.from_dict(data["result"]),
+        )
+
+
+@dataclass
+class ExperimentRecords:
+    """Everything measured for one experiment on one task, and which rows the table shows."""
+
+    experiment: str
+    task: str
+    variants: list[str] = field(default_factory=list)
+    plan: list[tuple[str, int, str]] = field(default_factory=list)
+    runs: list[RunRecord] = field(default_factory=list)
+
+    def find(self, key: tuple[str, int, str, int, int]) -> RunRecord | None:
+        """The record measured with exactly this (row, seed, identity, episodes, eval seed)."""
+        return next((r for r in self.runs if r.key() == key), None)
+
+    def put(self, record: RunRecord) -> None:
+        """Add ``record``, replacing one with the same key."""
+        self.runs = [r for r in self.runs if r.key() != record.key()] + [record]
+
+    def planned(self) -> dict[str, dict[int, EvalResult]]:
+        """Row label -> training seed -> result, for the planned rows that have a record, in
+        plan order (rows without any record are present and empty)."""
+        out: dict[str, dict[int, EvalResult]] = {}
+        for row, seed, identity in self.plan:
+            out.setdefault(row, {})
+            match = [r for r in self.runs if (r.row, r.seed, r.identity) == (row, seed, identity)]
+            if match:
+                # Several protocols of the same run: the one with the most trials.
+                best = max(match, key=lambda r: r.episodes)
+                out[row][seed] = best.result
+        return out
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "format": RECORDS_FORMAT,
+            "experiment": self.experiment,
+            "task": self.task,
+            "variants": list(self.variants),
+            "plan": [{"row": r, "seed": s, "identity": i} for r, s, i in self.plan],
+            "runs": [r.to_dict() for r in self.runs],
+        }
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> ExperimentRecords:
+        if data.get("format") != RECORDS_FORMAT:
+            raise CheckpointError(
+                f"experiment records of format {data.get('format')!r} cannot be read; "
+                f"this version reads format {RECORDS_FORMAT}"
+            )
+        return cls(
+            experiment=data["experiment"],
+            task=data["task"],
+            variants=list(data.get("variants", [])),
+            plan=[(p["row"], int(p["seed"]), p["identity"]) for p in data.get("plan", [])],
+            runs=[RunRecord.from_dict(r) for r in data.get("runs", [])],
+        )
+
+    @staticmethod
+    def path(out: Path, experiment: str, task: str) -> Path:
+        return Path(out) / f"{experiment}_{task}.json"
+
+    @classmethod
+    def load(cls, path: Path) -> ExperimentRecords:
+        """Read records written by :meth:`save`; a damaged file is a ``CheckpointError``."""
+        try:
+            return cls.from_dict(json.loads(Path(path).read_text()))
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise CheckpointError(f"cannot read experiment records {str(path)!r}: {exc}") from exc
+
+    def save(self, path: Path) -> Path:
+        """Write atomically (a temp file beside ``path``, then a rename)."""
+        return atomic_write_text(path, json.dumps(self.to_dict(), indent=1))
+
+
+def _pooled(name: str, runs: Mapping[int, EvalResult]) -> VariantResult:
+    records = [
+        r for res in runs.values() for v in res.variants if v.name == name for r in v.records
+    ]
+    return VariantResult(name, records)
+
+
+def _cell(name: str, runs: Mapping[int, EvalResult]) -> str:
+    pooled = _pooled(name, runs)
+    if not pooled.episodes:
+        return "-"
+    rates = [
+        100 * v.rate for res in runs.values() for v in res.variants if v.name == name and v.episodes
+    ]
+    lo, hi = pooled.interval
+    mean, spread = mean_and_spread(rates)
+    head = f"{mean:.1f}" if len(rates) == 1 else f"{mean:.1f} ± {spread:.1f}"
+    return f"{head} [{100 * lo:.1f}, {100 * hi:.1f}]"
+
+
+def _paper_cell(rate: float | None) -> str:
+    if rate is None:
+        return "-"
+    lo, hi = wilson_interval(round(rate * PAPER_TRIALS / 100), PAPER_TRIALS)
+    return f"{rate:.1f} [{100 * lo:.1f}, {100 * hi:.1f}]"
+
+
+def comparison_table(
+    experiment: str,
+    task: str,
+    variants: Sequence[str],
+    results: Mapping[str, Mapping[int, EvalResult]],
+) -> str:
+    """Markdown: one row per method; per variant ours (see the module doc) and the paper's."""
+    header = ["method", "seeds"]
+    for v in variants:
+        header += [f"{VARIANT_TITLES.get(v, v)} (ours)", f"{VARIANT_TITLES.get(v, v)} (paper)"]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for label, runs in results.items():
+        cells = [ROW_TITLES.get(label, label), str(len(runs))]
+        for v in variants:
+            paper = PAPER_RESULTS.get(experiment, {}).get(label, {}).get(task, {}).get(v)
+            cells += [_cell(v, runs), _paper_cell(paper)]
+        lines.append("| " + " | ".join(cells) + " |")
+    text = "\n".join(lines) + "\n"
+    if task == PLACE:
+        text += "\nBy initial robot-plate distance (all variants pooled):\n\n"
+        text += (
+            "| method | < 0.7 m (ours) | < 0.7 m (paper) | >= 0.7 m (ours) | >= 0.7 m (paper) |\n"
+            "|---|---|---|---|---|\n"
+        )
+        for label, runs in results.items():
+            near, far = [], []
+            for res in runs.values():
+                pooled = VariantResult("all", [e for v in res.variants for e in v.records])
+                n, f = pooled.stratified()
+                near.append(n)
+                far.append(f)
+            paper = PAPER_DISTANCE_STRATA.get(label) if experiment == "viewpoints" else None
+            pn, pf = ("-", "-") if paper is None else (f"{paper[0]:.1f}", f"{paper[1]:.1f}")
+            text += (
+                f"| {ROW_TITLES.get(label, label)} | {_strata_cell(near)} | {pn} | "
+                f"{_strata_cell(far)} | {pf} |\n"
+            )
+    return text
+
+
+def _strata_cell(parts: Sequence[VariantResult]) -> str:
+    pooled = VariantResult("all", [r for p in parts for r in p.records])
+    rates = [100 * p.rate for p in parts if p.episodes]
+    if not pooled.episodes:
+        return "-"
+    mean, spread = mean_and_spread(rates)
+    lo, hi = pooled.interval
+    head = f"{mean:.1f}" if len(rates) == 1 else f"{mean:.1f} ± {spread:.1f}"
+    return f"{head} [{100 * lo:.1f}, {100 * hi:.1f}]"
+
+
+def comparison_chart(
+    experiment: str,
+    task: str,
+    variants: Sequence[str],
+    results: Mapping[str, Mapping[int, EvalResult]],
+    path: Path,
+) -> Path:
+    """PNG: per variant one bar per row (all seeds' trials pooled, Wilson error bars) and the
+    paper's rate as a black tick on the bar."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [label for label, runs in results.items() if runs]
+    width = 0.8 / max(1, len(rows))
+    fig, ax = plt.subplots(figsize=(2.0 + 1.3 * len(variants) * max(1, len(rows)) ** 0.5, 3.8))
+    for i, label in enumerate(rows):
+        xs, rates, errs = [], [], [[], []]
+        for j, name in enumerate(variants):
+            pooled = _pooled(name, results[label])
+            if not pooled.episodes:
+                continue
+            lo, hi = pooled.interval
+            x = j - 0.4 + width * (i + 0.5)
+            xs.append(x)
+            rates.append(100 * pooled.rate)
+            errs[0].append(100 * (pooled.rate - lo))
+            errs[1].append(100 * (hi - pooled.rate))
+            paper = PAPER_RESULTS.get(experiment, {}).get(label, {}).get(task, {}).get(name)
+            if paper is not None:
+                ax.plot([x - width / 2, x + width / 2], [paper, paper], color="black", lw=2)
+        ax.bar(xs, rates, width, yerr=errs, capsize=3, label=ROW_TITLES.get(label, label))
+    ax.plot([], [], color="black", lw=2, label="paper")
+    ax.set_xticks(range(len(variants)), [VARIANT_TITLES.get(v, v) for v in variants], fontsize=8)
+    ax.set_ylim(0, 105)
+    ax.set_ylabel("success rate [%]")
+    ax.set_title(f"{experiment}: {task}")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    fig.tight_layout()
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=120)
+    plt.close(fig)
+    return atomic_write(path, lambda handle: handle.write(buffer.getvalue()))
+
+
+def render(records: ExperimentRecords, out: Path) -> dict[str, Path]:
+    """Write ``<experiment>_<task>.md`` (table, strata, claims) and ``.png`` into ``out``."""
+    experiment, task, variants = records.experiment, records.task, records.variants
+    results = records.planned()
+    episodes = sorted({r.episodes for r in records.runs})
+    verdicts = [judge(c, results) for c in claims_for(experiment, task)]
+    goals = goal_verdicts(experiment, task, variants, results)
+    text = (
+        f"# {experiment}: {task}\n\n"
+        f"Success rate % per environment: ours pooled over training seeds (mean ± sd of the "
+        f"per-seed rates when there are several) with the Wilson 95 % interval of all their "
+        f"trials ({', '.join(map(str, episodes)) or '-'} per seed and environment, the same "
+        f"trial seeds for every row); the paper's {PAPER_TRIALS} trials with their Wilson "
+        f"interval.\n\n" + comparison_table(experiment, task, variants, results)
+    )
+    if verdicts:
+        text += (
+            "\n## Claims\n\nPaired difference (better minus worse row) over the same trials, "
+            "with its 95 % interval (Bonett-Price). Reproduced: the interval is above 0; not "
+            "reproduced: it is below half the paper's difference; else inconclusive.\n\n" + claims_table(verdicts)
+        )
+    if goals:
+        text += (
+            "\n## Goal\n\nOut of distribution AM + Aug above the rival row with the paired "
+            "interval above 0; in distribution within 5 points of the best row (rates pooled "
+            "over seeds).\n\n" + claims_table(goals)
+        )
+    out = Path(out)
+    md = atomic_write_text(out / f"{experiment}_{task}.md", text)
+    paths = {"markdown": md}
+    if any(results.values()):
+        paths["chart"] = comparison_chart(
+            experiment, task, variants, results, out / f"{experiment}_{task}.png"
+        )
+    return paths

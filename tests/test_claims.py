@@ -1,0 +1,94 @@
+"""The paper's claims judged on paired trials: pairing, verdict rules, the project's goal."""
+
+from __future__ import annotations
+
+import pytest
+
+from mmil.evaluation.claims import (
+    INCONCLUSIVE,
+    MET,
+    NOT_MET,
+    NOT_REPRODUCED,
+    NOT_RUN,
+    PAPER_CLAIMS,
+    REPRODUCED,
+    Claim,
+    claims_for,
+    goal_verdicts,
+    judge,
+    paired_counts,
+)
+from mmil.evaluation.paper import PAPER_RESULTS, PICK, PLACE
+from mmil.evaluation.results import EpisodeRecord, EvalResult, VariantResult
+
+SHELF = "ood_shelf"
+CLAIM = Claim("AM + Aug beats AM on OOD-shelf", "regions", PICK, "am+aug", "am", (SHELF,))
+
+
+def result(outcomes: dict[str, list[bool]]) -> EvalResult:
+    variants = [
+        VariantResult(name, [EpisodeRecord(i, 100 + i, ok, 10) for i, ok in enumerate(wins)])
+        for name, wins in outcomes.items()
+    ]
+    return EvalResult(PICK, "x", variants)
+
+
+def test_pairs_trials_by_seed_variant_and_trial_index():
+    better = {0: result({SHELF: [True, True, False]}), 1: result({SHELF: [True]})}
+    worse = {0: result({SHELF: [True, False, True]}), 2: result({SHELF: [False]})}
+    # seed 1 has no partner; seed 0: (T,T) both, (T,F) only better, (F,T) only worse.
+    assert paired_counts(better, worse, (SHELF,)) == (1, 1, 1, 0)
+    assert paired_counts(better, worse, ("id",)) == (0, 0, 0, 0)
+
+
+def test_a_large_paired_gain_is_reproduced():
+    results = {
+        "am+aug": {0: result({SHELF: [True] * 30})},
+        "am": {0: result({SHELF: [False] * 30})},
+    }
+    verdict = judge(CLAIM, results)
+    assert verdict.verdict == REPRODUCED
+    assert verdict.pairs == 30 and verdict.difference == 1.0
+    assert verdict.interval[0] > 0.8
+    assert verdict.paper_difference == pytest.approx(100.0)
+
+
+def test_no_gain_where_the_paper_reports_100_points_is_not_reproduced():
+    same = [i % 2 == 0 for i in range(30)]
+    results = {"am+aug": {0: result({SHELF: same})}, "am": {0: result({SHELF: same})}}
+    assert judge(CLAIM, results).verdict == NOT_REPRODUCED
+
+
+def test_a_small_gain_on_few_trials_is_inconclusive():
+    results = {
+        "am+aug": {0: result({SHELF: [True, True, False, False]})},
+        "am": {0: result({SHELF: [True, False, False, False]})},
+    }
+    small = Claim("x", "regions", PICK, "am+aug", "aug", (SHELF,))  # paper: +33.3
+    assert judge(small, {"am+aug": results["am+aug"], "aug": results["am"]}).verdict == INCONCLUSIVE
+
+
+def test_a_claim_without_both_rows_is_not_run():
+    verdict = judge(CLAIM, {"am+aug": {0: result({SHELF: [True]})}})
+    assert verdict.verdict == NOT_RUN and verdict.difference is None
+
+
+def test_every_paper_claim_names_rows_and_variants_the_paper_reports():
+    for claim in PAPER_CLAIMS:
+        assert claim.paper_difference is not None, claim.text
+        rows = PAPER_RESULTS[claim.experiment]
+        assert claim.better in rows and claim.worse in rows
+    assert {c.task for c in claims_for("viewpoints", PLACE)} == {PLACE}
+    assert claims_for("regions", PLACE) == []
+
+
+def test_goal_checks_every_ood_variant_and_the_id_tolerance():
+    wins, losses = [True] * 30, [False] * 30
+    results = {
+        "am+aug": {0: result({"id": [True] * 27 + [False] * 3, SHELF: wins, "ood_light": losses})},
+        "am": {0: result({"id": wins, SHELF: losses, "ood_light": losses})},
+    }
+    verdicts = goal_verdicts("regions", PICK, ["id", SHELF, "ood_light"], results)
+    assert [v.verdict for v in verdicts] == [NOT_MET, MET, NOT_MET]  # ID: 90 vs 100 = -10 points
+    assert verdicts[0].difference == pytest.approx(-0.1)
+    assert goal_verdicts("viewpoints", PICK, ["id"], results) == []
