@@ -33,7 +33,7 @@ import json
 import logging
 import sys
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -52,19 +52,10 @@ log = logging.getLogger(__name__)
 
 EXPERIMENTS: tuple[str, ...] = ("overall", "viewpoints", "regions")
 
-# Training fields that do not change what is learned; they stay out of the run's identity.
-_NOT_IDENTITY = (
-    "run_dir",
-    "progress",
-    "final_eval",
-    "eval_every",
-    "eval_episodes",
-    "eval_variants",
-    "logger",
-    "num_workers",
-    "num_threads",
-    "device",
-)
+# Fields the trainer lets a resume change (``RESUMABLE_FIELDS``) that still change what is
+# learned, so they stay in a run's identity: the step count sets the learning-rate schedule, the
+# precision the arithmetic.
+_IDENTITY_DESPITE_RESUMABLE = ("steps", "precision")
 
 
 @dataclass(frozen=True)
@@ -125,8 +116,15 @@ def default_train(config: Any) -> Path:
 
 
 def run_identity(config: Any) -> str:
-    """Short hash of the training config fields that decide what is learned."""
-    fields = {k: v for k, v in config.to_dict().items() if k not in _NOT_IDENTITY}
+    """Short hash of what decides what is learned: the training fields (all but where results
+    go, how often to log, checkpoint or evaluate, and on which device) and the policy preset's
+    hyperparameters, so a changed preset is never mistaken for a finished run."""
+    from mmil.policies.config import PolicyConfig
+    from mmil.trainers.config import RESUMABLE_FIELDS
+
+    ignored = set(RESUMABLE_FIELDS) - set(_IDENTITY_DESPITE_RESUMABLE)
+    fields = {k: v for k, v in config.to_dict().items() if k not in ignored}
+    fields["policy_preset"] = PolicyConfig.preset(config.preset_name).to_dict()
     text = json.dumps(fields, sort_keys=True)
     return hashlib.sha1(text.encode()).hexdigest()[:10]
 
@@ -189,6 +187,7 @@ def run_experiment(
     dry_run: bool = False,
     max_steps: int | None = None,
     rows: Sequence[str] | None = None,
+    curve_steps: Sequence[int] = (),
 ) -> dict[str, dict[int, EvalResult]]:
     """Train what is missing, evaluate what has no record yet, write the records and the table.
 
@@ -198,7 +197,9 @@ def run_experiment(
     ``eval/results.json`` with this protocol (the trainer's final evaluation) is reused. The
     records, the Markdown table and the chart are rewritten after every run, so an interrupted
     grid keeps what it measured. ``rows`` (labels) limits what is trained and evaluated now; the
-    table still shows every row that has records.
+    table still shows every row that has records. ``curve_steps`` also scores each run's
+    checkpoints of those steps on the same trials (the step curve); the runs then keep all their
+    checkpoints (``keep_checkpoints`` does not change what is learned, so not the run's name).
 
     Returns:
         row label -> training seed -> :class:`EvalResult` (empty for a dry run).
@@ -211,6 +212,8 @@ def run_experiment(
     plan = plan_runs(experiment, task, preset, seeds, Path(runs_dir), dict(overrides or {}))
     for label in rows or ():
         check_choice("row", label, [row.label for row in ROWS[experiment]])
+    if curve_steps:
+        plan = [(row, seed, _keeping_curve(cfg, curve_steps)) for row, seed, cfg in plan]
     out = Path(out) if out is not None else Path(runs_dir)
     if not dry_run:
         # Before hours of training, not when the table is written at the end.
@@ -228,7 +231,7 @@ def run_experiment(
     eval_fn = eval_fn or evaluate
     for row, seed, cfg in plan:
         run_dir = Path(cfg.run_dir)
-        key = (row.label, seed, run_identity(cfg), episodes, eval_seed)
+        key = (row.label, seed, run_identity(cfg), episodes, eval_seed, None)
         record = records.find(key)
         have = {v.name for v in record.result.variants} if record is not None else set()
         missing = [n for n in names if n not in have]
@@ -266,11 +269,92 @@ def run_experiment(
         records.put(RunRecord(row.label, seed, key[2], run_dir.name, episodes, eval_seed, res))
         records.save(records_path)
         render(records, out)
+    for row, seed, cfg in [] if dry_run else plan:
+        if (rows and row.label not in rows) or not is_finished(Path(cfg.run_dir), cfg.steps):
+            continue
+        for step in curve_steps:
+            _score_step(
+                records,
+                row.label,
+                seed,
+                cfg,
+                step,
+                names,
+                episodes,
+                eval_seed,
+                eval_fn,
+                num_envs,
+                max_steps,
+            )
+            records.save(records_path)
+            render(records, out)
     results = {} if dry_run else records.planned()
     if not dry_run:
         records.save(records_path)
         render(records, out)
     return results
+
+
+def _keeping_curve(cfg: Any, curve_steps: Sequence[int]) -> Any:
+    """``cfg`` keeping every checkpoint, after checking each curve step is one it writes."""
+    for step in curve_steps:
+        if not 0 < step < cfg.steps or step % cfg.checkpoint_every:
+            raise ConfigError(
+                f"curve step {step} is not a checkpoint of the run: valid steps are multiples of "
+                f"checkpoint_every={cfg.checkpoint_every} below steps={cfg.steps}"
+            )
+    keep = max(cfg.keep_checkpoints, cfg.steps // cfg.checkpoint_every + 1)
+    return replace(cfg, keep_checkpoints=keep)
+
+
+def _score_step(
+    records: ExperimentRecords,
+    label: str,
+    seed: int,
+    cfg: Any,
+    step: int,
+    names: Sequence[str],
+    episodes: int,
+    eval_seed: int,
+    eval_fn: EvalFn,
+    num_envs: int,
+    max_steps: int | None,
+) -> None:
+    """Add the record of checkpoint ``step`` of one run (the variants it lacks), if that
+    checkpoint is still on disk."""
+    from mmil.trainers.checkpoint import CHECKPOINT_DIR, checkpoint_name
+
+    run_dir = Path(cfg.run_dir)
+    key = (label, seed, run_identity(cfg), episodes, eval_seed, step)
+    record = records.find(key)
+    have = {v.name for v in record.result.variants} if record is not None else set()
+    todo = [n for n in names if n not in have]
+    if not todo:
+        return
+    if not (run_dir / CHECKPOINT_DIR / checkpoint_name(step)).is_file():
+        log.warning(
+            "%s seed %d: no checkpoint of step %d in %s, left out of the curve",
+            label,
+            seed,
+            step,
+            run_dir,
+        )
+        return
+    res = eval_fn(
+        run_dir,
+        variants=todo,
+        episodes=episodes,
+        num_envs=num_envs,
+        seed=eval_seed,
+        out=run_dir / f"eval-step{step}",
+        env_kwargs=None if max_steps is None else {"max_steps": max_steps},
+        step=step,
+    )
+    res.variants = (list(record.result.variants) if record is not None else []) + [
+        v for v in res.variants if v.name in todo
+    ]
+    res.method, res.step = label, step
+    records.put(RunRecord(label, seed, key[2], run_dir.name, episodes, eval_seed, res, step))
 
 
 def _own_evaluation(
@@ -307,12 +391,12 @@ def render_experiment(experiment: str, task: str, out: Path) -> dict[str, Path]:
     return render(ExperimentRecords.load(path), out)
 
 
-def _parse_seeds(text: str) -> list[int]:
+def _parse_seeds(text: str, flag: str = "--seeds") -> list[int]:
     try:
         return [int(s) for s in text.split(",") if s.strip()]
     except ValueError as exc:
         raise ConfigError(
-            f"--seeds expects comma-separated integers such as 0,1,2, got {text!r}"
+            f"{flag} expects comma-separated integers such as 0,1,2, got {text!r}"
         ) from exc
 
 
@@ -355,6 +439,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--episodes", type=int, default=30, help="evaluation trials per variant (default 30)"
     )
     parser.add_argument("--variants", default="", help="comma-separated variants (default: all)")
+    parser.add_argument(
+        "--curve-steps",
+        default="",
+        help="comma-separated checkpoint steps also scored on the same trials, e.g. 1000,2000 "
+        "(the step curve; runs then keep every checkpoint)",
+    )
     parser.add_argument(
         "--rows",
         default="",
@@ -427,6 +517,7 @@ def main(argv: Sequence[str] | None = None, train_fn: Callable[[Any], Path] | No
             dry_run=args.dry_run,
             max_steps=args.max_steps,
             rows=[r for r in args.rows.split(",") if r] or None,
+            curve_steps=_parse_seeds(args.curve_steps, "--curve-steps"),
         )
         if not args.dry_run:
             from mmil.eval import resolve_variants

@@ -36,8 +36,8 @@ def test_records_round_trip_and_replace_by_key(tmp_path):
     back = ExperimentRecords.load(path)
     assert back.to_dict() == rec.to_dict()
     assert len(back.runs) == 4
-    assert back.find(("am", 0, "abc", 4, 0)).result.variant("id").successes == 1
-    assert back.find(("am", 0, "abc", 30, 0)) is None
+    assert back.find(("am", 0, "abc", 4, 0, None)).result.variant("id").successes == 1
+    assert back.find(("am", 0, "abc", 30, 0, None)) is None
 
 
 def test_planned_rows_ignore_records_of_other_configs():

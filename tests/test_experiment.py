@@ -287,3 +287,66 @@ def test_rows_limit_what_is_trained_and_a_bad_row_is_named(tmp_path):
     assert results["am"] == {} and 0 in results["am+aug"]
     with pytest.raises(ConfigError, match="'dp'.*am, aug, am\\+aug"):
         run_experiment("regions", PICK, **_kwargs(tmp_path, trainer, FakeEvaluator(), rows=["dp"]))
+
+
+class CheckpointingTrainer(FakeTrainer):
+    """Also leaves the intermediate checkpoints a real run with ``keep_checkpoints`` keeps."""
+
+    def __call__(self, config):
+        from mmil.trainers.checkpoint import checkpoint_name
+
+        run = super().__call__(config)
+        kept = range(config.checkpoint_every, config.steps, config.checkpoint_every)
+        for step in (
+            list(kept)[-config.keep_checkpoints + 1 :] if config.keep_checkpoints > 1 else []
+        ):
+            (run / "checkpoints" / checkpoint_name(step)).write_bytes(b"mid")
+        return run
+
+
+def test_curve_steps_score_kept_checkpoints_on_the_same_trials(tmp_path):
+    trainer, evaluator = CheckpointingTrainer(), FakeEvaluator()
+    extra = dict(
+        preset="smoke", seeds=[0], episodes=4, runs_dir=tmp_path / "runs", out=tmp_path / "o"
+    )
+    run_experiment(
+        "regions",
+        PICK,
+        **extra,
+        train_fn=trainer,
+        eval_fn=evaluator,
+        rows=["am"],
+        variants=["id"],
+        overrides={"steps": 6},
+        curve_steps=[2, 4],
+    )
+    assert trainer.configs[0].keep_checkpoints >= 4  # every checkpoint kept for the curve
+    steps = [kw.get("step") for _, kw in evaluator.calls]
+    assert steps == [None, 2, 4]
+    assert all(kw["seed"] == 0 for _, kw in evaluator.calls)
+    text = (tmp_path / "o" / f"regions_{PICK}.md").read_text()
+    assert "## Success against training steps" in text
+    assert "| AM | 2 | 50.0 [15.0, 85.0] |" in text
+    assert (tmp_path / "o" / f"regions_{PICK}_steps.png").is_file()
+    evaluator.calls.clear()
+    run_experiment(
+        "regions",
+        PICK,
+        **extra,
+        train_fn=trainer,
+        eval_fn=evaluator,
+        rows=["am"],
+        variants=["id"],
+        overrides={"steps": 6},
+        curve_steps=[2, 4],
+    )
+    assert evaluator.calls == []  # every point found in the records
+
+
+def test_a_curve_step_that_is_no_checkpoint_is_refused_before_training(tmp_path):
+    trainer = FakeTrainer()
+    with pytest.raises(ConfigError, match="curve step 3 .*checkpoint_every=2"):
+        run_experiment(
+            "regions", PICK, **_kwargs(tmp_path, trainer, FakeEvaluator()), curve_steps=[3]
+        )
+    assert trainer.configs == []

@@ -56,6 +56,8 @@ class RunRecord:
         episodes: trials per variant.
         eval_seed: seed of the evaluation trials (the same for every run: paired trials).
         result: the evaluation, one :class:`VariantResult` per variant.
+        step: the checkpoint step scored for a point of the step curve; ``None`` for the run's
+            final (EMA) policy.
     """
 
     row: str
@@ -65,9 +67,10 @@ class RunRecord:
     episodes: int
     eval_seed: int
     result: EvalResult
+    step: int | None = None
 
-    def key(self) -> tuple[str, int, str, int, int]:
-        return (self.row, self.seed, self.identity, self.episodes, self.eval_seed)
+    def key(self) -> tuple[str, int, str, int, int, int | None]:
+        return (self.row, self.seed, self.identity, self.episodes, self.eval_seed, self.step)
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -77,6 +80,7 @@ class RunRecord:
             "run": self.run,
             "episodes": self.episodes,
             "eval_seed": self.eval_seed,
+            "step": self.step,
             "result": self.result.to_dict(),
         }
 
@@ -90,6 +94,7 @@ class RunRecord:
             episodes=int(data["episodes"]),
             eval_seed=int(data["eval_seed"]),
             result=EvalResult.from_dict(data["result"]),
+            step=None if data.get("step") is None else int(data["step"]),
         )
 
 
@@ -103,8 +108,9 @@ class ExperimentRecords:
     plan: list[tuple[str, int, str]] = field(default_factory=list)
     runs: list[RunRecord] = field(default_factory=list)
 
-    def find(self, key: tuple[str, int, str, int, int]) -> RunRecord | None:
-        """The record measured with exactly this (row, seed, identity, episodes, eval seed)."""
+    def find(self, key: tuple[str, int, str, int, int, int | None]) -> RunRecord | None:
+        """The record measured with exactly this (row, seed, identity, episodes, eval seed,
+        step)."""
         return next((r for r in self.runs if r.key() == key), None)
 
     def put(self, record: RunRecord) -> None:
@@ -117,12 +123,30 @@ class ExperimentRecords:
         out: dict[str, dict[int, EvalResult]] = {}
         for row, seed, identity in self.plan:
             out.setdefault(row, {})
-            match = [r for r in self.runs if (r.row, r.seed, r.identity) == (row, seed, identity)]
+            match = [
+                r
+                for r in self.runs
+                if (r.row, r.seed, r.identity) == (row, seed, identity) and r.step is None
+            ]
             if match:
                 # Several protocols of the same run: the one with the most trials.
                 best = max(match, key=lambda r: r.episodes)
                 out[row][seed] = best.result
         return out
+
+    def curve(self) -> dict[str, dict[int, dict[int, EvalResult]]]:
+        """Row label -> checkpoint step -> training seed -> result, for the planned rows: the
+        step-curve records plus each final record at its weights' step."""
+        out: dict[str, dict[int, dict[int, EvalResult]]] = {}
+        planned = set(self.plan)
+        for r in sorted(self.runs, key=lambda r: r.episodes):
+            if (r.row, r.seed, r.identity) not in planned:
+                continue
+            step = r.step if r.step is not None else r.result.step
+            if step is None:
+                continue
+            out.setdefault(r.row, {}).setdefault(step, {})[r.seed] = r.result
+        return {row: dict(sorted(steps.items())) for row, steps in out.items()}
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -290,6 +314,64 @@ def comparison_chart(
     return atomic_write(path, lambda handle: handle.write(buffer.getvalue()))
 
 
+def curve_table(
+    variants: Sequence[str], curve: Mapping[str, Mapping[int, Mapping[int, EvalResult]]]
+) -> str:
+    """Markdown: per row and checkpoint step, each variant's pooled rate and Wilson interval."""
+    header = ["method", "step", *(VARIANT_TITLES.get(v, v) for v in variants)]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for label, steps in curve.items():
+        for step, runs in steps.items():
+            cells = [_cell(v, runs) for v in variants]
+            lines.append(f"| {ROW_TITLES.get(label, label)} | {step} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def curve_chart(
+    experiment: str,
+    task: str,
+    variants: Sequence[str],
+    curve: Mapping[str, Mapping[int, Mapping[int, EvalResult]]],
+    path: Path,
+) -> Path:
+    """PNG: one panel per variant, success rate (pooled over seeds, Wilson band) against the
+    training step, one line per row."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(
+        1, len(variants), figsize=(2.6 * len(variants) + 0.8, 2.9), squeeze=False
+    )
+    for ax, name in zip(axes[0], variants):
+        for label, steps in curve.items():
+            xs, ys, los, his = [], [], [], []
+            for step, runs in steps.items():
+                pooled = _pooled(name, runs)
+                if not pooled.episodes:
+                    continue
+                lo, hi = pooled.interval
+                xs.append(step)
+                ys.append(100 * pooled.rate)
+                los.append(100 * lo)
+                his.append(100 * hi)
+            if xs:
+                (line,) = ax.plot(xs, ys, marker="o", label=ROW_TITLES.get(label, label))
+                ax.fill_between(xs, los, his, color=line.get_color(), alpha=0.15)
+        ax.set_title(VARIANT_TITLES.get(name, name), fontsize=9)
+        ax.set_ylim(0, 102)
+        ax.set_xlabel("training step", fontsize=8)
+    axes[0][0].set_ylabel("success rate [%]")
+    axes[0][-1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    fig.suptitle(f"{experiment}: {task}", fontsize=9)
+    fig.tight_layout()
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=110)
+    plt.close(fig)
+    return atomic_write(path, lambda handle: handle.write(buffer.getvalue()))
+
+
 def render(records: ExperimentRecords, out: Path) -> dict[str, Path]:
     """Write ``<experiment>_<task>.md`` (table, strata, claims) and ``.png`` into ``out``."""
     experiment, task, variants = records.experiment, records.task, records.variants
@@ -309,7 +391,8 @@ def render(records: ExperimentRecords, out: Path) -> dict[str, Path]:
         text += (
             "\n## Claims\n\nPaired difference (better minus worse row) over the same trials, "
             "with its 95 % interval (Bonett-Price). Reproduced: the interval is above 0; not "
-            "reproduced: it is below half the paper's difference; else inconclusive.\n\n" + claims_table(verdicts)
+            "reproduced: it is below half the paper's difference; else inconclusive.\n\n"
+            + claims_table(verdicts)
         )
     if goals:
         text += (
@@ -317,11 +400,21 @@ def render(records: ExperimentRecords, out: Path) -> dict[str, Path]:
             "interval above 0; in distribution within 5 points of the best row (rates pooled "
             "over seeds).\n\n" + claims_table(goals)
         )
+    curve = records.curve()
+    if any(len(steps) > 1 for steps in curve.values()):
+        text += (
+            "\n## Success against training steps\n\nThe same runs' checkpoints (the final row of "
+            "each method is its EMA policy), the same trials.\n\n" + curve_table(variants, curve)
+        )
     out = Path(out)
     md = atomic_write_text(out / f"{experiment}_{task}.md", text)
     paths = {"markdown": md}
     if any(results.values()):
         paths["chart"] = comparison_chart(
             experiment, task, variants, results, out / f"{experiment}_{task}.png"
+        )
+    if any(len(steps) > 1 for steps in curve.values()):
+        paths["curve"] = curve_chart(
+            experiment, task, variants, curve, out / f"{experiment}_{task}_steps.png"
         )
     return paths
