@@ -4,12 +4,16 @@ Usage::
 
     python -m mmil.attribution --checkpoint RUN_DIR --variant id --trial 3 [--out strip.png]
         [--every 8] [--max-columns 12] [--seed S]
+    python -m mmil.attribution --checkpoint AM_RUN AUG_RUN AM_AUG_RUN --labels AM Aug "AM + Aug"
+        --variant ood_shelf --trial 3 --out compare.png
 
 Replays trial ``--trial`` of ``--variant`` from the same initial state as ``python -m mmil.eval
 --seed S`` (the policy's sampling noise, and so the motion, can differ from the evaluation run),
 and at every ``--every``-th step (default: each replanning, Ta steps) computes the GradCAM map of
 the predicted action for each camera. The PNG has one row per camera, time left to right, each
-tile the camera image with the map blended over it.
+tile the camera image with the map blended over it. Given several checkpoints (the paper's
+attribution figure: AM, Aug and AM + Aug), each replays the same trial from the same initial
+state and their strips are stacked, one block per policy, columns at the same time steps.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -37,7 +42,7 @@ from mmil.keys import CAMERAS, PROPRIO, rgb_key
 
 
 def attribution_strip(
-    checkpoint: str | Path,
+    checkpoint: str | Path | Sequence[str | Path],
     variant: str,
     trial: int,
     out: str | Path | None = None,
@@ -48,23 +53,39 @@ def attribution_strip(
     max_steps: int | None = None,
     scale: int = 3,
     device: str = "cpu",
+    labels: Sequence[str] | None = None,
 ) -> Path:
     """Roll trial ``trial`` of ``variant`` out and save its GradCAM strip; returns the PNG path.
 
+    Args:
+        checkpoint: a run directory or policy file, or several to compare (stacked strips,
+            default ``out`` inside the first one's run).
+        labels: one title per checkpoint (default: each one's method).
+
     Raises:
         CheckpointError: bad checkpoint. UnknownVariantError: bad variant.
-        ConfigError: negative trial or non-positive ``every`` / ``max_columns``.
+        ConfigError: negative trial, non-positive ``every`` / ``max_columns``, checkpoints of
+            different tasks, or a labels count that differs from the checkpoints'.
     """
-    from mmil.envs import make_env
     from mmil.eval import EVAL_DIR, resolve_variants
-    from mmil.policies import ChunkedActor
     from mmil.trainers.distributed import DistInfo, resolve_device
 
+    checkpoints = [checkpoint] if isinstance(checkpoint, (str, Path)) else list(checkpoint)
+    if not checkpoints:
+        raise ConfigError("attribution needs at least one checkpoint")
+    if labels is not None and len(labels) != len(checkpoints):
+        raise ConfigError(
+            f"got {len(labels)} labels for {len(checkpoints)} checkpoints; give one per checkpoint"
+        )
     device = str(resolve_device(device, DistInfo()))
-    loaded = load_checkpoint(checkpoint, device)
-    resolve_variants(loaded.task, [variant])
-    cfg = loaded.policy.config
-    every = cfg.n_action_steps if every is None else every
+    loaded = [load_checkpoint(c, device) for c in checkpoints]
+    tasks = sorted({ck.task for ck in loaded})
+    if len(tasks) > 1:
+        raise ConfigError(
+            f"checkpoints of different tasks cannot share a trial: {', '.join(tasks)}"
+        )
+    resolve_variants(loaded[0].task, [variant])
+    every = loaded[0].policy.config.n_action_steps if every is None else every
     if trial < 0 or every < 1 or max_columns < 1 or seed < 0:
         raise ConfigError(
             f"need trial >= 0, every >= 1, max_columns >= 1, seed >= 0; got {trial}, {every}, "
@@ -75,9 +96,45 @@ def attribution_strip(
     path = (
         Path(out)
         if out is not None
-        else loaded.run_dir / EVAL_DIR / f"gradcam_{variant}_trial{trial:02d}.png"
+        else loaded[0].run_dir / EVAL_DIR / f"gradcam_{variant}_trial{trial:02d}.png"
     )
     ensure_writable_file(path, "--out")
+    blocks = [
+        _strip(
+            ck,
+            variant,
+            trial,
+            seed,
+            every,
+            max_columns,
+            max_steps,
+            scale,
+            labels[i] if labels is not None else ck.method,
+        )
+        for i, ck in enumerate(loaded)
+    ]
+    width = max(b.shape[1] for b in blocks)
+    padded = [np.pad(b, ((0, 4), (0, width - b.shape[1]), (0, 0))) for b in blocks]
+    atomic_write_png(path, np.concatenate(padded, axis=0)[:-4])
+    return path
+
+
+def _strip(
+    loaded: Any,
+    variant: str,
+    trial: int,
+    seed: int,
+    every: int,
+    max_columns: int,
+    max_steps: int | None,
+    scale: int,
+    title: str,
+) -> np.ndarray:
+    """One policy's strip: a title bar, then one row of tiles per camera."""
+    from mmil.envs import make_env
+    from mmil.policies import ChunkedActor
+
+    cfg = loaded.policy.config
     kwargs = {
         "task": loaded.task,
         "variant": variant,
@@ -138,7 +195,9 @@ def attribution_strip(
     bar.close()
     rows = [np.concatenate([col[r] for col in columns], axis=1) for r in range(len(cfg.views))]
     strip = np.concatenate(rows, axis=0)
-    label = f"{loaded.method} {variant} trial {trial}: {'success' if success else 'failure'} after {step} steps"
+    label = (
+        f"{title} {variant} trial {trial}: {'success' if success else 'failure'} after {step} steps"
+    )
     bar_img = np.zeros((22, strip.shape[1], 3), np.uint8)
     cv2.putText(
         bar_img,
@@ -150,10 +209,8 @@ def attribution_strip(
         1,
         cv2.LINE_AA,
     )
-    strip = np.concatenate([bar_img, strip], axis=0)
-    atomic_write_png(path, strip)
     env.close()
-    return path
+    return np.concatenate([bar_img, strip], axis=0)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -162,7 +219,14 @@ def build_parser() -> argparse.ArgumentParser:
         description="GradCAM pixel attribution per camera over one evaluation episode, saved as a PNG strip.",
     )
     parser.add_argument(
-        "--checkpoint", required=True, help="training run directory (or checkpoint/policy file)"
+        "--checkpoint",
+        required=True,
+        nargs="+",
+        help="training run directory (or checkpoint/policy file); several are stacked, each "
+        "replaying the same trial",
+    )
+    parser.add_argument(
+        "--labels", nargs="+", default=None, help="one title per checkpoint (default: the method)"
     )
     parser.add_argument(
         "--variant", default="id", help="variant of the checkpoint's task (default id)"
@@ -204,6 +268,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             max_columns=args.max_columns,
             max_steps=args.max_steps,
             device=args.device,
+            labels=args.labels,
         )
         print(path)
         return 0

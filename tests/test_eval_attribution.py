@@ -86,6 +86,25 @@ def test_cli_writes_a_strip_with_one_row_per_camera(tmp_path):
     assert np.isfinite(img).all()
 
 
+def test_cli_stacks_several_policies_on_the_same_trial_and_checks_labels(tmp_path, capsys):
+    import cv2
+
+    torch.manual_seed(0)
+    extra = {"task": "place_banana_on_plate", "image_size": [28, 36]}
+    paths = []
+    for i, method in enumerate(("am", "original")):
+        cfg = PolicyConfig.preset("smoke", method=method, proprio_dim=9, extra=extra)
+        paths.append(str(save_policy(tmp_path / f"p{i}.pt", DiffusionPolicy(cfg))))
+    out = tmp_path / "compare.png"
+    args = ["--checkpoint", *paths, "--every", "1", "--max-steps", "2", "--out", str(out)]
+    assert main([*args, "--labels", "AM", "Aug"]) == 0
+    h, _ = cfg.image_shape
+    block = 22 + 2 * 3 * h  # caption + two camera rows at scale 3
+    assert cv2.imread(str(out)).shape[0] == 2 * block + 4
+    assert main([*args, "--labels", "AM"]) == 2
+    assert "got 1 labels for 2 checkpoints" in capsys.readouterr().err
+
+
 def test_cli_reports_unknown_variant(tmp_path, capsys):
     extra = {"task": "place_banana_on_plate", "image_size": [28, 36]}
     ckpt = save_policy(
