@@ -57,6 +57,11 @@ EXPERIMENTS: tuple[str, ...] = ("overall", "viewpoints", "regions")
 # precision the arithmetic.
 _IDENTITY_DESPITE_RESUMABLE = ("steps", "precision")
 
+# Training fields added after records were first committed under results/, with the value that
+# reproduces how those runs were trained: at that value a field stays out of the hash, so adding
+# it does not orphan the records; any other value is part of the run's identity.
+_NEUTRAL_WHEN: dict[str, Any] = {}
+
 
 @dataclass(frozen=True)
 class Row:
@@ -123,7 +128,11 @@ def run_identity(config: Any) -> str:
     from mmil.trainers.config import RESUMABLE_FIELDS
 
     ignored = set(RESUMABLE_FIELDS) - set(_IDENTITY_DESPITE_RESUMABLE)
-    fields = {k: v for k, v in config.to_dict().items() if k not in ignored}
+    fields = {
+        k: v
+        for k, v in config.to_dict().items()
+        if k not in ignored and not (k in _NEUTRAL_WHEN and v == _NEUTRAL_WHEN[k])
+    }
     fields["policy_preset"] = PolicyConfig.preset(config.preset_name).to_dict()
     text = json.dumps(fields, sort_keys=True)
     return hashlib.sha1(text.encode()).hexdigest()[:10]

@@ -350,3 +350,20 @@ def test_a_curve_step_that_is_no_checkpoint_is_refused_before_training(tmp_path)
             "regions", PICK, **_kwargs(tmp_path, trainer, FakeEvaluator()), curve_steps=[3]
         )
     assert trainer.configs == []
+
+
+def test_a_field_added_later_keeps_old_identities_at_its_neutral_value(monkeypatch):
+    from mmil.trainers.config import TrainConfig
+
+    import mmil.experiment as experiment
+
+    cfg = TrainConfig.preset("smoke", aug_p=0.5)
+    before = experiment.run_identity(cfg)
+    monkeypatch.setattr(experiment, "_NEUTRAL_WHEN", {"aug_p": 0.5})
+    assert experiment.run_identity(cfg) != before  # the field left the hash
+    assert experiment.run_identity(
+        TrainConfig.preset("smoke", aug_p=0.7)
+    ) != experiment.run_identity(cfg)
+    assert experiment.run_identity(
+        TrainConfig.preset("smoke", keep_checkpoints=9)
+    ) == experiment.run_identity(TrainConfig.preset("smoke"))
