@@ -125,7 +125,7 @@ def run_identity(config: Any) -> str:
     go, how often to log, checkpoint or evaluate, and on which device) and the policy preset's
     hyperparameters, so a changed preset is never mistaken for a finished run."""
     from mmil.policies.config import PolicyConfig
-    from mmil.trainers.config import RESUMABLE_FIELDS
+    from mmil.trainers.config import RESUMABLE_FIELDS, task_policy_defaults
 
     ignored = set(RESUMABLE_FIELDS) - set(_IDENTITY_DESPITE_RESUMABLE)
     fields = {
@@ -133,7 +133,10 @@ def run_identity(config: Any) -> str:
         for k, v in config.to_dict().items()
         if k not in ignored and not (k in _NEUTRAL_WHEN and v == _NEUTRAL_WHEN[k])
     }
-    fields["policy_preset"] = PolicyConfig.preset(config.preset_name).to_dict()
+    policy = PolicyConfig.preset(
+        config.preset_name, **task_policy_defaults(config.task, config.preset_name)
+    )
+    fields["policy_preset"] = policy.to_dict()
     text = json.dumps(fields, sort_keys=True)
     return hashlib.sha1(text.encode()).hexdigest()[:10]
 

@@ -144,3 +144,15 @@ def test_ill_typed_run_config_is_refused_at_load_with_the_field_name():
 def test_lr_nan_flag_is_a_config_error():
     with pytest.raises(ConfigError, match="lr must be a finite float, got nan"):
         parse_args(["--preset", "smoke", "--lr", "nan"])
+
+
+def test_place_runs_longer_chunks_by_default_and_a_flag_wins():
+    from mmil.trainers.config import RunConfig, TrainConfig
+
+    place = TrainConfig.preset("cpu", task="place_banana_on_plate")
+    assert RunConfig.resolve(place, proprio_dim=9).policy.n_action_steps == 15
+    assert RunConfig.resolve(TrainConfig.preset("cpu"), proprio_dim=9).policy.n_action_steps == 8
+    chosen = RunConfig.resolve(place, proprio_dim=9, policy_overrides={"n_action_steps": 8})
+    assert chosen.policy.n_action_steps == 8
+    smoke = TrainConfig.preset("smoke", task="place_banana_on_plate")
+    assert RunConfig.resolve(smoke, proprio_dim=9).policy.n_action_steps == 4

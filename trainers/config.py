@@ -352,7 +352,7 @@ class RunConfig:
             proprio_dim=proprio_dim,
             # Notes that make an exported policy file self-describing for mmil.eval.
             extra={"task": train.task, "image_size": list(train.image_size), "aug": train.aug},
-            **overrides,
+            **{**task_policy_defaults(train.task, train.preset_name), **overrides},
         )
         return cls(train=train, policy=policy)
 
@@ -370,6 +370,29 @@ class RunConfig:
         if set(data) != {"train", "policy"}:
             raise ConfigError(f"a run config needs keys train and policy, got {sorted(data)}")
         return cls(TrainConfig.from_dict(data["train"]), PolicyConfig.from_dict(data["policy"]))
+
+
+#: Policy fields whose best value depends on the task, applied over the preset (cpu and paper,
+#: whose horizon is 16) unless a ``--policy-*`` flag sets them.
+#:
+#: Place runs 15 of its 16 predicted actions per chunk. Measured on one place checkpoint (AM +
+#: Aug, cpu preset, trained with Ta = 8) on the same 30 trials per variant: Ta = 8 gave ID 40 %,
+#: OOD-floor 20 %, light 40 %, colour 23 %, every failure a timeout at the release (the policy
+#: opens for a step, replans, closes again); Ta = 15 gave 86.7 / 90 / 90 / 90 %. Pick keeps the
+#: paper's Ta = 8: its default checkpoint gave ID 100 %, distractor 90, shelf 90, light 93.3 %
+#: at Ta = 8 against 76.7 / 80 / 60 / 83.3 % at Ta = 15 (reaching for the bottle needs the
+#: closed loop). Both in README ("What the default run gives") and ``results/default_*``.
+TASK_POLICY_DEFAULTS: dict[str, dict[str, Any]] = {
+    "place_banana_on_plate": {"n_action_steps": 15},
+}
+
+
+def task_policy_defaults(task: str, preset: str) -> dict[str, Any]:
+    """The :data:`TASK_POLICY_DEFAULTS` of ``task`` for ``preset`` (none for ``smoke``, whose
+    horizon of 8 has room for at most 7 actions per chunk)."""
+    if preset == "smoke":
+        return {}
+    return dict(TASK_POLICY_DEFAULTS.get(task, {}))
 
 
 def config_identity(run_dict: dict[str, Any]) -> dict[str, Any]:
