@@ -7,6 +7,11 @@ Collects scripted-expert episodes of both tasks (every variant), then runs
 * ``colour``  : :class:`ColorPromptDetector` (no privileged data; the training default) + tracker,
 * ``flow``    : the baseline, ground truth at t=0 warped by DIS optical flow alone.
 
+Besides every variant of both tasks it tracks :data:`LOOKALIKES`: pick episodes with two or three
+blue objects of bottle-like size next to the blue bottle, so that colour alone cannot tell them
+apart. Each method runs twice, with the renderer's robot mask and without it (the key removed, as
+on a recording from a real robot that renders no self-mask).
+
 For each it prints, per task object (bottle; banana, plate) and camera, the mean and 10th
 percentile IoU and the share of steps below 0.3 IoU over steps where the object shows more than
 20 pixels, and frames/s per camera. The per-object ground truth is rendered by the benchmark
@@ -14,13 +19,14 @@ itself (privileged, for measuring only); the trackers never see it after t=0.
 
 Usage::
 
-    python benchmarks/masks.py --episodes 3
+    python benchmarks/masks.py --episodes 3 [--cache /tmp/mask-episodes]
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -29,6 +35,7 @@ from mmil.envs import TASKS, make_env
 from mmil.envs.experts import make_expert
 from mmil.envs.render import CameraRig
 from mmil.envs.scene import TASK_OBJECTS, geom_ids_with_prefix
+from mmil.envs.variants import Distractor, Variant, get_variant
 from mmil.transforms import (
     FlowColorTracker,
     GroundTruthDetector,
@@ -40,6 +47,22 @@ from tqdm import tqdm
 from mmil.keys import ACTION, CAMERAS, NEXT, gt_mask_key, rgb_key, robot_mask_key
 
 MIN_PIXELS = 20
+
+#: Same-colour look-alikes: blue objects of the bottle's size near the (blue) bottle.
+_BLUE = (0.12, 0.42, 0.88, 1.0)
+LOOKALIKES: tuple[Variant, ...] = (
+    Variant(
+        "lookalike_blue",
+        "pick_bottle_from_shelf",
+        distractor_count=(2, 3),
+        distractors=(
+            Distractor("cylinder", (0.028, 0.06), _BLUE),
+            Distractor("box", (0.025, 0.025, 0.07), _BLUE),
+            Distractor("capsule", (0.025, 0.05), _BLUE),
+            Distractor("sphere", (0.04,), _BLUE),
+        ),
+    ),
+)
 
 
 class FlowOnlyTracker(Tracker):
@@ -72,9 +95,9 @@ class FlowOnlyTracker(Tracker):
         return FlowOnlyTracker()
 
 
-def collect(task: str, variant: str, seed: int, size: tuple[int, int]):
+def collect(task: str, variant: Variant, seed: int, size: tuple[int, int]):
     """One expert episode: a [T] tensordict of observations, and per-object gt [T, cams, O, H, W]."""
-    env = make_env(task, variant, seed=seed, image_size=size)
+    env = make_env(task, variant=variant, seed=seed, image_size=size)
     base, expert = env.base_env, make_expert(task)
     td = env.reset()
     expert.reset(env)
@@ -99,6 +122,25 @@ def collect(task: str, variant: str, seed: int, size: tuple[int, int]):
         rig.close()
     env.close()
     return torch.stack(steps), np.stack(objects)
+
+
+def cached_collect(cache: Path | None, task: str, variant: Variant, seed: int, size):
+    """:func:`collect`, kept in ``cache`` (one file per episode) when a folder is given."""
+    if cache is None:
+        return collect(task, variant, seed, size)
+    path = cache / f"{task}-{variant.name}-{seed}-{size[0]}x{size[1]}.pt"
+    if path.is_file():
+        data = torch.load(path, weights_only=False)
+        return data["steps"], data["objects"]
+    steps, objects = collect(task, variant, seed, size)
+    cache.mkdir(parents=True, exist_ok=True)
+    torch.save({"steps": steps, "objects": objects}, path)
+    return steps, objects
+
+
+def without_robot_mask(steps):
+    """The episode as a real robot's recording would be: no renderer self-mask."""
+    return steps.exclude(*[robot_mask_key(c) for c in CAMERAS])
 
 
 def evaluate(transform: MaskTracker, episodes, task: str):
@@ -134,16 +176,19 @@ def main() -> None:
     parser.add_argument(
         "--refine", default="none", choices=("none", "grabcut"), help="tracker outline refinement"
     )
+    parser.add_argument("--cache", default=None, help="folder keeping the collected episodes")
     args = parser.parse_args()
     torch.set_num_threads(1)
     cv2.setNumThreads(1)
     size = tuple(args.image_size)
     data = {}
-    jobs = [(task, v) for task in TASKS for v in TASKS[task]]
+    cache = Path(args.cache) if args.cache else None
+    jobs = [(task, get_variant(task, v)) for task in TASKS for v in TASKS[task]]
+    jobs += [(v.task, v) for v in LOOKALIKES]
     for task, variant in tqdm(jobs, desc="collect", unit="variant"):
         for i in range(args.episodes):
-            steps, objects = collect(task, variant, args.seed + 1000 * i + 1, size)
-            data.setdefault(task, []).append((variant, steps, objects))
+            steps, objects = cached_collect(cache, task, variant, args.seed + 1000 * i + 1, size)
+            data.setdefault(task, []).append((variant.name, steps, objects))
     methods = {
         "gt@t0": lambda task: MaskTracker(
             detector=GroundTruthDetector(), tracker=FlowColorTracker(refine=args.refine)
@@ -155,31 +200,39 @@ def main() -> None:
         f"\n{sum(len(v) for v in data.values())} episodes, {sum(s.batch_size[0] for v in data.values() for _, s, _ in v)} steps, "
         f"{size[0]}x{size[1]}, refine={args.refine}; CPU shared with other jobs: fps is noisy"
     )
-    print(f"{'method':7} {'object':7} {'camera':8} {'mean':>6} {'p10':>6} {'<0.3':>6} {'n':>5}")
+    print(f"{'method':16} {'object':7} {'camera':8} {'mean':>6} {'p10':>6} {'<0.3':>6} {'n':>5}")
     summary, per_variant = {}, {}
     for name, make in methods.items():
-        spf_all = []
-        for task, episodes in data.items():
-            ious, spf = evaluate(make(task), episodes, task)
-            spf_all.append(spf)
-            pooled: dict[tuple[str, str], list[float]] = {}
-            for (variant, obj, cam), values in ious.items():
-                pooled.setdefault((obj, cam), []).extend(values)
-                if name == "colour":
-                    per_variant[(variant, obj, cam)] = np.asarray(values)
-            for (obj, cam), values in pooled.items():
-                v = np.asarray(values)
-                summary[(name, obj, cam)] = v.mean()
-                print(
-                    f"{name:7} {obj:7} {cam:8} {v.mean():6.3f} {np.percentile(v, 10):6.3f} {(v < 0.3).mean():6.1%} {len(v):5d}"
-                )
-        print(f"{name:7} frames/s per camera: {1 / np.mean(spf_all):.0f}")
-    print("\ncolour detector per variant:")
-    for (variant, obj, cam), v in per_variant.items():
-        print(f"  {variant:15} {obj:7} {cam:8} mean {v.mean():.3f} p10 {np.percentile(v, 10):.3f}")
+        for robot in (True, False):
+            if name == "flow" and not robot:
+                continue
+            label = name if robot else f"{name}/no-robot"
+            spf_all = []
+            for task, episodes in data.items():
+                if not robot:
+                    episodes = [(v, without_robot_mask(s), o) for v, s, o in episodes]
+                ious, spf = evaluate(make(task), episodes, task)
+                spf_all.append(spf)
+                pooled: dict[tuple[str, str], list[float]] = {}
+                for (variant, obj, cam), values in ious.items():
+                    pooled.setdefault((obj, cam), []).extend(values)
+                    if name == "colour":
+                        per_variant[(label, variant, obj, cam)] = np.asarray(values)
+                for (obj, cam), values in pooled.items():
+                    v = np.asarray(values)
+                    summary[(label, obj, cam)] = v.mean()
+                    print(
+                        f"{label:16} {obj:7} {cam:8} {v.mean():6.3f} {np.percentile(v, 10):6.3f} {(v < 0.3).mean():6.1%} {len(v):5d}"
+                    )
+            print(f"{label:16} frames/s per camera: {1 / np.mean(spf_all):.0f}")
+    print("\ncolour detector per variant (goal: mean >= 0.85 and p10 >= 0.6 in every row):")
+    for (label, variant, obj, cam), v in per_variant.items():
+        p10 = np.percentile(v, 10)
+        ok = "ok" if v.mean() >= 0.85 and p10 >= 0.6 else "MISSED"
+        print(f"  {label:16} {variant:15} {obj:7} {cam:8} mean {v.mean():.3f} p10 {p10:.3f} {ok}")
     print("\nmean IoU ratio colour / flow-only baseline:")
-    for (name, obj, cam), value in summary.items():
-        if name == "colour":
+    for (label, obj, cam), value in summary.items():
+        if label == "colour":
             print(f"  {obj:7} {cam:8} {value / max(summary[('flow', obj, cam)], 1e-9):5.2f}x")
 
 

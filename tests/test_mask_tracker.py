@@ -165,10 +165,11 @@ def test_replay_buffer_episode_application_leaves_the_source_unchanged():
     assert (masks[mask_key("head")][:half] == masks[mask_key("head")][half:]).all()
 
 
-def test_raises_if_robot_mask_is_missing():
-    td = blob_tensordict(("head",)).exclude(robot_mask_key("head"))
-    with pytest.raises(TransformInputError, match="robot_mask"):
-        MaskTracker(cameras=["head"])(td)
+def test_tracks_without_a_robot_mask_as_a_real_robot_recording_may_lack_it():
+    td = blob_tensordict(("head",), occlude=(100, 100)).exclude(robot_mask_key("head"))
+    out = MaskTracker(cameras=["head"], task=PICK)(td)
+    masks, truth = out[mask_key("head")][:, 0].numpy(), td[gt_mask_key("head")][:, 0].numpy()
+    assert min(iou(m, g) for m, g in zip(masks, truth)) > 0.85
 
 
 def test_raises_if_rgb_is_missing():

@@ -115,3 +115,37 @@ def test_flow_color_tracker_finds_a_second_object_entering_a_view_that_tracks_th
     truth = (hand(5) != 110).any(-1)
     assert iou(results["always"], truth) > 0.9
     assert iou(results["collapse"], truth) < 0.8
+
+
+def test_flow_color_tracker_leaves_a_same_colour_lookalike_beside_the_object_alone():
+    from _mask_scenes import BLUE
+
+    ep = blob_episode(occlude=(100, 100))  # no occlusion; the blob moves right by 1 px a step
+    lookalike = np.zeros(ep["gt"].shape[1:], bool)
+    lookalike[16:32, 4:7] = True  # static, 1 px left of the blob at t=0, same blue
+    ep["rgb"][:, lookalike] = BLUE
+    masks = _run(FlowColorTracker(), ep)
+    assert not any((m & lookalike).any() for m in masks[1:])
+    assert min(iou(m, g) for m, g in zip(masks[1:], ep["gt"][1:])) > 0.85
+
+
+def test_flow_color_tracker_re_detects_an_object_it_has_seen_only_near_its_last_place():
+    from _mask_scenes import BLUE
+
+    ep = blob_episode(occlude=(8, 13))  # the arm hides the blob fully for 5 steps
+    far = np.zeros(ep["gt"].shape[1:], bool)
+    far[2:10, 52:60] = True  # a blue look-alike in a far corner, from step 9 on
+    ep["rgb"][9:, far] = BLUE
+    masks = _run(FlowColorTracker(), ep)
+    assert not any((m & far).any() for m in masks[1:])
+    assert min(iou(masks[t], ep["gt"][t]) for t in range(14, len(masks))) > 0.85
+
+
+def test_flow_color_tracker_runs_without_a_robot_mask():
+    ep = blob_episode(occlude=(100, 100))
+    tracker = FlowColorTracker()
+    none = np.zeros(ep["gt"].shape[1:], bool)
+    frames = lambda t: {"head": CameraFrame(ep["rgb"][t], none, robot_known=False)}  # noqa: E731
+    tracker.start(frames(0), {"head": ep["gt"][0]})
+    masks = [tracker.track(frames(t))["head"] for t in range(1, len(ep["rgb"]))]
+    assert min(iou(m, g) for m, g in zip(masks, ep["gt"][1:])) > 0.85

@@ -124,12 +124,15 @@ class ColorModel:
         the plate. Each connected region of the t=0 masks counts as an object, so a small part
         of a region (a cap, a highlight) never makes its object "missing".
         """
-        seen = _blur(np.bincount(index[mask], minlength=LEVELS**3).astype(np.float64)) > 0
         missing = np.zeros(LEVELS**3, bool)
-        for hist in self.objects:
-            if hist[seen].sum() < 0.5:
-                missing |= hist > 0.02
+        for i in self.missing_objects(index, mask):
+            missing |= self.objects[i] > 0.02
         return missing if missing.any() else None
+
+    def missing_objects(self, index: np.ndarray, mask: np.ndarray) -> list[int]:
+        """Indices into :attr:`objects` of the t=0 object views whose colours ``mask`` lacks."""
+        seen = _blur(np.bincount(index[mask], minlength=LEVELS**3).astype(np.float64)) > 0
+        return [i for i, hist in enumerate(self.objects) if hist[seen].sum() < 0.5]
 
     def posterior(self, index: np.ndarray) -> np.ndarray:
         """P(object | colour) per pixel for equal priors, ``(H, W)`` float32 in [0, 1]."""

@@ -26,14 +26,17 @@ class CameraFrame:
     Args:
         rgb: uint8 ``(H, W, 3)`` image.
         robot_mask: bool ``(H, W)`` pixels of the robot's own body (fair input: a real robot
-            renders it from joint states and camera calibration).
+            renders it from joint states and camera calibration); all False when unknown.
         gt_mask: bool ``(H, W)`` simulator ground truth of the task objects, or None. Only
             :class:`GroundTruthDetector` may read it, and only at t=0.
+        robot_known: False when the recording has no robot mask (``robot_mask`` is then all
+            False and says nothing): trackers must not read "not robot" into it.
     """
 
     rgb: np.ndarray
     robot_mask: np.ndarray
     gt_mask: np.ndarray | None = None
+    robot_known: bool = True
 
 
 Frames = Mapping[str, CameraFrame]

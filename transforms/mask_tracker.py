@@ -19,20 +19,21 @@ from .detectors import TASK_PROMPTS, CameraFrame, ColorPromptDetector, Detector
 from .trackers import FlowColorTracker, Tracker
 
 
-def _check_images(td: TensorDictBase, camera: str) -> tuple[torch.Tensor, ...]:
-    """The camera's rgb and robot mask, validated; both keys are required."""
-    for key in (rgb_key(camera), robot_mask_key(camera)):
-        if key not in td.keys(include_nested=True):
-            raise TransformInputError(
-                f"MaskTracker needs key {key!r} for camera {camera!r}; the tensordict has "
-                + ", ".join(str(k) for k in td.keys(include_nested=True, leaves_only=True))
-            )
-    rgb, robot = td.get(rgb_key(camera)), td.get(robot_mask_key(camera))
+def _check_images(td: TensorDictBase, camera: str) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """The camera's rgb and robot mask (None where the recording has none), validated."""
+    if rgb_key(camera) not in td.keys(include_nested=True):
+        raise TransformInputError(
+            f"MaskTracker needs key {rgb_key(camera)!r} for camera {camera!r}; the tensordict has "
+            + ", ".join(str(k) for k in td.keys(include_nested=True, leaves_only=True))
+        )
+    rgb, robot = td.get(rgb_key(camera)), td.get(robot_mask_key(camera), None)
     lead = td.batch_dims
     if rgb.dtype != torch.uint8 or rgb.dim() != lead + 3 or rgb.shape[lead] != 3:
         raise TransformInputError(
             f"{rgb_key(camera)} must be uint8 [..., 3, H, W], got {rgb.dtype} {tuple(rgb.shape)}"
         )
+    if robot is None:
+        return rgb, None
     if robot.dtype != torch.bool or tuple(robot.shape[lead:]) != (1, *rgb.shape[-2:]):
         raise TransformInputError(
             f"{robot_mask_key(camera)} must be bool [..., 1, {rgb.shape[-2]}, {rgb.shape[-1]}] "
@@ -49,8 +50,9 @@ def _frames(td: TensorDictBase, cameras: Sequence[str], with_gt: bool) -> dict[s
         gt = td.get(gt_mask_key(cam), None) if with_gt else None
         frames[cam] = CameraFrame(
             np.ascontiguousarray(rgb.permute(1, 2, 0).cpu().numpy()),
-            robot[0].cpu().numpy(),
+            np.zeros(rgb.shape[-2:], bool) if robot is None else robot[0].cpu().numpy(),
             None if gt is None else gt[0].cpu().numpy().astype(bool),
+            robot_known=robot is not None,
         )
     return frames
 
@@ -59,7 +61,8 @@ class MaskTracker(Transform):
     """Fills ``("observation", cam, "mask")`` from a t=0 detection tracked through the episode.
 
     Key contract: ``in_keys = [("observation", cam, "rgb") ...]`` (uint8 ``[..., 3, H, W]``),
-    also reading ``("observation", cam, "robot_mask")`` (bool ``[..., 1, H, W]``) and, for
+    also reading ``("observation", cam, "robot_mask")`` (bool ``[..., 1, H, W]``) where the data
+    has it (a recording from a real robot may not: the tracker then runs without it) and, for
     :class:`GroundTruthDetector` only and at t=0 only, ``("observation", cam, "gt_mask")``;
     ``out_keys = [("observation", cam, "mask") ...]`` (bool ``[..., 1, H, W]``).
 
@@ -173,17 +176,25 @@ class MaskTracker(Transform):
             rgb, robot = _check_images(episode, cam)
             images[cam] = (
                 np.ascontiguousarray(rgb.permute(0, 2, 3, 1).cpu().numpy()),
-                robot[:, 0].cpu().numpy(),
+                None if robot is None else robot[:, 0].cpu().numpy(),
             )
         tracker = copy.deepcopy(self.tracker)
-        masks = {cam: np.zeros(images[cam][1].shape, bool) for cam in self.cameras}
+        length = episode.batch_size[0]
+        masks = {cam: np.zeros((length, *images[cam][0].shape[1:3]), bool) for cam in self.cameras}
         first = _frames(episode[0], self.cameras, with_gt=True)
         detected = self._detect(first)
         tracker.start(_strip(first), detected)
         for cam in self.cameras:
             masks[cam][0] = detected[cam]
-        for t in range(1, episode.batch_size[0]):
-            frames = {c: CameraFrame(images[c][0][t], images[c][1][t]) for c in self.cameras}
+        for t in range(1, length):
+            frames = {}
+            for c in self.cameras:
+                rgb, robot = images[c]
+                frames[c] = (
+                    CameraFrame(rgb[t], np.zeros(rgb.shape[1:3], bool), robot_known=False)
+                    if robot is None
+                    else CameraFrame(rgb[t], robot[t])
+                )
             for cam, mask in tracker.track(frames).items():
                 masks[cam][t] = mask
         return {c: torch.from_numpy(m).unsqueeze(1) for c, m in masks.items()}
@@ -275,4 +286,6 @@ def _describe_detector(detector: Detector) -> str:
 
 def _strip(frames: dict[str, CameraFrame]) -> dict[str, CameraFrame]:
     """The frames without ground truth: what a tracker is allowed to see."""
-    return {c: CameraFrame(f.rgb, f.robot_mask) for c, f in frames.items()}
+    return {
+        c: CameraFrame(f.rgb, f.robot_mask, robot_known=f.robot_known) for c, f in frames.items()
+    }

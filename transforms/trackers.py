@@ -62,6 +62,15 @@ def _disk(radius: int) -> np.ndarray:
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
 
 
+def _touching(mask: np.ndarray, anchor: np.ndarray) -> np.ndarray:
+    """The connected regions of ``mask`` that overlap ``anchor``."""
+    n, labels = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
+    if n <= 1:
+        return mask
+    keep = np.unique(labels[anchor & mask])
+    return np.isin(labels, keep[keep > 0])
+
+
 class _CameraState:
     """What the tracker remembers about one camera between steps."""
 
@@ -70,6 +79,8 @@ class _CameraState:
         self.mask = mask  # visible mask plus the remembered part under the robot
         self.model = model
         self.area = int(mask.sum())
+        # Object views (indices into model.objects) this camera has shown at least once.
+        self.seen: set[int] = set()
 
 
 class FlowColorTracker(Tracker):
@@ -84,11 +95,23 @@ class FlowColorTracker(Tracker):
     3. Inside it, the colour model learned at t=0 from *all* cameras (object vs background, robot
        pixels excluded) combined with a spatial prior (higher on the warped mask) decides each
        pixel; robot pixels are never object (the visible part is the answer).
-    4. Confident colour regions anywhere in the image are re-detected (every step, or only when
-       the tracked area collapses below ``collapse_ratio`` of the previous step or is empty);
-       this is how a camera that saw nothing at t=0 picks the objects up later.
+    3b. Motion consistency: only regions touching the warped mask (or the memory of the hidden
+       part) are kept, so a same-colour look-alike next to the object never joins it.
+    4. Confident colour regions are re-detected: when the tracked area collapses below
+       ``collapse_ratio`` of the previous step or is empty, near the last known place
+       (``gate_radius``) if this camera has shown the objects before, else anywhere (how a camera
+       that saw nothing at t=0 picks them up later); with ``redetect="always"`` also, every
+       step, the colours of a t=0 object the camera's mask lacks: near its memory if the robot
+       hides a part of it, else anywhere.
     5. Optionally GrabCut refines the outline; the background histogram is relearned from pixels
        well outside the window.
+
+    Without a robot mask (a recording from a real robot that renders none,
+    ``CameraFrame.robot_known`` False) nothing is known to be hidden: the memory is the visible
+    mask, warped. (Keeping the pixels that stop passing the colour test as "occluded" was
+    measured and dropped: on the unseen shelf, whose colours the bottle's shaded side shares,
+    those pixels stayed behind as the bottle was lifted and the track followed them: head IoU
+    0.45 against 0.75 without.)
 
     Args:
         search_radius: Window margin around the warped mask, in pixels at 96 rows (scaled with
@@ -103,6 +126,8 @@ class FlowColorTracker(Tracker):
             step, so that an object entering the view while another is tracked is found: the
             plate entering the hand camera while the banana fills it); in that mode only the
             colours of a t=0 object that the camera's mask lacks are searched for.
+        gate_radius: How far (pixels at 96 rows) from the last known mask a re-detected region of
+            an object seen before may lie.
 
     Examples:
         >>> import numpy as np
@@ -128,6 +153,7 @@ class FlowColorTracker(Tracker):
         prior_window: float = 0.35,
         refine: str = "none",
         redetect: str = "always",
+        gate_radius: int = 16,
     ) -> None:
         check_choice("refine", refine, ("none", "grabcut"))
         check_choice("redetect", redetect, ("collapse", "always"))
@@ -142,6 +168,7 @@ class FlowColorTracker(Tracker):
         self.prior_window = prior_window
         self.refine = refine
         self.redetect = redetect
+        self.gate_radius = gate_radius
         self._flow = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST)
         self._states: dict[str, _CameraState] = {}
         self._grid: tuple[np.ndarray, np.ndarray] | None = None
@@ -157,6 +184,7 @@ class FlowColorTracker(Tracker):
             self.prior_window,
             self.refine,
             self.redetect,
+            self.gate_radius,
         )
 
     def reset(self) -> None:
@@ -176,7 +204,11 @@ class FlowColorTracker(Tracker):
             cam_model.bg = own.bg
             cam_model._refresh()
             gray = cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2GRAY)
-            self._states[cam] = _CameraState(gray, masks[cam] & ~frame.robot_mask, cam_model)
+            state = _CameraState(gray, masks[cam] & ~frame.robot_mask, cam_model)
+            index = color_index(frame.rgb)
+            missing = set(cam_model.missing_objects(index, state.mask))
+            state.seen = set(range(len(cam_model.objects))) - missing
+            self._states[cam] = state
 
     def track(self, frames: Frames) -> dict[str, np.ndarray]:
         return {cam: self._track_camera(self._states[cam], f) for cam, f in frames.items()}
@@ -202,6 +234,7 @@ class FlowColorTracker(Tracker):
         if not state.model.has_foreground:
             state.gray = gray
             return np.zeros(robot.shape, bool)
+        # What the robot covers stays where it was (its memory); the rest follows the flow.
         prior = np.where(robot, state.mask, self._warp(state, gray))
         radius = self._scale(self.search_radius, h)
         window = cv2.dilate(prior.astype(np.uint8), _disk(radius)).astype(bool)
@@ -210,17 +243,29 @@ class FlowColorTracker(Tracker):
         spatial = np.where(prior, self.prior_inside, self.prior_window).astype(np.float32)
         odds = colour * spatial
         fg = window & (odds > (1 - colour) * (1 - spatial)) & ~robot
+        anchor = cv2.dilate(prior.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+        fg = _touching(fg, anchor)
         hidden = prior & robot
         total = int(fg.sum() + hidden.sum())
         min_area = max(1, round(self.min_area * (h / 96) ** 2))
+        gate = cv2.dilate(
+            (prior | state.mask).astype(np.uint8), _disk(self._scale(self.gate_radius, h))
+        ).astype(bool)
         if total < min_area or total < self.collapse_ratio * state.area:
-            fg |= self._redetect(colour, robot, min_area)
+            near = state.seen and bool(gate.any())
+            found = self._redetect(colour, robot, min_area)
+            fg |= _touching(found, gate) if near else found
         elif self.redetect == "always":
             # Only colours that make up a whole missing object are searched for: re-detecting
             # every object colour lets a newly revealed grey shelf board pass for a bottle cap.
-            missing = state.model.missing_colors(index, fg | hidden)
-            if missing is not None:
-                fg |= self._redetect(np.where(missing[index], colour, 0.0), robot, min_area)
+            for i in state.model.missing_objects(index, fg | hidden):
+                bins = state.model.objects[i] > 0.02
+                found = self._redetect(np.where(bins[index], colour, 0.0), robot, min_area)
+                # An object this view has shown, now believed under the robot, is looked for
+                # near its memory; otherwise anywhere: an object entering a view (the plate in
+                # the hand camera) may appear anywhere, and gating that was measured to lose the
+                # plate without a robot mask (IoU 0.59 against 0.94).
+                fg |= _touching(found, gate) if i in state.seen and hidden.any() else found
         fg = fill_holes(fg) & ~robot
         if self.refine == "grabcut" and fg.any():
             fg = self._grabcut(rgb, fg, window, robot)
@@ -228,6 +273,9 @@ class FlowColorTracker(Tracker):
         state.model.update_background(index, far & ~fg)
         state.mask = fg | hidden
         state.area = int(state.mask.sum())
+        state.seen |= set(range(len(state.model.objects))) - set(
+            state.model.missing_objects(index, fg)
+        )
         state.gray = gray
         return fg
 
