@@ -28,6 +28,7 @@ from .detectors import (  # noqa: F401
 )
 from .mask_cache import compute_masks, load_masks, mask_episodes  # noqa: F401
 from .mask_tracker import MaskTracker  # noqa: F401
+from .sam2_tracker import Sam2Tracker  # noqa: F401
 from .trackers import FlowColorTracker, Tracker  # noqa: F401
 
 # Fractal PixMix of non-task regions, the offline augmented dataset, crops.

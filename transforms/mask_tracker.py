@@ -183,9 +183,7 @@ class MaskTracker(Transform):
         masks = {cam: np.zeros((length, *images[cam][0].shape[1:3]), bool) for cam in self.cameras}
         first = _frames(episode[0], self.cameras, with_gt=True)
         detected = self._detect(first)
-        tracker.start(_strip(first), detected)
-        for cam in self.cameras:
-            masks[cam][0] = detected[cam]
+        clip = [_strip(first)]
         for t in range(1, length):
             frames = {}
             for c in self.cameras:
@@ -195,8 +193,10 @@ class MaskTracker(Transform):
                     if robot is None
                     else CameraFrame(rgb[t], robot[t])
                 )
-            for cam, mask in tracker.track(frames).items():
-                masks[cam][t] = mask
+            clip.append(frames)
+        for t, step in enumerate(tracker.track_clip(clip, detected)):
+            for cam in self.cameras:
+                masks[cam][t] = detected[cam] if t == 0 else step[cam]
         return {c: torch.from_numpy(m).unsqueeze(1) for c, m in masks.items()}
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:

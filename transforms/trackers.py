@@ -9,7 +9,7 @@ are hidden); what it remembers about hidden parts is its own state.
 from __future__ import annotations
 
 import abc
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 
 import cv2
 import numpy as np
@@ -56,6 +56,17 @@ class Tracker(abc.ABC):
     @abc.abstractmethod
     def reset(self) -> None:
         """Forget the current episode."""
+
+    def track_clip(
+        self, clip: Sequence[Frames], masks: Mapping[str, np.ndarray]
+    ) -> list[dict[str, np.ndarray]]:
+        """Masks of every frame of a stored episode (frame 0 gets ``masks``, the detection).
+
+        The default starts on frame 0 and tracks the others one by one; a tracker that needs
+        the whole clip at once (:class:`~mmil.transforms.sam2_tracker.Sam2Tracker`) overrides it.
+        """
+        self.start(clip[0], masks)
+        return [dict(masks)] + [self.track(frames) for frames in clip[1:]]
 
 
 def _disk(radius: int) -> np.ndarray:
