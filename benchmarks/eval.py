@@ -22,12 +22,12 @@ import time
 
 import torch
 from mmil.envs import make_env
-from mmil.trainers.config import TrainConfig
 from tensordict.nn import TensorDictModuleBase
 
 from mmil.evaluation.rollout import RolloutConfig, run_variant
 from mmil.keys import ACTION, CAMERAS
 from mmil.policies import ChunkedActor, DiffusionPolicy, PolicyConfig
+from mmil.run_config import TrainConfig
 
 
 class HoldStill(TensorDictModuleBase):

@@ -23,7 +23,7 @@ from pathlib import Path
 
 from mmil.trainers.logs import plot_runs, read_scalar_csv
 
-from mmil.eval import evaluate
+from mmil.evaluation import evaluate
 from mmil.evaluation.results import EvalResult
 
 

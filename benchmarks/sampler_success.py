@@ -29,8 +29,7 @@ import torch
 from mmil.envs import make_env
 from mmil.envs.variants import get_variant
 
-from mmil.eval import evaluate
-from mmil.evaluation.checkpoint import load_checkpoint
+from mmil.evaluation import evaluate, load_for_evaluation
 from mmil.policies import random_batch
 
 
@@ -60,7 +59,7 @@ def main(argv=None) -> None:
     parser.add_argument("--seed", type=int, default=1, help="seed of the trials")
     parser.add_argument("--no-room", action="store_true", help="the scene without its room")
     args = parser.parse_args(argv)
-    loaded = load_checkpoint(args.run, "cpu")
+    loaded = load_for_evaluation(args.run, "cpu")
     rows = []
     for setting in args.settings:
         sampler, steps = setting.split(":")

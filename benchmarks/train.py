@@ -31,7 +31,6 @@ import time
 from pathlib import Path
 
 import torch
-from mmil.trainers.config import RunConfig, TrainConfig
 from mmil.trainers.optim import make_ema, make_optimizer
 from mmil.trainers.pipeline import make_train_buffer
 from tensordict import TensorDict
@@ -40,6 +39,7 @@ from torchrl.data import LazyMemmapStorage
 from mmil import keys
 from mmil.policies import DiffusionPolicy, Normalizer
 from mmil.precision import autocast, cpu_has_fast_bf16
+from mmil.run_config import RunConfig, TrainConfig
 
 
 class _Demos:

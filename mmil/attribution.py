@@ -31,11 +31,14 @@ from tensordict import TensorDict
 from torchrl.envs.utils import step_mdp
 from tqdm import tqdm
 
+from mmil import run_dir as layout
 from mmil.atomic import atomic_write_png, ensure_writable_file
+from mmil.devices import resolve_device
 from mmil.errors import ConfigError, run_cli
-from mmil.evaluation.checkpoint import load_checkpoint
 from mmil.evaluation.gradcam import gradcam
+from mmil.evaluation.loading import load_for_evaluation
 from mmil.evaluation.rollout import worker_env
+from mmil.evaluation.scoring import resolve_variants
 from mmil.evaluation.seeds import trial_seed
 from mmil.evaluation.video import overlay_attention
 from mmil.keys import CAMERAS, PROPRIO, rgb_key
@@ -67,9 +70,6 @@ def attribution_strip(
         ConfigError: negative trial, non-positive ``every`` / ``max_columns``, checkpoints of
             different tasks, or a labels count that differs from the checkpoints'.
     """
-    from mmil.eval import EVAL_DIR, resolve_variants
-    from mmil.trainers.distributed import DistInfo, resolve_device
-
     checkpoints = [checkpoint] if isinstance(checkpoint, (str, Path)) else list(checkpoint)
     if not checkpoints:
         raise ConfigError("attribution needs at least one checkpoint")
@@ -77,8 +77,8 @@ def attribution_strip(
         raise ConfigError(
             f"got {len(labels)} labels for {len(checkpoints)} checkpoints; give one per checkpoint"
         )
-    device = str(resolve_device(device, DistInfo()))
-    loaded = [load_checkpoint(c, device) for c in checkpoints]
+    device = str(resolve_device(device))
+    loaded = [load_for_evaluation(c, device) for c in checkpoints]
     tasks = sorted({ck.task for ck in loaded})
     if len(tasks) > 1:
         raise ConfigError(
@@ -96,7 +96,7 @@ def attribution_strip(
     path = (
         Path(out)
         if out is not None
-        else loaded[0].run_dir / EVAL_DIR / f"gradcam_{variant}_trial{trial:02d}.png"
+        else layout.eval_dir(loaded[0].run_dir) / f"gradcam_{variant}_trial{trial:02d}.png"
     )
     ensure_writable_file(path, "--out")
     blocks = [

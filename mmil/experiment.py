@@ -37,6 +37,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Protocol
 
+from mmil import run_dir as layout
 from mmil.atomic import ensure_writable_dir
 from mmil.errors import CheckpointError, ConfigError, check_choice, run_cli
 from mmil.evaluation.comparison import (
@@ -46,7 +47,10 @@ from mmil.evaluation.comparison import (
     render,
 )
 from mmil.evaluation.results import EvalResult, VariantResult
+from mmil.evaluation.scoring import evaluate, resolve_variants
 from mmil.keys import CAMERAS, HEAD, IN_HAND
+from mmil.policies.config import PolicyConfig
+from mmil.run_config import RESUMABLE_FIELDS, TrainConfig, task_policy_defaults
 
 log = logging.getLogger(__name__)
 
@@ -101,7 +105,7 @@ class TrainFn(Protocol):
 
 
 class EvalFn(Protocol):
-    """Evaluates a run directory (same signature subset as :func:`mmil.eval.evaluate`)."""
+    """Evaluates a run directory (same signature subset as :func:`mmil.evaluation.evaluate`)."""
 
     def __call__(self, checkpoint: Path, **kwargs: Any) -> EvalResult: ...
 
@@ -109,12 +113,10 @@ class EvalFn(Protocol):
 def default_train(config: Any) -> Path:
     """Train with the trainer's Python entry point, ``mmil.trainers.run.train``; a run directory
     that already holds checkpoints (a run stopped by a signal or a crash) is resumed."""
-    from mmil.trainers.checkpoint import list_checkpoints
-    from mmil.trainers.config import RESUMABLE_FIELDS
     from mmil.trainers.run import train
 
     run_dir = Path(config.run_dir)
-    if list_checkpoints(run_dir):
+    if layout.list_checkpoints(run_dir):
         overrides = {k: getattr(config, k) for k in RESUMABLE_FIELDS if k != "run_dir"}
         return Path(train(resume=run_dir, resume_overrides=overrides).run_dir)
     return Path(train(config).run_dir)
@@ -124,9 +126,6 @@ def run_identity(config: Any) -> str:
     """Short hash of what decides what is learned: the training fields (all but where results
     go, how often to log, checkpoint or evaluate, and on which device) and the policy preset's
     hyperparameters, so a changed preset is never mistaken for a finished run."""
-    from mmil.policies.config import PolicyConfig
-    from mmil.trainers.config import RESUMABLE_FIELDS, task_policy_defaults
-
     ignored = set(RESUMABLE_FIELDS) - set(_IDENTITY_DESPITE_RESUMABLE)
     fields = {
         k: v
@@ -144,9 +143,7 @@ def run_identity(config: Any) -> str:
 def is_finished(run_dir: Path, steps: int) -> bool:
     """True if ``run_dir`` holds the checkpoint of its final step ``steps`` (the trainer always
     writes one when a run completes; an interrupted run lacks it and is resumed by training)."""
-    from mmil.trainers.checkpoint import CHECKPOINT_DIR, checkpoint_name
-
-    return (run_dir / CHECKPOINT_DIR / checkpoint_name(steps)).is_file()
+    return layout.checkpoint_path(run_dir, steps).is_file()
 
 
 def plan_runs(
@@ -158,8 +155,6 @@ def plan_runs(
     overrides: dict[str, Any],
 ) -> list[tuple[Row, int, Any]]:
     """Every (row, seed, TrainConfig with its run_dir) of ``experiment``."""
-    from mmil.trainers.config import TrainConfig
-
     check_choice("experiment", experiment, EXPERIMENTS)
     plan = []
     for row in ROWS[experiment]:
@@ -216,8 +211,6 @@ def run_experiment(
     Returns:
         row label -> training seed -> :class:`EvalResult` (empty for a dry run).
     """
-    from mmil.eval import evaluate, resolve_variants
-
     names = resolve_variants(task, variants)
     if not seeds:
         raise ConfigError("seeds must name at least one training seed, e.g. --seeds 0,1,2")
@@ -269,7 +262,7 @@ def run_experiment(
                 episodes=episodes,
                 num_envs=num_envs,
                 seed=eval_seed,
-                out=run_dir / "eval",
+                out=layout.eval_dir(run_dir),
                 env_kwargs=None if max_steps is None else {"max_steps": max_steps},
             )
             measured += [v for v in res.variants if v.name in todo]
@@ -334,8 +327,6 @@ def _score_step(
 ) -> None:
     """Add the record of checkpoint ``step`` of one run (the variants it lacks), if that
     checkpoint is still on disk."""
-    from mmil.trainers.checkpoint import CHECKPOINT_DIR, checkpoint_name
-
     run_dir = Path(cfg.run_dir)
     key = (label, seed, run_identity(cfg), episodes, eval_seed, step)
     record = records.find(key)
@@ -343,7 +334,7 @@ def _score_step(
     todo = [n for n in names if n not in have]
     if not todo:
         return
-    if not (run_dir / CHECKPOINT_DIR / checkpoint_name(step)).is_file():
+    if not layout.checkpoint_path(run_dir, step).is_file():
         log.warning(
             "%s seed %d: no checkpoint of step %d in %s, left out of the curve",
             label,
@@ -358,7 +349,7 @@ def _score_step(
         episodes=episodes,
         num_envs=num_envs,
         seed=eval_seed,
-        out=run_dir / f"eval-step{step}",
+        out=layout.curve_eval_dir(run_dir, step),
         env_kwargs=None if max_steps is None else {"max_steps": max_steps},
         step=step,
     )
@@ -379,7 +370,7 @@ def _own_evaluation(
 ) -> list[VariantResult]:
     """The variants of ``run_dir/eval/results.json`` measured with this protocol on the final
     weights (the trainer's final evaluation writes that file), else none."""
-    path = run_dir / "eval" / "results.json"
+    path = layout.eval_dir(run_dir) / "results.json"
     if max_steps is not None or not path.is_file():
         return []
     try:
@@ -532,8 +523,6 @@ def main(argv: Sequence[str] | None = None, train_fn: Callable[[Any], Path] | No
             curve_steps=_parse_seeds(args.curve_steps, "--curve-steps"),
         )
         if not args.dry_run:
-            from mmil.eval import resolve_variants
-
             names = resolve_variants(args.task, variants or None)
             print(comparison_table(args.experiment, args.task, names, results))
             print(f"records, table and chart in {args.out}")

@@ -24,7 +24,7 @@ from collections.abc import Sequence
 
 from mmil.errors import run_cli
 from mmil.policies.config import PolicyConfig
-from mmil.trainers.config import PRESETS, TrainConfig
+from mmil.run_config import PRESETS, TrainConfig
 from mmil.trainers.flags import add_dataclass_flags, collect_overrides
 
 # Set by the training config itself, so not exposed as --policy-* flags.

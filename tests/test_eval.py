@@ -14,9 +14,11 @@ import pytest
 import torch
 from torchrl.envs import Transform
 
+from mmil import run_dir as layout
 from mmil.errors import CheckpointError, UnknownVariantError
-from mmil.eval import evaluate, main, resolve_variants
-from mmil.evaluation.checkpoint import load_checkpoint, method_label
+from mmil.eval import main
+from mmil.evaluation import evaluate, resolve_variants
+from mmil.evaluation.loading import load_for_evaluation, method_label
 from mmil.policies import DiffusionPolicy, PolicyConfig, save_policy
 
 PLACE = "place_banana_on_plate"
@@ -35,7 +37,7 @@ def _policy_file(path, seed: int, method: str = "am", task: str = PLACE):
 
 def _run_dir(tmp_path, seed: int = 0):
     """A run directory in the trainer's layout with EMA weights that differ from the raw ones."""
-    from mmil.trainers import checkpoint as ckpt
+    from mmil.trainers import training_state as ckpt
     from mmil.trainers.optim import make_ema
 
     torch.manual_seed(seed)
@@ -45,7 +47,7 @@ def _run_dir(tmp_path, seed: int = 0):
     with torch.no_grad():
         for p in ema.module.parameters():
             p.add_(1.0)
-    from mmil.trainers.config import TrainConfig
+    from mmil.run_config import TrainConfig
 
     train = TrainConfig.preset("smoke", task=PICK, method="original", aug="none").to_dict()
     assert tuple(train["image_size"]) == IMAGE_SIZE
@@ -59,7 +61,7 @@ def _run_dir(tmp_path, seed: int = 0):
         "normalizer": policy.normalizer.state_dict(),
         "rng": {},
     }
-    ckpt.write_config(run, payload["config"])
+    layout.write_config(run, payload["config"])
     ckpt.save_checkpoint(run, 5, payload)
     return run, ema
 
@@ -130,7 +132,7 @@ def test_diverging_episode_is_recorded_as_failure_and_evaluation_goes_on(tmp_pat
 
 def test_run_directory_loads_the_ema_weights(tmp_path):
     run, ema = _run_dir(tmp_path)
-    loaded = load_checkpoint(run)
+    loaded = load_for_evaluation(run)
     assert (loaded.task, loaded.method, loaded.step, loaded.image_size) == (
         PICK,
         "original",
@@ -147,7 +149,7 @@ def test_run_directory_prefers_the_exported_ema_policy(tmp_path):
     torch.manual_seed(3)
     exported = DiffusionPolicy(PolicyConfig.preset("smoke", method="original", proprio_dim=9))
     save_policy(run / "policy.pt", exported)
-    loaded = load_checkpoint(run)
+    loaded = load_for_evaluation(run)
     assert loaded.task == PICK and loaded.method == "original"
     for name, p in loaded.policy.named_parameters():
         assert torch.equal(p, dict(exported.named_parameters())[name])
@@ -171,7 +173,7 @@ def test_raises_if_checkpoint_file_is_not_a_checkpoint(tmp_path):
     junk = tmp_path / "junk.pt"
     junk.write_bytes(b"not a checkpoint")
     with pytest.raises(CheckpointError, match="junk.pt"):
-        load_checkpoint(junk)
+        load_for_evaluation(junk)
 
 
 def test_raises_if_variant_is_not_one_of_the_tasks(tmp_path):
@@ -233,32 +235,30 @@ def test_run_directory_scores_its_policy_file_even_when_the_newest_step_is_damag
     torch.manual_seed(3)
     exported = DiffusionPolicy(PolicyConfig.preset("smoke", method="original", proprio_dim=9))
     save_policy(run / "policy.pt", exported, step=5)
-    from mmil.trainers import checkpoint as ckpt
-
-    _damage(ckpt.list_checkpoints(run)[-1])
-    loaded = load_checkpoint(run)
+    _damage(layout.list_checkpoints(run)[-1])
+    loaded = load_for_evaluation(run)
     assert loaded.weights == run / "policy.pt" and loaded.step == 5
 
 
 def test_damaged_newest_checkpoint_is_an_error_not_an_older_step(tmp_path):
-    from mmil.trainers import checkpoint as ckpt
+    from mmil.trainers import training_state as ckpt
 
     run, _ = _run_dir(tmp_path)
-    payload = ckpt.load_checkpoint_file(ckpt.list_checkpoints(run)[-1])
+    payload = layout.read_training_checkpoint(layout.list_checkpoints(run)[-1])
     ckpt.save_checkpoint(run, 9, {k: v for k, v in payload.items() if k not in ("format", "step")})
     _damage(run / "checkpoints" / "step_000009.pt")
     with pytest.raises(CheckpointError, match=r"step_000009.pt is corrupt.*--step N.*: 5, 9"):
-        load_checkpoint(run)
-    assert load_checkpoint(run, step=5).step == 5
+        load_for_evaluation(run)
+    assert load_for_evaluation(run, step=5).step == 5
 
 
 def test_step_selects_a_checkpoint_and_an_unknown_step_lists_the_valid_ones(tmp_path):
     run, _ = _run_dir(tmp_path)
     save_policy(run / "policy.pt", DiffusionPolicy(PolicyConfig.preset("smoke", proprio_dim=9)))
-    loaded = load_checkpoint(run, step=5)
+    loaded = load_for_evaluation(run, step=5)
     assert loaded.weights == run / "checkpoints" / "step_000005.pt" and loaded.step == 5
     with pytest.raises(CheckpointError, match="no checkpoint of step 7. Valid choices: 5"):
-        load_checkpoint(run, step=7)
+        load_for_evaluation(run, step=7)
 
 
 @pytest.mark.parametrize(
@@ -274,7 +274,7 @@ def test_run_config_with_unknown_or_ill_typed_fields_is_refused(tmp_path, field,
     raw["train"][field] = value
     (run / "config.json").write_text(json.dumps(raw))
     with pytest.raises(CheckpointError, match=f"config.json is not a valid run config: .*{match}"):
-        load_checkpoint(run)
+        load_for_evaluation(run)
 
 
 def test_results_record_the_weights_file_and_step(tmp_path, capsys):
@@ -287,7 +287,7 @@ def test_results_record_the_weights_file_and_step(tmp_path, capsys):
 
 
 def test_unwritable_out_fails_before_the_first_rollout(tmp_path, monkeypatch, capsys):
-    import mmil.eval as eval_module
+    import mmil.evaluation.scoring as eval_module
 
     def no_rollouts(*args, **kwargs):
         raise AssertionError("a rollout ran before --out was checked")

@@ -24,7 +24,7 @@ class FakeTrainer:
         self.configs.append(config)
         from pathlib import Path
 
-        from mmil.trainers.checkpoint import checkpoint_name
+        from mmil.run_dir import checkpoint_name
 
         run = Path(config.run_dir)
         (run / "checkpoints").mkdir(parents=True, exist_ok=True)
@@ -180,7 +180,7 @@ def test_default_train_resumes_a_run_that_was_stopped(tmp_path, monkeypatch):
     from types import SimpleNamespace
 
     from mmil.trainers import run as run_module
-    from mmil.trainers.checkpoint import checkpoint_name
+    from mmil.run_dir import checkpoint_name
 
     from mmil.experiment import default_train
 
@@ -244,7 +244,7 @@ def test_only_variants_without_a_record_are_evaluated(tmp_path):
 
 
 def test_the_trainers_own_final_evaluation_is_reused_when_its_protocol_matches(tmp_path):
-    from mmil.trainers.config import TrainConfig
+    from mmil.run_config import TrainConfig
 
     trainer, evaluator = FakeTrainer(), FakeEvaluator()
     plan = plan_runs("regions", PICK, "smoke", [0], tmp_path / "runs", {})
@@ -293,7 +293,7 @@ class CheckpointingTrainer(FakeTrainer):
     """Also leaves the intermediate checkpoints a real run with ``keep_checkpoints`` keeps."""
 
     def __call__(self, config):
-        from mmil.trainers.checkpoint import checkpoint_name
+        from mmil.run_dir import checkpoint_name
 
         run = super().__call__(config)
         kept = range(config.checkpoint_every, config.steps, config.checkpoint_every)
@@ -353,9 +353,8 @@ def test_a_curve_step_that_is_no_checkpoint_is_refused_before_training(tmp_path)
 
 
 def test_a_field_added_later_keeps_old_identities_at_its_neutral_value(monkeypatch):
-    from mmil.trainers.config import TrainConfig
-
     import mmil.experiment as experiment
+    from mmil.run_config import TrainConfig
 
     cfg = TrainConfig.preset("smoke", aug_p=0.5)
     before = experiment.run_identity(cfg)

@@ -14,12 +14,13 @@ from pathlib import Path
 
 import pytest
 import torch
-from mmil.trainers import checkpoint as ckpt
-from mmil.trainers.config import TrainConfig
+from mmil.trainers import training_state as ckpt
 from mmil.trainers.trainer import Trainer
 
+from mmil import run_dir as layout
 from mmil.locks import DirectoryLock
 from mmil.policies import load_policy
+from mmil.run_config import TrainConfig
 from mmil.train import main
 
 REPO = Path(__file__).resolve().parents[1]
@@ -73,7 +74,7 @@ def test_smoke_run_collects_masks_trains_checkpoints_and_loads(tmp_path):
     assert json.loads((data_dir / "meta.json").read_text())["num_steps"] > 0
     assert any((data_dir / "masks").iterdir())
     run = tmp_path / "run"
-    assert ckpt.load_latest(run, ckpt.read_config(run))["step"] == 4
+    assert ckpt.load_latest_checkpoint(run, layout.read_config(run))["step"] == 4
     policy = load_policy(run / "policy.pt")
     assert policy.config.method == "am"
     assert (run / "loss.png").stat().st_size > 0
@@ -87,7 +88,7 @@ def test_resume_after_kill_continues_step_count_and_optimiser_state(tmp_path, de
     proc = _start_training([*args, *long], cwd=tmp_path)
     try:
         deadline = time.time() + 240
-        while len(ckpt.list_checkpoints(tmp_path / "run")) < 2 and time.time() < deadline:
+        while len(layout.list_checkpoints(tmp_path / "run")) < 2 and time.time() < deadline:
             if proc.poll() is not None:
                 pytest.fail(f"training exited early: {proc.stderr.read()[-3000:]}")
             time.sleep(0.2)
@@ -95,12 +96,12 @@ def test_resume_after_kill_continues_step_count_and_optimiser_state(tmp_path, de
     finally:
         proc.wait()
     run = tmp_path / "run"
-    before = ckpt.load_latest(run, ckpt.read_config(run))
+    before = ckpt.load_latest_checkpoint(run, layout.read_config(run))
     assert before["step"] >= 6 and before["step"] % 3 == 0
     target = before["step"] + 2
     result = _train(["--resume", str(run), "--steps", str(target)], cwd=tmp_path)
     assert result.returncode == 0, result.stderr[-3000:]
-    after = ckpt.load_latest(run, ckpt.read_config(run))
+    after = ckpt.load_latest_checkpoint(run, layout.read_config(run))
     assert after["step"] == target
     # AdamW's step counter continued from the checkpoint instead of starting again.
     states = after["optimizer"]["state"].values()
@@ -149,10 +150,10 @@ def test_two_process_gloo_ddp_smoke_run(tmp_path, demos):
         cwd=tmp_path, env=ENV, capture_output=True, text=True, timeout=300,
     )  # fmt: skip
     assert result.returncode == 0, result.stderr[-3000:]
-    state = ckpt.load_latest(run, ckpt.read_config(run))
+    state = ckpt.load_latest_checkpoint(run, layout.read_config(run))
     assert state["step"] == 4
     # Rank 0 alone wrote checkpoints: one file per checkpoint step, no rank suffixes.
-    assert [p.name for p in ckpt.list_checkpoints(run)] == ["step_000002.pt", "step_000004.pt"]
+    assert [p.name for p in layout.list_checkpoints(run)] == ["step_000002.pt", "step_000004.pt"]
     assert torch.isfinite(
         torch.tensor(
             float((run / "logs" / "scalars" / "loss.csv").read_text().split()[-1].split(",")[1])
@@ -168,7 +169,7 @@ def test_offline_augmented_copies_are_written_once_and_reused(tmp_path, demos):
     stamp = copies.stat().st_mtime_ns
     assert main([*args, "--run-dir", str(tmp_path / "b")]) == 0
     assert copies.stat().st_mtime_ns == stamp
-    assert ckpt.load_latest(tmp_path / "b")["step"] == 4
+    assert ckpt.load_latest_checkpoint(tmp_path / "b")["step"] == 4
 
 
 def test_second_training_or_resume_into_a_run_directory_in_use_is_refused(tmp_path, demos, capsys):
@@ -199,7 +200,7 @@ def test_sigterm_checkpoints_the_step_reached_and_resume_logs_every_step_once(
     args = [*SMOKE, "--dataset-dir", str(demos), "--aug", "none", "--run-dir", str(run)]
     assert main([*args, "--steps", "50", "--checkpoint-every", "100"]) == 128 + signal.SIGTERM
     assert "stopped by SIGTERM at step 3 of 50" in capsys.readouterr().err
-    assert [p.name for p in ckpt.list_checkpoints(run)] == ["step_000003.pt"]
+    assert [p.name for p in layout.list_checkpoints(run)] == ["step_000003.pt"]
     monkeypatch.undo()
     loss = run / "logs" / "scalars" / "loss.csv"
     # Rows a kill -9 would leave behind: logged after the checkpoint, redone on resume.
@@ -218,11 +219,11 @@ def test_resume_and_eval_work_from_another_working_directory(tmp_path, demos, mo
     relative = os.path.relpath(demos, start)
     args = [*SMOKE, "--dataset-dir", relative, "--aug", "none", "--run-dir", "run", "--steps", "2"]
     assert main(args) == 0
-    saved = ckpt.read_config(start / "run")["train"]
+    saved = layout.read_config(start / "run")["train"]
     assert saved["dataset_dir"] == str(demos) and saved["run_dir"] == str(start / "run")
     monkeypatch.chdir(elsewhere)
     assert main(["--resume", str(start / "run"), "--steps", "4", "--dataset-dir", str(demos)]) == 0
-    assert ckpt.load_latest(start / "run")["step"] == 4
+    assert ckpt.load_latest_checkpoint(start / "run")["step"] == 4
     assert not (elsewhere / "data").exists()  # nothing collected here
     from mmil.eval import main as eval_main
 
@@ -307,7 +308,7 @@ def test_a_signal_from_outside_checkpoints_before_the_process_exits(tmp_path, de
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 128 + sig, err[-3000:]
     assert "Traceback" not in err and f"stopped by {sig.name}" in err
-    state = ckpt.load_latest(run, ckpt.read_config(run))
+    state = ckpt.load_latest_checkpoint(run, layout.read_config(run))
     rows = [int(line.split(",")[0]) for line in loss.read_text().splitlines()]
     assert 3 <= state["step"] < 300  # the step it was stopped at, not a periodic checkpoint
     assert rows == list(range(1, state["step"] + 1))  # the checkpoint holds every logged step

@@ -4,8 +4,7 @@ from __future__ import annotations
 
 import pytest
 import torch
-from mmil.trainers import checkpoint as ckpt
-from mmil.trainers.config import RunConfig, TrainConfig
+from mmil.trainers import training_state as ckpt
 from mmil.trainers.logs import LossPlotHook, make_logger
 from mmil.trainers.sampler import EpisodeWindowSampler, WindowStorage
 from mmil.trainers.trainer import Trainer
@@ -15,6 +14,7 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from mmil import keys
 from mmil.errors import ConfigError, TrainingError
 from mmil.policies import DiffusionPolicy, Normalizer
+from mmil.run_config import RunConfig, TrainConfig
 
 P = 5
 HW = (24, 32)  # the smoke policy's input size: no crop needed
@@ -66,7 +66,7 @@ def test_resumed_run_matches_an_uninterrupted_one_exactly(tmp_path):
     first.cfg.steps = 2  # stop half way, as a kill after the step-2 checkpoint would
     first.train()
     resumed = _trainer(tmp_path / "b", steps=4, checkpoint_every=2)
-    resumed.load_state_dict(ckpt.load_latest(tmp_path / "b", resumed.run.to_dict()))
+    resumed.load_state_dict(ckpt.load_latest_checkpoint(tmp_path / "b", resumed.run.to_dict()))
     assert resumed.step == 2
     resumed.train()
     for (name, a), b in zip(
@@ -92,7 +92,7 @@ def test_nan_loss_raises_training_error_and_keeps_the_last_checkpoint(tmp_path):
     trainer.policy.compute_loss = poisoned
     with pytest.raises(TrainingError, match="nan at step 4.*step_000002.pt"):
         trainer.train()
-    assert ckpt.load_latest(tmp_path, trainer.run.to_dict())["step"] == 2
+    assert ckpt.load_latest_checkpoint(tmp_path, trainer.run.to_dict())["step"] == 2
 
 
 def test_ema_starts_as_a_copy_and_then_lags_the_weights(tmp_path):
@@ -135,18 +135,19 @@ def test_tensorboard_logger_without_the_package_is_a_clear_error(tmp_path, monke
         make_logger("tensorboard", tmp_path)
 
 
-def test_periodic_evaluation_checkpoints_then_evaluates_the_id_variant(tmp_path, monkeypatch):
-    from types import SimpleNamespace
-
+def test_periodic_evaluation_scores_the_in_memory_ema_policy_of_the_step(tmp_path, monkeypatch):
     from mmil.trainers import evaluation
+
+    from mmil.evaluation.results import EpisodeRecord, EvalResult, VariantResult
 
     calls = []
 
-    def fake_evaluate(run_dir, **kwargs):
-        calls.append((ckpt.load_latest(run_dir)["step"], kwargs["variants"]))
-        return SimpleNamespace(variants=[SimpleNamespace(name="id", rate=0.5)])
+    def fake_evaluate(loaded, **kwargs):
+        calls.append((loaded.step, kwargs["variants"]))
+        records = [EpisodeRecord(0, 0, True, 1), EpisodeRecord(1, 1, False, 1)]
+        return EvalResult(loaded.task, loaded.method, variants=[VariantResult("id", records)])
 
-    monkeypatch.setattr(evaluation, "_evaluate_function", lambda: fake_evaluate)
+    monkeypatch.setattr(evaluation, "evaluate", fake_evaluate)
     trainer = _trainer(
         tmp_path, steps=4, checkpoint_every=3, hooks=[evaluation.PeriodicEvaluation(2)]
     )

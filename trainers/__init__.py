@@ -6,21 +6,22 @@ The command line is ``python -m mmil.train`` (:mod:`mmil.train`); in Python::
     outcome = train(TrainConfig.preset("cpu", steps=500))
     outcome.policy_path            # RUN_DIR/policy.pt, the EMA policy (mmil.policies.load_policy)
 
-Modules: :mod:`~mmil.trainers.config` (TrainConfig, RunConfig, presets),
-:mod:`~mmil.trainers.flags` (argparse from dataclasses), :mod:`~mmil.trainers.sampler`
+Modules: :mod:`mmil.run_config` (TrainConfig, RunConfig, presets; below both training and
+evaluation), :mod:`~mmil.trainers.flags` (argparse from dataclasses), :mod:`~mmil.trainers.sampler`
 (EpisodeWindowSampler, WindowStorage), :mod:`~mmil.trainers.pipeline` and
 :mod:`~mmil.trainers.augmentation` (demos -> masks -> windows -> transforms),
 :mod:`~mmil.trainers.optim` (AdamW, warm-up + cosine, EMA), :mod:`~mmil.trainers.trainer`
-(Trainer and its hooks), :mod:`~mmil.trainers.checkpoint` (atomic checkpoints, resume),
+(Trainer and its hooks), :mod:`~mmil.trainers.training_state` (atomic checkpoints, resume),
 :mod:`~mmil.trainers.distributed` (DDP), :mod:`~mmil.trainers.logs` (loggers, loss plot),
 :mod:`~mmil.trainers.evaluation` (rollout evaluation hooks), :mod:`~mmil.trainers.run` (one run
 end to end).
 """
 
-from mmil.trainers.config import PRESETS, RunConfig, TrainConfig
 from mmil.trainers.run import TrainOutcome, train
 from mmil.trainers.sampler import EpisodeWindowSampler, WindowStorage
 from mmil.trainers.trainer import Trainer, TrainerHook
+
+from mmil.run_config import PRESETS, RunConfig, TrainConfig
 
 __all__ = [
     "PRESETS",

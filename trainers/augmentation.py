@@ -22,12 +22,12 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
-from mmil.trainers.config import TrainConfig
 from tensordict import NestedKey
 from torchrl.envs import Transform
 
 from mmil import keys
 from mmil.data import load_demos
+from mmil.run_config import TrainConfig
 
 _log = logging.getLogger(__name__)
 #: Folder beside the demos where the fractal bank is cached.

@@ -14,8 +14,6 @@ from dataclasses import dataclass
 import torch
 import torch.distributed as dist
 
-from mmil.errors import ConfigError
-
 
 @dataclass(frozen=True)
 class DistInfo:
@@ -39,27 +37,6 @@ class DistInfo:
     def enabled(self) -> bool:
         """More than one process."""
         return self.world_size > 1
-
-
-def resolve_device(name: str, info: DistInfo) -> torch.device:
-    """``auto`` -> ``cuda:<local rank>`` when CUDA is available, else ``cpu``."""
-    if name == "auto":
-        name = "cuda" if torch.cuda.is_available() else "cpu"
-    if name.startswith("cuda"):
-        if not torch.cuda.is_available():
-            raise ConfigError(
-                f"device {name!r} requested but CUDA is not available. Valid: cpu, auto"
-            )
-        if name == "cuda":
-            name = f"cuda:{info.local_rank}"
-        count = torch.cuda.device_count()
-        index = name.partition(":")[2]
-        if not index.isdigit() or int(index) >= count:
-            valid = ", ".join(["auto", "cpu", "cuda", *(f"cuda:{i}" for i in range(count))])
-            raise ConfigError(f"unknown device {name!r}. Valid choices: {valid}")
-    elif name != "cpu":
-        raise ConfigError(f"unknown device {name!r}. Valid choices: auto, cpu, cuda, cuda:N")
-    return torch.device(name)
 
 
 def init_distributed(device: torch.device | None = None) -> DistInfo:

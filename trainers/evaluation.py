@@ -1,92 +1,80 @@
 """Rollout evaluation of a run's EMA policy, at the end of training and optionally periodically.
 
-The rollouts themselves belong to :mod:`mmil.eval` (``evaluate(checkpoint_dir, variants=...,
-episodes=...)``); this module exports the EMA weights where that function reads them
-(``RUN_DIR/policy.pt``), calls it, logs the success rates and prints the table. Rollouts never run
-concurrently with training (on 2 cores a chunk took 75x longer in docs/CALIBRATION.md's measurement), so
-the periodic hook simply pauses training.
+The rollouts belong to :func:`mmil.evaluation.evaluate`; this module calls it, logs the success
+rates and prints the table. At the end of a run it scores ``RUN_DIR/policy.pt``, which
+:func:`mmil.trainers.run.finish` has just exported; the periodic hook scores the EMA policy in
+memory, so no checkpoint is written for it. Rollouts never run concurrently with training (on 2
+cores a chunk took 75x longer in docs/CALIBRATION.md's measurement), so the periodic hook simply
+pauses training.
 """
 
 from __future__ import annotations
 
-import importlib
 import logging
 from pathlib import Path
 from typing import Any
 
-from mmil.trainers.config import TrainConfig
-from mmil.trainers.distributed import DistInfo, resolve_device
+from mmil import run_dir as layout
+from mmil.devices import resolve_device
+from mmil.evaluation.loading import LoadedCheckpoint, method_label
+from mmil.evaluation.report import markdown_report
+from mmil.evaluation.results import EvalResult
+from mmil.evaluation.scoring import evaluate
+from mmil.run_config import TrainConfig
 
 _log = logging.getLogger(__name__)
 
 
-def _evaluate_function() -> Any | None:
-    """``mmil.eval.evaluate`` if that module is installed, else None."""
-    try:
-        module = importlib.import_module("mmil.eval")
-    except ModuleNotFoundError as exc:
-        if exc.name != "mmil.eval":
-            raise
-        return None
-    return getattr(module, "evaluate", None)
-
-
 def evaluate_run(
-    run_dir: Path,
+    checkpoint: Path | LoadedCheckpoint,
     cfg: TrainConfig,
     variants: tuple[str, ...] | None = None,
     episodes: int | None = None,
     out: Path | None = None,
-    step: int | None = None,
-) -> Any | None:
-    """Evaluate ``RUN_DIR``'s exported policy (or its checkpoint of ``step``) on ``variants``
-    (default: all) and print the table.
+) -> EvalResult:
+    """Evaluate a run directory's exported policy (or a policy in memory) on ``variants``
+    (default: all) with the run's evaluation settings, and print the table.
 
     Returns:
-        The evaluation result of :func:`mmil.eval.evaluate`, or None when that is unavailable.
+        The :class:`~mmil.evaluation.results.EvalResult` of :func:`mmil.evaluation.evaluate`.
     """
-    evaluate = _evaluate_function()
-    if evaluate is None:
-        _log.warning("evaluation skipped: mmil.eval.evaluate is not available in this install")
-        print("evaluation skipped: mmil.eval.evaluate is not available in this install")
-        return None
     kwargs: dict[str, Any] = {
         "variants": list(variants) if variants else None,
         "episodes": episodes if episodes is not None else cfg.eval_episodes,
         "seed": cfg.eval_seed,
-        "device": str(resolve_device(cfg.device, DistInfo())),
+        "device": str(resolve_device(cfg.device)),
         "progress": cfg.progress,
     }
     if out is not None:
         kwargs["out"] = out
-    if step is not None:
-        kwargs["step"] = step
-    result = evaluate(run_dir, **kwargs)
-    table = _table(result)
-    if table:
-        print(table)
+    result = evaluate(checkpoint, **kwargs)
+    print(markdown_report([result]))
     return result
 
 
-def _table(result: Any) -> str:
-    try:
-        from mmil.evaluation.report import markdown_report
-
-        return markdown_report([result])
-    except (ImportError, AttributeError, TypeError):
-        return str(result)
+def success_rates(result: EvalResult) -> dict[str, float]:
+    """``{variant: success rate}`` of an evaluation result."""
+    return {str(variant.name): float(variant.rate) for variant in result.variants}
 
 
-def success_rates(result: Any) -> dict[str, float]:
-    """``{variant: success rate}`` from an evaluation result (empty if it has no variants)."""
-    rates = {}
-    for variant in getattr(result, "variants", []) or []:
-        rates[str(variant.name)] = float(variant.rate)
-    return rates
+def in_memory_policy(trainer: Any) -> LoadedCheckpoint:
+    """The trainer's EMA policy of the current step, as :func:`mmil.evaluation.evaluate` takes
+    it (no file: ``weights`` is None)."""
+    cfg = trainer.cfg
+    return LoadedCheckpoint(
+        policy=trainer.ema.module,
+        task=cfg.task,
+        method=method_label(cfg.method, cfg.aug),
+        image_size=(int(cfg.image_size[0]), int(cfg.image_size[1])),
+        run_dir=Path(trainer.run_dir),
+        step=trainer.step,
+    )
 
 
 class PeriodicEvaluation:
-    """Trainer hook: every ``every`` steps checkpoint and evaluate the EMA policy on ``id``.
+    """Trainer hook: every ``every`` steps evaluate the in-memory EMA policy on ``id``.
+
+    The results go to ``RUN_DIR/eval/step_<step>/`` and the success rates into the logs.
 
     Examples:
         >>> hook = PeriodicEvaluation(every=500)
@@ -100,20 +88,19 @@ class PeriodicEvaluation:
     def on_step(self, trainer: Any, metrics: dict[str, float]) -> None:
         if trainer.step % self.every or trainer.step == trainer.cfg.steps:
             return
-        if (
-            trainer.last_checkpoint is None
-            or trainer.last_checkpoint.name != f"step_{trainer.step:06d}.pt"
-        ):
-            trainer.save()  # the checkpoint of this step holds the EMA weights to evaluate
-        out = trainer.run_dir / "eval" / f"step_{trainer.step:06d}"
-        result = evaluate_run(
-            trainer.run_dir,
-            trainer.cfg,
-            variants=("id",),
-            episodes=trainer.cfg.eval_episodes,
-            out=out,
-            step=trainer.step,
-        )
+        loaded = in_memory_policy(trainer)
+        was_training = loaded.policy.training
+        loaded.policy.eval()
+        try:
+            result = evaluate_run(
+                loaded,
+                trainer.cfg,
+                variants=("id",),
+                episodes=trainer.cfg.eval_episodes,
+                out=layout.eval_dir(trainer.run_dir, trainer.step),
+            )
+        finally:
+            loaded.policy.train(was_training)
         for variant, rate in success_rates(result).items():
             trainer.logger.log_scalar(f"success/{variant}", rate, step=trainer.step)
         trainer.policy.train()

@@ -23,7 +23,7 @@ def field_docs(cls: type) -> dict[str, str]:
     """Attribute docstrings of a dataclass, ``{field name: docstring}``.
 
     Examples:
-        >>> from mmil.trainers.config import TrainConfig
+        >>> from mmil.run_config import TrainConfig
         >>> field_docs(TrainConfig)["steps"]
         'Total gradient steps.'
     """

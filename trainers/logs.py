@@ -16,14 +16,12 @@ import importlib.util
 import os
 from pathlib import Path
 
-from mmil.trainers.config import LOGGERS
 from torchrl.record.loggers import CSVLogger, Logger, TensorboardLogger
 
 from mmil.atomic import atomic_write, atomic_write_text
 from mmil.errors import ConfigError, check_choice
-
-LOG_DIR = "logs"
-LOSS_PLOT = "loss.png"
+from mmil.run_config import LOGGERS
+from mmil.run_dir import LOG_DIR, LOSS_PLOT
 
 
 def make_logger(kind: str, run_dir: Path) -> Logger:

@@ -12,10 +12,11 @@ import math
 from collections.abc import Callable
 
 import torch
-from mmil.trainers.config import TrainConfig
 from torch import Tensor, nn
 from torch.optim.lr_scheduler import LambdaLR
 from torch.optim.swa_utils import AveragedModel
+
+from mmil.run_config import TrainConfig
 
 
 def make_optimizer(model: nn.Module, cfg: TrainConfig) -> torch.optim.AdamW:

@@ -15,7 +15,6 @@ import logging
 from pathlib import Path
 
 import torch
-from mmil.trainers.config import RunConfig, TrainConfig
 from mmil.trainers.sampler import EpisodeWindowSampler, WindowStorage
 from tensordict import NestedKey, TensorDictBase
 from torchrl.data import TensorDictReplayBuffer
@@ -25,6 +24,7 @@ from mmil import keys
 from mmil.data import META_FILE, DemoDataset, load_demos, read_meta
 from mmil.errors import DatasetError
 from mmil.policies import Normalizer
+from mmil.run_config import RunConfig, TrainConfig
 
 _log = logging.getLogger(__name__)
 

@@ -22,29 +22,24 @@ from typing import Any
 
 import numpy as np
 import torch
-from mmil.trainers import checkpoint as ckpt
+from mmil.trainers import training_state as ckpt
 from mmil.trainers.augmentation import prepare_augmentation
-from mmil.trainers.config import RESUMABLE_FIELDS, RunConfig, TrainConfig
-from mmil.trainers.distributed import (
-    DistInfo,
-    barrier,
-    init_distributed,
-    resolve_device,
-    shutdown,
-)
+from mmil.trainers.distributed import DistInfo, barrier, init_distributed, shutdown
 from mmil.trainers.evaluation import PeriodicEvaluation, evaluate_run
 from mmil.trainers.logs import LossPlotHook, truncate_logs
 from mmil.trainers.pipeline import fit_normalizer, make_train_buffer, open_demos, prepare_demos
 from mmil.trainers.trainer import Trainer
 
+from mmil import run_dir as layout
 from mmil.atomic import ensure_writable_dir
+from mmil.devices import resolve_device
 from mmil.errors import CheckpointConfigError
 from mmil.keys import PROPRIO
 from mmil.locks import DirectoryLock
 from mmil.policies import DiffusionPolicy, save_policy
+from mmil.run_config import RESUMABLE_FIELDS, RunConfig, TrainConfig
 
 _log = logging.getLogger(__name__)
-POLICY_FILE = "policy.pt"
 
 
 @dataclass
@@ -90,7 +85,7 @@ def resolve_run(
     """
     if resume is None:
         return None, cfg
-    saved = ckpt.read_run_config(resume)
+    saved = layout.read_run_config(resume)
     overrides = dict(resume_overrides)
     if "dataset_dir" in overrides and _same_folder(
         overrides["dataset_dir"], saved.train.resolved_dataset_dir()
@@ -136,8 +131,8 @@ def train(
     policy_overrides = dict(policy_overrides or {})
     resume = Path(resume) if resume is not None else None
     run, cfg = resolve_run(cfg, policy_overrides, resume, dict(resume_overrides or {}))
-    info = init_distributed(resolve_device(cfg.device, DistInfo()))
-    device = resolve_device(cfg.device, info)
+    info = init_distributed(resolve_device(cfg.device))
+    device = resolve_device(cfg.device, info.local_rank)
     if cfg.num_threads:
         torch.set_num_threads(cfg.num_threads)
     try:
@@ -186,7 +181,7 @@ def _train(
         hooks.append(PeriodicEvaluation(cfg.eval_every))
     trainer = Trainer(run, policy, buffer, run_dir, device, info, hooks)
     if resuming:
-        state = ckpt.load_latest(run_dir, run.to_dict())
+        state = ckpt.load_latest_checkpoint(run_dir, run.to_dict())
         if state is not None:
             trainer.load_state_dict(state)
             _log.info("resumed %s at step %d", run_dir, trainer.step)
@@ -194,7 +189,7 @@ def _train(
             # Rows logged after that checkpoint are logged again by the steps that redo them.
             truncate_logs(run_dir, trainer.step)
     if info.is_main:
-        ckpt.write_config(run_dir, run.to_dict())
+        layout.write_config(run_dir, run.to_dict())
     trainer.train()
     return finish(trainer, run_dir, info)
 
@@ -252,7 +247,7 @@ def claim_run_dir(
         advice="wait for that training to finish (then --resume continues it) or choose "
         "another --run-dir",
     )
-    if resume is None and ckpt.list_checkpoints(run_dir):
+    if resume is None and layout.list_checkpoints(run_dir):
         lock.release()
         raise CheckpointConfigError(
             f"run directory {str(run_dir)!r} already holds checkpoints; continue it with "
@@ -267,7 +262,9 @@ def finish(trainer: Trainer, run_dir: Path, info: DistInfo) -> TrainOutcome:
     barrier(info)
     if not info.is_main:
         return outcome
-    outcome.policy_path = save_policy(run_dir / POLICY_FILE, trainer.ema.module, trainer.step)
+    outcome.policy_path = save_policy(
+        run_dir / layout.POLICY_FILE, trainer.ema.module, trainer.step
+    )
     _log.info("saved the EMA policy to %s", outcome.policy_path)
     if trainer.cfg.final_eval:
         outcome.evaluation = evaluate_run(

@@ -22,8 +22,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 import torch
-from mmil.trainers import checkpoint as ckpt
-from mmil.trainers.config import RunConfig
+from mmil.trainers import training_state as ckpt
 from mmil.trainers.distributed import DistInfo, all_finite, any_rank, mean_over_ranks
 from mmil.trainers.logs import flush_logger, make_logger
 from mmil.trainers.optim import make_ema, make_optimizer, make_scheduler
@@ -33,9 +32,11 @@ from torch.nn.parallel import DistributedDataParallel
 from torchrl.data import ReplayBuffer
 from tqdm.auto import tqdm
 
+from mmil import run_dir as layout
 from mmil.errors import CheckpointConfigError, TrainingError, TrainingInterrupted
 from mmil.policies import DiffusionLoss
 from mmil.precision import autocast, resolve_precision
+from mmil.run_config import RunConfig
 from mmil.threads import AdaptiveThreads
 
 _log = logging.getLogger(__name__)
@@ -201,7 +202,7 @@ class Trainer:
         name = signal.Signals(signum).name
         raise TrainingInterrupted(
             f"training stopped by {name} at step {self.step} of {self.cfg.steps}; its checkpoint "
-            f"is in {self.run_dir / ckpt.CHECKPOINT_DIR}. Continue with: python -m mmil.train "
+            f"is in {self.run_dir / layout.CHECKPOINT_DIR}. Continue with: python -m mmil.train "
             f"--resume {self.run_dir}",
             signum,
         )

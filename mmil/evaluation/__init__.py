@@ -1,14 +1,18 @@
 """Evaluation of trained policies: collector rollouts, statistics, reports, videos, attribution.
 
-Modules: ``stats`` (Wilson interval), ``seeds`` and ``trial_seeds`` (paired initial states),
+Modules: ``scoring`` (:func:`evaluate`, :func:`resolve_variants`: a checkpoint over variants),
+``loading`` (the policy to score from a run directory or a file), ``stats`` (Wilson interval),
+``trial_seeds`` (paired initial states),
 ``episodes`` and ``rollout`` (collector-driven trials), ``results`` (records, ``results.json``),
 ``report`` (Markdown, PNG), ``video`` (mp4), ``gradcam`` (pixel attribution), ``paper`` (the
 paper's numbers). The command lines are :mod:`mmil.eval`, :mod:`mmil.attribution` and
 :mod:`mmil.experiment`.
 """
 
+from .loading import LoadedCheckpoint, load_for_evaluation
 from .results import FAILURE_REASONS, EpisodeRecord, EvalResult, VariantResult
 from .rollout import RolloutConfig, run_variant
+from .scoring import evaluate, resolve_variants
 from .seeds import trial_seed
 from .stats import mean_and_spread, wilson_interval
 
@@ -16,9 +20,13 @@ __all__ = [
     "FAILURE_REASONS",
     "EpisodeRecord",
     "EvalResult",
+    "LoadedCheckpoint",
     "RolloutConfig",
     "VariantResult",
+    "evaluate",
+    "load_for_evaluation",
     "mean_and_spread",
+    "resolve_variants",
     "run_variant",
     "trial_seed",
     "wilson_interval",

@@ -13,13 +13,13 @@ Examples:
 from mmil.policies.actor import ChunkedActor
 from mmil.policies.attention import SpatialAttention
 from mmil.policies.batch import observation_keys, random_batch
-from mmil.policies.checkpoint import load_policy, read_policy, save_policy
 from mmil.policies.config import METHODS, PRESETS, PolicyConfig
 from mmil.policies.encoders import SmallCNN, SpatialSoftmax, ViewEncoder, resnet18_gn_trunk
 from mmil.policies.loss import DiffusionLoss
 from mmil.policies.modules import make_chunk_module
 from mmil.policies.normalizer import Normalizer
 from mmil.policies.policy import DiffusionPolicy, Encoded
+from mmil.policies.policy_file import load_policy, read_policy, save_policy
 from mmil.policies.scheduler import NoiseScheduler
 from mmil.policies.unet import ConditionalUnet1D
 from mmil.policies.vib import VariationalBottleneck

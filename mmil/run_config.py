@@ -360,10 +360,6 @@ class RunConfig:
         """JSON-able dict ``{"train": ..., "policy": ...}``."""
         return {"train": self.train.to_dict(), "policy": self.policy.to_dict()}
 
-    def identity(self) -> dict[str, Any]:
-        """:meth:`to_dict` without :data:`RESUMABLE_FIELDS`: what a checkpoint must match."""
-        return config_identity(self.to_dict())
-
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> RunConfig:
         """Inverse of :meth:`to_dict`."""
@@ -396,7 +392,7 @@ def task_policy_defaults(task: str, preset: str) -> dict[str, Any]:
 
 
 def config_identity(run_dict: dict[str, Any]) -> dict[str, Any]:
-    """A run config dict without :data:`RESUMABLE_FIELDS` (see :meth:`RunConfig.identity`)."""
+    """A run config dict without :data:`RESUMABLE_FIELDS`: what a resumed checkpoint must match."""
     ignored = (*RESUMABLE_FIELDS, *_LEGACY_FIELDS)
     train = {k: v for k, v in run_dict.get("train", {}).items() if k not in ignored}
     return {**run_dict, "train": train}

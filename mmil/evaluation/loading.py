@@ -3,10 +3,10 @@
 Accepted ``checkpoint`` paths:
 
 - a training run directory (``RUN_DIR/config.json`` + ``RUN_DIR/checkpoints/``, written by
-  ``python -m mmil.train``): with ``step=N`` the **EMA** weights of ``checkpoints/step_N.pt``;
-  else ``RUN_DIR/policy.pt``, the EMA policy the trainer exports at the end, when it exists;
-  else the newest checkpoint's EMA weights (mid-training). Exactly that file is scored: a
-  damaged one is an error, never replaced by an older step;
+  ``python -m mmil.train``; :mod:`mmil.run_dir`): with ``step=N`` the **EMA** weights of
+  ``checkpoints/step_N.pt``; else ``RUN_DIR/policy.pt``, the EMA policy the trainer exports at
+  the end, when it exists; else the newest checkpoint's EMA weights (mid-training). Exactly that
+  file is scored: a damaged one is an error, never replaced by an older step;
 - one ``RUN_DIR/checkpoints/step_*.pt`` file of such a run;
 - a policy file written by :func:`mmil.policies.save_policy`; its task and image size come from
   ``PolicyConfig.extra`` (keys ``task``, ``image_size``) or from the caller.
@@ -24,14 +24,13 @@ from typing import Any
 
 import torch
 
+from mmil import run_dir as layout
 from mmil.errors import CheckpointError, ConfigError, MmilError
 from mmil.policies import DiffusionPolicy, PolicyConfig, read_policy
 
 _log = logging.getLogger(__name__)
 
 _EMA_PREFIX = "module."
-#: The EMA policy a run exports beside its checkpoints (``mmil.trainers.run.POLICY_FILE``).
-FINAL_POLICY = "policy.pt"
 
 
 @dataclass
@@ -92,7 +91,7 @@ def _policy_from_training(data: dict[str, Any], path: Path) -> DiffusionPolicy:
     return policy
 
 
-def load_checkpoint(
+def load_for_evaluation(
     checkpoint: str | Path,
     device: str | torch.device = "cpu",
     task: str | None = None,
@@ -113,8 +112,6 @@ def load_checkpoint(
             file is damaged, ``step`` names no checkpoint of the run (the message lists those
             there are), or the run's ``config.json`` is invalid.
     """
-    from mmil.trainers import checkpoint as ckpt
-
     path = Path(checkpoint)
     if not path.exists():
         raise CheckpointError(
@@ -125,17 +122,18 @@ def load_checkpoint(
         raise ConfigError(f"step={step} selects a checkpoint of a run directory, not of {path}")
     if path.is_dir():
         run_dir = path
-        train = ckpt.read_run_config(path).train.to_dict()  # unknown or ill-typed fields raise
-        weights = _run_weights(path, step)
+        train = layout.read_run_config(path).train.to_dict()  # unknown or ill-typed fields raise
+        weights = layout.weights_to_score(path, step)
         try:
-            if weights.name == FINAL_POLICY:
+            if weights.name == layout.POLICY_FILE:
                 policy, saved_step = read_policy(weights)
                 step = -1 if saved_step is None else saved_step
+                _warn_if_newer_checkpoints(path, saved_step)
             else:
-                data = ckpt.load_checkpoint_file(weights)
+                data = layout.read_training_checkpoint(weights)
                 policy, step = _policy_from_training(data, weights), int(data["step"])
         except CheckpointError as exc:
-            steps = [int(p.stem.removeprefix("step_")) for p in ckpt.list_checkpoints(path)]
+            steps = layout.checkpoint_steps(path)
             raise CheckpointError(
                 f"{exc}. Evaluation scores exactly this file; choose another with --step N "
                 f"(checkpoints of this run: {', '.join(map(str, steps)) or 'none'})"
@@ -147,13 +145,15 @@ def load_checkpoint(
         except Exception as exc:  # torch raises many types for corrupt or foreign files
             raise CheckpointError(f"cannot read checkpoint {str(path)!r}: {exc}") from exc
         if isinstance(data, dict) and "ema" in data and "config" in data:
-            data = ckpt.load_checkpoint_file(path)
+            data = layout.read_training_checkpoint(path)
             policy, train, step = (
                 _policy_from_training(data, path),
                 data["config"]["train"],
                 int(data["step"]),
             )
-            run_dir = path.parent.parent if path.parent.name == ckpt.CHECKPOINT_DIR else path.parent
+            run_dir = (
+                path.parent.parent if path.parent.name == layout.CHECKPOINT_DIR else path.parent
+            )
         else:
             policy, saved_step = read_policy(path)
             step = -1 if saved_step is None else saved_step
@@ -184,29 +184,13 @@ def load_checkpoint(
     )
 
 
-def _run_weights(run_dir: Path, step: int | None) -> Path:
-    """The one file of a run directory that :func:`load_checkpoint` scores (module doc)."""
-    from mmil.trainers import checkpoint as ckpt
-
-    found = ckpt.list_checkpoints(run_dir)
-    steps = [int(p.stem.removeprefix("step_")) for p in found]
-    if step is not None:
-        wanted = run_dir / ckpt.CHECKPOINT_DIR / ckpt.checkpoint_name(step)
-        if wanted not in found:
-            raise CheckpointError(
-                f"run directory {str(run_dir)!r} has no checkpoint of step {step}. Valid "
-                f"choices: {', '.join(map(str, steps)) or 'none (no checkpoint yet)'}"
-            )
-        return wanted
-    exported = run_dir / FINAL_POLICY
-    if exported.is_file():
-        if found and found[-1].stat().st_mtime > exported.stat().st_mtime:
-            _log.warning(
-                "evaluating %s, the policy exported when training last finished; the run has "
-                "newer checkpoints (steps %s): pass --step N to evaluate one of them",
-                exported, ", ".join(map(str, steps)),
-            )  # fmt: skip
-        return exported
-    if not found:
-        raise CheckpointError(f"run directory {str(run_dir)!r} has no checkpoint yet")
-    return found[-1]
+def _warn_if_newer_checkpoints(run_dir: Path, exported_step: int | None) -> None:
+    """Warn when a run has checkpoints of later steps than its exported ``policy.pt`` (a resumed
+    run still training): the exported policy is scored unless ``--step`` names one of them."""
+    steps = layout.checkpoint_steps(run_dir)
+    if exported_step is not None and steps and steps[-1] > exported_step:
+        _log.warning(
+            "evaluating %s, the policy exported when training last finished (step %d); the run "
+            "has newer checkpoints (steps %s): pass --step N to evaluate one of them",
+            run_dir / layout.POLICY_FILE, exported_step, ", ".join(map(str, steps)),
+        )  # fmt: skip

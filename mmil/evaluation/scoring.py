@@ -1,0 +1,208 @@
+"""Evaluate a checkpoint's policy over its task's variants: success rates with intervals.
+
+:func:`evaluate` scores exactly the weights it is given: a run directory's exported
+``policy.pt`` (or its checkpoint of ``step``, or the newest checkpoint of a run still training;
+:func:`mmil.run_dir.weights_to_score`), a checkpoint or policy file, or a policy already in memory
+(a :class:`~mmil.evaluation.loading.LoadedCheckpoint`, as the trainer's periodic evaluation passes
+its EMA policy). It writes ``results.json`` (one record per variant, with per-episode records and
+the weights file and step), ``results.md``, ``results.png`` and ``videos/*.mp4`` into
+``RUN_DIR/eval/`` (or ``out``). Trial i of a variant starts from the same state for every
+checkpoint under the same ``seed``, so two checkpoints' results are paired.
+
+The command line is ``python -m mmil.eval`` (:mod:`mmil.eval`); the trainer calls
+:func:`evaluate` at the end of a run (:mod:`mmil.trainers.evaluation`).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from torchrl.envs import EnvBase
+from tqdm import tqdm
+
+from mmil import run_dir as layout
+from mmil.atomic import ensure_writable_dir
+from mmil.devices import resolve_device
+from mmil.errors import ConfigError, UnknownTaskError, UnknownVariantError, check_choice
+from mmil.evaluation.episodes import EpisodeTrace
+from mmil.evaluation.loading import LoadedCheckpoint, load_for_evaluation
+from mmil.evaluation.report import write_report
+from mmil.evaluation.results import EpisodeRecord, EvalResult, VariantResult
+from mmil.evaluation.rollout import RolloutConfig, run_variant
+from mmil.evaluation.video import write_episode_video
+from mmil.keys import CAMERAS
+
+log = logging.getLogger(__name__)
+
+
+def resolve_variants(task: str, variants: Sequence[str] | None) -> list[str]:
+    """The requested variants of ``task`` (all of them when ``None`` or empty), validated.
+
+    Raises:
+        UnknownTaskError: ``task`` is not in ``mmil.envs.TASKS``.
+        UnknownVariantError: a variant is not one of the task's (the message lists them).
+    """
+    from mmil.envs import TASKS
+
+    check_choice("task", task, TASKS, UnknownTaskError)
+    if not variants:
+        return list(TASKS[task])
+    for v in variants:
+        check_choice(f"variant of {task}", v, TASKS[task], UnknownVariantError)
+    return list(dict.fromkeys(variants))
+
+
+def _default_env_fn() -> Callable[..., EnvBase]:
+    from mmil.envs import make_env
+
+    return make_env
+
+
+def evaluate(
+    checkpoint: str | Path | LoadedCheckpoint,
+    variants: Sequence[str] | None = None,
+    episodes: int = 15,
+    num_envs: int = 1,
+    videos: int = 0,
+    seed: int = 0,
+    out: str | Path | None = None,
+    device: str = "cpu",
+    *,
+    backend: str = "auto",
+    progress: bool = True,
+    env_fn: Callable[..., EnvBase] | None = None,
+    env_kwargs: dict[str, Any] | None = None,
+    worker_timeout_s: float = 300.0,
+    n_action_steps: int | None = None,
+    num_inference_steps: int | None = None,
+    precision: str = "auto",
+    sampler: str | None = None,
+    step: int | None = None,
+) -> EvalResult:
+    """Roll a checkpoint's policy out over variants and write the report.
+
+    Args:
+        checkpoint: a run directory, a checkpoint/policy file, or an already loaded checkpoint.
+        variants: variant names of the checkpoint's task; ``None``: all of them.
+        episodes: trials per variant.
+        num_envs: envs stepped together.
+        videos: mp4s of the first ``videos`` trials per variant.
+        seed: base seed of the trials' initial states and of the policy's sampling noise.
+        out: output folder (default ``<run dir>/eval``).
+        device: device of the policy.
+        backend: ``auto``, ``serial`` or ``parallel`` (see :class:`RolloutConfig`).
+        progress: show a tqdm bar over episodes.
+        env_fn: factory of the batch-less env, called as ``env_fn(task=, variant=, image_size=,
+            seed=, **env_kwargs)`` (default ``mmil.envs.make_env``); must be picklable for the
+            parallel backend.
+        env_kwargs: extra keyword arguments of ``env_fn``.
+        worker_timeout_s: a parallel worker silent for longer counts as dead.
+        n_action_steps: actions executed per predicted chunk (default: the policy's Ta).
+        num_inference_steps: denoising steps per chunk (default: the policy's).
+        precision: arithmetic of the rollouts' policy, ``auto`` (bf16 on CUDA, fp32 on CPU),
+            ``fp32`` or ``bf16`` (see :class:`~mmil.policies.ChunkedActor`).
+        sampler: ``ddim`` or ``dpm`` (default: the policy's).
+        step: of a run directory, the checkpoint step to score (default: its ``policy.pt``).
+
+    Returns:
+        The :class:`EvalResult` (also written to ``out/results.json``).
+
+    Raises:
+        CheckpointError: the checkpoint cannot be loaded.
+        UnknownVariantError: a variant is not one of the task's.
+        ConfigError: an unavailable device or a ``max_steps`` below 1.
+        OutputPathError: ``out`` cannot be written (checked before any rollout).
+    """
+    from mmil.policies import ChunkedActor
+
+    device = str(resolve_device(device))
+    max_steps = (env_kwargs or {}).get("max_steps")
+    if max_steps is not None and (type(max_steps) is not int or max_steps < 1):
+        raise ConfigError(f"max_steps must be an integer >= 1, got {max_steps!r}")
+    cfg = RolloutConfig(
+        episodes=episodes,
+        num_envs=num_envs,
+        backend=backend,
+        seed=seed,
+        videos=videos,
+        worker_timeout_s=worker_timeout_s,
+        device=device,
+    )
+    loaded = (
+        checkpoint
+        if isinstance(checkpoint, LoadedCheckpoint)
+        else load_for_evaluation(checkpoint, device, step=step)
+    )
+    names = resolve_variants(loaded.task, variants)
+    out_dir = ensure_writable_dir(
+        Path(out) if out is not None else layout.eval_dir(loaded.run_dir), "evaluation output --out"
+    )
+    if env_fn is None:
+        env_fn = _default_env_fn()
+        # Rollouts never read the masks: rendering only RGB halves the render time per step.
+        env_kwargs = {"masks": False, **(env_kwargs or {})}
+    attention = videos > 0 and bool(loaded.policy.config.attention_views)
+    actor = ChunkedActor(
+        loaded.policy,
+        seed=seed,
+        n_action_steps=n_action_steps,
+        write_attention=attention,
+        num_inference_steps=num_inference_steps,
+        precision=precision,
+        sampler=sampler,
+    )
+    result = EvalResult(
+        loaded.task,
+        loaded.method,
+        checkpoint=str(getattr(checkpoint, "run_dir", checkpoint)),
+        seed=seed,
+        weights=str(loaded.weights.resolve()) if loaded.weights is not None else "",
+        step=loaded.step if loaded.step >= 0 else None,
+    )
+    bar = tqdm(total=episodes * len(names), desc="eval", unit="ep", disable=not progress)
+    try:
+        for name in names:
+            actor.reset()
+            wins = [0, 0]
+
+            def on_record(
+                record: EpisodeRecord, _trace: EpisodeTrace | None, name=name, wins=wins
+            ) -> None:
+                wins[0] += record.success
+                wins[1] += 1
+                bar.set_postfix_str(f"{name} {wins[0]}/{wins[1]}")
+                bar.update()
+
+            kwargs = {
+                "task": loaded.task,
+                "variant": name,
+                "image_size": loaded.image_size,
+                "seed": seed,
+                **(env_kwargs or {}),
+            }
+            records, traces = run_variant(
+                name,
+                env_fn,
+                kwargs,
+                actor,
+                cfg,
+                crop=loaded.crop,
+                cameras=CAMERAS,
+                on_record=on_record,
+            )
+            result.variants.append(VariantResult(name, records))
+            for trial, trace in sorted(traces.items()):
+                tag = "success" if trace.record.success else "failure"
+                write_episode_video(
+                    trace,
+                    out_dir / "videos" / f"{name}_trial{trial:02d}_{tag}.mp4",
+                    loaded.views,
+                    title=name,
+                )
+    finally:
+        bar.close()
+    write_report(result, out_dir)
+    return result
