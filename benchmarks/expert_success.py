@@ -1,7 +1,7 @@
 """Success rate of the scripted experts per task variant, and their episode speed.
 
 For each (task, variant) the expert runs ``--episodes`` episodes from the collector's seeds
-(:func:`mmil.collect.episode_seed` ``(seed, i, 0)``, first attempts only, so failures count).
+(:func:`mmil.data.collection.episode_seed` ``(seed, i, 0)``, first attempts only, so failures count).
 Reported: successes, mean steps, steps/s, the failed env seeds, and for ``ood_distractor`` how
 many episodes moved a distractor by more than 1 cm. Baseline in the same run: steps/s of the same
 env with zero actions (the expert's own overhead is the difference).
@@ -26,7 +26,7 @@ from tqdm import tqdm
 
 import mmil  # noqa: F401  (selects headless EGL before mujoco loads)
 from mmil import keys
-from mmil.collect import episode_seed, run_expert_episode
+from mmil.data.collection import episode_seed, run_expert_episode
 
 
 def distractor_moved(env, threshold: float = 0.01) -> bool:

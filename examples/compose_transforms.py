@@ -25,8 +25,8 @@ from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import Compose, TransformedEnv
 
-from mmil.collect import collect
 from mmil.data import load_demos
+from mmil.data.collection import collect
 from mmil.keys import CAMERAS, mask_key, rgb_key
 
 TASK = "pick_bottle_from_shelf"

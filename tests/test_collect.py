@@ -13,10 +13,11 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-import mmil.collect as collect_module
+import mmil.data.collection as collect_module
 from mmil import keys
-from mmil.collect import collect, default_out_dir, episode_seed, main
+from mmil.collect import main
 from mmil.data import DemoMeta, DemoWriter, load_demos, read_meta, verify_demos
+from mmil.data.collection import collect, default_out_dir, episode_seed
 from mmil.errors import (
     ConfigError,
     DatasetError,

@@ -23,7 +23,7 @@ from mmil.data import (
     verify_demos,
     write_meta_atomic,
 )
-from mmil.data import main as data_main
+from mmil.data.__main__ import main as data_main
 from mmil.errors import DatasetError
 
 H, W = 12, 16

@@ -180,9 +180,9 @@ def test_default_train_resumes_a_run_that_was_stopped(tmp_path, monkeypatch):
     from types import SimpleNamespace
 
     from mmil.trainers import run as run_module
-    from mmil.run_dir import checkpoint_name
 
     from mmil.experiment import default_train
+    from mmil.run_dir import checkpoint_name
 
     calls = []
     monkeypatch.setattr(

@@ -14,7 +14,7 @@ from mmil.envs.experts import (
 )
 
 from mmil import keys
-from mmil.collect import episode_seed, run_expert_episode
+from mmil.data.collection import episode_seed, run_expert_episode
 from mmil.errors import ConfigError, UnknownTaskError
 
 SMALL = (24, 32)  # the experts read the physics, not the images

@@ -1,4 +1,4 @@
-"""Tests of mmil.integrity: storage file sizes, episode rows and per-episode CRC-32 checksums."""
+"""Tests of mmil.data.integrity: storage file sizes, episode rows and per-episode CRC-32 checksums."""
 
 from __future__ import annotations
 
@@ -11,8 +11,8 @@ import pytest
 from test_data import write
 
 from mmil.data import META_FILE, STORAGE_DIR, read_meta
+from mmil.data.integrity import check_storage, episode_checksums, read_rows, storage_files
 from mmil.errors import DatasetError
-from mmil.integrity import check_storage, episode_checksums, read_rows, storage_files
 
 LENGTHS = [3, 5, 4]  # steps 0-2, 3-7, 8-11
 

@@ -20,7 +20,7 @@ SIZE = (28, 36)
 @pytest.fixture(scope="module")
 def demos(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("demos") / "pick"
-    from mmil.collect import collect
+    from mmil.data.collection import collect
 
     collect("pick_bottle_from_shelf", episodes=1, out=out, image_size=SIZE, progress=False)
     return out

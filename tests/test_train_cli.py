@@ -57,7 +57,7 @@ def _start_training(args, cwd) -> subprocess.Popen:
 def demos(tmp_path_factory) -> Path:
     """Two collected smoke episodes (what the default run collects when its dataset is empty)."""
     out = tmp_path_factory.mktemp("demos") / "pick"
-    from mmil.collect import collect
+    from mmil.data.collection import collect
 
     collect("pick_bottle_from_shelf", episodes=2, out=out, image_size=(28, 36), progress=False)
     return out

@@ -43,7 +43,7 @@ def prepare_demos(cfg: TrainConfig, *, collect: bool = True) -> Path:
     directory = cfg.resolved_dataset_dir()
     have = read_meta(directory).num_episodes if (directory / META_FILE).is_file() else 0
     if collect and not cfg.dataset_dir and have < cfg.n_demos:
-        from mmil.collect import collect as collect_demos
+        from mmil.data.collection import collect as collect_demos
 
         _log.info("collecting %d demonstrations into %s", cfg.n_demos - have, directory)
         collect_demos(

@@ -41,7 +41,7 @@ from mmil import keys
 from mmil.errors import DatasetError
 
 if TYPE_CHECKING:
-    from mmil.data import EpisodeRecord
+    from mmil.data.meta import StoredEpisode
 
 _TENSORDICT_META = "meta.json"
 _SUFFIX = ".memmap"
@@ -162,7 +162,7 @@ def episode_checksums(
 
 
 def check_storage(
-    storage_dir: Path, records: Sequence[EpisodeRecord], *, checksums: bool = True
+    storage_dir: Path, records: Sequence[StoredEpisode], *, checksums: bool = True
 ) -> StorageReport:
     """Check a storage against the episode records of its dataset's ``meta.json``.
 
