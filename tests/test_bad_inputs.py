@@ -213,7 +213,10 @@ def _held(case: Case, workspace: dict[str, str]) -> DirectoryLock | None:
 @pytest.mark.parametrize("case", _cases())
 def test_cli_refuses_bad_input_in_process(case, workspace, monkeypatch, capsys):
     monkeypatch.chdir(case.cwd.format(**workspace))
-    main = importlib.import_module(case.module).main
+    module = importlib.import_module(case.module)
+    if hasattr(module, "__path__"):  # a package: python -m runs its __main__
+        module = importlib.import_module(f"{case.module}.__main__")
+    main = module.main
     args = [a.format(**workspace) for a in case.args]
     lock = _held(case, workspace)
     try:
