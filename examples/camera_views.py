@@ -29,6 +29,7 @@ from mmil.envs.robot import ROBOT_GEOM_GROUP  # noqa: E402
 from tensordict import TensorDict  # noqa: E402
 
 from mmil import keys  # noqa: E402
+from mmil.atomic import atomic_write  # noqa: E402
 
 TASK_VARIANTS = (("pick_bottle_from_shelf", "id"), ("place_banana_on_plate", "id"))
 COLUMNS = 5
@@ -124,10 +125,7 @@ def main() -> None:
         fontsize=11,
     )
     fig.tight_layout()
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.out.with_suffix(".tmp.png")
-    fig.savefig(tmp, dpi=80)
-    tmp.replace(args.out)
+    atomic_write(args.out, lambda handle: fig.savefig(handle, dpi=80, format="png"))
     print(f"wrote {args.out}")
 
 

@@ -1,10 +1,13 @@
 """Atomic file writes: a reader sees the old file or the new one, never half of either.
 
-Every dataset, cache, checkpoint and report file of mmil goes through :func:`atomic_write`: the
+Every dataset, cache, checkpoint, report and video file of mmil goes through this module: the
 bytes go to a hidden temp file in the destination's folder (same filesystem, so the rename is
 atomic), are flushed and fsynced, the temp file is renamed over the destination with
 ``os.replace``, and the folder entry is fsynced. A process killed at any point leaves either the
 previous file or the complete new one, plus at worst a stray hidden temp file.
+:func:`atomic_write` hands the writer a file object; :func:`atomic_path` a temp path, for
+writers that open files by name (ffmpeg, matplotlib); :func:`atomic_directory` a temp folder
+that replaces a whole folder (a mask cache, an augmented dataset).
 
 Examples:
     >>> import tempfile, pathlib
@@ -18,8 +21,10 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import IO, Any
 
@@ -63,6 +68,63 @@ def atomic_write(
         raise
     fsync_dir(path.parent)
     return path
+
+
+@contextmanager
+def atomic_path(path: str | os.PathLike, mode: int = 0o644) -> Iterator[Path]:
+    """A hidden temp file beside ``path`` (same suffix) that replaces ``path`` when the block ends.
+
+    For writers that take a file name rather than a file object. The file is fsynced and renamed
+    over ``path`` only if the block exits without an exception; otherwise it is deleted.
+
+    Examples:
+        >>> import tempfile, pathlib
+        >>> path = pathlib.Path(tempfile.mkdtemp()) / "loss.txt"
+        >>> with atomic_path(path) as tmp:
+        ...     _ = tmp.write_text("0.1")
+        >>> path.read_text()
+        '0.1'
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, name = tempfile.mkstemp(
+        dir=path.parent, prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}"
+    )
+    os.close(fd)
+    tmp = Path(name)
+    try:
+        yield tmp
+        with open(tmp, "rb+") as handle:
+            os.fsync(handle.fileno())
+        os.chmod(tmp, mode)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    fsync_dir(path.parent)
+
+
+@contextmanager
+def atomic_directory(path: str | os.PathLike) -> Iterator[Path]:
+    """A hidden temp folder beside ``path`` that becomes ``path`` when the block ends.
+
+    The block fills the folder; if it exits without an exception, a folder already at ``path``
+    is removed and the temp folder renamed to ``path`` (readers see the old folder or the
+    complete new one, or, only between those two steps, none); otherwise the temp folder is
+    deleted.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=path.parent, prefix=f".tmp-{path.name}-"))
+    try:
+        yield tmp
+        if path.exists():
+            shutil.rmtree(path)
+        os.replace(tmp, path)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    fsync_dir(path.parent)
 
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> Path:

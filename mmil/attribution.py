@@ -39,9 +39,9 @@ from mmil.evaluation.gradcam import gradcam
 from mmil.evaluation.loading import load_for_evaluation
 from mmil.evaluation.rollout import worker_env
 from mmil.evaluation.scoring import resolve_variants
-from mmil.evaluation.seeds import trial_seed
+from mmil.evaluation.trial_seeds import trial_seed
 from mmil.evaluation.video import overlay_attention
-from mmil.keys import CAMERAS, PROPRIO, rgb_key
+from mmil.keys import CAMERAS, observation_keys, rgb_key
 
 
 def attribution_strip(
@@ -153,7 +153,7 @@ def _strip(
     )
     actor = ChunkedActor(loaded.policy, seed=seed)
     generator = torch.Generator().manual_seed(seed)
-    obs_keys = [*(rgb_key(c) for c in cfg.views), PROPRIO]
+    obs_keys = observation_keys(cfg.views)
     td = env.reset()
     history = [td.select(*obs_keys).clone()] * cfg.n_obs_steps
     columns: list[list[np.ndarray]] = []

@@ -4,9 +4,9 @@ Usage::
 
     python -m mmil.collect --task pick_bottle_from_shelf --variant id --episodes 50 --seed 0
 
-Episode ``i`` is the env episode of seed :func:`mmil.data.episode_seed` ``(seed, i, attempt)``; a
+Episode ``i`` is the env episode of seed :func:`mmil.data.collection.episode_seed` ``(seed, i, attempt)``; a
 failed expert episode is tried again with the next attempt's seed, and running the same command
-again on the same ``--out`` resumes (:mod:`mmil.data.collection`, whose :func:`~mmil.data.collect`
+again on the same ``--out`` resumes (:mod:`mmil.data.collection`, whose :func:`~mmil.data.collection.collect`
 this module calls).
 """
 

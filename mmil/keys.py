@@ -15,10 +15,11 @@ Layout of one environment step (and of one stored demonstration step)::
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+
 OBSERVATION = "observation"
 PROPRIO = (OBSERVATION, "proprio")
 ACTION = "action"
-ACTION_CHUNK = "action_chunk"
 EPISODE = "episode"
 STEP = "step"
 SUCCESS = "success"
@@ -56,6 +57,16 @@ def gt_mask_key(camera: str) -> tuple[str, str, str]:
 def robot_mask_key(camera: str) -> tuple[str, str, str]:
     """Key of a camera's robot self-mask (pixels of the robot's own body), bool [1, H, W]."""
     return (OBSERVATION, camera, "robot_mask")
+
+
+def observation_keys(views: Iterable[str]) -> list[tuple[str, ...]]:
+    """Keys a policy reads at each observation step: one RGB key per view, then proprio.
+
+    Examples:
+        >>> observation_keys(["head"])
+        [('observation', 'head', 'rgb'), ('observation', 'proprio')]
+    """
+    return [*(rgb_key(camera) for camera in views), PROPRIO]
 
 
 def attention_key(camera: str) -> tuple[str, str, str]:

@@ -14,8 +14,7 @@ from tensordict import TensorDict
 
 from mmil.errors import ConfigError, PolicyInputError
 from mmil.evaluation.rollout import RolloutConfig, run_variant, worker_env
-from mmil.evaluation.seeds import trial_seed
-from mmil.evaluation.trial_seeds import TrialSeeds
+from mmil.evaluation.trial_seeds import TrialSeeds, trial_seed
 from mmil.keys import CAMERAS, EPISODE_SEED, rgb_key
 
 

@@ -4,18 +4,16 @@ import itertools
 
 import pytest
 import torch
-from tensordict.nn import TensorDictModule
 from torchrl.objectives import LossModule
 
 from mmil.errors import ConfigError, PolicyInputError
-from mmil.keys import ACTION, ACTION_CHUNK, CAMERAS, PROPRIO, attention_key, rgb_key
+from mmil.keys import ACTION, CAMERAS, PROPRIO, rgb_key
 from mmil.policies import (
     METHODS,
     DiffusionLoss,
     DiffusionPolicy,
     Normalizer,
     PolicyConfig,
-    make_chunk_module,
     random_batch,
 )
 
@@ -73,11 +71,11 @@ def test_gradients_reach_the_attention_block():
 def test_attention_maps_are_in_unit_interval_with_one_channel_per_view():
     cfg = PolicyConfig.preset("smoke", method="am")
     policy = DiffusionPolicy(cfg).eval()
-    module = make_chunk_module(policy, torch.Generator().manual_seed(0))
-    out = module(random_batch(cfg, 2, with_action=False))
-    assert out[ACTION_CHUNK].shape == (2, cfg.horizon, 7)
+    obs = random_batch(cfg, 2, with_action=False)
+    chunk = policy.predict_action_chunk(obs, torch.Generator().manual_seed(0))
+    assert chunk.shape == (2, cfg.horizon, 7)
     for cam in CAMERAS:
-        maps = out[attention_key(cam)]
+        maps = policy.last_attention[cam]
         assert maps.shape == (2, 1, 3, 4)  # smoke CNN: 24x32 with strides 2, 2, 2, 1
         assert maps.min() >= 0 and maps.max() <= 1
 
@@ -222,14 +220,6 @@ def test_diffusion_loss_is_a_torchrl_loss_module_matching_compute_loss():
     out["loss"].backward()
     assert all(p.grad is not None for p in policy.unet.parameters())
     assert {id(p) for p in loss_fn.parameters()} == {id(p) for p in policy.parameters()}
-
-
-def test_chunk_module_is_a_tensordict_module_with_the_contract_keys():
-    cfg = PolicyConfig.preset("smoke", method="original", views=("head",))
-    module = make_chunk_module(DiffusionPolicy(cfg))
-    assert isinstance(module, TensorDictModule)
-    assert module.in_keys == [rgb_key("head"), PROPRIO]
-    assert module.out_keys == [ACTION_CHUNK]
 
 
 def _eval_loss(policy, batch):

@@ -1,7 +1,8 @@
 """The data path of training: demos -> masks -> (augmented copies) -> windows -> transforms.
 
-:func:`prepare_demos` collects the default dataset when it is missing (``mmil.collect``),
-:func:`prepare_masks` caches task-region masks beside the demos (``mmil.transforms``), and
+:func:`prepare_demos` collects the default dataset when it is missing
+(:func:`mmil.data.collection.collect`), :func:`mmil.trainers.augmentation.prepare_augmentation`
+caches task-region masks beside the demos (:func:`mmil.transforms.compute_masks`), and
 :func:`make_train_buffer` composes the replay buffer the trainer samples from: a
 :class:`~mmil.trainers.sampler.WindowStorage` over the first ``n_demos`` episodes, an
 :class:`~mmil.trainers.sampler.EpisodeWindowSampler` seeded per rank, and the training transforms
@@ -103,11 +104,6 @@ def fit_normalizer(dataset: DemoDataset, num_steps: int) -> Normalizer:
     return Normalizer.fit(steps.get(keys.ACTION), steps.get(keys.PROPRIO))
 
 
-def observation_keys(run: RunConfig, extra: list[NestedKey] | tuple = ()) -> list[NestedKey]:
-    """Keys gathered at the To observation steps: each view's rgb, proprio and ``extra``."""
-    return [*(keys.rgb_key(cam) for cam in run.train.views), keys.PROPRIO, *extra]
-
-
 def make_train_buffer(
     dataset: DemoDataset,
     num_steps: int,
@@ -133,7 +129,7 @@ def make_train_buffer(
     base = dataset.buffer.storage
     storage = WindowStorage(
         base,
-        observation_keys(run, extra_obs_keys),
+        [*keys.observation_keys(run.train.views), *extra_obs_keys],
         [keys.ACTION],
         policy.n_obs_steps,
         length=num_steps,

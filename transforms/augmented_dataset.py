@@ -23,8 +23,6 @@ and writes it to the rgb key, dropping the copies from the batch.
 from __future__ import annotations
 
 import os
-import shutil
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -33,6 +31,7 @@ from tensordict import TensorDictBase
 from torchrl.data import LazyMemmapStorage, LazyTensorStorage, ReplayBuffer, TensorDictReplayBuffer
 from tqdm import tqdm
 
+from mmil.atomic import atomic_directory
 from mmil.errors import ConfigError, DatasetError
 from mmil.keys import CAMERAS, mask_key, rgb_aug_key, rgb_key
 
@@ -103,16 +102,9 @@ def augment_dataset(
         mask = get_checked(steps, mask_key(cam), "mask", "augment_dataset")
         check_image_and_mask(image, mask, rgb_key(cam), mask_key(cam), "augment_dataset")
     n = steps.shape[0]
-    tmp = None
-    if directory is None:
-        storage = LazyTensorStorage(n)
-    else:
-        target = Path(directory)
-        target.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(dir=target.parent, prefix=f".{target.name}.tmp-"))
-        storage = LazyMemmapStorage(n, scratch_dir=tmp / "storage", existsok=True)
-    out = TensorDictReplayBuffer(storage=storage, batch_size=None)
-    try:
+
+    def fill(storage: LazyTensorStorage) -> TensorDictReplayBuffer:
+        out = TensorDictReplayBuffer(storage=storage, batch_size=None)
         for start in tqdm(range(0, n, chunk), disable=not progress, desc="augmenting"):
             block = steps[start : start + chunk].clone()
             for cam in cameras:
@@ -121,15 +113,14 @@ def augment_dataset(
                 many_masks = mask.unsqueeze(1).expand(-1, copies, *mask.shape[1:])
                 block[rgb_aug_key(cam)] = pixmix.augment(many, many_masks)
             out.extend(block)
-        if tmp is not None:
-            out.dumps(tmp)
-            os.replace(tmp, target)
-            tmp = None
-            return load_augmented(target, n)
-    finally:
-        if tmp is not None:
-            shutil.rmtree(tmp, ignore_errors=True)
-    return out
+        return out
+
+    if directory is None:
+        return fill(LazyTensorStorage(n))
+    target = Path(directory)
+    with atomic_directory(target) as tmp:
+        fill(LazyMemmapStorage(n, scratch_dir=tmp / "storage", existsok=True)).dumps(tmp)
+    return load_augmented(target, n)
 
 
 def load_augmented(directory: str | os.PathLike, capacity: int) -> TensorDictReplayBuffer:

@@ -14,8 +14,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import shutil
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -24,6 +22,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tqdm.auto import tqdm
 
+from mmil.atomic import atomic_directory, atomic_write_text
 from mmil.errors import DatasetError
 from mmil.keys import CAMERAS, EPISODE, STEP, mask_key, rgb_key
 
@@ -83,8 +82,8 @@ def compute_masks(
 
     Args:
         dataset_dir: a directory written by :class:`mmil.data.DemoWriter`.
-        detector: t=0 detector (default: :class:`ColorPromptDetector` for the dataset's task).
-        tracker: tracker (default: :class:`FlowColorTracker`).
+        detector: t=0 detector (default: :class:`~mmil.transforms.detectors.ColorPromptDetector` for the dataset's task).
+        tracker: tracker (default: :class:`~mmil.transforms.trackers.FlowColorTracker`).
         cameras: cameras whose masks the caller needs (every stored camera is tracked and
             cached, see the comment in the body).
         progress: show a tqdm bar over episodes.
@@ -126,18 +125,10 @@ def compute_masks(
     final = dataset_dir / MASKS_DIR / key
     if (final / PARAMS_FILE).exists() and (final / PARAMS_FILE).read_text() == text:
         return final
-    final.parent.mkdir(parents=True, exist_ok=True)
-    tmp = final.parent / f".tmp-{key}-{os.getpid()}"
-    shutil.rmtree(tmp, ignore_errors=True)
     masks = mask_episodes(steps, transform, progress=progress)
-    masks.memmap(tmp / STEPS_DIR)
-    with open(tmp / PARAMS_FILE, "w") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    if final.exists():  # a stale or half-matching cache of the same key
-        shutil.rmtree(final)
-    os.replace(tmp, final)
+    with atomic_directory(final) as tmp:
+        masks.memmap(tmp / STEPS_DIR)
+        atomic_write_text(tmp / PARAMS_FILE, text)
     return final
 
 

@@ -60,7 +60,7 @@ class MaskTracker(Transform):
 
     Key contract: ``in_keys = [("observation", cam, "rgb") ...]`` (uint8 ``[..., 3, H, W]``),
     also reading ``("observation", cam, "robot_mask")`` (bool ``[..., 1, H, W]``) and, for
-    :class:`GroundTruthDetector` only and at t=0 only, ``("observation", cam, "gt_mask")``;
+    :class:`~mmil.transforms.detectors.GroundTruthDetector` only and at t=0 only, ``("observation", cam, "gt_mask")``;
     ``out_keys = [("observation", cam, "mask") ...]`` (bool ``[..., 1, H, W]``).
 
     Two ways to run it:

@@ -2,7 +2,7 @@
 
 Modules: ``scoring`` (:func:`evaluate`, :func:`resolve_variants`: a checkpoint over variants),
 ``loading`` (the policy to score from a run directory or a file), ``stats`` (Wilson interval),
-``trial_seeds`` (paired initial states),
+``trial_seeds`` (paired initial states and the transform that feeds them to resets),
 ``episodes`` and ``rollout`` (collector-driven trials), ``results`` (records, ``results.json``),
 ``report`` (Markdown, PNG), ``video`` (mp4), ``gradcam`` (pixel attribution), ``paper`` (the
 paper's numbers). The command lines are :mod:`mmil.eval`, :mod:`mmil.attribution` and
@@ -13,8 +13,8 @@ from .loading import LoadedCheckpoint, load_for_evaluation
 from .results import FAILURE_REASONS, EpisodeRecord, EvalResult, VariantResult
 from .rollout import RolloutConfig, run_variant
 from .scoring import evaluate, resolve_variants
-from .seeds import trial_seed
 from .stats import mean_and_spread, wilson_interval
+from .trial_seeds import trial_seed
 
 __all__ = [
     "FAILURE_REASONS",

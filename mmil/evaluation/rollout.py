@@ -40,8 +40,7 @@ from mmil.keys import rgb_key
 
 from .episodes import EpisodeTrace, EpisodeTracker
 from .results import DIVERGED, ENV_ERROR, IK, WORKER_DIED, EpisodeRecord
-from .seeds import trial_seed
-from .trial_seeds import TrialSeeds
+from .trial_seeds import TrialSeeds, trial_seed
 
 log = logging.getLogger(__name__)
 

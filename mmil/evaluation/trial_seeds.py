@@ -1,4 +1,8 @@
-"""A TorchRL transform that hands the env the seed of the next trial at every reset.
+"""Per-trial seeds, and the TorchRL transform that hands the env the seed of the next trial.
+
+Trial i of a variant starts from the same state for every checkpoint: :func:`trial_seed` is a
+hash of ``(seed, variant, trial)`` rather than ``seed + trial`` so that variants do not share
+initial states by accident and neighbouring base seeds do not overlap.
 
 The collector resets sub-envs on its own when an episode ends, so the seed cannot be passed as an
 argument of ``reset``; instead each worker's env carries this transform, which writes the seed of
@@ -9,6 +13,7 @@ contract) before the base env resets. After the queue runs out it keeps the work
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Sequence
 
 import torch
@@ -17,7 +22,16 @@ from torchrl.envs import Transform
 
 from mmil.keys import EPISODE_SEED
 
-from .seeds import trial_seed
+
+def trial_seed(seed: int, variant: str, trial: int) -> int:
+    """Deterministic 31-bit seed of trial ``trial`` of ``variant`` under base seed ``seed``.
+
+    Examples:
+        >>> trial_seed(0, "id", 3) == trial_seed(0, "id", 3) != trial_seed(0, "id", 4)
+        True
+    """
+    digest = hashlib.blake2b(f"{seed}/{variant}/{trial}".encode(), digest_size=8).digest()
+    return int.from_bytes(digest, "little") & 0x7FFFFFFF
 
 
 class TrialSeeds(Transform):

@@ -13,6 +13,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from mmil.atomic import atomic_path
+
 from .episodes import EpisodeTrace
 
 GREEN = (40, 200, 40)
@@ -93,11 +95,12 @@ def write_episode_video(
         height = trace.frames[cams[0]][0].shape[0] if cams else 240
         scale = max(1, -(-240 // height))
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
-    with imageio.get_writer(
-        tmp, fps=fps, codec="libx264", macro_block_size=16, format="FFMPEG"
-    ) as writer:
+    with (
+        atomic_path(path) as tmp,
+        imageio.get_writer(
+            tmp, fps=fps, codec="libx264", macro_block_size=16, format="FFMPEG"
+        ) as writer,
+    ):
         for t in range(steps):
             images = []
             for cam in cams:
@@ -108,5 +111,4 @@ def write_episode_video(
                 images.append(frame)
             caption = f"{title} #{rec.trial} t={t + 1}/{steps} {outcome}".strip()
             writer.append_data(compose_frame(images, caption, rec.success, scale))
-    tmp.replace(path)
     return path

@@ -1,8 +1,8 @@
 """Networks of mmil: the multi-view diffusion policy with spatial attention and VIB variants.
 
 Plain ``nn.Module`` cores (encoders, attention, VIB, UNet1D, scheduler, normalizer, policy),
-wrapped at the edge for TorchRL: :class:`DiffusionLoss` (a ``LossModule``),
-:func:`make_chunk_module` (a ``TensorDictModule``) and :class:`ChunkedActor` (a collector policy).
+wrapped at the edge for TorchRL: :class:`DiffusionLoss` (a ``LossModule``) and
+:class:`ChunkedActor` (a collector policy).
 
 Examples:
     >>> from mmil.policies import PolicyConfig, DiffusionPolicy, ChunkedActor
@@ -12,11 +12,10 @@ Examples:
 
 from mmil.policies.actor import ChunkedActor
 from mmil.policies.attention import SpatialAttention
-from mmil.policies.batch import observation_keys, random_batch
+from mmil.policies.batch import random_batch
 from mmil.policies.config import METHODS, PRESETS, PolicyConfig
 from mmil.policies.encoders import SmallCNN, SpatialSoftmax, ViewEncoder, resnet18_gn_trunk
 from mmil.policies.loss import DiffusionLoss
-from mmil.policies.modules import make_chunk_module
 from mmil.policies.normalizer import Normalizer
 from mmil.policies.policy import DiffusionPolicy, Encoded
 from mmil.policies.policy_file import load_policy, read_policy, save_policy
@@ -42,8 +41,6 @@ __all__ = [
     "ViewEncoder",
     "load_policy",
     "read_policy",
-    "make_chunk_module",
-    "observation_keys",
     "random_batch",
     "resnet18_gn_trunk",
     "save_policy",

@@ -16,7 +16,7 @@ from tensordict.nn import TensorDictModuleBase
 from torch import Tensor
 
 from mmil.errors import ConfigError, PolicyInputError, check_choice
-from mmil.keys import ACTION, PROPRIO, attention_key, rgb_key
+from mmil.keys import ACTION, PROPRIO, attention_key, observation_keys
 from mmil.policies.config import ROLLOUT_SAMPLERS
 from mmil.policies.policy import DiffusionPolicy
 from mmil.precision import resolve_inference_precision
@@ -99,7 +99,7 @@ class ChunkedActor(TensorDictModuleBase):
         self.n_action_steps = ta
         self.num_inference_steps = steps
         self.write_attention = write_attention
-        self.obs_keys = [*(rgb_key(c) for c in cfg.views), PROPRIO]
+        self.obs_keys = observation_keys(cfg.views)
         self.in_keys = [*self.obs_keys, IS_INIT]
         self.out_keys = [ACTION]
         if write_attention:

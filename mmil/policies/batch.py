@@ -8,15 +8,9 @@ from __future__ import annotations
 
 import torch
 from tensordict import TensorDict
-from tensordict.utils import NestedKey
 
 from mmil.keys import ACTION, PROPRIO, rgb_key
 from mmil.policies.config import PolicyConfig
-
-
-def observation_keys(config: PolicyConfig) -> list[NestedKey]:
-    """Keys the policy reads: one RGB key per view, then proprio."""
-    return [*(rgb_key(cam) for cam in config.views), PROPRIO]
 
 
 def random_batch(

@@ -12,7 +12,7 @@ from __future__ import annotations
 from tensordict import TensorDict, TensorDictBase
 from torchrl.objectives import LossModule
 
-from mmil.keys import ACTION, PROPRIO, rgb_key
+from mmil.keys import ACTION, observation_keys
 from mmil.policies.policy import DiffusionPolicy
 
 
@@ -46,7 +46,7 @@ class DiffusionLoss(LossModule):
 
     @property
     def in_keys(self) -> list:
-        return [*(rgb_key(cam) for cam in self.policy.config.views), PROPRIO, ACTION]
+        return [*observation_keys(self.policy.config.views), ACTION]
 
     @property
     def out_keys(self) -> list[str]:
