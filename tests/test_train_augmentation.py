@@ -37,7 +37,7 @@ def _frames(directory: Path):
 def test_online_pixmix_keeps_task_pixels_and_the_robot_only_when_asked(demos, keep_robot):
     # Crop = image size: the crop is the identity, so pixels can be compared in place.
     cfg = TrainConfig.preset("smoke", crop_size=SIZE, aug_keep_robot=keep_robot, progress=False)
-    _, extra_keys, transforms = prepare_augmentation(demos, cfg, build=True)
+    _, extra_keys, transforms = prepare_augmentation(load_demos(demos), cfg, build=True)
     robot_keys = [keys.robot_mask_key(cam) for cam in cfg.views]
     assert all((key in extra_keys) == keep_robot for key in robot_keys)
     frames = _frames(demos)
@@ -62,7 +62,7 @@ def test_offline_copies_keep_the_robot_pixels(demos):
     cfg = TrainConfig.preset(
         "smoke", crop_size=SIZE, aug_mode="offline", aug_keep_robot=True, progress=False
     )
-    sources, copy_keys, _ = prepare_augmentation(demos, cfg, build=True)
+    sources, copy_keys, _ = prepare_augmentation(load_demos(demos), cfg, build=True)
     (copies,) = sources
     frames = _frames(demos)
     for cam, copy_key in zip(cfg.views, copy_keys):
@@ -83,7 +83,7 @@ def test_aug_p_out_of_range_is_rejected():
 @pytest.mark.parametrize("same_window", [True, False])
 def test_online_pixmix_gives_the_frames_of_a_window_one_plan_when_asked(demos, same_window):
     cfg = TrainConfig.preset("smoke", crop_size=SIZE, aug_same_window=same_window, progress=False)
-    _, _, transforms = prepare_augmentation(demos, cfg, build=True)
+    _, _, transforms = prepare_augmentation(load_demos(demos), cfg, build=True)
     frames = _frames(demos)[:6]
     windows = torch.stack([frames, frames], dim=1)  # [6, To=2]: both frames show the same step
     out = Compose(*transforms)(windows)

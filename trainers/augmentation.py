@@ -21,12 +21,13 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
+from typing import NamedTuple
 
-from tensordict import NestedKey
+from tensordict import NestedKey, TensorDictBase
 from torchrl.envs import Transform
 
 from mmil import keys
-from mmil.data import load_demos
+from mmil.data import DemoDataset
 from mmil.run_config import TrainConfig
 
 _log = logging.getLogger(__name__)
@@ -36,16 +37,26 @@ FRACTAL_CACHE = "fractals"
 AUGMENTED_DIR = "augmented"
 
 
-def prepare_augmentation(
-    dataset_dir: Path, cfg: TrainConfig, *, build: bool, seed: int | None = None
-) -> tuple[list, list[NestedKey], list[Transform]]:
-    """Build (``build=True``, rank 0) or open the caches; return what the buffer needs.
+class Augmentation(NamedTuple):
+    """What the replay buffer needs for the sample-time transforms of one run.
 
-    Returns:
-        ``(sources, extra_obs_keys, transforms)``: step tables aligned with the demos (masks,
-        augmented copies), the keys to gather from them at the observation steps, and the
-        sample-time transforms in order.
+    Attributes:
+        sources: step tables aligned with the demos (masks, augmented copies).
+        extra_obs_keys: the keys to gather from them at the observation steps.
+        transforms: the sample-time transforms, in order.
     """
+
+    sources: list[TensorDictBase]
+    extra_obs_keys: list[NestedKey]
+    transforms: list[Transform]
+
+
+def prepare_augmentation(
+    demos: DemoDataset, cfg: TrainConfig, *, build: bool, seed: int | None = None
+) -> Augmentation:
+    """Build (``build=True``, rank 0) or open the caches beside ``demos``; return what the
+    buffer needs. ``demos`` is the loaded dataset (:func:`mmil.data.load_demos`); it is not
+    loaded again."""
     from mmil.transforms.crop import RandomCrop
     from mmil.transforms.mask_cache import compute_masks, load_masks
 
@@ -53,8 +64,9 @@ def prepare_augmentation(
     image_keys = [keys.rgb_key(cam) for cam in cfg.views]
     h, w = cfg.crop_size
     if cfg.aug == "none":
-        return [], [], [RandomCrop(h, w, in_keys=image_keys, seed=seed)]
-    masks_dir = compute_masks(dataset_dir, cameras=cfg.views, progress=cfg.progress and build)
+        return Augmentation([], [], [RandomCrop(h, w, in_keys=image_keys, seed=seed)])
+    dataset_dir = Path(demos.directory)
+    masks_dir = compute_masks(demos, cameras=cfg.views, progress=cfg.progress and build)
     masks = load_masks(masks_dir)
     mask_keys = [keys.mask_key(cam) for cam in cfg.views]
     # The robot masks are recorded with the demos (gathered from them like the images).
@@ -67,14 +79,14 @@ def prepare_augmentation(
             dataset_dir, cfg, seed + 1, in_keys=image_keys, mask_keys=mask_keys,
             keep_keys=robot_keys or None, sample_dims=1 if cfg.aug_same_window else None,
         )  # fmt: skip
-        return [masks], mask_keys + robot_keys, [crop, pixmix]
+        return Augmentation([masks], mask_keys + robot_keys, [crop, pixmix])
     from mmil.transforms.augmented_dataset import (
         SampleAugmentedCopy,
         augment_dataset,
         load_augmented,
     )
 
-    steps = load_demos(dataset_dir).buffer.storage.get(slice(0, len(masks)))
+    steps = demos.buffer.storage.get(slice(0, len(masks)))
     name = (
         f"{masks_dir.name}-k{cfg.aug_copies}-f{cfg.num_fractals}-s{cfg.seed}-{'+'.join(cfg.views)}"
         f"-p{cfg.aug_p:g}{'-robot' if robot_keys else ''}"
@@ -92,7 +104,7 @@ def prepare_augmentation(
     copy_keys = [keys.rgb_aug_key(cam) for cam in cfg.views]
     picker = SampleAugmentedCopy(cameras=cfg.views, seed=seed + 1)
     crop = RandomCrop(h, w, in_keys=image_keys, seed=seed)
-    return [copies.select(*copy_keys)], copy_keys, [picker, crop]
+    return Augmentation([copies.select(*copy_keys)], copy_keys, [picker, crop])
 
 
 def _pixmix(dataset_dir: Path, cfg: TrainConfig, seed: int, **kwargs) -> Transform:

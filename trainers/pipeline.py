@@ -13,9 +13,11 @@ the offline augmented copies).
 from __future__ import annotations
 
 import logging
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
+from mmil.trainers.augmentation import Augmentation, prepare_augmentation
 from mmil.trainers.sampler import EpisodeWindowSampler, WindowStorage
 from tensordict import NestedKey, TensorDictBase
 from torchrl.data import TensorDictReplayBuffer
@@ -96,6 +98,26 @@ def open_demos(directory: Path, cfg: TrainConfig) -> tuple[DemoDataset, int]:
             cfg.batch_size, steps, used,
         )  # fmt: skip
     return dataset, steps
+
+
+@dataclass
+class TrainingData:
+    """The data of a run, opened once per process: the demos, how many of their leading steps
+    train, and the sample-time augmentation (masks or copies cached beside the demos, transforms).
+    """
+
+    demos: DemoDataset
+    num_steps: int
+    augmentation: Augmentation
+
+
+def open_training_data(
+    directory: Path, cfg: TrainConfig, *, build: bool, seed: int
+) -> TrainingData:
+    """Load the demos once, check them against ``cfg``, and build (``build``, rank 0) or open
+    the augmentation caches beside them; ``seed`` seeds the sample-time transforms."""
+    demos, num_steps = open_demos(directory, cfg)
+    return TrainingData(demos, num_steps, prepare_augmentation(demos, cfg, build=build, seed=seed))
 
 
 def fit_normalizer(dataset: DemoDataset, num_steps: int) -> Normalizer:

@@ -23,11 +23,16 @@ from typing import Any
 import numpy as np
 import torch
 from mmil.trainers import training_state as ckpt
-from mmil.trainers.augmentation import prepare_augmentation
 from mmil.trainers.distributed import DistInfo, barrier, init_distributed, shutdown
 from mmil.trainers.evaluation import PeriodicEvaluation, evaluate_run
 from mmil.trainers.logs import LossPlotHook, truncate_logs
-from mmil.trainers.pipeline import fit_normalizer, make_train_buffer, open_demos, prepare_demos
+from mmil.trainers.pipeline import (
+    TrainingData,
+    fit_normalizer,
+    make_train_buffer,
+    open_training_data,
+    prepare_demos,
+)
 from mmil.trainers.trainer import Trainer
 
 from mmil import run_dir as layout
@@ -156,9 +161,8 @@ def _train(
     device: torch.device,
 ) -> TrainOutcome:
     seed_everything(cfg.seed + info.rank)
-    dataset, num_steps, (sources, extra_keys, transforms) = prepare_data(
-        cfg, info, collect=not resuming
-    )
+    data = prepare_data(cfg, info, collect=not resuming)
+    dataset, num_steps, augmentation = data.demos, data.num_steps, data.augmentation
     if run is None:
         # Absolute folders: --resume and mmil.eval then work from any working directory.
         cfg = replace(
@@ -172,9 +176,9 @@ def _train(
         num_steps,
         run,
         seed=cfg.seed + 1000 * info.rank,
-        transforms=transforms,
-        extra_obs_keys=extra_keys,
-        sources=sources,
+        transforms=augmentation.transforms,
+        extra_obs_keys=augmentation.extra_obs_keys,
+        sources=augmentation.sources,
     )
     hooks: list[Any] = [LossPlotHook()]
     if cfg.eval_every:
@@ -194,8 +198,9 @@ def _train(
     return finish(trainer, run_dir, info)
 
 
-def prepare_data(cfg: TrainConfig, info: DistInfo, *, collect: bool = True):
-    """Rank 0 collects / masks / augments (cached on disk); then every rank opens the result.
+def prepare_data(cfg: TrainConfig, info: DistInfo, *, collect: bool = True) -> TrainingData:
+    """Rank 0 collects / masks / augments (cached on disk) and keeps what it opened; then every
+    other rank opens the result. Each process loads the demos once.
 
     Args:
         cfg: the training config.
@@ -204,16 +209,18 @@ def prepare_data(cfg: TrainConfig, info: DistInfo, *, collect: bool = True):
             run trains on the demonstrations it started with).
 
     Returns:
-        ``(dataset, steps used, (aligned step tables, their keys, sample-time transforms))``.
+        The demos, the steps used and the augmentation (:class:`TrainingData`).
     """
+    data = None
     if info.is_main:
+        # The transforms are seeded with their own generators, so rank 0 keeps those it built.
         directory = prepare_demos(cfg, collect=collect)
-        prepare_augmentation(directory, cfg, build=True)
+        data = open_training_data(directory, cfg, build=True, seed=cfg.seed + info.rank)
     barrier(info)
-    directory = cfg.resolved_dataset_dir()
-    dataset, num_steps = open_demos(directory, cfg)
-    augmentation = prepare_augmentation(directory, cfg, build=False, seed=cfg.seed + info.rank)
-    return dataset, num_steps, augmentation
+    if data is None:
+        directory = cfg.resolved_dataset_dir()
+        data = open_training_data(directory, cfg, build=False, seed=cfg.seed + info.rank)
+    return data
 
 
 def make_policy(

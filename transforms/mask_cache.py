@@ -16,7 +16,7 @@ import hashlib
 import json
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -29,6 +29,9 @@ from mmil.keys import CAMERAS, EPISODE, STEP, mask_key, rgb_key
 from .detectors import Detector
 from .mask_tracker import MaskTracker
 from .trackers import Tracker
+
+if TYPE_CHECKING:
+    from mmil.data import DemoDataset
 
 MASKS_DIR = "masks"
 PARAMS_FILE = "params.json"
@@ -72,7 +75,7 @@ def _describe(obj: object) -> dict[str, Any]:
 
 
 def compute_masks(
-    dataset_dir: str | Path,
+    dataset: str | Path | DemoDataset,
     detector: Detector | None = None,
     tracker: Tracker | None = None,
     cameras: Sequence[str] = CAMERAS,
@@ -81,7 +84,8 @@ def compute_masks(
     """Track task-region masks over every episode of a demo directory; returns the cache folder.
 
     Args:
-        dataset_dir: a directory written by :class:`mmil.data.DemoWriter`.
+        dataset: a directory written by :class:`mmil.data.DemoWriter`, or its already loaded
+            :class:`~mmil.data.DemoDataset` (not loaded again).
         detector: t=0 detector (default: :class:`~mmil.transforms.detectors.ColorPromptDetector` for the dataset's task).
         tracker: tracker (default: :class:`~mmil.transforms.trackers.FlowColorTracker`).
         cameras: cameras whose masks the caller needs (every stored camera is tracked and
@@ -97,12 +101,17 @@ def compute_masks(
         >>> load_masks(path)[mask_key("head")].shape  # doctest: +SKIP
         torch.Size([3012, 1, 96, 128])
     """
-    from mmil.data import load_demos  # the data layer is optional for in-memory users
+    from mmil.data import DemoDataset, load_demos  # optional for in-memory users
 
-    dataset_dir = Path(dataset_dir)
-    demos = load_demos(dataset_dir)
-    steps = demos.buffer.storage.get(range(len(demos)))
-    stored = [c for c in CAMERAS if rgb_key(c) in steps.keys(include_nested=True)]
+    demos = dataset if isinstance(dataset, DemoDataset) else load_demos(dataset)
+    if demos.directory is None:
+        raise DatasetError(
+            "compute_masks caches the masks beside the demos: pass their folder or a dataset "
+            "opened with mmil.data.load_demos"
+        )
+    dataset_dir = Path(demos.directory)
+    first = demos.buffer.storage.get(slice(0, 1))
+    stored = [c for c in CAMERAS if rgb_key(c) in first.keys(include_nested=True)]
     missing = [c for c in cameras if c not in stored]
     if missing:
         raise DatasetError(
@@ -125,6 +134,7 @@ def compute_masks(
     final = dataset_dir / MASKS_DIR / key
     if (final / PARAMS_FILE).exists() and (final / PARAMS_FILE).read_text() == text:
         return final
+    steps = demos.buffer.storage.get(range(len(demos)))
     masks = mask_episodes(steps, transform, progress=progress)
     with atomic_directory(final) as tmp:
         masks.memmap(tmp / STEPS_DIR)
