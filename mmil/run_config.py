@@ -42,6 +42,15 @@ _TUPLE_FIELDS = ("views", "image_size", "crop_size", "betas")
 #: Fields of older run configs that a newer field replaced (``amp`` -> ``precision``).
 _LEGACY_FIELDS: tuple[str, ...] = ("amp",)
 
+#: Policy fields the training config sets (:meth:`RunConfig.resolve`), so no ``--policy-*`` flag.
+POLICY_FIELDS_FROM_TRAINING: tuple[str, ...] = (
+    "method",
+    "views",
+    "image_shape",
+    "proprio_dim",
+    "extra",
+)
+
 #: Fields that may change on ``--resume`` without making the checkpoint "from another config".
 RESUMABLE_FIELDS: tuple[str, ...] = (
     "steps",
@@ -338,7 +347,7 @@ class RunConfig:
     ) -> RunConfig:
         """Build the policy config from the same preset, the training views/method/crop."""
         overrides = dict(policy_overrides or {})
-        for name in ("method", "views", "image_shape", "proprio_dim", "extra"):
+        for name in POLICY_FIELDS_FROM_TRAINING:
             if name in overrides:
                 raise ConfigError(
                     f"policy field {name!r} is set by the training config; valid way: "

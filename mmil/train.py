@@ -24,11 +24,8 @@ from collections.abc import Sequence
 
 from mmil.errors import run_cli
 from mmil.policies.config import PolicyConfig
-from mmil.run_config import PRESETS, TrainConfig
+from mmil.run_config import POLICY_FIELDS_FROM_TRAINING, PRESETS, TrainConfig
 from mmil.trainers.flags import add_dataclass_flags, collect_overrides
-
-# Set by the training config itself, so not exposed as --policy-* flags.
-_POLICY_FIELDS_FROM_TRAINING = ("method", "views", "image_shape", "proprio_dim", "extra")
 
 
 def build_parser() -> tuple[argparse.ArgumentParser, dict[str, str], dict[str, str]]:
@@ -56,7 +53,7 @@ def build_parser() -> tuple[argparse.ArgumentParser, dict[str, str], dict[str, s
         parser,
         PolicyConfig,
         prefix="policy-",
-        skip=_POLICY_FIELDS_FROM_TRAINING,
+        skip=POLICY_FIELDS_FROM_TRAINING,
         defaults=PolicyConfig.preset("cpu"),
     )
     parser.epilog = (
