@@ -366,3 +366,21 @@ def test_a_field_added_later_keeps_old_identities_at_its_neutral_value(monkeypat
     assert experiment.run_identity(
         TrainConfig.preset("smoke", keep_checkpoints=9)
     ) == experiment.run_identity(TrainConfig.preset("smoke"))
+
+
+@pytest.mark.parametrize(
+    ("preset", "fields", "identity"),
+    [
+        ("cpu", {}, "a904c1a033"),
+        ("cpu", {"task": "place_banana_on_plate", "aug": "none"}, "b6baa990ff"),
+        ("smoke", {}, "24a957578d"),
+        ("paper", {"method": "original", "views": ("head",)}, "b8b62ef55f"),
+    ],
+)
+def test_run_identity_keeps_the_hashes_the_committed_records_are_keyed_by(preset, fields, identity):
+    # Computed at 52ad300, before the run-directory and config modules moved: records under
+    # results/ are keyed by these hashes, so a refactoring must not change them.
+    from mmil import experiment
+    from mmil.run_config import TrainConfig
+
+    assert experiment.run_identity(TrainConfig.preset(preset, **fields)) == identity
