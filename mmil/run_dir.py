@@ -30,7 +30,7 @@ from typing import Any
 import torch
 
 from mmil.atomic import atomic_write_text
-from mmil.errors import CheckpointError
+from mmil.errors import CheckpointError, ConfigError
 from mmil.run_config import RunConfig
 
 CONFIG_FILE = "config.json"
@@ -141,6 +141,31 @@ def read_run_config(run_dir: str | Path) -> RunConfig:
         raise CheckpointError(
             f"{Path(run_dir) / CONFIG_FILE} is not a valid run config: {exc}"
         ) from exc
+
+
+def read_config_file(path: str | Path) -> RunConfig:
+    """A resolved run config saved as JSON: a run directory's ``config.json`` (a directory is
+    read as its ``config.json``) or a copy of one, validated; configs of older runs load too
+    (:meth:`mmil.run_config.TrainConfig.from_dict`).
+
+    Raises:
+        ConfigError: the file is missing, is not JSON, or is not a valid run config (the
+            message names the file and the field).
+    """
+    path = Path(path)
+    if path.is_dir():
+        path = path / CONFIG_FILE
+    if not path.is_file():
+        raise ConfigError(
+            f"config file {str(path)!r} does not exist. Valid choices: a run directory or a "
+            f"{CONFIG_FILE} written by python -m mmil.train"
+        )
+    try:
+        return RunConfig.from_dict(json.loads(path.read_text()))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"config file {path} is not valid JSON: {exc}") from exc
+    except (ValueError, TypeError, AttributeError) as exc:  # ConfigError is a ValueError
+        raise ConfigError(f"{path} is not a valid run config: {exc}") from exc
 
 
 def read_training_checkpoint(path: str | Path) -> dict[str, Any]:

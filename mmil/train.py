@@ -12,19 +12,23 @@ defaults), every field of :class:`mmil.policies.PolicyConfig` a ``--policy-*`` f
     python -m mmil.train --method original --aug none --views head
     python -m mmil.train --preset paper --device cuda
     python -m mmil.train --resume runs/20261212-230000-pick_bottle_from_shelf-am
+    python -m mmil.train --config runs/20261212-230000-pick_bottle_from_shelf-am --seed 1
     torchrun --nproc-per-node 2 -m mmil.train --preset smoke --device cpu
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import sys
 from collections.abc import Sequence
+from typing import Any
 
-from mmil.errors import run_cli
+from mmil.errors import ConfigError, run_cli
 from mmil.policies.config import PolicyConfig
 from mmil.run_config import POLICY_FIELDS_FROM_TRAINING, PRESETS, TrainConfig
+from mmil.run_dir import read_config_file
 from mmil.trainers.flags import add_dataclass_flags, collect_overrides
 
 
@@ -38,6 +42,14 @@ def build_parser() -> tuple[argparse.ArgumentParser, dict[str, str], dict[str, s
             "demos first if needed, then evaluates on every variant)."
         ),
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    parser.add_argument(
+        "--config",
+        metavar="FILE",
+        default=None,
+        help="start a new run from the resolved config of another (RUN_DIR/config.json, or the "
+        "run directory): the flags given beside it override its values; the run directory is a "
+        "new one unless --run-dir names it",
     )
     parser.add_argument(
         "--resume",
@@ -70,9 +82,32 @@ def parse_args(argv: Sequence[str] | None = None):
     overrides = collect_overrides(ns, train_dests)
     policy_overrides = collect_overrides(ns, policy_dests)
     if ns.resume:
+        if ns.config:
+            raise ConfigError(
+                "--config starts a new run; --resume continues RUN_DIR under its own config.json"
+            )
         return None, policy_overrides, ns.resume, overrides
+    if ns.config:
+        return (*_from_config_file(ns.config, overrides, policy_overrides), None, {})
     preset = overrides.pop("preset_name", "cpu")
     return TrainConfig.preset(preset, **overrides), policy_overrides, None, {}
+
+
+def _from_config_file(
+    path: str, overrides: dict[str, Any], policy_overrides: dict[str, Any]
+) -> tuple[TrainConfig, dict[str, Any]]:
+    """The training config and policy overrides that reproduce the run config in ``path``,
+    with the flags given beside it on top."""
+    if "preset_name" in overrides:
+        raise ConfigError("--preset and --config both choose the starting values; give one")
+    saved = read_config_file(path)
+    train = dataclasses.replace(saved.train, **{"run_dir": "", **overrides})
+    policy = {
+        f.name: getattr(saved.policy, f.name)
+        for f in dataclasses.fields(saved.policy)
+        if f.name not in POLICY_FIELDS_FROM_TRAINING
+    }
+    return train, {**policy, **policy_overrides}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

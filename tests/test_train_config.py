@@ -156,3 +156,74 @@ def test_place_runs_longer_chunks_by_default_and_a_flag_wins():
     assert chosen.policy.n_action_steps == 8
     smoke = TrainConfig.preset("smoke", task="place_banana_on_plate")
     assert RunConfig.resolve(smoke, proprio_dim=9).policy.n_action_steps == 4
+
+
+def _saved_run(tmp_path, cfg, **policy_overrides):
+    """A run directory's config.json as python -m mmil.train writes it."""
+    from mmil import run_dir as layout
+
+    run = RunConfig.resolve(cfg, proprio_dim=9, policy_overrides=policy_overrides)
+    layout.write_config(tmp_path / "run", run.to_dict())
+    return tmp_path / "run", run
+
+
+def test_config_file_reproduces_the_saved_run_in_a_new_run_directory(tmp_path):
+    saved = TrainConfig.preset(
+        "smoke", task="place_banana_on_plate", aug="none", seed=3, run_dir=str(tmp_path / "old")
+    )
+    run_dir, run = _saved_run(tmp_path, saved, num_inference_steps=3)
+    for path in (run_dir, run_dir / "config.json"):
+        cfg, policy_overrides, resume, _ = parse_args(["--config", str(path)])
+        assert resume is None and cfg.run_dir == ""  # a new run, not the saved one's folder
+        again = RunConfig.resolve(cfg, proprio_dim=9, policy_overrides=policy_overrides)
+        assert again.policy == run.policy
+        assert again.train.to_dict() == {**run.train.to_dict(), "run_dir": ""}
+
+
+def test_flags_beside_a_config_file_override_its_values(tmp_path):
+    run_dir, run = _saved_run(tmp_path, TrainConfig.preset("smoke", seed=3))
+    cfg, policy_overrides, _, _ = parse_args(
+        ["--config", str(run_dir), "--seed", "4", "--policy-num-inference-steps", "2"]
+    )
+    resolved = RunConfig.resolve(cfg, proprio_dim=9, policy_overrides=policy_overrides)
+    assert (cfg.seed, cfg.steps) == (4, run.train.steps)
+    assert resolved.policy.num_inference_steps == 2
+
+
+def test_config_file_of_an_older_run_loads(tmp_path):
+    """Runs written before ``precision`` and ``aug_same_window`` existed store ``amp``."""
+    import json
+
+    run_dir, _ = _saved_run(tmp_path, TrainConfig.preset("smoke"))
+    raw = json.loads((run_dir / "config.json").read_text())
+    del raw["train"]["precision"], raw["train"]["aug_same_window"]
+    raw["train"]["amp"] = False
+    (run_dir / "config.json").write_text(json.dumps(raw))
+    cfg, _, _, _ = parse_args(["--config", str(run_dir)])
+    assert (cfg.precision, cfg.aug_same_window) == ("fp32", False)
+
+
+@pytest.mark.parametrize(
+    ("args", "match"),
+    [
+        (["--config", "{tmp}/nowhere.json"], "config file '.*nowhere.json' does not exist"),
+        (["--config", "{run}", "--preset", "cpu"], "--preset and --config both"),
+        (["--config", "{run}", "--resume", "{run}"], "--config starts a new run"),
+    ],
+)
+def test_bad_config_file_uses_are_refused(tmp_path, args, match):
+    run_dir, _ = _saved_run(tmp_path, TrainConfig.preset("smoke"))
+    with pytest.raises(ConfigError, match=match):
+        parse_args([a.format(tmp=tmp_path, run=run_dir) for a in args])
+
+
+def test_config_file_with_an_unknown_field_names_it(tmp_path):
+    import json
+
+    path = tmp_path / "config.json"
+    run_dir, _ = _saved_run(tmp_path, TrainConfig.preset("smoke"))
+    raw = json.loads((run_dir / "config.json").read_text())
+    raw["train"]["stepz"] = 1
+    path.write_text(json.dumps(raw))
+    with pytest.raises(ConfigError, match=r"config.json is not a valid run config: .*stepz"):
+        parse_args(["--config", str(path)])
