@@ -112,7 +112,9 @@ class PolicyConfig:
     vib_latent_dim: int = 128
     """VIB latent size (paper table: 128)."""
     extra: dict[str, Any] = field(default_factory=dict)
-    """Free-form JSON-able notes (e.g. crop settings the trainer used); never read by the policy."""
+    """JSON-able notes the policy itself never reads. Training writes ``task``, ``image_size``
+    and ``aug`` here, so that a bare policy file says what to evaluate it on
+    (:func:`mmil.evaluation.load_for_evaluation` reads them)."""
 
     def __post_init__(self) -> None:
         for name in _TUPLE_FIELDS:
