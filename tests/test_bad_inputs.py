@@ -18,11 +18,11 @@ from dataclasses import dataclass
 
 import pytest
 import torch
-from mmil.trainers.config import RunConfig, TrainConfig
 from test_data import write
 
 from mmil.locks import DirectoryLock
 from mmil.policies import DiffusionPolicy, PolicyConfig, save_policy
+from mmil.run_config import RunConfig, TrainConfig
 
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
 SMOKE = ["--preset", "smoke", "--num-threads", "1", "--no-progress", "--no-final-eval"]
@@ -213,7 +213,10 @@ def _held(case: Case, workspace: dict[str, str]) -> DirectoryLock | None:
 @pytest.mark.parametrize("case", _cases())
 def test_cli_refuses_bad_input_in_process(case, workspace, monkeypatch, capsys):
     monkeypatch.chdir(case.cwd.format(**workspace))
-    main = importlib.import_module(case.module).main
+    module = importlib.import_module(case.module)
+    if hasattr(module, "__path__"):  # a package: python -m runs its __main__
+        module = importlib.import_module(f"{case.module}.__main__")
+    main = module.main
     args = [a.format(**workspace) for a in case.args]
     lock = _held(case, workspace)
     try:

@@ -1,7 +1,8 @@
 """The data path of training: demos -> masks -> (augmented copies) -> windows -> transforms.
 
-:func:`prepare_demos` collects the default dataset when it is missing (``mmil.collect``),
-:func:`prepare_masks` caches task-region masks beside the demos (``mmil.transforms``), and
+:func:`prepare_demos` collects the default dataset when it is missing
+(:func:`mmil.data.collection.collect`), :func:`mmil.trainers.augmentation.prepare_augmentation`
+caches task-region masks beside the demos (:func:`mmil.transforms.compute_masks`), and
 :func:`make_train_buffer` composes the replay buffer the trainer samples from: a
 :class:`~mmil.trainers.sampler.WindowStorage` over the first ``n_demos`` episodes, an
 :class:`~mmil.trainers.sampler.EpisodeWindowSampler` seeded per rank, and the training transforms
@@ -12,10 +13,11 @@ the offline augmented copies).
 from __future__ import annotations
 
 import logging
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
-from mmil.trainers.config import RunConfig, TrainConfig
+from mmil.trainers.augmentation import Augmentation, prepare_augmentation
 from mmil.trainers.sampler import EpisodeWindowSampler, WindowStorage
 from tensordict import NestedKey, TensorDictBase
 from torchrl.data import TensorDictReplayBuffer
@@ -25,6 +27,7 @@ from mmil import keys
 from mmil.data import META_FILE, DemoDataset, load_demos, read_meta
 from mmil.errors import DatasetError
 from mmil.policies import Normalizer
+from mmil.run_config import RunConfig, TrainConfig
 
 _log = logging.getLogger(__name__)
 
@@ -43,7 +46,7 @@ def prepare_demos(cfg: TrainConfig, *, collect: bool = True) -> Path:
     directory = cfg.resolved_dataset_dir()
     have = read_meta(directory).num_episodes if (directory / META_FILE).is_file() else 0
     if collect and not cfg.dataset_dir and have < cfg.n_demos:
-        from mmil.collect import collect as collect_demos
+        from mmil.data.collection import collect as collect_demos
 
         _log.info("collecting %d demonstrations into %s", cfg.n_demos - have, directory)
         collect_demos(
@@ -97,15 +100,30 @@ def open_demos(directory: Path, cfg: TrainConfig) -> tuple[DemoDataset, int]:
     return dataset, steps
 
 
+@dataclass
+class TrainingData:
+    """The data of a run, opened once per process: the demos, how many of their leading steps
+    train, and the sample-time augmentation (masks or copies cached beside the demos, transforms).
+    """
+
+    demos: DemoDataset
+    num_steps: int
+    augmentation: Augmentation
+
+
+def open_training_data(
+    directory: Path, cfg: TrainConfig, *, build: bool, seed: int
+) -> TrainingData:
+    """Load the demos once, check them against ``cfg``, and build (``build``, rank 0) or open
+    the augmentation caches beside them; ``seed`` seeds the sample-time transforms."""
+    demos, num_steps = open_demos(directory, cfg)
+    return TrainingData(demos, num_steps, prepare_augmentation(demos, cfg, build=build, seed=seed))
+
+
 def fit_normalizer(dataset: DemoDataset, num_steps: int) -> Normalizer:
     """Min-max statistics of actions and proprio over the steps used for training."""
     steps = dataset.buffer.storage.get(slice(0, num_steps))
     return Normalizer.fit(steps.get(keys.ACTION), steps.get(keys.PROPRIO))
-
-
-def observation_keys(run: RunConfig, extra: list[NestedKey] | tuple = ()) -> list[NestedKey]:
-    """Keys gathered at the To observation steps: each view's rgb, proprio and ``extra``."""
-    return [*(keys.rgb_key(cam) for cam in run.train.views), keys.PROPRIO, *extra]
 
 
 def make_train_buffer(
@@ -133,7 +151,7 @@ def make_train_buffer(
     base = dataset.buffer.storage
     storage = WindowStorage(
         base,
-        observation_keys(run, extra_obs_keys),
+        [*keys.observation_keys(run.train.views), *extra_obs_keys],
         [keys.ACTION],
         policy.n_obs_steps,
         length=num_steps,

@@ -42,6 +42,15 @@ _TUPLE_FIELDS = ("views", "image_size", "crop_size", "betas")
 #: Fields of older run configs that a newer field replaced (``amp`` -> ``precision``).
 _LEGACY_FIELDS: tuple[str, ...] = ("amp",)
 
+#: Policy fields the training config sets (:meth:`RunConfig.resolve`), so no ``--policy-*`` flag.
+POLICY_FIELDS_FROM_TRAINING: tuple[str, ...] = (
+    "method",
+    "views",
+    "image_shape",
+    "proprio_dim",
+    "extra",
+)
+
 #: Fields that may change on ``--resume`` without making the checkpoint "from another config".
 RESUMABLE_FIELDS: tuple[str, ...] = (
     "steps",
@@ -338,7 +347,7 @@ class RunConfig:
     ) -> RunConfig:
         """Build the policy config from the same preset, the training views/method/crop."""
         overrides = dict(policy_overrides or {})
-        for name in ("method", "views", "image_shape", "proprio_dim", "extra"):
+        for name in POLICY_FIELDS_FROM_TRAINING:
             if name in overrides:
                 raise ConfigError(
                     f"policy field {name!r} is set by the training config; valid way: "
@@ -359,10 +368,6 @@ class RunConfig:
     def to_dict(self) -> dict[str, Any]:
         """JSON-able dict ``{"train": ..., "policy": ...}``."""
         return {"train": self.train.to_dict(), "policy": self.policy.to_dict()}
-
-    def identity(self) -> dict[str, Any]:
-        """:meth:`to_dict` without :data:`RESUMABLE_FIELDS`: what a checkpoint must match."""
-        return config_identity(self.to_dict())
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> RunConfig:
@@ -396,7 +401,7 @@ def task_policy_defaults(task: str, preset: str) -> dict[str, Any]:
 
 
 def config_identity(run_dict: dict[str, Any]) -> dict[str, Any]:
-    """A run config dict without :data:`RESUMABLE_FIELDS` (see :meth:`RunConfig.identity`)."""
+    """A run config dict without :data:`RESUMABLE_FIELDS`: what a resumed checkpoint must match."""
     ignored = (*RESUMABLE_FIELDS, *_LEGACY_FIELDS)
     train = {k: v for k, v in run_dict.get("train", {}).items() if k not in ignored}
     return {**run_dict, "train": train}
