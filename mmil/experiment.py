@@ -259,11 +259,8 @@ def run_experiment(
             res = eval_fn(
                 run_dir,
                 variants=todo,
-                episodes=episodes,
-                num_envs=num_envs,
-                seed=eval_seed,
                 out=layout.eval_dir(run_dir),
-                env_kwargs=None if max_steps is None else {"max_steps": max_steps},
+                **_protocol(episodes, eval_seed, num_envs, max_steps),
             )
             measured += [v for v in res.variants if v.name in todo]
         else:
@@ -298,6 +295,16 @@ def run_experiment(
         records.save(records_path)
         render(records, out)
     return results
+
+
+def _protocol(episodes: int, eval_seed: int, num_envs: int, max_steps: int | None) -> dict:
+    """The evaluation arguments every run of an experiment shares (paired trials)."""
+    return {
+        "episodes": episodes,
+        "seed": eval_seed,
+        "num_envs": num_envs,
+        "env_kwargs": None if max_steps is None else {"max_steps": max_steps},
+    }
 
 
 def _keeping_curve(cfg: Any, curve_steps: Sequence[int]) -> Any:
@@ -346,12 +353,9 @@ def _score_step(
     res = eval_fn(
         run_dir,
         variants=todo,
-        episodes=episodes,
-        num_envs=num_envs,
-        seed=eval_seed,
         out=layout.curve_eval_dir(run_dir, step),
-        env_kwargs=None if max_steps is None else {"max_steps": max_steps},
         step=step,
+        **_protocol(episodes, eval_seed, num_envs, max_steps),
     )
     res.variants = (list(record.result.variants) if record is not None else []) + [
         v for v in res.variants if v.name in todo

@@ -306,20 +306,15 @@ class CheckpointingTrainer(FakeTrainer):
 
 def test_curve_steps_score_kept_checkpoints_on_the_same_trials(tmp_path):
     trainer, evaluator = CheckpointingTrainer(), FakeEvaluator()
-    extra = dict(
-        preset="smoke", seeds=[0], episodes=4, runs_dir=tmp_path / "runs", out=tmp_path / "o"
-    )
-    run_experiment(
-        "regions",
-        PICK,
-        **extra,
-        train_fn=trainer,
-        eval_fn=evaluator,
-        rows=["am"],
-        variants=["id"],
-        overrides={"steps": 6},
-        curve_steps=[2, 4],
-    )
+
+    def run():
+        run_experiment(
+            "regions", PICK, preset="smoke", seeds=[0], episodes=4, runs_dir=tmp_path / "runs",
+            out=tmp_path / "o", train_fn=trainer, eval_fn=evaluator, rows=["am"],
+            variants=["id"], overrides={"steps": 6}, curve_steps=[2, 4],
+        )  # fmt: skip
+
+    run()
     assert trainer.configs[0].keep_checkpoints >= 4  # every checkpoint kept for the curve
     steps = [kw.get("step") for _, kw in evaluator.calls]
     assert steps == [None, 2, 4]
@@ -329,17 +324,7 @@ def test_curve_steps_score_kept_checkpoints_on_the_same_trials(tmp_path):
     assert "| AM | 2 | 50.0 [15.0, 85.0] |" in text
     assert (tmp_path / "o" / f"regions_{PICK}_steps.png").is_file()
     evaluator.calls.clear()
-    run_experiment(
-        "regions",
-        PICK,
-        **extra,
-        train_fn=trainer,
-        eval_fn=evaluator,
-        rows=["am"],
-        variants=["id"],
-        overrides={"steps": 6},
-        curve_steps=[2, 4],
-    )
+    run()
     assert evaluator.calls == []  # every point found in the records
 
 

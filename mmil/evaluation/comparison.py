@@ -198,15 +198,20 @@ def _pooled(name: str, runs: Mapping[int, EvalResult]) -> VariantResult:
 
 
 def _cell(name: str, runs: Mapping[int, EvalResult]) -> str:
-    pooled = _pooled(name, runs)
+    return _summary_cell([v for res in runs.values() for v in res.variants if v.name == name])
+
+
+def _summary_cell(parts: Sequence[VariantResult]) -> str:
+    """``mean ± sd [lo, hi]``: the parts' rates (one per training seed) and the Wilson interval
+    of all their trials pooled; just ``rate [lo, hi]`` for one part."""
+    pooled = VariantResult("all", [r for p in parts for r in p.records])
     if not pooled.episodes:
         return "-"
-    rates = [
-        100 * v.rate for res in runs.values() for v in res.variants if v.name == name and v.episodes
-    ]
+    mean, spread = mean_and_spread([100 * p.rate for p in parts if p.episodes])
     lo, hi = pooled.interval
-    mean, spread = mean_and_spread(rates)
-    head = f"{mean:.1f}" if len(rates) == 1 else f"{mean:.1f} ± {spread:.1f}"
+    head = (
+        f"{mean:.1f}" if sum(1 for p in parts if p.episodes) == 1 else f"{mean:.1f} ± {spread:.1f}"
+    )
     return f"{head} [{100 * lo:.1f}, {100 * hi:.1f}]"
 
 
@@ -251,21 +256,10 @@ def comparison_table(
             paper = PAPER_DISTANCE_STRATA.get(label) if experiment == "viewpoints" else None
             pn, pf = ("-", "-") if paper is None else (f"{paper[0]:.1f}", f"{paper[1]:.1f}")
             text += (
-                f"| {ROW_TITLES.get(label, label)} | {_strata_cell(near)} | {pn} | "
-                f"{_strata_cell(far)} | {pf} |\n"
+                f"| {ROW_TITLES.get(label, label)} | {_summary_cell(near)} | {pn} | "
+                f"{_summary_cell(far)} | {pf} |\n"
             )
     return text
-
-
-def _strata_cell(parts: Sequence[VariantResult]) -> str:
-    pooled = VariantResult("all", [r for p in parts for r in p.records])
-    rates = [100 * p.rate for p in parts if p.episodes]
-    if not pooled.episodes:
-        return "-"
-    mean, spread = mean_and_spread(rates)
-    lo, hi = pooled.interval
-    head = f"{mean:.1f}" if len(rates) == 1 else f"{mean:.1f} ± {spread:.1f}"
-    return f"{head} [{100 * lo:.1f}, {100 * hi:.1f}]"
 
 
 def comparison_chart(
