@@ -1,0 +1,102 @@
+"""Detectors and trackers chosen by name, as the training config and the command lines do.
+
+Detector specs (``--detector``):
+
+- ``color``: :class:`~mmil.transforms.detectors.ColorPromptDetector` with the task's prompts;
+- ``color:PROMPT[;PROMPT...]``: the same with your prompts, e.g. ``color:blue bottle with grey cap``;
+- ``gt``: :class:`~mmil.transforms.detectors.GroundTruthDetector` (needs the simulator's mask);
+- ``package.module:Class``: your own :class:`~mmil.transforms.detectors.Detector`, built with no
+  arguments.
+
+Tracker specs (``--tracker``):
+
+- ``flow``: :class:`~mmil.transforms.trackers.FlowColorTracker`; ``flow:grabcut`` with GrabCut
+  outlines;
+- ``sam2:CHECKPOINT[@CONFIG]``: :class:`~mmil.transforms.sam2_tracker.Sam2Tracker` with your
+  SAM 2 checkpoint; the config follows from an official checkpoint's file name
+  (``sam2.1_hiera_tiny.pt`` -> ``configs/sam2.1/sam2.1_hiera_t.yaml``) or is given after ``@``;
+- ``package.module:Class``: your own :class:`~mmil.transforms.trackers.Tracker`, built with no
+  arguments.
+"""
+
+from __future__ import annotations
+
+import importlib
+import re
+from pathlib import Path
+from typing import Any
+
+from mmil.errors import ConfigError
+
+from .detectors import ColorPromptDetector, Detector, GroundTruthDetector
+from .trackers import FlowColorTracker, Tracker
+
+DETECTOR_FORMS = "color, color:PROMPT[;PROMPT...], gt or package.module:Class"
+TRACKER_FORMS = "flow, flow:grabcut, sam2:CHECKPOINT[@CONFIG] or package.module:Class"
+
+_SAM2_SIZES = {"tiny": "t", "small": "s", "base_plus": "b+", "large": "l"}
+_USER_CLASS = re.compile(r"^[A-Za-z_][\w.]*:[A-Za-z_]\w*$")
+
+
+def make_detector(spec: str, task: str | None) -> Detector:
+    """The detector ``spec`` names (module doc); ``task`` gives ``color`` its prompts."""
+    if spec == "color":
+        if task is None:
+            raise ConfigError("detector 'color' takes its prompts from the task: give the task")
+        return ColorPromptDetector(task)
+    if spec.startswith("color:"):
+        prompts = [p.strip() for p in spec[len("color:") :].split(";") if p.strip()]
+        if not prompts:
+            raise ConfigError(f"detector {spec!r} names no prompt. Valid forms: {DETECTOR_FORMS}")
+        return ColorPromptDetector(prompts)
+    if spec == "gt":
+        return GroundTruthDetector()
+    return _user_object(spec, Detector, "detector", DETECTOR_FORMS)
+
+
+def make_tracker(spec: str) -> Tracker:
+    """The tracker ``spec`` names (module doc)."""
+    if spec == "flow":
+        return FlowColorTracker()
+    if spec == "flow:grabcut":
+        return FlowColorTracker(refine="grabcut")
+    if spec.startswith("sam2:"):
+        from .sam2_tracker import Sam2Tracker
+
+        checkpoint, _, config = spec[len("sam2:") :].partition("@")
+        return Sam2Tracker(checkpoint=checkpoint, config=config or _sam2_config(checkpoint))
+    return _user_object(spec, Tracker, "tracker", TRACKER_FORMS)
+
+
+def check_spec(kind: str, spec: str) -> None:
+    """Refuse a spec of the wrong form before any work starts (nothing is imported or built)."""
+    forms = DETECTOR_FORMS if kind == "detector" else TRACKER_FORMS
+    builtin = {"color", "gt"} if kind == "detector" else {"flow", "flow:grabcut"}
+    prefixes = ("color:",) if kind == "detector" else ("sam2:",)
+    if spec in builtin or spec.startswith(prefixes) or _USER_CLASS.match(spec):
+        return
+    raise ConfigError(f"{kind} {spec!r} is not a valid spec. Valid forms: {forms}")
+
+
+def _sam2_config(checkpoint: str) -> str:
+    match = re.search(r"sam2(\.1)?_hiera_(tiny|small|base_plus|large)", Path(checkpoint).name)
+    if match is None:
+        raise ConfigError(
+            f"cannot tell the SAM 2 config of checkpoint {checkpoint!r} from its name: give it as "
+            "sam2:CHECKPOINT@CONFIG, e.g. @configs/sam2.1/sam2.1_hiera_t.yaml"
+        )
+    version = "sam2.1" if match.group(1) else "sam2"
+    return f"configs/{version}/{version}_hiera_{_SAM2_SIZES[match.group(2)]}.yaml"
+
+
+def _user_object(spec: str, base: type, kind: str, forms: str) -> Any:
+    if not _USER_CLASS.match(spec):
+        raise ConfigError(f"{kind} {spec!r} is not a valid spec. Valid forms: {forms}")
+    module_name, _, name = spec.partition(":")
+    try:
+        cls = getattr(importlib.import_module(module_name), name)
+    except (ImportError, AttributeError) as exc:
+        raise ConfigError(f"{kind} {spec!r} cannot be imported: {exc}") from exc
+    if not (isinstance(cls, type) and issubclass(cls, base)):
+        raise ConfigError(f"{kind} {spec!r} is not a subclass of {base.__module__}.{base.__name__}")
+    return cls()
