@@ -7,8 +7,8 @@ Collects scripted-expert episodes of both tasks (every variant), then runs
 * ``colour``  : :class:`ColorPromptDetector` (no privileged data; the training default) + tracker,
 * ``flow``    : the baseline, ground truth at t=0 warped by DIS optical flow alone.
 
-Besides every variant of both tasks it tracks :data:`LOOKALIKES`: pick episodes with two or three
-blue objects of bottle-like size next to the blue bottle, so that colour alone cannot tell them
+Besides every variant of both tasks it tracks :data:`mmil.envs.variants.MASK_VARIANTS`: pick
+episodes with two or three blue objects of bottle-like size next to the blue bottle, so that colour alone cannot tell them
 apart. Each method runs twice, with the renderer's robot mask and without it (the key removed, as
 on a recording from a real robot that renders no self-mask).
 
@@ -35,7 +35,7 @@ from mmil.envs import TASKS, make_env
 from mmil.envs.experts import make_expert
 from mmil.envs.render import CameraRig
 from mmil.envs.scene import TASK_OBJECTS, geom_ids_with_prefix
-from mmil.envs.variants import Distractor, Variant, get_variant
+from mmil.envs.variants import MASK_VARIANTS, Variant, get_variant
 from mmil.transforms import (
     FlowColorTracker,
     GroundTruthDetector,
@@ -48,21 +48,8 @@ from mmil.keys import ACTION, CAMERAS, NEXT, gt_mask_key, rgb_key, robot_mask_ke
 
 MIN_PIXELS = 20
 
-#: Same-colour look-alikes: blue objects of the bottle's size near the (blue) bottle.
-_BLUE = (0.12, 0.42, 0.88, 1.0)
-LOOKALIKES: tuple[Variant, ...] = (
-    Variant(
-        "lookalike_blue",
-        "pick_bottle_from_shelf",
-        distractor_count=(2, 3),
-        distractors=(
-            Distractor("cylinder", (0.028, 0.06), _BLUE),
-            Distractor("box", (0.025, 0.025, 0.07), _BLUE),
-            Distractor("capsule", (0.025, 0.05), _BLUE),
-            Distractor("sphere", (0.04,), _BLUE),
-        ),
-    ),
-)
+#: Same-colour look-alikes: blue objects of the bottle's size next to the (blue) bottle.
+LOOKALIKES: tuple[Variant, ...] = tuple(v for vs in MASK_VARIANTS.values() for v in vs.values())
 
 
 class FlowOnlyTracker(Tracker):

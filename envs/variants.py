@@ -312,8 +312,32 @@ PAPER_VARIANTS: dict[str, tuple[str, ...]] = {
 }
 
 
+_BLUE = (0.12, 0.42, 0.88, 1.0)
+
+#: Variants for the task masks, not for policy evaluation (so not in ``mmil.envs.TASKS``):
+#: ``lookalike_blue`` puts two or three blue objects of the bottle's size next to the blue
+#: bottle, which colour alone cannot tell apart (``benchmarks/masks.py``, ``mmil.preview``).
+MASK_VARIANTS: dict[str, dict[str, Variant]] = {
+    PICK: {
+        "lookalike_blue": Variant(
+            "lookalike_blue",
+            PICK,
+            distractor_count=(2, 3),
+            distractors=(
+                Distractor("cylinder", (0.028, 0.06), _BLUE),
+                Distractor("box", (0.025, 0.025, 0.07), _BLUE),
+                Distractor("capsule", (0.025, 0.05), _BLUE),
+                Distractor("sphere", (0.04,), _BLUE),
+            ),
+        ),
+    },
+    PLACE: {},
+}
+
+
 def get_variant(task: str, variant: str | Variant) -> Variant:
-    """The :class:`Variant` of ``task`` named ``variant`` (a ``Variant`` passes through).
+    """The :class:`Variant` of ``task`` named ``variant`` (a ``Variant`` passes through); the
+    names of :data:`MASK_VARIANTS` are found too.
 
     Raises:
         UnknownTaskError: ``task`` is not a known task.
@@ -327,5 +351,6 @@ def get_variant(task: str, variant: str | Variant) -> Variant:
                 f"variant {variant.name!r} was defined for task {variant.task!r}, not {task!r}"
             )
         return variant
-    check_choice(f"variant of {task}", variant, VARIANTS[task], UnknownVariantError)
-    return VARIANTS[task][variant]
+    known = {**VARIANTS[task], **MASK_VARIANTS.get(task, {})}
+    check_choice(f"variant of {task}", variant, known, UnknownVariantError)
+    return known[variant]

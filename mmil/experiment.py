@@ -64,7 +64,7 @@ _IDENTITY_DESPITE_RESUMABLE = ("steps", "precision")
 # Training fields added after records were first committed under results/, with the value that
 # reproduces how those runs were trained: at that value a field stays out of the hash, so adding
 # it does not orphan the records; any other value is part of the run's identity.
-_NEUTRAL_WHEN: dict[str, Any] = {}
+_NEUTRAL_WHEN: dict[str, Any] = {"detector": "color", "tracker": "flow"}
 
 
 @dataclass(frozen=True)

@@ -104,7 +104,11 @@ def _parser() -> argparse.ArgumentParser:
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     parser.add_argument("--task", default="pick_bottle_from_shelf", help="see mmil.envs.TASKS")
-    parser.add_argument("--variant", default="id", help="variant of the task")
+    parser.add_argument(
+        "--variant",
+        default="id",
+        help="variant of the task, or a mask variant such as lookalike_blue (same-colour look-alikes)",
+    )
     parser.add_argument("--seed", type=int, default=0, help="env seed")
     parser.add_argument(
         "--steps",
@@ -116,6 +120,16 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--image-size", type=int, nargs=2, default=(96, 128), metavar=("H", "W"))
     parser.add_argument("--scale", type=int, default=2, help="pixel upscaling in the grid")
     parser.add_argument("--out", type=Path, default=Path("preview.png"), help="PNG to write")
+    parser.add_argument(
+        "--detector",
+        default="color",
+        help="t=0 detector of the masks: color, color:PROMPT[;...], gt or package.module:Class",
+    )
+    parser.add_argument(
+        "--tracker",
+        default="flow",
+        help="mask tracker: flow, flow:grabcut, sam2:CHECKPOINT[@CONFIG] or package.module:Class",
+    )
     return parser
 
 
@@ -128,18 +142,23 @@ def preview(
     image_size: Sequence[int] = (96, 128),
     scale: int = 2,
     out: Path = Path("preview.png"),
+    detector: str = "color",
+    tracker: str = "flow",
 ) -> tuple[Path, list[int], int]:
     """Write the preview PNG of one expert episode; returns (path, steps shown, episode length).
 
     Raises:
         UnknownTaskError, UnknownVariantError: listing the valid names.
-        ConfigError: a negative seed, a scale below 1, or a step outside the episode.
+        ConfigError: a negative seed, a scale below 1, a step outside the episode, or a bad
+            detector / tracker spec (``mmil.transforms.selection``).
         OutputPathError: ``out`` cannot be written (checked before the rollout).
     """
     from mmil.envs.variants import get_variant
     from mmil.transforms import FractalPixMix, MaskTracker
+    from mmil.transforms.selection import make_detector, make_tracker
 
     get_variant(task, variant)  # validates both names
+    chosen_detector, chosen_tracker = make_detector(detector, task), make_tracker(tracker)
     if seed < 0 or scale < 1:
         raise ConfigError(f"need --seed >= 0 and --scale >= 1, got {seed}, {scale}")
     if steps is not None and min(steps) < 0:
@@ -147,7 +166,9 @@ def preview(
     ensure_writable_file(out, "--out")
     episode = expert_episode(task, variant, seed, image_size)
     # OOD variants may hide the objects from the colour prompts: show that, do not refuse it.
-    episode = MaskTracker(task=task, allow_empty=True)(episode)
+    episode = MaskTracker(
+        detector=chosen_detector, tracker=chosen_tracker, task=task, allow_empty=True
+    )(episode)
     pixmix = FractalPixMix(
         in_keys=[rgb_key(c) for c in CAMERAS],
         out_keys=[("augmented", c) for c in CAMERAS],
@@ -175,6 +196,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         path, steps, length = preview(
             args.task, args.variant, seed=args.seed, steps=args.steps,
             image_size=args.image_size, scale=args.scale, out=args.out,
+            detector=args.detector, tracker=args.tracker,
         )  # fmt: skip
         print(f"wrote {path} ({len(steps)} steps of a {length}-step episode)")
         return 0

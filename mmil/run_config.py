@@ -112,6 +112,12 @@ class TrainConfig:
     measured ID success did not differ (README)."""
     num_fractals: int = 256
     """Fractal pictures in the PixMix mixing bank (generated once, cached beside the demos)."""
+    detector: str = "color"
+    """t=0 detector of the task masks: color (the task's colour prompts), color:PROMPT[;...],
+    gt (simulator ground truth) or package.module:Class (``mmil.transforms.selection``)."""
+    tracker: str = "flow"
+    """Tracker of the task masks: flow, flow:grabcut, sam2:CHECKPOINT[@CONFIG] or
+    package.module:Class (``mmil.transforms.selection``)."""
     views: tuple[str, ...] = CAMERAS
     """Cameras the policy sees, a comma-separated subset of head,in_hand (proprio always joins)."""
     preset_name: str = "cpu"

@@ -37,6 +37,8 @@ def test_writes_a_grid_with_one_row_per_step(tmp_path, fake_episode, capsys):
         (["--steps", "-1"], "--steps must be >= 0, got [-1]"),
         (["--steps", "9999"], "--steps [9999] lie outside the 24-step episode; valid steps: 0..23"),
         (["--seed", "-1"], "need --seed >= 0 and --scale >= 1"),
+        (["--tracker", "kalman"], "tracker 'kalman' is not a valid spec. Valid forms: flow"),
+        (["--detector", "color:"], "detector 'color:' names no prompt"),
     ],
 )
 def test_bad_inputs_exit_2_on_stderr(tmp_path, fake_episode, capsys, flags, match):
@@ -45,3 +47,10 @@ def test_bad_inputs_exit_2_on_stderr(tmp_path, fake_episode, capsys, flags, matc
     captured = capsys.readouterr()
     assert match in captured.err and not captured.out
     assert not out.exists()
+
+
+def test_the_same_colour_mask_variant_and_a_chosen_detector_are_accepted(tmp_path, fake_episode):
+    out = tmp_path / "p.png"
+    flags = ["--variant", "lookalike_blue", "--detector", "color:blue bottle", "--out", str(out)]
+    assert main([*flags, "--tracker", "flow:grabcut", "--steps", "0", "5"]) == 0
+    assert out.is_file()

@@ -227,3 +227,18 @@ def test_config_file_with_an_unknown_field_names_it(tmp_path):
     path.write_text(json.dumps(raw))
     with pytest.raises(ConfigError, match=r"config.json is not a valid run config: .*stepz"):
         parse_args(["--config", str(path)])
+
+
+def test_a_bad_mask_tracker_spec_is_refused_before_any_data_work(tmp_path, monkeypatch):
+    import mmil.trainers.pipeline as pipeline
+    from mmil.trainers.run import train
+
+    from mmil.errors import ConfigError
+    from mmil.run_config import TrainConfig
+
+    # Touching the data (collecting, opening the demos) would fail the test.
+    monkeypatch.setattr(run_module, "open_demos", None)
+    monkeypatch.setattr(run_module, "prepare_demos", None)
+    cfg = TrainConfig.preset("smoke", tracker="kalman", run_dir=str(tmp_path / "run"))
+    with pytest.raises(ConfigError, match="tracker 'kalman' is not a valid spec"):
+        train(cfg)

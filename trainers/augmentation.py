@@ -59,6 +59,7 @@ def prepare_augmentation(
     loaded again."""
     from mmil.transforms.crop import RandomCrop
     from mmil.transforms.mask_cache import compute_masks, load_masks
+    from mmil.transforms.selection import make_detector, make_tracker
 
     seed = cfg.seed if seed is None else seed
     image_keys = [keys.rgb_key(cam) for cam in cfg.views]
@@ -66,7 +67,13 @@ def prepare_augmentation(
     if cfg.aug == "none":
         return Augmentation([], [], [RandomCrop(h, w, in_keys=image_keys, seed=seed)])
     dataset_dir = Path(demos.directory)
-    masks_dir = compute_masks(demos, cameras=cfg.views, progress=cfg.progress and build)
+    masks_dir = compute_masks(
+        demos,
+        detector=make_detector(cfg.detector, demos.meta.task),
+        tracker=make_tracker(cfg.tracker),
+        cameras=cfg.views,
+        progress=cfg.progress and build,
+    )
     masks = load_masks(masks_dir)
     mask_keys = [keys.mask_key(cam) for cam in cfg.views]
     # The robot masks are recorded with the demos (gathered from them like the images).
