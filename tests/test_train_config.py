@@ -230,7 +230,7 @@ def test_config_file_with_an_unknown_field_names_it(tmp_path):
 
 
 def test_a_bad_mask_tracker_spec_is_refused_before_any_data_work(tmp_path, monkeypatch):
-    import mmil.trainers.pipeline as pipeline
+    import mmil.trainers.run as run_module
     from mmil.trainers.run import train
 
     from mmil.errors import ConfigError
