@@ -237,7 +237,7 @@ def test_a_bad_mask_tracker_spec_is_refused_before_any_data_work(tmp_path, monke
     from mmil.run_config import TrainConfig
 
     # Touching the data (collecting, opening the demos) would fail the test.
-    monkeypatch.setattr(run_module, "open_demos", None)
+    monkeypatch.setattr(run_module, "open_training_data", None)
     monkeypatch.setattr(run_module, "prepare_demos", None)
     cfg = TrainConfig.preset("smoke", tracker="kalman", run_dir=str(tmp_path / "run"))
     with pytest.raises(ConfigError, match="tracker 'kalman' is not a valid spec"):
