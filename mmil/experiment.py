@@ -46,7 +46,7 @@ from mmil.evaluation.comparison import (
     comparison_table,
     render,
 )
-from mmil.evaluation.results import EvalResult, VariantResult
+from mmil.evaluation.results import EvalResult
 from mmil.evaluation.scoring import evaluate, resolve_variants
 from mmil.keys import CAMERAS, HEAD, IN_HAND
 from mmil.policies.config import PolicyConfig
@@ -253,7 +253,8 @@ def run_experiment(
             continue
         if not done:
             run_dir = Path(train_fn(cfg))
-        measured = _own_evaluation(run_dir, missing, episodes, eval_seed, cfg.steps, max_steps)
+        own = _own_evaluation(run_dir, missing, episodes, eval_seed, cfg.steps, max_steps)
+        measured = list(own.variants) if own is not None else []
         todo = [n for n in missing if n not in {v.name for v in measured}]
         if todo:
             res = eval_fn(
@@ -264,7 +265,7 @@ def run_experiment(
             )
             measured += [v for v in res.variants if v.name in todo]
         else:
-            res = EvalResult(task, row.label, seed=eval_seed, checkpoint=str(run_dir))
+            res = own  # every variant measured by the trainer: keep its weights and step
         kept = [v for v in record.result.variants] if record is not None else []
         res.variants = kept + measured
         res.method = row.label
@@ -371,19 +372,20 @@ def _own_evaluation(
     eval_seed: int,
     steps: int,
     max_steps: int | None,
-) -> list[VariantResult]:
-    """The variants of ``run_dir/eval/results.json`` measured with this protocol on the final
-    weights (the trainer's final evaluation writes that file), else none."""
+) -> EvalResult | None:
+    """``run_dir/eval/results.json`` (the trainer's final evaluation writes it) reduced to the
+    ``variants`` measured with this protocol on the final weights, else None."""
     path = layout.eval_dir(run_dir) / "results.json"
     if max_steps is not None or not path.is_file():
-        return []
+        return None
     try:
         res = EvalResult.load_json(path)
     except CheckpointError:
-        return []
+        return None
     if res.seed != eval_seed or res.step != steps:
-        return []
-    return [v for v in res.variants if v.name in variants and v.episodes == episodes]
+        return None
+    res.variants = [v for v in res.variants if v.name in variants and v.episodes == episodes]
+    return res
 
 
 def render_experiment(experiment: str, task: str, out: Path) -> dict[str, Path]:

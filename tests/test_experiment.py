@@ -261,6 +261,13 @@ def test_the_trainers_own_final_evaluation_is_reused_when_its_protocol_matches(t
     assert all(kw["variants"] == ["ood_shelf"] for _, kw in evaluator.calls)
     assert results["am"][0].variant("id").successes == 4
     assert results["am+aug"][0].variant("id").successes == 0
+    evaluator.calls.clear()
+    only_own = run_experiment(
+        "regions", PICK, **{**_kwargs(tmp_path, FakeTrainer(), evaluator, variants=["id"]),
+                            "out": tmp_path / "own"}
+    )  # fmt: skip
+    assert evaluator.calls == []
+    assert only_own["am"][0].step == steps  # the trainer's own result keeps its step
 
 
 def test_render_redraws_from_the_records_alone_and_says_when_there_are_none(tmp_path, capsys):
