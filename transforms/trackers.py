@@ -259,13 +259,21 @@ class FlowColorTracker(Tracker):
         hidden = prior & robot
         total = int(fg.sum() + hidden.sum())
         min_area = max(1, round(self.min_area * (h / 96) ** 2))
-        gate = cv2.dilate(
-            (prior | state.mask).astype(np.uint8), _disk(self._scale(self.gate_radius, h))
-        ).astype(bool)
+
+        gated: list[np.ndarray] = []
+
+        def gate() -> np.ndarray:
+            # Where a re-detected region of an object seen before may lie: only re-detection
+            # needs it, so the wide dilation is computed on demand, once per step.
+            if not gated:
+                reach = _disk(self._scale(self.gate_radius, h))
+                gated.append(cv2.dilate((prior | state.mask).astype(np.uint8), reach).astype(bool))
+            return gated[0]
+
         if total < min_area or total < self.collapse_ratio * state.area:
-            near = state.seen and bool(gate.any())
             found = self._redetect(colour, robot, min_area)
-            fg |= _touching(found, gate) if near else found
+            near = gate() if state.seen and (prior | state.mask).any() else None
+            fg |= found if near is None else _touching(found, near)
         elif self.redetect == "always":
             # Only colours that make up a whole missing object are searched for: re-detecting
             # every object colour lets a newly revealed grey shelf board pass for a bottle cap.
@@ -276,7 +284,7 @@ class FlowColorTracker(Tracker):
                 # near its memory; otherwise anywhere: an object entering a view (the plate in
                 # the hand camera) may appear anywhere, and gating that was measured to lose the
                 # plate without a robot mask (IoU 0.59 against 0.94).
-                fg |= _touching(found, gate) if i in state.seen and hidden.any() else found
+                fg |= _touching(found, gate()) if i in state.seen and hidden.any() else found
         fg = fill_holes(fg) & ~robot
         if self.refine == "grabcut" and fg.any():
             fg = self._grabcut(rgb, fg, window, robot)

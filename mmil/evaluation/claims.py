@@ -265,8 +265,10 @@ def goal_verdicts(
     for name in variants:
         title = VARIANT_TITLES.get(name, name)
         if name == "id":
-            rates = {label: _pooled_rate(runs, name) for label, runs in results.items() if runs}
-            rates = {k: v for k, v in rates.items() if v is not None}
+            pooled = {
+                label: VariantResult.pooled(name, runs.values()) for label, runs in results.items()
+            }
+            rates = {k: v.rate for k, v in pooled.items() if v.episodes}
             text = f"AM + Aug within {ID_TOLERANCE:.0f} points of the best row on {title}"
             if "am+aug" not in rates or len(rates) < 2:
                 out.append(Verdict(text, NOT_RUN))
@@ -284,13 +286,6 @@ def goal_verdicts(
         diff, lo, hi = paired_difference_interval(*counts)
         out.append(Verdict(text, MET if lo > 0 else NOT_MET, sum(counts), diff, (lo, hi)))
     return out
-
-
-def _pooled_rate(runs: Mapping[int, EvalResult], name: str) -> float | None:
-    records = [
-        r for res in runs.values() for v in res.variants if v.name == name for r in v.records
-    ]
-    return sum(r.success for r in records) / len(records) if records else None
 
 
 def claims_table(verdicts: Sequence[Verdict]) -> str:

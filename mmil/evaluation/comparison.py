@@ -190,13 +190,6 @@ class ExperimentRecords:
         return atomic_write_text(path, json.dumps(self.to_dict(), indent=1))
 
 
-def _pooled(name: str, runs: Mapping[int, EvalResult]) -> VariantResult:
-    records = [
-        r for res in runs.values() for v in res.variants if v.name == name for r in v.records
-    ]
-    return VariantResult(name, records)
-
-
 def _cell(name: str, runs: Mapping[int, EvalResult]) -> str:
     return _summary_cell([v for res in runs.values() for v in res.variants if v.name == name])
 
@@ -282,7 +275,7 @@ def comparison_chart(
     for i, label in enumerate(rows):
         xs, rates, errs = [], [], [[], []]
         for j, name in enumerate(variants):
-            pooled = _pooled(name, results[label])
+            pooled = VariantResult.pooled(name, results[label].values())
             if not pooled.episodes:
                 continue
             lo, hi = pooled.interval
@@ -342,7 +335,7 @@ def curve_chart(
         for label, steps in curve.items():
             xs, ys, los, his = [], [], [], []
             for step, runs in steps.items():
-                pooled = _pooled(name, runs)
+                pooled = VariantResult.pooled(name, runs.values())
                 if not pooled.episodes:
                     continue
                 lo, hi = pooled.interval

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Iterable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -129,6 +130,14 @@ class VariantResult:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> VariantResult:
         return cls(data["name"], [EpisodeRecord(**r) for r in data["records"]])
+
+    @classmethod
+    def pooled(cls, name: str, results: Iterable[EvalResult]) -> VariantResult:
+        """Variant ``name``'s trials of several evaluations together (e.g. one per training
+        seed); results without that variant add nothing."""
+        return cls(
+            name, [r for res in results for v in res.variants if v.name == name for r in v.records]
+        )
 
 
 @dataclass
