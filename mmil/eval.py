@@ -5,10 +5,17 @@ Usage::
     python -m mmil.eval --checkpoint RUN_DIR [--step N] [--variants id,ood_distractor]
         [--episodes 15] [--num-envs K] [--backend auto|serial|parallel] [--videos N] [--seed S]
         [--out DIR]
+    python -m mmil.eval --checkpoint RUN_DIR --variants-from my_pkg.variants:VARIANTS
+    python -m mmil.eval --checkpoint RUN_DIR --env my_pkg.envs:make_env \
+        [--key-map pixels=observation.head.rgb agent_pos=observation.proprio] [--variants a,b]
 
 It scores exactly the weights it names: a run's exported ``policy.pt`` (or ``--step N``'s
 checkpoint, or the newest checkpoint of a run still training), and ``results.json`` records the
 file and its step. ``--out`` and ``--device`` are checked before the first rollout.
+
+``--variants-from`` scores your own :class:`~mmil.envs.variants.Variant` objects of the
+checkpoint's task in the built-in simulator; ``--env`` scores the policy in your own environment
+(a TorchRL env, a gymnasium env or id; see :mod:`mmil.evaluation.external`).
 
 Writes ``results.json`` (one record per variant, with per-episode records), ``results.md``
 (the paper's table layout, stratified by initial distance for place_banana_on_plate),
@@ -23,10 +30,17 @@ from __future__ import annotations
 import argparse
 import logging
 from collections.abc import Sequence
+from typing import Any
 
 import torch
 
 from mmil.errors import ConfigError, run_cli
+from mmil.evaluation.external import (
+    DEFAULT_SUCCESS_INFO_KEY,
+    ExternalEnv,
+    parse_key_map,
+    variants_from,
+)
 from mmil.evaluation.rollout import BACKENDS
 from mmil.evaluation.scoring import evaluate
 from mmil.policies.config import ROLLOUT_SAMPLERS
@@ -52,6 +66,34 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--variants", default="", help="comma-separated variants (default: all of the task's)"
+    )
+    parser.add_argument(
+        "--variants-from",
+        default=None,
+        metavar="PKG.MODULE:NAME",
+        help="your own variants: a mmil.envs.Variant of the checkpoint's task, or a list, tuple "
+        "or dict of them",
+    )
+    parser.add_argument(
+        "--env",
+        default=None,
+        metavar="PKG.MODULE:FACTORY",
+        help="your own environment: a factory (called with those of variant=, seed=, "
+        "image_size= it accepts) returning a TorchRL env, a gymnasium.Env or a gymnasium id",
+    )
+    parser.add_argument(
+        "--key-map",
+        nargs="+",
+        default=[],
+        metavar="SRC=DST",
+        help="with --env: rename the env's keys to mmil's, dotted, e.g. "
+        "pixels=observation.head.rgb agent_pos=observation.proprio is_success=success",
+    )
+    parser.add_argument(
+        "--success-key",
+        default=DEFAULT_SUCCESS_INFO_KEY,
+        help="with --env and a gymnasium env: the info entry that marks success "
+        f"(default {DEFAULT_SUCCESS_INFO_KEY})",
     )
     parser.add_argument(
         "--episodes", type=int, default=15, help="trials per variant (default 15, as the paper)"
@@ -109,6 +151,29 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _environment(
+    args: argparse.Namespace, variants: list[str]
+) -> tuple[ExternalEnv | None, list[Any] | None]:
+    """The env factory and the variants the flags ask for (checked before any rollout)."""
+    if args.key_map and args.env is None:
+        raise ConfigError("--key-map renames the keys of --env's environment: give --env too")
+    if args.env is not None:
+        if args.variants_from is not None:
+            raise ConfigError(
+                "--variants-from names variants of the built-in simulator and --env replaces "
+                "the simulator: give one of them"
+            )
+        return ExternalEnv(args.env, parse_key_map(args.key_map), args.success_key), variants
+    if args.variants_from is not None:
+        if variants:
+            raise ConfigError("give --variants or --variants-from, not both")
+        from mmil.evaluation.loading import load_for_evaluation
+
+        task = load_for_evaluation(args.checkpoint, "cpu", step=args.step).task
+        return None, variants_from(args.variants_from, task)
+    return None, variants or None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the exit code (2 for a user error, printed on stderr)."""
     args = build_parser().parse_args(argv)
@@ -120,9 +185,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise ConfigError(f"--threads must be >= 0 (0: torch's default), got {args.threads}")
         if args.threads > 0:
             torch.set_num_threads(args.threads)
+        env_fn, chosen = _environment(args, variants)
         result = evaluate(
             args.checkpoint,
-            variants or None,
+            chosen,
             episodes=args.episodes,
             num_envs=args.num_envs,
             videos=args.videos,
@@ -131,6 +197,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             device=args.device,
             backend=args.backend,
             worker_timeout_s=args.worker_timeout,
+            env_fn=env_fn,
             env_kwargs=None if args.max_steps is None else {"max_steps": args.max_steps},
             n_action_steps=args.action_steps,
             num_inference_steps=args.inference_steps,

@@ -21,12 +21,12 @@ Tracker specs (``--tracker``):
 
 from __future__ import annotations
 
-import importlib
 import re
 from pathlib import Path
 from typing import Any
 
 from mmil.errors import ConfigError
+from mmil.specs import import_object, is_object_spec
 
 from .detectors import ColorPromptDetector, Detector, GroundTruthDetector
 from .trackers import FlowColorTracker, Tracker
@@ -35,7 +35,6 @@ DETECTOR_FORMS = "color, color:PROMPT[;PROMPT...], gt or package.module:Class"
 TRACKER_FORMS = "flow, flow:grabcut, sam2:CHECKPOINT[@CONFIG] or package.module:Class"
 
 _SAM2_SIZES = {"tiny": "t", "small": "s", "base_plus": "b+", "large": "l"}
-_USER_CLASS = re.compile(r"^[A-Za-z_][\w.]*:[A-Za-z_]\w*$")
 
 
 def make_detector(spec: str, task: str | None) -> Detector:
@@ -73,7 +72,7 @@ def check_spec(kind: str, spec: str) -> None:
     forms = DETECTOR_FORMS if kind == "detector" else TRACKER_FORMS
     builtin = {"color", "gt"} if kind == "detector" else {"flow", "flow:grabcut"}
     prefixes = ("color:",) if kind == "detector" else ("sam2:",)
-    if spec in builtin or spec.startswith(prefixes) or _USER_CLASS.match(spec):
+    if spec in builtin or spec.startswith(prefixes) or is_object_spec(spec):
         return
     raise ConfigError(f"{kind} {spec!r} is not a valid spec. Valid forms: {forms}")
 
@@ -90,13 +89,7 @@ def _sam2_config(checkpoint: str) -> str:
 
 
 def _user_object(spec: str, base: type, kind: str, forms: str) -> Any:
-    if not _USER_CLASS.match(spec):
-        raise ConfigError(f"{kind} {spec!r} is not a valid spec. Valid forms: {forms}")
-    module_name, _, name = spec.partition(":")
-    try:
-        cls = getattr(importlib.import_module(module_name), name)
-    except (ImportError, AttributeError) as exc:
-        raise ConfigError(f"{kind} {spec!r} cannot be imported: {exc}") from exc
+    cls = import_object(spec, kind, forms)
     if not (isinstance(cls, type) and issubclass(cls, base)):
         raise ConfigError(f"{kind} {spec!r} is not a subclass of {base.__module__}.{base.__name__}")
     return cls()

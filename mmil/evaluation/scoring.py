@@ -28,6 +28,7 @@ from mmil.atomic import ensure_writable_dir
 from mmil.devices import resolve_device
 from mmil.errors import ConfigError, UnknownTaskError, UnknownVariantError, check_choice
 from mmil.evaluation.episodes import EpisodeTrace
+from mmil.evaluation.external import ExternalEnv, check_external_env
 from mmil.evaluation.loading import LoadedCheckpoint, load_for_evaluation
 from mmil.evaluation.report import write_report
 from mmil.evaluation.results import EpisodeRecord, EvalResult, VariantResult
@@ -55,6 +56,35 @@ def resolve_variants(task: str, variants: Sequence[str] | None) -> list[str]:
     return list(dict.fromkeys(variants))
 
 
+def _variant_args(
+    loaded: LoadedCheckpoint,
+    variants: Sequence[Any] | None,
+    env_fn: Callable[..., EnvBase] | None,
+) -> list[tuple[str, Any]]:
+    """``(name, what env_fn gets as variant)`` of every variant to score: names of the task's
+    variants, :class:`~mmil.envs.variants.Variant` objects (their task must be the checkpoint's),
+    or, for an :class:`ExternalEnv`, the env's own variant names."""
+    from mmil.envs.variants import Variant
+
+    if isinstance(env_fn, ExternalEnv):
+        return [(name, name) for name in env_fn.variant_names(variants)]
+    objects = [v for v in variants or () if isinstance(v, Variant)]
+    if not objects:
+        return [(name, name) for name in resolve_variants(loaded.task, variants)]
+    out: dict[str, Any] = {}
+    for v in variants or ():
+        if isinstance(v, Variant):
+            if v.task != loaded.task:
+                raise ConfigError(
+                    f"variant {v.name!r} is of task {v.task!r}, the checkpoint's task is "
+                    f"{loaded.task!r}"
+                )
+            out[v.name] = v
+        else:
+            out[resolve_variants(loaded.task, [v])[0]] = v
+    return list(out.items())
+
+
 def _default_env_fn() -> Callable[..., EnvBase]:
     from mmil.envs import make_env
 
@@ -63,7 +93,7 @@ def _default_env_fn() -> Callable[..., EnvBase]:
 
 def evaluate(
     checkpoint: str | Path | LoadedCheckpoint,
-    variants: Sequence[str] | None = None,
+    variants: Sequence[Any] | None = None,
     episodes: int = 15,
     num_envs: int = 1,
     videos: int = 0,
@@ -86,7 +116,10 @@ def evaluate(
 
     Args:
         checkpoint: a run directory, a checkpoint/policy file, or an already loaded checkpoint.
-        variants: variant names of the checkpoint's task; ``None``: all of them.
+        variants: variant names of the checkpoint's task or :class:`~mmil.envs.variants.Variant`
+            objects of it (:func:`~mmil.evaluation.external.variants_from`); ``None``: all of the
+            task's. With an :class:`~mmil.evaluation.external.ExternalEnv`: that env's variant
+            names (``None``: its one ``"default"``).
         episodes: trials per variant.
         num_envs: envs stepped together.
         videos: mp4s of the first ``videos`` trials per variant.
@@ -97,7 +130,8 @@ def evaluate(
         progress: show a tqdm bar over episodes.
         env_fn: factory of the batch-less env, called as ``env_fn(task=, variant=, image_size=,
             seed=, **env_kwargs)`` (default ``mmil.envs.make_env``); must be picklable for the
-            parallel backend.
+            parallel backend. An :class:`~mmil.evaluation.external.ExternalEnv` evaluates on your
+            own env (checked against the policy's cameras, proprio and action first).
         env_kwargs: extra keyword arguments of ``env_fn``.
         worker_timeout_s: a parallel worker silent for longer counts as dead.
         n_action_steps: actions executed per predicted chunk (default: the policy's Ta).
@@ -113,7 +147,8 @@ def evaluate(
     Raises:
         CheckpointError: the checkpoint cannot be loaded.
         UnknownVariantError: a variant is not one of the task's.
-        ConfigError: an unavailable device or a ``max_steps`` below 1.
+        ConfigError: an unavailable device, a ``max_steps`` below 1, a variant of another task,
+            or an external env that does not fit the policy.
         OutputPathError: ``out`` cannot be written (checked before any rollout).
     """
     from mmil.policies import ChunkedActor
@@ -136,7 +171,7 @@ def evaluate(
         if isinstance(checkpoint, LoadedCheckpoint)
         else load_for_evaluation(checkpoint, device, step=step)
     )
-    names = resolve_variants(loaded.task, variants)
+    chosen = _variant_args(loaded, variants, env_fn)
     out_dir = ensure_writable_dir(
         Path(out) if out is not None else layout.eval_dir(loaded.run_dir), "evaluation output --out"
     )
@@ -144,6 +179,15 @@ def evaluate(
         env_fn = _default_env_fn()
         # Rollouts never read the masks: rendering only RGB halves the render time per step.
         env_kwargs = {"masks": False, **(env_kwargs or {})}
+    elif isinstance(env_fn, ExternalEnv):
+        config = loaded.policy.config
+        probe = env_fn(variant=chosen[0][1], image_size=loaded.image_size, seed=seed)
+        try:
+            check_external_env(
+                probe, env_fn.factory, loaded.views, config.proprio_dim, config.action_dim
+            )
+        finally:
+            probe.close()
     attention = videos > 0 and bool(loaded.policy.config.attention_views)
     actor = ChunkedActor(
         loaded.policy,
@@ -162,9 +206,9 @@ def evaluate(
         weights=str(loaded.weights.resolve()) if loaded.weights is not None else "",
         step=loaded.step if loaded.step >= 0 else None,
     )
-    bar = tqdm(total=episodes * len(names), desc="eval", unit="ep", disable=not progress)
+    bar = tqdm(total=episodes * len(chosen), desc="eval", unit="ep", disable=not progress)
     try:
-        for name in names:
+        for name, variant in chosen:
             actor.reset()
             wins = [0, 0]
 
@@ -178,7 +222,7 @@ def evaluate(
 
             kwargs = {
                 "task": loaded.task,
-                "variant": name,
+                "variant": variant,
                 "image_size": loaded.image_size,
                 "seed": seed,
                 **(env_kwargs or {}),
