@@ -22,13 +22,14 @@ Presets (every value can be overridden by a flag, see :mod:`mmil.trainers.flags`
 from __future__ import annotations
 
 import dataclasses
+import re
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from mmil.errors import ConfigError, check_choice, check_field_types, check_fields
-from mmil.keys import CAMERAS
+from mmil.keys import ACTION_DIM, CAMERAS, check_camera_name
 from mmil.policies.config import METHODS, PolicyConfig
 from mmil.precision import PRECISIONS
 
@@ -48,8 +49,17 @@ POLICY_FIELDS_FROM_TRAINING: tuple[str, ...] = (
     "views",
     "image_shape",
     "proprio_dim",
+    "action_dim",
     "extra",
 )
+
+# Where the policy fields of POLICY_FIELDS_FROM_TRAINING without a flag of their own come from.
+_POLICY_FIELD_SOURCES: dict[str, str] = {
+    "image_shape": "--crop-size",
+    "proprio_dim": "the dataset's proprio size",
+    "action_dim": "the dataset's action size",
+    "extra": "the training config (task, image size, aug)",
+}
 
 #: Fields that may change on ``--resume`` without making the checkpoint "from another config".
 RESUMABLE_FIELDS: tuple[str, ...] = (
@@ -87,7 +97,9 @@ class TrainConfig:
     """
 
     task: str = DEFAULT_TASK
-    """Task to learn (one of ``mmil.envs.TASKS``); demos are collected in its ``id`` variant."""
+    """Task to learn: a built-in one (``mmil.envs.TASKS``, demos collected in its ``id`` variant
+    and the policy evaluated in the simulator) or the task named by a dataset of your own
+    (``--data``: nothing collected or evaluated)."""
     method: str = "am"
     """Policy variant: original, vib_h, vib_f, vib_hf or am (the paper's proposal)."""
     aug: str = "fractal"
@@ -118,8 +130,10 @@ class TrainConfig:
     tracker: str = "flow"
     """Tracker of the task masks: flow, flow:grabcut, sam2:CHECKPOINT[@CONFIG] or
     package.module:Class (``mmil.transforms.selection``)."""
-    views: tuple[str, ...] = CAMERAS
-    """Cameras the policy sees, a comma-separated subset of head,in_hand (proprio always joins)."""
+    views: tuple[str, ...] = ()
+    """Cameras the policy sees, comma-separated (proprio always joins); empty: every camera of
+    the dataset. Without dataset_dir the demos are the simulator's, whose cameras are
+    head,in_hand; with one, the views are checked against the dataset's cameras when it opens."""
     preset_name: str = "cpu"
     """Preset this config started from (smoke, cpu or paper); also selects the policy preset."""
     dataset_dir: str = ""
@@ -200,10 +214,15 @@ class TrainConfig:
         check_choice("preset", self.preset_name, PRESETS)
         check_choice("logger", self.logger, LOGGERS)
         check_choice("precision", self.precision, PRECISIONS)
-        if not self.views or len(set(self.views)) != len(self.views):
-            raise ConfigError(f"views must be a non-empty subset of {CAMERAS}, got {self.views}")
+        if not self.views and not self.dataset_dir:
+            self.views = CAMERAS  # the simulator's demos, collected with both cameras
+        if len(set(self.views)) != len(self.views):
+            raise ConfigError(f"views must not repeat a camera, got {self.views}")
         for cam in self.views:
-            check_choice("view", cam, CAMERAS)
+            if self.dataset_dir:
+                check_camera_name("view", cam)  # the dataset's cameras are checked when it opens
+            else:
+                check_choice("view", cam, CAMERAS)
         for name in ("image_size", "crop_size", "betas"):
             if len(getattr(self, name)) != 2:
                 raise ConfigError(f"{name} needs two values, got {getattr(self, name)}")
@@ -249,9 +268,13 @@ class TrainConfig:
             )
         if not all(0.0 <= b < 1.0 for b in self.betas):
             raise ConfigError(f"betas must lie in [0, 1), got {self.betas}")
-        # Catch method/view/crop combinations the policy refuses before any data work starts.
+        # Catch method/view/crop combinations the policy refuses before any data work starts
+        # (views left to the dataset are checked against its cameras when it opens).
         PolicyConfig.preset(
-            self.preset_name, method=self.method, views=self.views, image_shape=self.crop_size
+            self.preset_name,
+            method=self.method,
+            views=self.views or CAMERAS,
+            image_shape=self.crop_size,
         )
 
     @property
@@ -265,11 +288,13 @@ class TrainConfig:
         return Path(self.dataset_dir) if self.dataset_dir else self.default_dataset_dir
 
     def resolved_run_dir(self) -> Path:
-        """``run_dir`` or ``runs/<date>-<task>-<method>`` when it is empty."""
+        """``run_dir`` or ``runs/<date>-<task>-<method>`` when it is empty (a dataset's own task
+        name with characters other than letters, digits, ``.``, ``_`` and ``-`` replaced)."""
         if self.run_dir:
             return Path(self.run_dir)
         stamp = time.strftime("%Y%m%d-%H%M%S")
-        return Path("runs") / f"{stamp}-{self.task}-{self.method}"
+        task = re.sub(r"[^\w.-]+", "_", self.task).strip("._") or "task"
+        return Path("runs") / f"{stamp}-{task}-{self.method}"
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-able dict (tuples become lists); inverse of :meth:`from_dict`."""
@@ -349,15 +374,32 @@ class RunConfig:
 
     @classmethod
     def resolve(
-        cls, train: TrainConfig, proprio_dim: int, policy_overrides: dict[str, Any] | None = None
+        cls,
+        train: TrainConfig,
+        proprio_dim: int,
+        policy_overrides: dict[str, Any] | None = None,
+        *,
+        action_dim: int = ACTION_DIM,
     ) -> RunConfig:
-        """Build the policy config from the same preset, the training views/method/crop."""
+        """Build the policy config from the same preset, the training views/method/crop and the
+        dataset's proprio and action sizes.
+
+        Raises:
+            ConfigError: ``train.views`` is still empty (a ``dataset_dir`` run's views come from
+                the dataset: :func:`mmil.trainers.pipeline.open_training_data` sets them), or a
+                policy override names a field the training config sets.
+        """
+        if not train.views:
+            raise ConfigError(
+                "the training config's views are empty (every camera of the dataset): open the "
+                "dataset first, which sets them, or give views"
+            )
         overrides = dict(policy_overrides or {})
         for name in POLICY_FIELDS_FROM_TRAINING:
             if name in overrides:
                 raise ConfigError(
                     f"policy field {name!r} is set by the training config; valid way: "
-                    f"--{'crop-size' if name == 'image_shape' else name.replace('_', '-')}"
+                    + _POLICY_FIELD_SOURCES.get(name, f"--{name.replace('_', '-')}")
                 )
         policy = PolicyConfig.preset(
             train.preset_name,
@@ -365,6 +407,7 @@ class RunConfig:
             views=train.views,
             image_shape=train.crop_size,
             proprio_dim=proprio_dim,
+            action_dim=action_dim,
             # Notes that make an exported policy file self-describing for mmil.eval.
             extra={"task": train.task, "image_size": list(train.image_size), "aug": train.aug},
             **{**task_policy_defaults(train.task, train.preset_name), **overrides},

@@ -5,12 +5,22 @@ with fractal augmentation, the ``cpu`` preset. It collects the demonstrations fi
 default dataset directory is empty, computes task masks (cached beside the demos), trains, saves
 ``RUN_DIR/policy.pt`` (the EMA weights) and evaluates on every variant of the task.
 
+``--data DIR`` trains on any mmil dataset (:class:`mmil.data.DemoWriter`), also one of another
+robot: the task and image size come from its ``meta.json``, the cameras (every one unless
+``--views`` picks some), proprio and action sizes from its steps. Nothing is collected; when the
+task is not a built-in one, or the cameras or action size are not the simulated robot's, the
+simulator does not evaluate the policy either (the log says so). Task masks for ``--aug
+fractal`` come from ``--detector`` (``color:PROMPT``, ``gt`` or ``package.module:Class``: a
+task of your own has no built-in colour prompts); ``--aug none`` needs none.
+
 Every field of :class:`mmil.trainers.TrainConfig` is a flag (``--help`` lists them with their
 defaults), every field of :class:`mmil.policies.PolicyConfig` a ``--policy-*`` flag. Examples::
 
     python -m mmil.train
     python -m mmil.train --method original --aug none --views head
     python -m mmil.train --preset paper --device cuda
+    python -m mmil.train --data data/my_robot --aug none
+    python -m mmil.train --data data/my_robot --detector "color:red cup" --views left,wrist
     python -m mmil.train --resume runs/20261212-230000-pick_bottle_from_shelf-am
     python -m mmil.train --config runs/20261212-230000-pick_bottle_from_shelf-am --seed 1
     torchrun --nproc-per-node 2 -m mmil.train --preset smoke --device cpu
@@ -52,6 +62,13 @@ def build_parser() -> tuple[argparse.ArgumentParser, dict[str, str], dict[str, s
         "new one unless --run-dir names it",
     )
     parser.add_argument(
+        "--data",
+        metavar="DIR",
+        default=None,
+        help="train on the mmil dataset in DIR as it is: its task, image size, cameras, proprio "
+        "and action sizes; nothing is collected, and only a built-in task's policy is evaluated",
+    )
+    parser.add_argument(
         "--resume",
         metavar="RUN_DIR",
         default=None,
@@ -82,11 +99,18 @@ def parse_args(argv: Sequence[str] | None = None):
     overrides = collect_overrides(ns, train_dests)
     policy_overrides = collect_overrides(ns, policy_dests)
     if ns.resume:
-        if ns.config:
+        if ns.config or ns.data:
             raise ConfigError(
-                "--config starts a new run; --resume continues RUN_DIR under its own config.json"
+                f"{'--config' if ns.config else '--data'} starts a new run; --resume continues "
+                "RUN_DIR under its own config.json"
             )
         return None, policy_overrides, ns.resume, overrides
+    if ns.data:
+        if "dataset_dir" in overrides:
+            raise ConfigError("--data and --dataset-dir both name the dataset; give one")
+        from mmil.trainers.pipeline import dataset_fields
+
+        overrides = {**dataset_fields(ns.data), **overrides}
     if ns.config:
         return (*_from_config_file(ns.config, overrides, policy_overrides), None, {})
     preset = overrides.pop("preset_name", "cpu")

@@ -58,11 +58,14 @@ def test_raises_if_action_steps_exceed_horizon_minus_obs_plus_one():
     assert PolicyConfig(horizon=16, n_obs_steps=2, n_action_steps=15).n_action_steps == 15
 
 
-def test_raises_on_empty_or_unknown_views():
+def test_raises_on_empty_or_malformed_views():
     with pytest.raises(ConfigError, match="at least one camera"):
         PolicyConfig(views=())
-    with pytest.raises(ConfigError, match="unknown camera in views 'wrist'"):
-        PolicyConfig(views=("wrist",))
+    # Any robot's camera names are views (a dataset's own, e.g. wrist); a name that cannot be
+    # a key level or a module name is not.
+    assert PolicyConfig(views=("wrist",)).views == ("wrist",)
+    with pytest.raises(ConfigError, match="camera in views 'wrist.rgb' is not a valid camera name"):
+        PolicyConfig(views=("wrist.rgb",))
     with pytest.raises(ConfigError, match="must not repeat"):
         PolicyConfig(views=("head", "head"))
 

@@ -13,8 +13,9 @@ the offline augmented copies).
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import torch
 from mmil.trainers.augmentation import Augmentation, prepare_augmentation
@@ -25,8 +26,9 @@ from torchrl.envs import Compose, Transform
 
 from mmil import keys
 from mmil.data import META_FILE, DemoDataset, load_demos, read_meta
-from mmil.errors import DatasetError
-from mmil.policies import Normalizer
+from mmil.errors import ConfigError, DatasetError
+from mmil.policies import METHODS, Normalizer
+from mmil.policies.config import vib_cameras
 from mmil.run_config import RunConfig, TrainConfig
 
 _log = logging.getLogger(__name__)
@@ -74,6 +76,58 @@ def prepare_demos(cfg: TrainConfig, *, collect: bool = True) -> Path:
     return directory
 
 
+def dataset_fields(directory: str | Path) -> dict[str, Any]:
+    """The training fields that ``python -m mmil.train --data DIR`` takes from a dataset: its
+    (absolute) folder, task and image size; the cameras, proprio and action sizes follow when
+    it opens (:func:`open_training_data`, :func:`make_run_config`).
+
+    Raises:
+        DatasetError: ``directory`` does not exist, or is no mmil dataset (no readable
+            ``meta.json``).
+
+    Examples:
+        >>> dataset_fields("data/my_robot")  # doctest: +SKIP
+        {'dataset_dir': '/home/me/data/my_robot', 'task': 'stack_cups', 'image_size': (96, 128)}
+    """
+    directory = Path(directory)
+    if not directory.is_dir():
+        raise DatasetError(f"--data {str(directory)!r} is not a directory")
+    meta = read_meta(directory)
+    return {
+        "dataset_dir": str(directory.resolve()),
+        "task": meta.task,
+        "image_size": tuple(meta.image_size),
+    }
+
+
+def dataset_views(cfg: TrainConfig, demos: DemoDataset) -> tuple[str, ...]:
+    """The cameras the policy sees: ``cfg.views`` checked against the dataset's cameras, or every
+    one of them when ``cfg.views`` is empty.
+
+    Raises:
+        ConfigError: a view is not a camera of the dataset, or ``cfg.method`` puts a VIB on a
+            camera the dataset lacks (each message lists what the dataset allows).
+    """
+    cameras = demos.cameras
+    where = f"dataset {str(demos.directory)!r}"
+    if not cameras:
+        raise DatasetError(f"{where} stores no camera images (('observation', cam, 'rgb') entries)")
+    lacking = [cam for cam in vib_cameras(cfg.method) if cam not in cameras]
+    if lacking:
+        fitting = [m for m in METHODS if all(c in cameras for c in vib_cameras(m))]
+        raise ConfigError(
+            f"method {cfg.method!r} puts a VIB on camera {', '.join(map(repr, lacking))}, which "
+            f"{where} lacks (its cameras: {', '.join(cameras)}). Valid methods for it: "
+            f"{', '.join(fitting)}"
+        )
+    for cam in cfg.views:
+        if cam not in cameras:
+            raise ConfigError(
+                f"view {cam!r} is not a camera of {where}. Valid choices: {', '.join(cameras)}"
+            )
+    return cfg.views or cameras
+
+
 def open_demos(directory: Path, cfg: TrainConfig) -> tuple[DemoDataset, int]:
     """Load the demos and check them against the config; returns (dataset, steps used)."""
     dataset = load_demos(directory)
@@ -103,21 +157,34 @@ def open_demos(directory: Path, cfg: TrainConfig) -> tuple[DemoDataset, int]:
 @dataclass
 class TrainingData:
     """The data of a run, opened once per process: the demos, how many of their leading steps
-    train, and the sample-time augmentation (masks or copies cached beside the demos, transforms).
+    train, the sample-time augmentation (masks or copies cached beside the demos, transforms),
+    and the training config with its views set from the dataset (:func:`dataset_views`).
     """
 
     demos: DemoDataset
     num_steps: int
     augmentation: Augmentation
+    train: TrainConfig
 
 
 def open_training_data(
     directory: Path, cfg: TrainConfig, *, build: bool, seed: int
 ) -> TrainingData:
-    """Load the demos once, check them against ``cfg``, and build (``build``, rank 0) or open
-    the augmentation caches beside them; ``seed`` seeds the sample-time transforms."""
+    """Load the demos once, check them against ``cfg`` (views included), and build (``build``,
+    rank 0) or open the augmentation caches beside them; ``seed`` seeds the sample-time
+    transforms."""
     demos, num_steps = open_demos(directory, cfg)
-    return TrainingData(demos, num_steps, prepare_augmentation(demos, cfg, build=build, seed=seed))
+    cfg = replace(cfg, views=dataset_views(cfg, demos))
+    augmentation = prepare_augmentation(demos, cfg, build=build, seed=seed)
+    return TrainingData(demos, num_steps, augmentation, cfg)
+
+
+def make_run_config(
+    cfg: TrainConfig, demos: DemoDataset, policy_overrides: dict[str, Any] | None = None
+) -> RunConfig:
+    """The resolved run config of a new run: ``cfg`` (views set) and a policy config whose
+    proprio and action sizes are the dataset's."""
+    return RunConfig.resolve(cfg, demos.proprio_dim, policy_overrides, action_dim=demos.action_dim)
 
 
 def fit_normalizer(dataset: DemoDataset, num_steps: int) -> Normalizer:

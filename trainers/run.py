@@ -29,6 +29,7 @@ from mmil.trainers.logs import LossPlotHook, truncate_logs
 from mmil.trainers.pipeline import (
     TrainingData,
     fit_normalizer,
+    make_run_config,
     make_train_buffer,
     open_training_data,
     prepare_demos,
@@ -39,7 +40,7 @@ from mmil import run_dir as layout
 from mmil.atomic import ensure_writable_dir
 from mmil.devices import resolve_device
 from mmil.errors import CheckpointConfigError
-from mmil.keys import PROPRIO
+from mmil.evaluation import simulator_mismatch
 from mmil.locks import DirectoryLock
 from mmil.policies import DiffusionPolicy, save_policy
 from mmil.run_config import RESUMABLE_FIELDS, RunConfig, TrainConfig
@@ -166,10 +167,10 @@ def _train(
     if run is None:
         # Absolute folders: --resume and mmil.eval then work from any working directory.
         cfg = replace(
-            cfg, dataset_dir=str(cfg.resolved_dataset_dir().resolve()), run_dir=str(run_dir)
+            data.train, dataset_dir=str(cfg.resolved_dataset_dir().resolve()), run_dir=str(run_dir)
         )
-        proprio_dim = int(dataset.buffer.storage.get(slice(0, 1)).get(PROPRIO).shape[-1])
-        run = RunConfig.resolve(cfg, proprio_dim, policy_overrides)
+        run = make_run_config(cfg, dataset, policy_overrides)
+    in_simulator = _can_evaluate_in_simulator(run, info)
     policy = make_policy(run, dataset, num_steps, device)
     buffer = make_train_buffer(
         dataset,
@@ -181,7 +182,7 @@ def _train(
         sources=augmentation.sources,
     )
     hooks: list[Any] = [LossPlotHook()]
-    if cfg.eval_every:
+    if cfg.eval_every and in_simulator:
         hooks.append(PeriodicEvaluation(cfg.eval_every))
     trainer = Trainer(run, policy, buffer, run_dir, device, info, hooks)
     if resuming:
@@ -195,7 +196,20 @@ def _train(
     if info.is_main:
         layout.write_config(run_dir, run.to_dict())
     trainer.train()
-    return finish(trainer, run_dir, info)
+    return finish(trainer, run_dir, info, evaluate=in_simulator)
+
+
+def _can_evaluate_in_simulator(run: RunConfig, info: DistInfo) -> bool:
+    """Whether the simulator can roll the policy out; if not, rank 0 logs why it is skipped."""
+    reason = simulator_mismatch(run.train.task, run.policy.views, run.policy.action_dim)
+    if reason is not None and info.is_main:
+        _log.info(
+            "collection and evaluation are skipped: %s, so there is no scripted expert to "
+            "collect demonstrations with and no simulated scene to evaluate the policy in; "
+            "training uses the demonstrations of %s and exports the policy for your own robot",
+            reason, run.train.dataset_dir,
+        )  # fmt: skip
+    return reason is None
 
 
 def prepare_data(cfg: TrainConfig, info: DistInfo, *, collect: bool = True) -> TrainingData:
@@ -268,8 +282,11 @@ def claim_run_dir(
     return run_dir, lock
 
 
-def finish(trainer: Trainer, run_dir: Path, info: DistInfo) -> TrainOutcome:
-    """Export the EMA policy, evaluate it on every variant (rank 0) and print the table."""
+def finish(
+    trainer: Trainer, run_dir: Path, info: DistInfo, *, evaluate: bool = True
+) -> TrainOutcome:
+    """Export the EMA policy, evaluate it on every variant (rank 0; ``evaluate`` and the config's
+    ``final_eval``) and print the table."""
     outcome = TrainOutcome(run_dir, None, trainer.step, trainer.history)
     barrier(info)
     if not info.is_main:
@@ -278,7 +295,7 @@ def finish(trainer: Trainer, run_dir: Path, info: DistInfo) -> TrainOutcome:
         run_dir / layout.POLICY_FILE, trainer.ema.module, trainer.step
     )
     _log.info("saved the EMA policy to %s", outcome.policy_path)
-    if trainer.cfg.final_eval:
+    if evaluate and trainer.cfg.final_eval:
         outcome.evaluation = evaluate_run(
             run_dir, trainer.cfg, variants=trainer.cfg.eval_variants or None
         )

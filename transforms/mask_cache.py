@@ -24,7 +24,7 @@ from tqdm.auto import tqdm
 
 from mmil.atomic import atomic_directory, atomic_write_text
 from mmil.errors import DatasetError
-from mmil.keys import CAMERAS, EPISODE, STEP, mask_key, rgb_key
+from mmil.keys import EPISODE, STEP, mask_key
 
 from .detectors import Detector
 from .mask_tracker import MaskTracker
@@ -78,7 +78,7 @@ def compute_masks(
     dataset: str | Path | DemoDataset,
     detector: Detector | None = None,
     tracker: Tracker | None = None,
-    cameras: Sequence[str] = CAMERAS,
+    cameras: Sequence[str] | None = None,
     progress: bool = True,
 ) -> Path:
     """Track task-region masks over every episode of a demo directory; returns the cache folder.
@@ -88,8 +88,8 @@ def compute_masks(
             :class:`~mmil.data.DemoDataset` (not loaded again).
         detector: t=0 detector (default: :class:`~mmil.transforms.detectors.ColorPromptDetector` for the dataset's task).
         tracker: tracker (default: :class:`~mmil.transforms.trackers.FlowColorTracker`).
-        cameras: cameras whose masks the caller needs (every stored camera is tracked and
-            cached, see the comment in the body).
+        cameras: cameras whose masks the caller needs (default: every stored one); every
+            stored camera is tracked and cached, see the comment in the body.
         progress: show a tqdm bar over episodes.
 
     Returns:
@@ -110,9 +110,8 @@ def compute_masks(
             "opened with mmil.data.load_demos"
         )
     dataset_dir = Path(demos.directory)
-    first = demos.buffer.storage.get(slice(0, 1))
-    stored = [c for c in CAMERAS if rgb_key(c) in first.keys(include_nested=True)]
-    missing = [c for c in cameras if c not in stored]
+    stored = list(demos.cameras)
+    missing = [c for c in cameras or () if c not in stored]
     if missing:
         raise DatasetError(
             f"cameras {missing} are not in '{dataset_dir}'. Valid choices: {', '.join(stored)}"

@@ -28,7 +28,7 @@ from typing import Any
 
 from mmil.errors import ConfigError
 
-from .detectors import ColorPromptDetector, Detector, GroundTruthDetector
+from .detectors import TASK_PROMPTS, ColorPromptDetector, Detector, GroundTruthDetector
 from .trackers import FlowColorTracker, Tracker
 
 DETECTOR_FORMS = "color, color:PROMPT[;PROMPT...], gt or package.module:Class"
@@ -41,8 +41,12 @@ _USER_CLASS = re.compile(r"^[A-Za-z_][\w.]*:[A-Za-z_]\w*$")
 def make_detector(spec: str, task: str | None) -> Detector:
     """The detector ``spec`` names (module doc); ``task`` gives ``color`` its prompts."""
     if spec == "color":
-        if task is None:
-            raise ConfigError("detector 'color' takes its prompts from the task: give the task")
+        if task not in TASK_PROMPTS:
+            raise ConfigError(
+                f"detector 'color' takes its prompts from the task, and task {task!r} has none "
+                f"(tasks with prompts: {', '.join(TASK_PROMPTS)}). Valid detectors for it: "
+                f"{DETECTOR_FORMS.replace('color, ', '')}; or train with --aug none"
+            )
         return ColorPromptDetector(task)
     if spec.startswith("color:"):
         prompts = [p.strip() for p in spec[len("color:") :].split(";") if p.strip()]

@@ -44,6 +44,35 @@ class DemoDataset:
         """Number of stored episodes."""
         return self.meta.num_episodes
 
+    @property
+    def cameras(self) -> tuple[str, ...]:
+        """The cameras whose ``("observation", cam, "rgb")`` images are stored, sorted by name
+        (``("head", "in_hand")`` for the built-in robot)."""
+        return keys.stored_cameras(self._first_step().keys(include_nested=True))
+
+    @property
+    def action_dim(self) -> int:
+        """Size A of the stored ``"action"`` entries."""
+        return int(self._first_step().get(keys.ACTION).shape[-1])
+
+    @property
+    def proprio_dim(self) -> int:
+        """Size P of the stored ``("observation", "proprio")`` entries.
+
+        Raises:
+            DatasetError: the steps hold no proprio entry.
+        """
+        first = self._first_step()
+        if keys.PROPRIO not in first.keys(include_nested=True):
+            raise DatasetError(
+                f"the dataset in '{self.directory}' stores no {keys.PROPRIO} entry; the policy "
+                "conditions on it (a float32 [P] vector per step)"
+            )
+        return int(first.get(keys.PROPRIO).shape[-1])
+
+    def _first_step(self) -> TensorDictBase:
+        return self.buffer.storage.get(slice(0, 1))
+
     def episode_slices(self) -> list[slice]:
         """Step range of each episode in the storage, in episode order."""
         out, start = [], 0

@@ -1,7 +1,7 @@
 """Appending expert episodes to a demonstration dataset: :class:`DemoWriter`.
 
 Every stored step carries ``episode`` and ``step`` (int64), every root observation key of the
-env step (both cameras' ``rgb``, ``gt_mask``, ``robot_mask``, ``proprio``, ``info`` entries),
+env step (every camera's ``rgb``, ``gt_mask``, ``robot_mask``, ``proprio``, ``info`` entries),
 ``action`` and the ``("next", ...)`` flags in :data:`NEXT_FLAGS`. Next observations (images) are
 not stored: they are the following step's observation, so windows are built from consecutive
 steps of one episode and storing them would double the size.
@@ -191,9 +191,9 @@ class DemoWriter:
         flags = [(keys.NEXT, f) for f in NEXT_FLAGS if (keys.NEXT, f) in episode.keys(True)]
         steps = root.update(episode.select(*flags)).clone()
         height, width = self.meta.image_size
-        for cam in keys.CAMERAS:
-            rgb = steps.get(keys.rgb_key(cam), None)
-            if rgb is not None and tuple(rgb.shape[-2:]) != (height, width):
+        for cam in keys.stored_cameras(steps.keys(include_nested=True)):
+            rgb = steps.get(keys.rgb_key(cam))
+            if tuple(rgb.shape[-2:]) != (height, width):
                 raise DatasetError(
                     f"{cam} images are {tuple(rgb.shape[-2:])} but the dataset's image_size is "
                     f"{(height, width)}"

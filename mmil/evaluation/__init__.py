@@ -12,7 +12,7 @@ paper's numbers). The command lines are :mod:`mmil.eval`, :mod:`mmil.attribution
 from .loading import LoadedCheckpoint, load_for_evaluation
 from .results import FAILURE_REASONS, EpisodeRecord, EvalResult, VariantResult
 from .rollout import RolloutConfig, run_variant
-from .scoring import evaluate, resolve_variants
+from .scoring import evaluate, resolve_variants, simulator_mismatch
 from .stats import mean_and_spread, wilson_interval
 from .trial_seeds import trial_seed
 
@@ -27,6 +27,7 @@ __all__ = [
     "load_for_evaluation",
     "mean_and_spread",
     "resolve_variants",
+    "simulator_mismatch",
     "run_variant",
     "trial_seed",
     "wilson_interval",

@@ -33,7 +33,7 @@ from mmil.evaluation.report import write_report
 from mmil.evaluation.results import EpisodeRecord, EvalResult, VariantResult
 from mmil.evaluation.rollout import RolloutConfig, run_variant
 from mmil.evaluation.video import write_episode_video
-from mmil.keys import CAMERAS
+from mmil.keys import ACTION_DIM, CAMERAS
 
 log = logging.getLogger(__name__)
 
@@ -53,6 +53,28 @@ def resolve_variants(task: str, variants: Sequence[str] | None) -> list[str]:
     for v in variants:
         check_choice(f"variant of {task}", v, TASKS[task], UnknownVariantError)
     return list(dict.fromkeys(variants))
+
+
+def simulator_mismatch(task: str, views: Sequence[str], action_dim: int) -> str | None:
+    """Why the simulator cannot score a policy of ``task`` over ``views`` with actions of size
+    ``action_dim`` (a dataset of another robot), or None when it can.
+
+    Examples:
+        >>> simulator_mismatch("pick_bottle_from_shelf", ("head", "in_hand"), 7) is None
+        True
+        >>> simulator_mismatch("stack_cups", ("wrist",), 5)
+        "task 'stack_cups' is not a built-in task (built-in: pick_bottle_from_shelf, place_banana_on_plate)"
+    """
+    from mmil.envs import TASKS
+
+    if task not in TASKS:
+        return f"task {task!r} is not a built-in task (built-in: {', '.join(TASKS)})"
+    foreign = [cam for cam in views if cam not in CAMERAS]
+    if foreign:
+        return f"cameras {', '.join(foreign)} are not the simulated robot's ({', '.join(CAMERAS)})"
+    if action_dim != ACTION_DIM:
+        return f"actions of size {action_dim} are not the simulated robot's ({ACTION_DIM})"
+    return None
 
 
 def _default_env_fn() -> Callable[..., EnvBase]:

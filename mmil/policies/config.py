@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from mmil.errors import ConfigError, check_choice, check_field_types, check_fields
-from mmil.keys import ACTION_DIM, CAMERAS, HEAD, IN_HAND
+from mmil.keys import ACTION_DIM, CAMERAS, HEAD, IN_HAND, check_camera_name
 
 #: Policy variants of the paper: original DP, VIB on z_h / z_f / both, spatial attention (AM).
 METHODS: tuple[str, ...] = ("original", "vib_h", "vib_f", "vib_hf", "am")
@@ -36,6 +36,18 @@ _VIB_VIEWS: dict[str, tuple[str, ...]] = {
     "vib_f": (HEAD,),
     "vib_hf": (HEAD, IN_HAND),
 }
+
+
+def vib_cameras(method: str) -> tuple[str, ...]:
+    """The cameras whose feature ``method`` passes through a VIB; the VIB methods name the
+    built-in robot's cameras, so they need a dataset that has them.
+
+    Examples:
+        >>> vib_cameras("vib_f"), vib_cameras("am")
+        (('head',), ())
+    """
+    return _VIB_VIEWS.get(method, ())
+
 
 _TUPLE_FIELDS = ("views", "image_shape", "down_dims", "cnn_channels", "cnn_strides")
 
@@ -55,7 +67,8 @@ class PolicyConfig:
     method: str = "am"
     """One of :data:`METHODS`."""
     views: tuple[str, ...] = CAMERAS
-    """Cameras the policy sees (non-empty subset of ``mmil.keys.CAMERAS``); proprio always joins."""
+    """Cameras the policy sees, one encoder each (the dataset's camera names; the built-in
+    robot's are ``mmil.keys.CAMERAS``); proprio always joins."""
     encoder: str = "small_cnn"
     """Per-camera trunk: ``"small_cnn"`` (CPU calibration) or ``"resnet18_gn"`` (paper)."""
     pooling: str = "spatial_softmax"
@@ -65,7 +78,8 @@ class PolicyConfig:
     proprio_dim: int = 8
     """Size P of ``("observation", "proprio")``; set it from the dataset."""
     action_dim: int = ACTION_DIM
-    """Size of one action (7: dx, dy, dz, droll, dpitch, dyaw, gripper)."""
+    """Size A of one action; set it from the dataset (the built-in robot's 7: dx, dy, dz,
+    droll, dpitch, dyaw, gripper)."""
     n_obs_steps: int = 2
     """To: observation steps the policy conditions on (1 is supported)."""
     n_action_steps: int = 8
@@ -130,9 +144,9 @@ class PolicyConfig:
         check_choice("beta_schedule", self.beta_schedule, BETA_SCHEDULES)
         check_choice("sampler", self.sampler, SAMPLERS)
         if not self.views:
-            raise ConfigError(f"views must name at least one camera of {CAMERAS}, got ()")
+            raise ConfigError("views must name at least one camera, got ()")
         for cam in self.views:
-            check_choice("camera in views", cam, CAMERAS)
+            check_camera_name("camera in views", cam)
         if len(set(self.views)) != len(self.views):
             raise ConfigError(f"views must not repeat a camera, got {self.views}")
         for cam in self.vib_views:
@@ -222,7 +236,7 @@ class PolicyConfig:
     @property
     def vib_views(self) -> tuple[str, ...]:
         """Cameras whose feature passes through a VIB (empty unless the method is a VIB one)."""
-        return _VIB_VIEWS.get(self.method, ())
+        return vib_cameras(self.method)
 
     @property
     def attention_views(self) -> tuple[str, ...]:
