@@ -25,7 +25,16 @@ from tensordict import TensorDictBase
 
 from mmil.atomic import atomic_write_png, ensure_writable_file
 from mmil.errors import ConfigError, run_cli
-from mmil.keys import ACTION, CAMERAS, NEXT, OBSERVATION, gt_mask_key, mask_key, rgb_key
+from mmil.keys import (
+    ACTION,
+    CAMERAS,
+    NEXT,
+    OBSERVATION,
+    gt_mask_key,
+    mask_key,
+    rgb_key,
+    stored_cameras,
+)
 
 COLUMNS = ("image", "mask (green) / gt outline", "FractalPixMix")
 
@@ -67,11 +76,13 @@ def _overlay(rgb: np.ndarray, mask: np.ndarray, gt: np.ndarray | None) -> np.nda
 def preview_grid(episode: TensorDictBase, steps: Sequence[int], scale: int = 2) -> np.ndarray:
     """RGB uint8 grid of ``steps`` of an episode that already carries masks and augmented images.
 
-    The augmented image is expected under ``("augmented", cam)``.
+    The augmented image is expected under ``("augmented", cam)``; one column group per camera of
+    the episode.
     """
+    cameras = stored_cameras(episode.keys(include_nested=True))
     rows = []
     header = []
-    for cam in CAMERAS:
+    for cam in cameras:
         for title in COLUMNS:
             h, w = episode.get(rgb_key(cam)).shape[-2:]
             label = np.full((18, w * scale, 3), 255, np.uint8)
@@ -80,7 +91,7 @@ def preview_grid(episode: TensorDictBase, steps: Sequence[int], scale: int = 2) 
     rows.append(np.concatenate(header, 1))
     for t in steps:
         cells = []
-        for cam in CAMERAS:
+        for cam in cameras:
             rgb = episode.get(rgb_key(cam))[t].permute(1, 2, 0).numpy()
             mask = episode.get(mask_key(cam))[t, 0].numpy()
             gt = episode.get(gt_mask_key(cam), None)

@@ -4,7 +4,7 @@ Batch contract (docs/ARCHITECTURE.md), batch size [B]::
 
     ("observation", cam, "rgb")   uint8   [B, To, 3, h, w]   cam in config.views, already cropped
     ("observation", "proprio")    float32 [B, To, P]          physical units
-    "action"                      float32 [B, Tp, 7]          physical units (training only)
+    "action"                      float32 [B, Tp, A]          physical units (training only)
 
 Observations may carry more than To steps; the last To are used.
 """
