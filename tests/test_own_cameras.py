@@ -16,7 +16,7 @@ from mmil import keys
 from mmil.data import DemoMeta, DemoWriter, load_demos
 from mmil.errors import ConfigError, DatasetError
 from mmil.evaluation import simulator_mismatch
-from mmil.policies import ChunkedActor, PolicyConfig, load_policy
+from mmil.policies import ChunkedActor, PolicyConfig, load_policy, read_policy
 from mmil.run_config import RunConfig, TrainConfig
 from mmil.train import main
 
@@ -74,15 +74,17 @@ def test_data_flag_trains_a_policy_of_the_datasets_cameras_and_sizes(robot_data,
     with caplog.at_level("INFO", logger="mmil.trainers.run"):
         code = main([*SMOKE, "--data", str(robot_data), "--aug", "none", "--run-dir", str(run)])
     assert code == 0
-    assert "collection and evaluation are skipped: task 'stack_cups' is not a built-in" in (
-        caplog.text
-    )
+    skipped = "collection and evaluation in the simulator are skipped: task 'stack_cups' is not"
+    assert skipped in caplog.text
     assert not (run / "eval").exists()
     policy = load_policy(run / "policy.pt").eval()
     cfg = policy.config
     assert (cfg.views, cfg.action_dim, cfg.proprio_dim) == (CAMERAS, ACTION_DIM, PROPRIO_DIM)
     assert set(policy.encoders) == set(CAMERAS) and cfg.extra["task"] == TASK
     assert ChunkedActor(policy, seed=0)(_observation(policy))[keys.ACTION].shape == (ACTION_DIM,)
+    # The run resumes from its own config.json (its views and sizes), still without evaluation.
+    assert main(["--resume", str(run), "--steps", "6", "--no-progress"]) == 0
+    assert read_policy(run / "policy.pt")[1] == 6 and not (run / "eval").exists()
 
 
 def test_fractal_pixmix_masks_every_camera_with_the_chosen_detector(robot_data, tmp_path):

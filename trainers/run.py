@@ -204,10 +204,9 @@ def _can_evaluate_in_simulator(run: RunConfig, info: DistInfo) -> bool:
     reason = simulator_mismatch(run.train.task, run.policy.views, run.policy.action_dim)
     if reason is not None and info.is_main:
         _log.info(
-            "collection and evaluation are skipped: %s, so there is no scripted expert to "
-            "collect demonstrations with and no simulated scene to evaluate the policy in; "
-            "training uses the demonstrations of %s and exports the policy for your own robot",
-            reason, run.train.dataset_dir,
+            "collection and evaluation in the simulator are skipped: %s. Training uses the "
+            "demonstrations in %s as they are and exports %s for your robot",
+            reason, run.train.dataset_dir, Path(run.train.run_dir) / layout.POLICY_FILE,
         )  # fmt: skip
     return reason is None
 
