@@ -5,6 +5,8 @@ The command line is ``python -m mmil.train`` (:mod:`mmil.train`); in Python::
     from mmil.trainers import TrainConfig, train
     outcome = train(TrainConfig.preset("cpu", steps=500))
     outcome.policy_path            # RUN_DIR/policy.pt, the EMA policy (mmil.policies.load_policy)
+    # A dataset of your own robot, as python -m mmil.train --data DIR:
+    train(TrainConfig.preset("cpu", **dataset_fields("data/my_robot"), aug="none"))
 
 Modules: :mod:`mmil.run_config` (TrainConfig, RunConfig, presets; below both training and
 evaluation), :mod:`~mmil.trainers.flags` (argparse from dataclasses), :mod:`~mmil.trainers.sampler`
@@ -17,6 +19,7 @@ evaluation), :mod:`~mmil.trainers.flags` (argparse from dataclasses), :mod:`~mmi
 end to end).
 """
 
+from mmil.trainers.pipeline import dataset_fields
 from mmil.trainers.run import TrainOutcome, train
 from mmil.trainers.sampler import EpisodeWindowSampler, WindowStorage
 from mmil.trainers.trainer import Trainer, TrainerHook
@@ -32,5 +35,6 @@ __all__ = [
     "Trainer",
     "TrainerHook",
     "WindowStorage",
+    "dataset_fields",
     "train",
 ]

@@ -134,7 +134,8 @@ def open_demos(directory: Path, cfg: TrainConfig) -> tuple[DemoDataset, int]:
     meta = dataset.meta
     if meta.task != cfg.task:
         raise DatasetError(
-            f"dataset {str(directory)!r} holds task {meta.task!r} but --task is {cfg.task!r}"
+            f"dataset {str(directory)!r} holds task {meta.task!r} but --task is {cfg.task!r} "
+            f"(--data {str(directory)!r} takes the task from the dataset)"
         )
     if tuple(meta.image_size) != tuple(cfg.image_size):
         raise DatasetError(
