@@ -238,3 +238,20 @@ def test_cli_scores_an_own_env_and_refuses_mixed_flags(tmp_path, capsys):
 
 def test_shape_of_the_test_env_differs_from_the_policy():
     assert SHAPE != IMAGE_SIZE  # so the tests above exercise the resize
+
+
+def test_a_policy_of_other_cameras_is_scored_in_an_env_that_has_them(tmp_path):
+    policy = _policy_file(tmp_path / "p.pt", views=("wrist",))
+    env_fn = ExternalEnv(REACH, (("wrist", "observation.wrist.rgb"), KEY_MAP[2]))
+    result = evaluate(
+        policy,
+        None,
+        episodes=2,
+        progress=False,
+        out=tmp_path / "e",
+        videos=1,
+        env_fn=env_fn,
+        env_kwargs={"max_steps": MAX_STEPS + 2},
+    )
+    assert len(result.variants[0].records) == 2
+    assert len(list((tmp_path / "e" / "videos").glob("*.mp4"))) == 1

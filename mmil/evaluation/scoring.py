@@ -34,7 +34,7 @@ from mmil.evaluation.report import write_report
 from mmil.evaluation.results import EpisodeRecord, EvalResult, VariantResult
 from mmil.evaluation.rollout import RolloutConfig, run_variant
 from mmil.evaluation.video import write_episode_video
-from mmil.keys import CAMERAS
+from mmil.keys import ACTION_DIM, CAMERAS
 
 log = logging.getLogger(__name__)
 
@@ -83,6 +83,28 @@ def _variant_args(
         else:
             out[resolve_variants(loaded.task, [v])[0]] = v
     return list(out.items())
+
+
+def simulator_mismatch(task: str, views: Sequence[str], action_dim: int) -> str | None:
+    """Why the simulator cannot score a policy of ``task`` over ``views`` with actions of size
+    ``action_dim`` (a dataset of another robot), or None when it can.
+
+    Examples:
+        >>> simulator_mismatch("pick_bottle_from_shelf", ("head", "in_hand"), 7) is None
+        True
+        >>> simulator_mismatch("stack_cups", ("wrist",), 5)
+        "task 'stack_cups' is not a built-in task (built-in: pick_bottle_from_shelf, place_banana_on_plate)"
+    """
+    from mmil.envs import TASKS
+
+    if task not in TASKS:
+        return f"task {task!r} is not a built-in task (built-in: {', '.join(TASKS)})"
+    foreign = [cam for cam in views if cam not in CAMERAS]
+    if foreign:
+        return f"cameras {', '.join(foreign)} are not the simulated robot's ({', '.join(CAMERAS)})"
+    if action_dim != ACTION_DIM:
+        return f"actions of size {action_dim} are not the simulated robot's ({ACTION_DIM})"
+    return None
 
 
 def _default_env_fn() -> Callable[..., EnvBase]:
@@ -206,6 +228,8 @@ def evaluate(
         weights=str(loaded.weights.resolve()) if loaded.weights is not None else "",
         step=loaded.step if loaded.step >= 0 else None,
     )
+    # The simulator renders both of its cameras (videos show both); your env, the policy's views.
+    cameras = tuple(loaded.views) if isinstance(env_fn, ExternalEnv) else CAMERAS
     bar = tqdm(total=episodes * len(chosen), desc="eval", unit="ep", disable=not progress)
     try:
         for name, variant in chosen:
@@ -234,7 +258,7 @@ def evaluate(
                 actor,
                 cfg,
                 crop=loaded.crop,
-                cameras=CAMERAS,
+                cameras=cameras,
                 on_record=on_record,
             )
             result.variants.append(VariantResult(name, records))
