@@ -48,6 +48,10 @@ class DatasetError(MmilError, ValueError):
     """A demonstration dataset is missing, empty, corrupt or inconsistent."""
 
 
+class MissingDependencyError(MmilError, ImportError):
+    """An optional dependency (an extra such as ``mmil[lerobot]``) is not installed."""
+
+
 class ExpertError(MmilError, RuntimeError):
     """A scripted expert failed an episode on every allowed attempt."""
 

@@ -1,4 +1,12 @@
-"""``python -m mmil.data verify DIR [--repair]``: check (and repair) a demonstration dataset."""
+"""``python -m mmil.data``: check, import and export demonstration datasets.
+
+    python -m mmil.data verify DIR [--repair]
+    python -m mmil.data import lerobot ROOT --out DIR [--camera NAME=KEY ...] [--image-size HxW]
+                                                      [--action KEY] [--proprio KEY]
+    python -m mmil.data import robomimic FILE.hdf5 --out DIR [--camera NAME=KEY ...]
+                                                             [--image-size HxW] [--proprio K,K]
+    python -m mmil.data export lerobot DIR --out ROOT
+"""
 
 from __future__ import annotations
 
@@ -16,7 +24,8 @@ from mmil.errors import run_cli
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m mmil.data",
-        description="Check demonstration datasets written by python -m mmil.collect.",
+        description="Check demonstration datasets, import them from LeRobot or robomimic, "
+        "export them to LeRobot.",
     )
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     verify = commands.add_parser(
@@ -31,13 +40,99 @@ def _parser() -> argparse.ArgumentParser:
         help="drop the damaged episodes (python -m mmil.collect with the same arguments then "
         "collects them again)",
     )
+    _add_import(commands)
+    export = commands.add_parser(
+        "export",
+        help="write an mmil dataset in another library's format (LeRobot v3.0)",
+        description="Write an mmil dataset as a LeRobot v3.0 dataset (meta/, data/, videos/) that "
+        "lerobot's LeRobotDataset(repo_id, root=ROOT) loads. Needs pip install 'mmil[lerobot]'.",
+    )
+    export.add_argument("format", choices=["lerobot"], help="the format to write")
+    export.add_argument("directory", type=Path, metavar="DIR", help="the mmil dataset folder")
+    export.add_argument("--out", type=Path, required=True, metavar="ROOT", help="a new folder")
     return parser
+
+
+def _add_import(commands: argparse._SubParsersAction) -> None:
+    command = commands.add_parser(
+        "import",
+        help="convert a LeRobot (v2.1, v3.0) or robomimic (HDF5) dataset into an mmil dataset",
+        description="Convert another library's demonstrations into a new mmil dataset. Every "
+        "episode is taken as a successful demonstration: next.done and next.success are True on "
+        "its last step. Needs pip install 'mmil[lerobot]' or 'mmil[robomimic]'.",
+    )
+    command.add_argument("format", choices=["lerobot", "robomimic"], help="the source's format")
+    command.add_argument(
+        "source", type=Path, metavar="SOURCE", help="LeRobot dataset root or robomimic .hdf5 file"
+    )
+    command.add_argument("--out", type=Path, required=True, metavar="DIR", help="a new folder")
+    command.add_argument(
+        "--camera",
+        action="append",
+        metavar="NAME=KEY",
+        help="store the source's KEY as camera NAME (repeatable); default: every video/image "
+        "feature (LeRobot: NAME is the part after observation.images.) or *_image obs key "
+        "(robomimic: NAME is the key without _image)",
+    )
+    command.add_argument(
+        "--image-size",
+        metavar="HxW",
+        help="resize every camera to this size (default: the first camera's size)",
+    )
+    command.add_argument(
+        "--action", default="action", metavar="KEY", help="LeRobot action feature (default: action)"
+    )
+    command.add_argument(
+        "--proprio",
+        metavar="KEY[,KEY...]",
+        help="LeRobot: the state feature (default: observation.state); robomimic: obs keys "
+        "concatenated in this order (default: every low-dimensional obs key, sorted)",
+    )
+
+
+def _import(args: argparse.Namespace) -> int:
+    from mmil.data.imported import parse_camera_map, parse_image_size, write_imported
+
+    logging.basicConfig(level=logging.INFO, format="%(message)s")  # which keys go where
+    cameras = parse_camera_map(args.camera)
+    image_size = parse_image_size(args.image_size)
+    if args.format == "lerobot":
+        from mmil.data.lerobot import LeRobotSource
+
+        source = LeRobotSource(args.source, cameras=cameras, image_size=image_size,
+                               action=args.action, proprio=args.proprio or "observation.state")  # fmt: skip
+        meta = write_imported(args.out, source.plan, source.episodes())
+    else:
+        from mmil.data.robomimic import RobomimicSource
+
+        proprio = [k for k in args.proprio.split(",") if k] if args.proprio else None
+        with RobomimicSource(args.source, cameras=cameras, proprio=proprio,
+                             image_size=image_size) as source:  # fmt: skip
+            meta = write_imported(args.out, source.plan, source.episodes())
+    cameras = ", ".join(meta.extra["source"]["cameras"]) or "none"
+    print(f"imported {meta.num_episodes} episodes, {meta.num_steps} steps (cameras: {cameras}, "
+          f"image size {meta.image_size[0]}x{meta.image_size[1]}) into {args.out}")  # fmt: skip
+    return 0
+
+
+def _export(args: argparse.Namespace) -> int:
+    from mmil.data.lerobot_export import export_lerobot
+
+    info = export_lerobot(args.directory, args.out)
+    print(f"wrote LeRobot {info['codebase_version']} dataset: {info['total_episodes']} episodes, "
+          f"{info['total_frames']} frames, {info['fps']} fps into {args.out}")  # fmt: skip
+    return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``python -m mmil.data``: 0 intact (or repaired), 1 damaged, 2 error."""
     args = _parser().parse_args(argv)
     logging.getLogger("torchrl").setLevel(logging.WARNING)
+
+    if args.command == "import":
+        return run_cli(lambda: _import(args), "nothing was written to --out")
+    if args.command == "export":
+        return run_cli(lambda: _export(args), "nothing was written to --out")
 
     def body() -> int:
         before = read_meta(args.directory)
@@ -51,7 +146,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 1 if report.damages else 0
 
     return run_cli(body, "a repair in progress is finished or undone by the next writer")
-
 
 
 if __name__ == "__main__":
