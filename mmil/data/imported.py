@@ -173,10 +173,10 @@ def episode_steps(episode: SourceEpisode, image_size: tuple[int, int]) -> Tensor
             )
         rgb = resize_rgb(frames, image_size)
         steps[keys.rgb_key(name)] = torch.from_numpy(np.ascontiguousarray(rgb)).permute(0, 3, 1, 2)
-    steps[keys.PROPRIO] = torch.as_tensor(episode.proprio.reshape(length, -1), dtype=torch.float32)
-    steps[keys.ACTION] = torch.as_tensor(episode.action.reshape(length, -1), dtype=torch.float32)
-    reward = np.zeros(length) if episode.reward is None else episode.reward.reshape(length)
-    steps[(keys.NEXT, "reward")] = torch.as_tensor(reward, dtype=torch.float32)[:, None]
+    steps[keys.PROPRIO] = torch.from_numpy(np.array(episode.proprio, np.float32).reshape(length, -1))
+    steps[keys.ACTION] = torch.from_numpy(np.array(episode.action, np.float32).reshape(length, -1))
+    reward = np.zeros(length) if episode.reward is None else episode.reward
+    steps[(keys.NEXT, "reward")] = torch.from_numpy(np.array(reward, np.float32).reshape(length, 1))
     last = torch.zeros(length, 1, dtype=torch.bool)
     last[-1] = True
     steps[(keys.NEXT, "done")] = last

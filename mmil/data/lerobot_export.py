@@ -1,0 +1,233 @@
+"""mmil datasets out as LeRobot v3.0: ``python -m mmil.data export lerobot DIR --out ROOT``.
+
+Writes the files, columns and fields lerobot's ``LeRobotDataset(repo_id, root=ROOT)`` reads
+(``src/lerobot/datasets/lerobot_dataset.py``, ``utils.py``; checked against lerobot 0.4.4 by
+``scripts/check_lerobot_export.py``)::
+
+    meta/info.json                      codebase_version "v3.0", fps, features (dtype, shape,
+                                        names; videos' "info"), data_path, video_path,
+                                        chunks_size, total_episodes/frames/tasks, splits
+    meta/tasks.parquet                  task_index, with the task string as the pandas index
+    meta/stats.json                     min, max, mean, std, count, q01..q99 of every feature
+    meta/episodes/chunk-000/file-000.parquet   one row per episode: episode_index, tasks,
+                                        length, data/{chunk,file}_index, dataset_{from,to}_index,
+                                        videos/<key>/{chunk_index,file_index,from_timestamp,
+                                        to_timestamp}, meta/episodes/{chunk,file}_index
+    data/chunk-000/file-000.parquet     observation.state, action, next.reward, next.done,
+                                        next.success, timestamp, frame_index, episode_index,
+                                        index, task_index
+    videos/observation.images.<camera>/chunk-000/file-000.mp4   H.264, episodes one after another
+
+Every episode goes into one data file and one video per camera whatever their size (lerobot
+starts new files past ``data_files_size_in_mb``/``video_files_size_in_mb``; its reader takes
+files of any size). Episodes are numbered 0..N-1 in the dataset's order (an mmil dataset may
+have gaps in its ids after a repair). Per-episode ``stats/...`` columns are not written (lerobot's
+``load_episodes`` drops them). The folder is written beside ``ROOT`` and renamed when complete.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mmil import keys
+from mmil.atomic import atomic_directory, ensure_writable_dir
+from mmil.data.dataset import load_demos
+from mmil.data.imported import require
+from mmil.data.lerobot import CAMERA_PREFIX
+from mmil.data.video import Mp4Writer
+from mmil.errors import DatasetError
+
+CODEBASE_VERSION = "v3.0"
+DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
+VIDEO_PATH = "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"
+EPISODES_PATH = "meta/episodes/chunk-000/file-000.parquet"
+CHUNKS_SIZE = 1000
+STATE, ACTION = "observation.state", "action"
+_FLAGS = {"next.reward": ("reward", "float32"), "next.done": ("done", "bool"),
+          "next.success": (keys.SUCCESS, "bool")}  # fmt: skip
+_INDEX_FEATURES = {"timestamp": "float32", "frame_index": "int64", "episode_index": "int64",
+                   "index": "int64", "task_index": "int64"}  # fmt: skip
+_QUANTILES = (0.01, 0.10, 0.50, 0.90, 0.99)
+
+
+def export_lerobot(directory: str | Path, out: str | Path) -> dict[str, Any]:
+    """Write the mmil dataset at ``directory`` as a new LeRobot v3.0 dataset at ``out``.
+
+    Returns:
+        The written ``meta/info.json``.
+
+    Raises:
+        MissingDependencyError: pyarrow or av is not installed.
+        DatasetError: ``out`` is not empty, or the dataset cannot be opened.
+    """
+    pa = require("pyarrow", "lerobot")
+    parquet = require("pyarrow.parquet", "lerobot")
+    out = Path(out)
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise DatasetError(f"--out '{out}' already exists and is not empty; choose a new folder")
+    ensure_writable_dir(out.parent, "--out's folder")
+    demos = load_demos(directory)
+    meta, first = demos.meta, demos.episode(0)
+    cameras = sorted(k[1] for k in first.keys(True, True)
+                     if len(k) == 3 and k[0] == keys.OBSERVATION and k[2] == "rgb")  # fmt: skip
+    if keys.PROPRIO not in first.keys(True):
+        raise DatasetError(f"the dataset '{directory}' has no ('observation', 'proprio') entry")
+    fps = int(meta.control_hz) if float(meta.control_hz).is_integer() else meta.control_hz
+    height, width = (int(n) for n in first[keys.rgb_key(cameras[0])].shape[-2:]) if cameras else (0, 0)
+    with atomic_directory(out) as root:
+        video_keys = {cam: CAMERA_PREFIX + cam for cam in cameras}
+        videos = {}
+        for cam, key in video_keys.items():
+            path = root / VIDEO_PATH.format(video_key=key, chunk_index=0, file_index=0)
+            path.parent.mkdir(parents=True)
+            videos[cam] = Mp4Writer(path, fps=fps, height=height, width=width)
+        columns: dict[str, list[np.ndarray]] = {}
+        episodes, start = [], 0
+        for number in range(demos.num_episodes):
+            steps = demos.episode(number)
+            length = steps.batch_size[0]
+            for cam, video in videos.items():
+                video.add(steps[keys.rgb_key(cam)].permute(0, 2, 3, 1).numpy())
+            _append(columns, STATE, steps[keys.PROPRIO].numpy().reshape(length, -1))
+            _append(columns, ACTION, steps[keys.ACTION].numpy().reshape(length, -1))
+            for feature, (flag, dtype) in _FLAGS.items():
+                entry = steps.get((keys.NEXT, flag), None)
+                value = np.zeros(length) if entry is None else entry.numpy().reshape(length)
+                _append(columns, feature, value.astype(dtype))
+            frames = np.arange(length)
+            _append(columns, "timestamp", (frames / fps).astype(np.float32))
+            _append(columns, "frame_index", frames)
+            _append(columns, "episode_index", np.full(length, number))
+            _append(columns, "index", start + frames)
+            _append(columns, "task_index", np.zeros(length, dtype=np.int64))
+            episodes.append(_episode_row(number, length, start, fps, meta.task, video_keys.values()))
+            start += length
+        for video in videos.values():
+            video.close()
+        table = pa.table({name: _arrow(pa, np.concatenate(parts)) for name, parts in columns.items()})
+        _write(parquet, table, root / DATA_PATH.format(chunk_index=0, file_index=0))
+        _write(parquet, pa.Table.from_pylist(episodes), root / EPISODES_PATH)
+        _write(parquet, _tasks_table(pa, meta.task), root / "meta" / "tasks.parquet")
+        stats = {name: _stats(np.concatenate(parts)) for name, parts in columns.items()}
+        for cam in cameras:
+            stats[video_keys[cam]] = _image_stats(demos, cam)
+        info = _info(fps, meta, columns, videos, video_keys, start)
+        (root / "meta" / "stats.json").write_text(json.dumps(stats, indent=2))
+        (root / "meta" / "info.json").write_text(json.dumps(info, indent=4))
+    return info
+
+
+def _append(columns: dict[str, list[np.ndarray]], name: str, values: np.ndarray) -> None:
+    columns.setdefault(name, []).append(np.asarray(values))
+
+
+def _arrow(pa: Any, values: np.ndarray) -> Any:
+    """A numpy column as lerobot's parquet stores it: vectors as fixed-size lists."""
+    if values.ndim == 1:
+        return pa.array(values)
+    flat = pa.array(np.ascontiguousarray(values).reshape(-1))
+    return pa.FixedSizeListArray.from_arrays(flat, values.shape[1])
+
+
+def _write(parquet: Any, table: Any, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    parquet.write_table(table, path)
+
+
+def _episode_row(number, length, start, fps, task, video_keys) -> dict[str, Any]:
+    row: dict[str, Any] = {
+        "episode_index": number, "tasks": [task], "length": length,
+        "data/chunk_index": 0, "data/file_index": 0,
+        "dataset_from_index": start, "dataset_to_index": start + length,
+    }  # fmt: skip
+    for key in video_keys:
+        row.update({f"videos/{key}/chunk_index": 0, f"videos/{key}/file_index": 0,
+                    f"videos/{key}/from_timestamp": start / fps,
+                    f"videos/{key}/to_timestamp": (start + length) / fps})  # fmt: skip
+    row.update({"meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0})
+    return row
+
+
+def _tasks_table(pa: Any, task: str) -> Any:
+    """``meta/tasks.parquet``: lerobot reads it with pandas and takes the index as the task."""
+    table = pa.table({"task_index": pa.array([0], pa.int64()), "__index_level_0__": [task]})
+    pandas = {
+        "index_columns": ["__index_level_0__"],
+        "column_indexes": [{"name": None, "field_name": None, "pandas_type": "unicode",
+                            "numpy_type": "object", "metadata": {"encoding": "UTF-8"}}],
+        "columns": [
+            {"name": "task_index", "field_name": "task_index", "pandas_type": "int64",
+             "numpy_type": "int64", "metadata": None},
+            {"name": None, "field_name": "__index_level_0__", "pandas_type": "unicode",
+             "numpy_type": "object", "metadata": None},
+        ],
+        "attributes": {}, "creator": {"library": "pyarrow", "version": pa.__version__},
+    }  # fmt: skip
+    return table.replace_schema_metadata({"pandas": json.dumps(pandas)})
+
+
+def _stats(values: np.ndarray) -> dict[str, list]:
+    """lerobot's per-feature statistics over all frames (each a list of the feature's shape)."""
+    values = values.astype(np.float64).reshape(len(values), -1)
+    out = {"min": values.min(0), "max": values.max(0), "mean": values.mean(0), "std": values.std(0)}
+    out.update({f"q{round(q * 100):02d}": np.quantile(values, q, axis=0) for q in _QUANTILES})
+    return {**{k: v.tolist() for k, v in out.items()}, "count": [len(values)]}
+
+
+def _image_stats(demos: Any, cam: str) -> dict[str, list]:
+    """Per-channel statistics of a camera in [0, 1], shaped ``[3, 1, 1]`` as lerobot's are.
+
+    Exact, from a 256-bin histogram per channel (quantiles are the nearest bin at or above).
+    """
+    histogram = np.zeros((3, 256), dtype=np.int64)
+    for number in range(demos.num_episodes):
+        rgb = demos.episode(number)[keys.rgb_key(cam)].numpy()
+        for channel in range(3):
+            histogram[channel] += np.bincount(rgb[:, channel].reshape(-1), minlength=256)
+    levels = np.arange(256) / 255.0
+    total = histogram.sum(1)
+    mean = (histogram * levels).sum(1) / total
+    std = np.sqrt((histogram * (levels - mean[:, None]) ** 2).sum(1) / total)
+    cdf = histogram.cumsum(1) / total[:, None]
+    present = histogram > 0
+    out = {
+        "min": levels[present.argmax(1)], "max": levels[255 - present[:, ::-1].argmax(1)],
+        "mean": mean, "std": std,
+        **{f"q{round(q * 100):02d}": levels[(cdf >= q).argmax(1)] for q in _QUANTILES},
+    }  # fmt: skip
+    frames = sum(r.length for r in demos.meta.episodes)
+    return {**{k: v.reshape(3, 1, 1).tolist() for k, v in out.items()}, "count": [frames]}
+
+
+def _info(fps, meta, columns, videos, video_keys, total_frames) -> dict[str, Any]:
+    source_names = meta.extra.get("source", {}).get("names", {})
+    features: dict[str, Any] = {}
+    for cam, key in video_keys.items():
+        video = videos[cam]
+        features[key] = {"dtype": "video",
+                         "shape": [video.info["video.height"], video.info["video.width"], 3],
+                         "names": ["height", "width", "channels"], "info": video.info}  # fmt: skip
+    for name, source_key in ((STATE, meta.extra.get("source", {}).get("proprio")),
+                             (ACTION, meta.extra.get("source", {}).get("action"))):  # fmt: skip
+        size = columns[name][0].shape[1]
+        names = source_names.get(source_key) if source_key else None
+        if not (isinstance(names, list) and len(names) == size):
+            names = [f"{name.rpartition('.')[2]}_{i}" for i in range(size)]
+        features[name] = {"dtype": "float32", "shape": [size], "names": names}
+    for name, (_, dtype) in _FLAGS.items():
+        features[name] = {"dtype": dtype, "shape": [1], "names": None}
+    for name, dtype in _INDEX_FEATURES.items():
+        features[name] = {"dtype": dtype, "shape": [1], "names": None}
+    episodes = meta.num_episodes
+    return {
+        "codebase_version": CODEBASE_VERSION, "robot_type": None,
+        "total_episodes": episodes, "total_frames": int(total_frames), "total_tasks": 1,
+        "chunks_size": CHUNKS_SIZE, "data_files_size_in_mb": 100, "video_files_size_in_mb": 200,
+        "fps": fps, "splits": {"train": f"0:{episodes}"},
+        "data_path": DATA_PATH, "video_path": VIDEO_PATH if video_keys else None,
+        "features": features,
+    }  # fmt: skip
