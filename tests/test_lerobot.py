@@ -20,6 +20,7 @@ import pytest
 from mmil import keys
 from mmil.data import load_demos
 from mmil.data.__main__ import main as data_main
+from mmil.data.imported import ImportPlan, SourceEpisode, write_imported
 from mmil.data.lerobot import LeRobotSource
 from mmil.errors import DatasetError, MissingDependencyError
 
@@ -243,3 +244,31 @@ def test_import_mmil_data_loads_none_of_the_extras():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_export_of_odd_sized_cameras_and_a_list_of_proprio_keys_imports_back(tmp_path):
+    rng = np.random.default_rng(0)
+    episodes = [
+        SourceEpisode(
+            index=i,
+            images={
+                "front": np.tile(np.arange(21, dtype=np.uint8) * 12, (n, 15, 1))[..., None].repeat(
+                    3, -1
+                )
+            },  # fmt: skip
+            proprio=rng.normal(size=(n, 3)),
+            action=rng.normal(size=(n, 2)),
+        )
+        for i, n in enumerate((4, 6))
+    ]
+    plan = ImportPlan("stack", 5.0, (15, 21), 10, {"proprio": ["a", "b"], "action": "actions"})
+    write_imported(tmp_path / "mmil", plan, episodes)
+    info = export_lerobot(tmp_path / "mmil", tmp_path / "lr")
+    assert info["features"]["observation.images.front"]["info"]["video.pix_fmt"] == "yuv444p"
+    assert info["features"]["observation.state"]["names"] == ["state_0", "state_1", "state_2"]
+    data_main(["import", "lerobot", str(tmp_path / "lr"), "--out", str(tmp_path / "again")])
+    again = load_demos(tmp_path / "again")
+    assert again.meta.image_size == (15, 21) and again.meta.control_hz == 5.0
+    steps = again.episode(1)
+    np.testing.assert_array_equal(steps[keys.ACTION].numpy(), episodes[1].action.astype(np.float32))
+    assert np.abs(rgb(steps, "front") - episodes[1].images["front"]).mean() < VIDEO_TOLERANCE

@@ -186,6 +186,22 @@ def episode_steps(episode: SourceEpisode, image_size: tuple[int, int]) -> Tensor
     return steps
 
 
+def check_new_folder(out: str | Path) -> Path:
+    """``out`` as a Path, if it is missing or an empty folder whose parent can be written.
+
+    A converter writes a whole new dataset; it never mixes into or replaces an existing one.
+
+    Raises:
+        DatasetError: ``out`` holds files (or is a file).
+        OutputPathError: its parent folder cannot be written.
+    """
+    out = Path(out)
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise DatasetError(f"--out '{out}' already exists and is not empty; choose a new folder")
+    ensure_writable_dir(out.parent, "--out's folder")
+    return out
+
+
 def write_imported(out: str | Path, plan: ImportPlan, episodes: Iterable[SourceEpisode]) -> DemoMeta:
     """Write ``episodes`` as a new mmil dataset at ``out`` (complete, or not at all).
 
@@ -193,10 +209,7 @@ def write_imported(out: str | Path, plan: ImportPlan, episodes: Iterable[SourceE
         DatasetError: ``out`` already holds files, no episode was given, or an episode is
             malformed.
     """
-    out = Path(out)
-    if out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise DatasetError(f"--out '{out}' already exists and is not empty; choose a new folder")
-    ensure_writable_dir(out.parent, "--out's folder")
+    out = check_new_folder(out)
     header = DemoMeta(plan.task, IMPORTED_VARIANT, plan.image_size, plan.control_hz, seed=0,
                       extra={"source": plan.source})  # fmt: skip
     with atomic_directory(out) as tmp:

@@ -28,16 +28,20 @@ have gaps in its ids after a repair). Per-episode ``stats/...`` columns are not 
 from __future__ import annotations
 
 import json
+from collections.abc import Iterable
+from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from tensordict import TensorDictBase
 
 from mmil import keys
-from mmil.atomic import atomic_directory, ensure_writable_dir
-from mmil.data.dataset import load_demos
-from mmil.data.imported import require
+from mmil.atomic import atomic_directory
+from mmil.data.dataset import DemoDataset, load_demos
+from mmil.data.imported import check_new_folder, require
 from mmil.data.lerobot import CAMERA_PREFIX
+from mmil.data.meta import DemoMeta
 from mmil.data.video import Mp4Writer
 from mmil.errors import DatasetError
 
@@ -66,10 +70,7 @@ def export_lerobot(directory: str | Path, out: str | Path) -> dict[str, Any]:
     """
     pa = require("pyarrow", "lerobot")
     parquet = require("pyarrow.parquet", "lerobot")
-    out = Path(out)
-    if out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise DatasetError(f"--out '{out}' already exists and is not empty; choose a new folder")
-    ensure_writable_dir(out.parent, "--out's folder")
+    out = check_new_folder(out)
     demos = load_demos(directory)
     meta, first = demos.meta, demos.episode(0)
     cameras = sorted(k[1] for k in first.keys(True, True)
@@ -77,37 +78,27 @@ def export_lerobot(directory: str | Path, out: str | Path) -> dict[str, Any]:
     if keys.PROPRIO not in first.keys(True):
         raise DatasetError(f"the dataset '{directory}' has no ('observation', 'proprio') entry")
     fps = int(meta.control_hz) if float(meta.control_hz).is_integer() else meta.control_hz
-    height, width = (int(n) for n in first[keys.rgb_key(cameras[0])].shape[-2:]) if cameras else (0, 0)
+    video_keys = {cam: CAMERA_PREFIX + cam for cam in cameras}
     with atomic_directory(out) as root:
-        video_keys = {cam: CAMERA_PREFIX + cam for cam in cameras}
-        videos = {}
-        for cam, key in video_keys.items():
-            path = root / VIDEO_PATH.format(video_key=key, chunk_index=0, file_index=0)
-            path.parent.mkdir(parents=True)
-            videos[cam] = Mp4Writer(path, fps=fps, height=height, width=width)
-        columns: dict[str, list[np.ndarray]] = {}
-        episodes, start = [], 0
-        for number in range(demos.num_episodes):
-            steps = demos.episode(number)
-            length = steps.batch_size[0]
-            for cam, video in videos.items():
-                video.add(steps[keys.rgb_key(cam)].permute(0, 2, 3, 1).numpy())
-            _append(columns, STATE, steps[keys.PROPRIO].numpy().reshape(length, -1))
-            _append(columns, ACTION, steps[keys.ACTION].numpy().reshape(length, -1))
-            for feature, (flag, dtype) in _FLAGS.items():
-                entry = steps.get((keys.NEXT, flag), None)
-                value = np.zeros(length) if entry is None else entry.numpy().reshape(length)
-                _append(columns, feature, value.astype(dtype))
-            frames = np.arange(length)
-            _append(columns, "timestamp", (frames / fps).astype(np.float32))
-            _append(columns, "frame_index", frames)
-            _append(columns, "episode_index", np.full(length, number))
-            _append(columns, "index", start + frames)
-            _append(columns, "task_index", np.zeros(length, dtype=np.int64))
-            episodes.append(_episode_row(number, length, start, fps, meta.task, video_keys.values()))
-            start += length
-        for video in videos.values():
-            video.close()
+        with ExitStack() as open_videos:
+            videos = {}
+            for cam, key in video_keys.items():
+                path = root / VIDEO_PATH.format(video_key=key, chunk_index=0, file_index=0)
+                path.parent.mkdir(parents=True)
+                height, width = (int(n) for n in first[keys.rgb_key(cam)].shape[-2:])
+                writer = Mp4Writer(path, fps=fps, height=height, width=width)
+                videos[cam] = open_videos.enter_context(writer)
+            columns: dict[str, list[np.ndarray]] = {}
+            episodes, start = [], 0
+            for number in range(demos.num_episodes):
+                steps = demos.episode(number)
+                for cam, video in videos.items():
+                    video.add(steps[keys.rgb_key(cam)].permute(0, 2, 3, 1).numpy())
+                for name, values in _frame_columns(steps, number, start, fps).items():
+                    columns.setdefault(name, []).append(values)
+                length = steps.batch_size[0]
+                episodes.append(_episode_row(number, length, start, fps, meta.task, video_keys.values()))
+                start += length
         table = pa.table({name: _arrow(pa, np.concatenate(parts)) for name, parts in columns.items()})
         _write(parquet, table, root / DATA_PATH.format(chunk_index=0, file_index=0))
         _write(parquet, pa.Table.from_pylist(episodes), root / EPISODES_PATH)
@@ -121,8 +112,23 @@ def export_lerobot(directory: str | Path, out: str | Path) -> dict[str, Any]:
     return info
 
 
-def _append(columns: dict[str, list[np.ndarray]], name: str, values: np.ndarray) -> None:
-    columns.setdefault(name, []).append(np.asarray(values))
+def _frame_columns(steps: TensorDictBase, number: int, start: int, fps: float) -> dict[str, np.ndarray]:
+    """The data-file columns of one episode (episode ``number``, first frame ``index`` start)."""
+    length = steps.batch_size[0]
+    frames = np.arange(length, dtype=np.int64)
+    out = {
+        STATE: steps[keys.PROPRIO].numpy().reshape(length, -1),
+        ACTION: steps[keys.ACTION].numpy().reshape(length, -1),
+    }
+    for feature, (flag, dtype) in _FLAGS.items():
+        entry = steps.get((keys.NEXT, flag), None)
+        out[feature] = (np.zeros(length) if entry is None else entry.numpy().reshape(length)).astype(dtype)
+    out.update({
+        "timestamp": (frames / fps).astype(np.float32), "frame_index": frames,
+        "episode_index": np.full(length, number, dtype=np.int64), "index": start + frames,
+        "task_index": np.zeros(length, dtype=np.int64),
+    })  # fmt: skip
+    return out
 
 
 def _arrow(pa: Any, values: np.ndarray) -> Any:
@@ -138,7 +144,9 @@ def _write(parquet: Any, table: Any, path: Path) -> None:
     parquet.write_table(table, path)
 
 
-def _episode_row(number, length, start, fps, task, video_keys) -> dict[str, Any]:
+def _episode_row(
+    number: int, length: int, start: int, fps: float, task: str, video_keys: Iterable[str]
+) -> dict[str, Any]:
     row: dict[str, Any] = {
         "episode_index": number, "tasks": [task], "length": length,
         "data/chunk_index": 0, "data/file_index": 0,
@@ -178,7 +186,7 @@ def _stats(values: np.ndarray) -> dict[str, list]:
     return {**{k: v.tolist() for k, v in out.items()}, "count": [len(values)]}
 
 
-def _image_stats(demos: Any, cam: str) -> dict[str, list]:
+def _image_stats(demos: DemoDataset, cam: str) -> dict[str, list]:
     """Per-channel statistics of a camera in [0, 1], shaped ``[3, 1, 1]`` as lerobot's are.
 
     Exact, from a 256-bin histogram per channel (quantiles are the nearest bin at or above).
@@ -203,18 +211,26 @@ def _image_stats(demos: Any, cam: str) -> dict[str, list]:
     return {**{k: v.reshape(3, 1, 1).tolist() for k, v in out.items()}, "count": [frames]}
 
 
-def _info(fps, meta, columns, videos, video_keys, total_frames) -> dict[str, Any]:
-    source_names = meta.extra.get("source", {}).get("names", {})
+def _info(
+    fps: float,
+    meta: DemoMeta,
+    columns: dict[str, list[np.ndarray]],
+    videos: dict[str, Mp4Writer],
+    video_keys: dict[str, str],
+    total_frames: int,
+) -> dict[str, Any]:
+    source = meta.extra.get("source", {})
+    source_names = source.get("names") or {}
     features: dict[str, Any] = {}
     for cam, key in video_keys.items():
         video = videos[cam]
         features[key] = {"dtype": "video",
                          "shape": [video.info["video.height"], video.info["video.width"], 3],
                          "names": ["height", "width", "channels"], "info": video.info}  # fmt: skip
-    for name, source_key in ((STATE, meta.extra.get("source", {}).get("proprio")),
-                             (ACTION, meta.extra.get("source", {}).get("action"))):  # fmt: skip
+    for name, source_key in ((STATE, source.get("proprio")), (ACTION, source.get("action"))):
         size = columns[name][0].shape[1]
-        names = source_names.get(source_key) if source_key else None
+        # Names of a LeRobot source's feature; robomimic's proprio is a list of obs keys.
+        names = source_names.get(source_key) if isinstance(source_key, str) else None
         if not (isinstance(names, list) and len(names) == size):
             names = [f"{name.rpartition('.')[2]}_{i}" for i in range(size)]
         features[name] = {"dtype": "float32", "shape": [size], "names": names}
