@@ -51,7 +51,8 @@ def write_robomimic(path: Path) -> dict[str, dict[str, np.ndarray]]:
     return demos
 
 
-def test_import_stores_images_actions_and_sorted_low_dim_proprio(tmp_path):
+def test_import_stores_images_actions_and_sorted_low_dim_proprio(tmp_path, caplog):
+    caplog.set_level("INFO", logger="mmil.data.robomimic")
     demos = write_robomimic(tmp_path / "lift.hdf5")
     assert data_main(["import", "robomimic", str(tmp_path / "lift.hdf5"),
                       "--out", str(tmp_path / "out")]) == 0  # fmt: skip
@@ -61,6 +62,7 @@ def test_import_stores_images_actions_and_sorted_low_dim_proprio(tmp_path):
     assert [r.length for r in dataset.meta.episodes] == list(LENGTHS)
     source = dataset.meta.extra["source"]
     assert source["proprio"] == ["object", "robot0_eef_pos", "robot0_gripper_qpos"]
+    assert f"proprio = concatenation of {source['proprio']}" in caplog.text  # said in the log
     for index, arrays in enumerate(demos.values()):
         steps = dataset.episode(index)
         np.testing.assert_array_equal(steps[keys.ACTION].numpy(), arrays["actions"])
@@ -132,3 +134,11 @@ def test_a_failed_import_leaves_no_dataset_behind(tmp_path):
         write_imported(tmp_path / "out", source.plan, broken(source))
     assert not (tmp_path / "out").exists()
     assert not list(tmp_path.glob(".tmp-out-*"))
+
+
+def test_action_flag_is_refused_for_robomimic(tmp_path, capsys):
+    write_robomimic(tmp_path / "lift.hdf5")
+    code = data_main(["import", "robomimic", str(tmp_path / "lift.hdf5"), "--out",
+                      str(tmp_path / "out"), "--action", "actions"])  # fmt: skip
+    assert code == 2 and "--action is for LeRobot" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()

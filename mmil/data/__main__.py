@@ -18,7 +18,7 @@ from pathlib import Path
 
 from mmil.data.meta import read_meta
 from mmil.data.verify import format_report, verify_demos
-from mmil.errors import run_cli
+from mmil.errors import ConfigError, run_cli
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -80,7 +80,7 @@ def _add_import(commands: argparse._SubParsersAction) -> None:
         help="resize every camera to this size (default: the first camera's size)",
     )
     command.add_argument(
-        "--action", default="action", metavar="KEY", help="LeRobot action feature (default: action)"
+        "--action", metavar="KEY", help="LeRobot only: the action feature (default: action)"
     )
     command.add_argument(
         "--proprio",
@@ -100,11 +100,14 @@ def _import(args: argparse.Namespace) -> int:
         from mmil.data.lerobot import LeRobotSource
 
         source = LeRobotSource(args.source, cameras=cameras, image_size=image_size,
-                               action=args.action, proprio=args.proprio or "observation.state")  # fmt: skip
+                               action=args.action or "action",
+                               proprio=args.proprio or "observation.state")  # fmt: skip
         meta = write_imported(args.out, source.plan, source.episodes())
     else:
         from mmil.data.robomimic import RobomimicSource
 
+        if args.action is not None:
+            raise ConfigError("--action is for LeRobot datasets; robomimic's action is 'actions'")
         proprio = [k for k in args.proprio.split(",") if k] if args.proprio else None
         with RobomimicSource(args.source, cameras=cameras, proprio=proprio,
                              image_size=image_size) as source:  # fmt: skip

@@ -12,7 +12,8 @@ The layout robomimic's own readers use (``robomimic/utils/dataset.py``, ``script
 Cameras default to every ``*_image`` key (name: the key without ``_image``, e.g.
 ``agentview``); proprio to the concatenation of the low-dimensional obs keys (one value or one
 vector per step) in sorted order. Depth maps and other image-shaped keys are skipped (logged).
-The task is ``env_name``; the rate robosuite's ``control_freq`` (20 Hz when absent).
+The task is ``env_name``; the rate robosuite's ``control_freq`` (20 Hz when absent). Every demo
+is imported: the train/valid filter keys of ``mask/`` are not applied.
 """
 
 from __future__ import annotations
@@ -76,7 +77,12 @@ class RobomimicSource:
             self._file.close()
             raise
 
-    def _open(self, cameras, proprio, image_size) -> None:
+    def _open(
+        self,
+        cameras: dict[str, str] | None,
+        proprio: Sequence[str] | None,
+        image_size: tuple[int, int] | None,
+    ) -> None:
         if "data" not in self._file:
             raise DatasetError(f"'{self.path}' has no 'data' group: not a robomimic dataset")
         data = self._file["data"]
@@ -104,15 +110,18 @@ class RobomimicSource:
                     f"Valid keys: {format_choices(low_dim)}"
                 )
         skipped = sorted(set(shapes) - set(self.cameras.values()) - set(self.proprio))
-        _log.info("robomimic %s: cameras %s, proprio = concatenation of %s; not imported: %s",
-                  self.path, self.cameras, self.proprio, skipped or "nothing")  # fmt: skip
         env_args = _env_args(data)
+        control_hz = env_args.get("env_kwargs", {}).get("control_freq")
+        _log.info("robomimic %s: cameras %s, proprio = concatenation of %s; not imported: %s; "
+                  "%s Hz (%s)", self.path, self.cameras, self.proprio, skipped or "nothing",
+                  control_hz or DEFAULT_CONTROL_HZ,
+                  "env_kwargs.control_freq" if control_hz else "robosuite's default")  # fmt: skip
         size = image_size
         if size is None and self.cameras:
             size = tuple(int(n) for n in shapes[next(iter(self.cameras.values()))][:2])
         self.plan = ImportPlan(
             task=str(env_args.get("env_name") or self.path.stem),
-            control_hz=float(env_args.get("env_kwargs", {}).get("control_freq", DEFAULT_CONTROL_HZ)),
+            control_hz=float(control_hz or DEFAULT_CONTROL_HZ),
             image_size=size or (1, 1),
             total_steps=sum(int(data[d]["actions"].shape[0]) for d in self.demos),
             source={"format": "robomimic", "path": str(self.path.resolve()),
