@@ -232,7 +232,10 @@ class ExternalEnv:
 
     Attributes:
         factory: ``package.module:NAME`` of the factory (see the module docstring).
-        key_map: ``(src, dst)`` dotted key pairs renaming the env's keys to mmil's.
+        key_map: ``(src, dst)`` dotted key pairs renaming the env's keys to mmil's. ``src`` is the
+            key in TorchRL's view of the env: a gymnasium dict observation's entries keep their
+            names, except ``state``, which TorchRL's gym wrapper calls ``observation`` (an error
+            lists the keys).
         success_info_key: of a gymnasium env, the ``info`` entry that says the episode succeeded
             (read into the step's output, mapped to ``success`` unless the
             key map maps it).
