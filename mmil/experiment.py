@@ -50,21 +50,17 @@ from mmil.evaluation.results import EvalResult
 from mmil.evaluation.scoring import evaluate, resolve_variants
 from mmil.keys import CAMERAS, HEAD, IN_HAND
 from mmil.policies.config import PolicyConfig
-from mmil.run_config import RESUMABLE_FIELDS, TrainConfig, task_policy_defaults
+from mmil.run_config import (
+    POLICY_FIELDS_FROM_TRAINING,
+    RESUMABLE_FIELDS,
+    TrainConfig,
+    identity_fields,
+    task_policy_defaults,
+)
 
 log = logging.getLogger(__name__)
 
 EXPERIMENTS: tuple[str, ...] = ("overall", "viewpoints", "regions")
-
-# Fields the trainer lets a resume change (``RESUMABLE_FIELDS``) that still change what is
-# learned, so they stay in a run's identity: the step count sets the learning-rate schedule, the
-# precision the arithmetic.
-_IDENTITY_DESPITE_RESUMABLE = ("steps", "precision")
-
-# Training fields added after records were first committed under results/, with the value that
-# reproduces how those runs were trained: at that value a field stays out of the hash, so adding
-# it does not orphan the records; any other value is part of the run's identity.
-_NEUTRAL_WHEN: dict[str, Any] = {"detector": "color", "tracker": "flow"}
 
 
 @dataclass(frozen=True)
@@ -123,19 +119,22 @@ def default_train(config: Any) -> Path:
 
 
 def run_identity(config: Any) -> str:
-    """Short hash of what decides what is learned: the training fields (all but where results
-    go, how often to log, checkpoint or evaluate, and on which device) and the policy preset's
-    hyperparameters, so a changed preset is never mistaken for a finished run."""
-    ignored = set(RESUMABLE_FIELDS) - set(_IDENTITY_DESPITE_RESUMABLE)
-    fields = {
-        k: v
-        for k, v in config.to_dict().items()
-        if k not in ignored and not (k in _NEUTRAL_WHEN and v == _NEUTRAL_WHEN[k])
-    }
+    """Short hash of what decides what is learned: the training fields in their flat layout
+    (:meth:`~mmil.run_config.TrainConfig.flat_dict`) but those that do not change a run
+    (:func:`~mmil.run_config.identity_fields`), the policy preset's hyperparameters, so a
+    changed preset is never mistaken for a finished run, and the policy fields set apart from
+    the preset (``--set policy.FIELD=VALUE``; none in the committed records' runs)."""
+    fields = identity_fields(config.flat_dict(), resume=False)
     policy = PolicyConfig.preset(
         config.preset_name, **task_policy_defaults(config.task, config.preset_name)
     )
-    fields["policy_preset"] = policy.to_dict()
+    fields["policy_preset"] = preset = policy.to_dict()
+    chosen = config.policy.to_dict()
+    changed = {
+        k: v for k, v in chosen.items() if k not in POLICY_FIELDS_FROM_TRAINING and v != preset[k]
+    }
+    if changed:
+        fields["policy"] = changed
     text = json.dumps(fields, sort_keys=True)
     return hashlib.sha1(text.encode()).hexdigest()[:10]
 

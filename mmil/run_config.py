@@ -1,22 +1,17 @@
-"""Training configuration: one typed dataclass per concern, three presets, no code in configs.
+"""Training configuration: one typed config tree, one preset table, no code in configs.
 
-:class:`TrainConfig` holds everything about data, optimisation, logging and evaluation; the
-network itself is described by :class:`mmil.policies.PolicyConfig` (built from the same preset
-name, with ``method``, ``views`` and the crop size taken from the training config). Both are
-resolved once into a :class:`RunConfig`, written to ``RUN_DIR/config.json`` and checked again on
-``--resume``.
+:class:`TrainConfig` holds everything about data, optimisation, logging and evaluation, and
+nests the network's :class:`mmil.policies.PolicyConfig` as ``TrainConfig.policy`` (LeRobot's
+layout): each field is defined once, the policy's ``method``, ``views`` and ``image_shape`` (the
+crop, flag ``--crop-size``) included. The presets (smoke, cpu, paper) are the one table
+:data:`mmil.presets.PRESET_VALUES`. A config is resolved once into a :class:`RunConfig` (the
+policy's cameras, proprio and action sizes from the dataset), written to ``RUN_DIR/config.json``
+as the nested tree and checked again on ``--resume``; the ``{"train": ..., "policy": ...}``
+files of runs written before the nesting still load (:func:`upgrade_run_dict`).
 
-Presets (every value can be overridden by a flag, see :mod:`mmil.trainers.flags`):
-
-- ``smoke``: seconds; tiny images, a handful of steps. For tests.
-- ``cpu``: the embedded default (``python -m mmil.train``). Budgeted in gradient steps from
-  docs/CALIBRATION.md's calibration (a plain image DP reached 78 % after 2,668 steps at 96x128 on this
-  2-core CPU): 3,000 steps of batch 64 with ~90 % random crops, AdamW 3e-4, 100 warm-up steps,
-  EMA max decay 0.999. PixMix runs online on each sampled batch: with the fused C kernel of
-  :mod:`mmil.transforms.pixmix` it costs a small share of a step (``benchmarks/train.py``).
-- ``paper``: the paper's Table I for a GPU: ResNet18-GN, 320x240 frames with 288x216 random crops,
-  To/Ta/Tp 2/8/16, lr 1e-4, wd 1e-6, DDPM 100 / DDIM 8, batch 64, 500 warm-up steps,
-  EMA max decay 0.9999.
+Which fields do not change a run, for the resume check and the run identities alike:
+:data:`OPERATIONAL_FIELDS`, :data:`RESUMABLE_FIELDS`, :data:`NEUTRAL_VALUES`
+(:func:`identity_fields`). Every value can be overridden by a flag (:mod:`mmil.trainers.flags`).
 """
 
 from __future__ import annotations
@@ -30,20 +25,22 @@ from typing import Any
 
 from mmil.errors import ConfigError, check_choice, check_field_types, check_fields
 from mmil.keys import ACTION_DIM, CAMERAS, check_camera_name
-from mmil.policies.config import METHODS, PolicyConfig
+from mmil.policies.config import PolicyConfig
 from mmil.precision import PRECISIONS
+from mmil.presets import PRESET_VALUES, PRESETS
 
-PRESETS: tuple[str, ...] = ("smoke", "cpu", "paper")
 AUGMENTATIONS: tuple[str, ...] = ("none", "fractal")
 AUG_MODES: tuple[str, ...] = ("offline", "online")
 LOGGERS: tuple[str, ...] = ("csv", "tensorboard")
 DEFAULT_TASK = "pick_bottle_from_shelf"
 
-_TUPLE_FIELDS = ("views", "image_size", "crop_size", "betas")
+_TUPLE_FIELDS = ("image_size", "betas", "eval_variants")
 #: Fields of older run configs that a newer field replaced (``amp`` -> ``precision``).
 _LEGACY_FIELDS: tuple[str, ...] = ("amp",)
 
-#: Policy fields the training config sets (:meth:`RunConfig.resolve`), so no ``--policy-*`` flag.
+#: Policy fields with no ``--policy-*`` flag, refused as policy overrides: those of
+#: :data:`POLICY_ALIASES` (flags of their own) and what a run takes from its dataset and
+#: training config (:meth:`RunConfig.resolve`).
 POLICY_FIELDS_FROM_TRAINING: tuple[str, ...] = (
     "method",
     "views",
@@ -60,6 +57,11 @@ _POLICY_FIELD_SOURCES: dict[str, str] = {
     "action_dim": "the dataset's action size",
     "extra": "the training config (task, image size, aug)",
 }
+
+#: Keywords of :meth:`TrainConfig.preset`, :meth:`TrainConfig.replace` and the flat layout
+#: (:meth:`TrainConfig.flat_dict`) that name a field of the nested policy: the flags users know
+#: (``--method``, ``--views``, ``--crop-size``) -> :class:`PolicyConfig` field.
+POLICY_ALIASES: dict[str, str] = {"method": "method", "views": "views", "crop_size": "image_shape"}
 
 #: Fields that may change on ``--resume`` without making the checkpoint "from another config".
 RESUMABLE_FIELDS: tuple[str, ...] = (
@@ -80,6 +82,43 @@ RESUMABLE_FIELDS: tuple[str, ...] = (
     "logger",
     "progress",
 )
+#: Resumable fields that still change what is learned, so they stay in a run's identity: the
+#: step count sets the learning-rate schedule, the precision the arithmetic (a resume may change
+#: them: a run continued to more steps, checkpoints float32 whatever the precision).
+RESUMABLE_LEARNING_FIELDS: tuple[str, ...] = ("steps", "precision")
+#: Fields that do not change what a run learns: where results go, how often to log, checkpoint
+#: or evaluate, and on which device and threads. Out of every run identity, free on resume.
+OPERATIONAL_FIELDS: tuple[str, ...] = tuple(
+    f for f in RESUMABLE_FIELDS if f not in RESUMABLE_LEARNING_FIELDS
+)
+#: Training fields added after runs and records were first written (``results/``, run
+#: directories), with the value that reproduces how those runs were trained: at that value a
+#: field counts as absent, so adding it neither orphans a record nor refuses a resume; any
+#: other value is part of the run.
+NEUTRAL_VALUES: dict[str, Any] = {"detector": "color", "tracker": "flow"}
+
+
+def identity_fields(train: dict[str, Any], *, resume: bool) -> dict[str, Any]:
+    """The training fields of ``train`` (a flat training dict) that make the run what it is.
+
+    The one definition both checks read: ``resume=True`` is what a resumed checkpoint must
+    match (:func:`config_identity`: everything but :data:`RESUMABLE_FIELDS`), ``resume=False``
+    what names a run (:func:`mmil.experiment.run_identity`: everything but
+    :data:`OPERATIONAL_FIELDS`). Both leave out fields at their :data:`NEUTRAL_VALUES` and the
+    fields of older configs that a newer one replaced (``amp``).
+
+    Examples:
+        >>> identity_fields({"seed": 1, "steps": 9, "device": "cpu"}, resume=False)
+        {'seed': 1, 'steps': 9}
+        >>> identity_fields({"seed": 1, "steps": 9, "detector": "color"}, resume=True)
+        {'seed': 1}
+    """
+    ignored = {*(RESUMABLE_FIELDS if resume else OPERATIONAL_FIELDS), *_LEGACY_FIELDS}
+    return {
+        k: v
+        for k, v in train.items()
+        if k not in ignored and not (k in NEUTRAL_VALUES and v == NEUTRAL_VALUES[k])
+    }
 
 
 @dataclass
@@ -90,8 +129,8 @@ class TrainConfig:
 
     Examples:
         >>> cfg = TrainConfig.preset("smoke", steps=3)
-        >>> cfg.steps, cfg.preset_name, cfg.method
-        (3, 'smoke', 'am')
+        >>> cfg.steps, cfg.preset_name, cfg.policy.method, cfg.policy.image_shape
+        (3, 'smoke', 'am', (24, 32))
         >>> TrainConfig.from_dict(cfg.to_dict()) == cfg
         True
     """
@@ -100,8 +139,6 @@ class TrainConfig:
     """Task to learn: a built-in one (``mmil.envs.TASKS``, demos collected in its ``id`` variant
     and the policy evaluated in the simulator) or the task named by a dataset of your own
     (``--data``: nothing collected or evaluated)."""
-    method: str = "am"
-    """Policy variant: original, vib_h, vib_f, vib_hf or am (the paper's proposal)."""
     aug: str = "fractal"
     """Image augmentation of non-task regions: none or fractal (masked fractal PixMix)."""
     aug_mode: str = "online"
@@ -130,10 +167,6 @@ class TrainConfig:
     tracker: str = "flow"
     """Tracker of the task masks: flow, flow:grabcut, sam2:CHECKPOINT[@CONFIG] or
     package.module:Class (``mmil.transforms.selection``)."""
-    views: tuple[str, ...] = ()
-    """Cameras the policy sees, comma-separated (proprio always joins); empty: every camera of
-    the dataset. Without dataset_dir the demos are the simulator's, whose cameras are
-    head,in_hand; with one, the views are checked against the dataset's cameras when it opens."""
     preset_name: str = "cpu"
     """Preset this config started from (smoke, cpu or paper); also selects the policy preset."""
     dataset_dir: str = ""
@@ -142,8 +175,6 @@ class TrainConfig:
     """Demonstrations to train on (collected if the default dataset has fewer)."""
     image_size: tuple[int, int] = (96, 128)
     """(H, W) of the recorded camera frames."""
-    crop_size: tuple[int, int] = (88, 116)
-    """(h, w) of the random training crop (centre crop at evaluation); the policy's input size."""
     steps: int = 3000
     """Total gradient steps."""
     batch_size: int = 64
@@ -200,30 +231,32 @@ class TrainConfig:
     """Scalar logger: csv or tensorboard (needs the tensorboard package)."""
     progress: bool = True
     """Show tqdm progress bars."""
+    policy: PolicyConfig = dataclasses.field(default_factory=lambda: PolicyConfig(views=None))
+    """The network: method, views, crop (``image_shape``) and every hyperparameter
+    (``--method``, ``--views``, ``--crop-size``, ``--policy-*``); its cameras, proprio and action
+    sizes are the dataset's once the run is resolved (:meth:`RunConfig.resolve`)."""
 
     def __post_init__(self) -> None:
-        for name in _TUPLE_FIELDS + ("eval_variants",):
+        for name in _TUPLE_FIELDS:
             value = getattr(self, name)
             if isinstance(value, str):
                 value = tuple(v for v in value.split(",") if v)
             setattr(self, name, tuple(value))
+        if isinstance(self.policy, dict):
+            self.policy = PolicyConfig.from_dict(self.policy)
         check_field_types(self)
-        check_choice("method", self.method, METHODS)
         check_choice("aug", self.aug, AUGMENTATIONS)
         check_choice("aug mode", self.aug_mode, AUG_MODES)
         check_choice("preset", self.preset_name, PRESETS)
         check_choice("logger", self.logger, LOGGERS)
         check_choice("precision", self.precision, PRECISIONS)
-        if not self.views and not self.dataset_dir:
-            self.views = CAMERAS  # the simulator's demos, collected with both cameras
-        if len(set(self.views)) != len(self.views):
-            raise ConfigError(f"views must not repeat a camera, got {self.views}")
+        if self.policy.views is None and not self.dataset_dir:
+            # The simulator's demos, collected with both cameras.
+            self.policy = dataclasses.replace(self.policy, views=CAMERAS)
         for cam in self.views:
-            if self.dataset_dir:
-                check_camera_name("view", cam)  # the dataset's cameras are checked when it opens
-            else:
+            if not self.dataset_dir:  # a dataset's cameras are checked when it opens
                 check_choice("view", cam, CAMERAS)
-        for name in ("image_size", "crop_size", "betas"):
+        for name in ("image_size", "betas"):
             if len(getattr(self, name)) != 2:
                 raise ConfigError(f"{name} needs two values, got {getattr(self, name)}")
         if any(c > i for c, i in zip(self.crop_size, self.image_size)):
@@ -268,14 +301,23 @@ class TrainConfig:
             )
         if not all(0.0 <= b < 1.0 for b in self.betas):
             raise ConfigError(f"betas must lie in [0, 1), got {self.betas}")
-        # Catch method/view/crop combinations the policy refuses before any data work starts
-        # (views left to the dataset are checked against its cameras when it opens).
-        PolicyConfig.preset(
-            self.preset_name,
-            method=self.method,
-            views=self.views or CAMERAS,
-            image_shape=self.crop_size,
-        )
+
+    @property
+    def method(self) -> str:
+        """The policy's method (``policy.method``, flag ``--method``)."""
+        return self.policy.method
+
+    @property
+    def views(self) -> tuple[str, ...]:
+        """The policy's cameras (``policy.views``, flag ``--views``); empty while they are left
+        to the dataset."""
+        return self.policy.views or ()
+
+    @property
+    def crop_size(self) -> tuple[int, int]:
+        """The random training crop, the policy's input size (``policy.image_shape``, flag
+        ``--crop-size``)."""
+        return self.policy.image_shape
 
     @property
     def default_dataset_dir(self) -> Path:
@@ -297,10 +339,22 @@ class TrainConfig:
         return Path("runs") / f"{stamp}-{task}-{self.method}"
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-able dict (tuples become lists); inverse of :meth:`from_dict`."""
-        out = dataclasses.asdict(self)
-        for name in _TUPLE_FIELDS + ("eval_variants",):
+        """JSON-able nested dict (tuples become lists, the policy under ``"policy"``); inverse of
+        :meth:`from_dict`."""
+        out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        for name in _TUPLE_FIELDS:
             out[name] = list(out[name])
+        out["policy"] = self.policy.to_dict()
+        return out
+
+    def flat_dict(self) -> dict[str, Any]:
+        """The training fields in the layout before the policy was nested: no ``policy``, its
+        ``method``, ``views`` and ``image_shape`` (as ``crop_size``) beside the others. Run
+        identities (:func:`mmil.experiment.run_identity`) hash it, so the nesting left every
+        committed record's key as it was."""
+        out = self.to_dict()
+        out.pop("policy")
+        out.update(method=self.method, views=list(self.views), crop_size=list(self.crop_size))
         return out
 
     @classmethod
@@ -309,59 +363,89 @@ class TrainConfig:
 
         Configs written before ``precision`` existed carry ``amp`` (bf16 autocast on CUDA only);
         they load with ``precision`` = bf16 (amp on) or fp32 (amp off); configs written before
-        ``aug_same_window`` existed load with it off.
+        ``aug_same_window`` existed load with it off. A flat training dict (``method``,
+        ``views``, ``crop_size`` beside the others, no ``policy``) loads with its preset's
+        policy.
         """
         data = dict(data)
         if "amp" in data and "precision" not in data:
             data["precision"] = "bf16" if data.pop("amp") else "fp32"
         data.setdefault("aug_same_window", False)  # older runs drew one plan per frame
+        aliases = _pop_policy_aliases(data)
         check_fields(cls, data)
-        return cls(**data)
+        if "policy" not in data:
+            return cls.preset(data.pop("preset_name", "cpu"), **data, policy=aliases)
+        policy = data.pop("policy")
+        if not isinstance(policy, dict):
+            raise ConfigError(f"TrainConfig.policy must be a dict, got {policy!r}")
+        return cls(**data, policy=PolicyConfig.from_dict({**policy, **aliases}))
 
     @classmethod
     def preset(cls, name: str, **overrides: Any) -> TrainConfig:
-        """The named preset (smoke, cpu or paper) with ``overrides`` applied on top."""
+        """The named preset (smoke, cpu or paper) with ``overrides`` applied on top.
+
+        ``overrides`` are training fields, the policy's ``method``, ``views`` and ``crop_size``
+        (:data:`POLICY_ALIASES`), and ``policy``: a dict of policy fields. The policy is the
+        preset's with the task's :data:`TASK_POLICY_DEFAULTS` and then those on top.
+        """
         check_choice("preset", name, PRESETS)
+        overrides = dict(overrides)
+        policy = {**_policy_dict(overrides.pop("policy", {})), **_pop_policy_aliases(overrides)}
         check_fields(cls, overrides)
-        return cls(**{**_PRESET_VALUES[name], **overrides, "preset_name": name})
+        values = {k: v for k, v in PRESET_VALUES[name].items() if k != "policy"}
+        train = {**values, **overrides, "preset_name": name}
+        task = train.get("task", DEFAULT_TASK)
+        policy = PolicyConfig.preset(
+            name, **{"views": None, **task_policy_defaults(task, name), **policy}
+        )
+        return cls(**train, policy=policy)
+
+    def replace(self, **changes: Any) -> TrainConfig:
+        """A copy with ``changes``: training fields, the policy aliases (:data:`POLICY_ALIASES`)
+        and ``policy``, a dict of policy fields.
+
+        Examples:
+            >>> TrainConfig.preset("smoke").replace(method="original", seed=2).method
+            'original'
+        """
+        changes = dict(changes)
+        policy = {**_policy_dict(changes.pop("policy", {})), **_pop_policy_aliases(changes)}
+        check_fields(type(self), changes)
+        check_fields(PolicyConfig, policy)
+        return dataclasses.replace(
+            self, **changes, policy=dataclasses.replace(self.policy, **policy)
+        )
 
 
-# Only the differences from the dataclass defaults (which are the cpu preset).
-_PRESET_VALUES: dict[str, dict[str, Any]] = {
-    "smoke": dict(
-        n_demos=2,
-        image_size=(28, 36),
-        crop_size=(24, 32),
-        steps=4,
-        batch_size=4,
-        warmup_steps=1,
-        checkpoint_every=2,
-        log_every=1,
-        eval_episodes=1,
-        aug_copies=1,
-        num_fractals=8,
-        num_workers=0,
-        num_threads=1,  # tiny tensors: a second thread only oversubscribes a busy test machine
-    ),
-    "cpu": dict(),
-    "paper": dict(
-        image_size=(240, 320),
-        crop_size=(216, 288),
-        steps=100_000,
-        lr=1e-4,
-        warmup_steps=500,
-        ema_max_decay=0.9999,
-        checkpoint_every=5000,
-        log_every=100,
-        eval_episodes=15,
-        num_workers=2,
-    ),
-}
+def _policy_dict(policy: Any) -> dict[str, Any]:
+    if isinstance(policy, PolicyConfig):
+        return policy.to_dict()
+    if not isinstance(policy, dict):
+        raise ConfigError(f"policy must be a dict of PolicyConfig fields, got {policy!r}")
+    return dict(policy)
+
+
+def _pop_policy_aliases(fields: dict[str, Any]) -> dict[str, Any]:
+    """Remove the :data:`POLICY_ALIASES` from ``fields``; return them as policy fields (an
+    empty or comma-separated ``views`` as the policy takes it)."""
+    out = {}
+    for alias, name in POLICY_ALIASES.items():
+        if alias in fields:
+            value = fields.pop(alias)
+            if alias == "views" and value is not None:
+                if isinstance(value, str):
+                    value = tuple(v for v in value.split(",") if v)
+                for cam in value:
+                    check_camera_name("view", cam)
+                value = tuple(value) or None
+            out[name] = value
+    return out
 
 
 @dataclass
 class RunConfig:
-    """The resolved configuration of a run: training settings plus the policy's hyperparameters.
+    """The resolved configuration of a run: a training config whose policy's cameras, proprio
+    and action sizes are the dataset's.
 
     Examples:
         >>> run = RunConfig.resolve(TrainConfig.preset("smoke"), proprio_dim=9)
@@ -370,7 +454,18 @@ class RunConfig:
     """
 
     train: TrainConfig
-    policy: PolicyConfig
+
+    def __post_init__(self) -> None:
+        if self.train.policy.views is None:
+            raise ConfigError(
+                "the training config's views are empty (every camera of the dataset): open the "
+                "dataset first, which sets them, or give views"
+            )
+
+    @property
+    def policy(self) -> PolicyConfig:
+        """The resolved policy config (``train.policy``)."""
+        return self.train.policy
 
     @classmethod
     def resolve(
@@ -381,19 +476,14 @@ class RunConfig:
         *,
         action_dim: int = ACTION_DIM,
     ) -> RunConfig:
-        """Build the policy config from the same preset, the training views/method/crop and the
-        dataset's proprio and action sizes.
+        """Set the policy's proprio and action sizes to the dataset's, its notes from the
+        training config, and ``policy_overrides`` (``--policy-*`` flags) on top.
 
         Raises:
             ConfigError: ``train.views`` is still empty (a ``dataset_dir`` run's views come from
                 the dataset: :func:`mmil.trainers.pipeline.open_training_data` sets them), or a
                 policy override names a field the training config sets.
         """
-        if not train.views:
-            raise ConfigError(
-                "the training config's views are empty (every camera of the dataset): open the "
-                "dataset first, which sets them, or give views"
-            )
         overrides = dict(policy_overrides or {})
         for name in POLICY_FIELDS_FROM_TRAINING:
             if name in overrides:
@@ -401,29 +491,59 @@ class RunConfig:
                     f"policy field {name!r} is set by the training config; valid way: "
                     + _POLICY_FIELD_SOURCES.get(name, f"--{name.replace('_', '-')}")
                 )
-        policy = PolicyConfig.preset(
-            train.preset_name,
-            method=train.method,
-            views=train.views,
-            image_shape=train.crop_size,
+        check_fields(PolicyConfig, overrides)
+        policy = dataclasses.replace(
+            train.policy,
             proprio_dim=proprio_dim,
             action_dim=action_dim,
             # Notes that make an exported policy file self-describing for mmil.eval.
             extra={"task": train.task, "image_size": list(train.image_size), "aug": train.aug},
-            **{**task_policy_defaults(train.task, train.preset_name), **overrides},
+            **overrides,
         )
-        return cls(train=train, policy=policy)
+        return cls(dataclasses.replace(train, policy=policy))
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-able dict ``{"train": ..., "policy": ...}``."""
-        return {"train": self.train.to_dict(), "policy": self.policy.to_dict()}
+        """JSON-able dict: the nested training config (:meth:`TrainConfig.to_dict`)."""
+        return self.train.to_dict()
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> RunConfig:
-        """Inverse of :meth:`to_dict`."""
-        if set(data) != {"train", "policy"}:
-            raise ConfigError(f"a run config needs keys train and policy, got {sorted(data)}")
-        return cls(TrainConfig.from_dict(data["train"]), PolicyConfig.from_dict(data["policy"]))
+        """Inverse of :meth:`to_dict`; also reads the ``{"train": ..., "policy": ...}`` layout
+        of runs written before the policy was nested (:func:`upgrade_run_dict`)."""
+        return cls(TrainConfig.from_dict(upgrade_run_dict(data)))
+
+
+def upgrade_run_dict(data: dict[str, Any]) -> dict[str, Any]:
+    """A run config dict in the nested layout of :meth:`RunConfig.to_dict`.
+
+    Runs written before the policy was nested store ``{"train": {...}, "policy": {...}}``, the
+    training dict holding the policy's ``method``, ``views`` and ``crop_size`` too; those merge
+    into the nested tree (they must agree with the policy's). A nested dict is returned as is.
+
+    Raises:
+        ConfigError: ``data`` is not a dict, or an old layout's training and policy disagree.
+    """
+    if not isinstance(data, dict):
+        raise ConfigError(f"a run config must be a JSON object, got {type(data).__name__}")
+    if set(data) != {"train", "policy"}:
+        return dict(data)
+    train, policy = data["train"], data["policy"]
+    if not isinstance(train, dict) or not isinstance(policy, dict):
+        raise ConfigError("a run config's train and policy must be JSON objects")
+    train = dict(train)
+    for alias, name in POLICY_ALIASES.items():
+        if alias in train:
+            value = train.pop(alias)
+            if name in policy and _as_list(value) != _as_list(policy[name]):
+                raise ConfigError(
+                    f"the run config's train.{alias} {value!r} differs from its "
+                    f"policy.{name} {policy[name]!r}"
+                )
+    return {**train, "policy": policy}
+
+
+def _as_list(value: Any) -> Any:
+    return list(value) if isinstance(value, (list, tuple)) else value
 
 
 #: Policy fields whose best value depends on the task, applied over the preset (cpu and paper,
@@ -450,7 +570,9 @@ def task_policy_defaults(task: str, preset: str) -> dict[str, Any]:
 
 
 def config_identity(run_dict: dict[str, Any]) -> dict[str, Any]:
-    """A run config dict without :data:`RESUMABLE_FIELDS`: what a resumed checkpoint must match."""
-    ignored = (*RESUMABLE_FIELDS, *_LEGACY_FIELDS)
-    train = {k: v for k, v in run_dict.get("train", {}).items() if k not in ignored}
-    return {**run_dict, "train": train}
+    """What a resumed checkpoint's run config must match: the nested run config dict (either
+    layout, :func:`upgrade_run_dict`) without what may change on resume
+    (:func:`identity_fields` with ``resume=True``)."""
+    data = upgrade_run_dict(run_dict)
+    policy = data.pop("policy", None)
+    return {**identity_fields(data, resume=True), "policy": policy}

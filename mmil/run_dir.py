@@ -2,7 +2,8 @@
 
 One run of ``python -m mmil.train`` owns one folder::
 
-    RUN_DIR/config.json                 the resolved RunConfig (train + policy), written once
+    RUN_DIR/config.json                 the resolved RunConfig (the training config, its policy
+                                        nested under "policy"), written once
     RUN_DIR/checkpoints/step_000250.pt  {"format", "step", "config", policy/ema/optimizer/
                                         scheduler/normalizer state_dicts, "rng"}
     RUN_DIR/checkpoints/latest          name of the newest complete checkpoint
@@ -145,8 +146,8 @@ def read_run_config(run_dir: str | Path) -> RunConfig:
 
 def read_config_file(path: str | Path) -> RunConfig:
     """A resolved run config saved as JSON: a run directory's ``config.json`` (a directory is
-    read as its ``config.json``) or a copy of one, validated; configs of older runs load too
-    (:meth:`mmil.run_config.TrainConfig.from_dict`).
+    read as its ``config.json``) or a copy of one, validated; configs of older runs load too,
+    the ``{"train": ..., "policy": ...}`` layout included (:meth:`mmil.run_config.RunConfig.from_dict`).
 
     Raises:
         ConfigError: the file is missing, is not JSON, or is not a valid run config (the

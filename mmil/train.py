@@ -29,7 +29,6 @@ defaults), every field of :class:`mmil.policies.PolicyConfig` a ``--policy-*`` f
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import logging
 import sys
 from collections.abc import Sequence
@@ -37,7 +36,7 @@ from typing import Any
 
 from mmil.errors import ConfigError, run_cli
 from mmil.policies.config import PolicyConfig
-from mmil.run_config import POLICY_FIELDS_FROM_TRAINING, PRESETS, TrainConfig
+from mmil.run_config import POLICY_ALIASES, POLICY_FIELDS_FROM_TRAINING, PRESETS, TrainConfig
 from mmil.run_dir import read_config_file
 from mmil.trainers.flags import add_dataclass_flags, collect_overrides
 
@@ -76,8 +75,19 @@ def build_parser() -> tuple[argparse.ArgumentParser, dict[str, str], dict[str, s
     )
     cpu = TrainConfig.preset("cpu")
     train_dests = add_dataclass_flags(
-        parser, TrainConfig, renames={"preset_name": "preset"}, defaults=cpu
+        parser, TrainConfig, renames={"preset_name": "preset"}, skip=("policy",), defaults=cpu
     )
+    # The policy fields users set by their own names (--method, --views, --crop-size): the
+    # training config takes them by those names too (POLICY_ALIASES).
+    aliases = add_dataclass_flags(
+        parser,
+        PolicyConfig,
+        only=tuple(POLICY_ALIASES.values()),
+        renames={field: alias for alias, field in POLICY_ALIASES.items()},
+        defaults=cpu.policy,
+        title="TrainConfig.policy",
+    )
+    train_dests.update({dest: dest for dest in aliases})
     policy_dests = add_dataclass_flags(
         parser,
         PolicyConfig,
@@ -120,18 +130,12 @@ def parse_args(argv: Sequence[str] | None = None):
 def _from_config_file(
     path: str, overrides: dict[str, Any], policy_overrides: dict[str, Any]
 ) -> tuple[TrainConfig, dict[str, Any]]:
-    """The training config and policy overrides that reproduce the run config in ``path``,
+    """The training config (its policy included) that reproduces the run config in ``path``,
     with the flags given beside it on top."""
     if "preset_name" in overrides:
         raise ConfigError("--preset and --config both choose the starting values; give one")
     saved = read_config_file(path)
-    train = dataclasses.replace(saved.train, **{"run_dir": "", **overrides})
-    policy = {
-        f.name: getattr(saved.policy, f.name)
-        for f in dataclasses.fields(saved.policy)
-        if f.name not in POLICY_FIELDS_FROM_TRAINING
-    }
-    return train, {**policy, **policy_overrides}
+    return saved.train.replace(**{"run_dir": "", **overrides}), policy_overrides
 
 
 def main(argv: Sequence[str] | None = None) -> int:

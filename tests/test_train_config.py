@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import pytest
 from mmil.trainers.flags import field_docs
 from mmil.trainers.optim import ema_decay, warmup_cosine
@@ -132,10 +135,10 @@ def test_an_int_for_a_float_field_becomes_a_float():
 
 def test_ill_typed_run_config_is_refused_at_load_with_the_field_name():
     data = RunConfig.resolve(TrainConfig.preset("smoke"), 4).to_dict()
-    data["train"]["steps"] = "ten"
+    data["steps"] = "ten"
     with pytest.raises(ConfigError, match="TrainConfig.steps must be an int, got 'ten'"):
         RunConfig.from_dict(data)
-    data["train"]["steps"] = 4
+    data["steps"] = 4
     data["policy"]["horizon"] = 8.5
     with pytest.raises(ConfigError, match="PolicyConfig.horizon must be an int, got 8.5"):
         RunConfig.from_dict(data)
@@ -196,8 +199,8 @@ def test_config_file_of_an_older_run_loads(tmp_path):
 
     run_dir, _ = _saved_run(tmp_path, TrainConfig.preset("smoke"))
     raw = json.loads((run_dir / "config.json").read_text())
-    del raw["train"]["precision"], raw["train"]["aug_same_window"]
-    raw["train"]["amp"] = False
+    del raw["precision"], raw["aug_same_window"]
+    raw["amp"] = False
     (run_dir / "config.json").write_text(json.dumps(raw))
     cfg, _, _, _ = parse_args(["--config", str(run_dir)])
     assert (cfg.precision, cfg.aug_same_window) == ("fp32", False)
@@ -223,7 +226,7 @@ def test_config_file_with_an_unknown_field_names_it(tmp_path):
     path = tmp_path / "config.json"
     run_dir, _ = _saved_run(tmp_path, TrainConfig.preset("smoke"))
     raw = json.loads((run_dir / "config.json").read_text())
-    raw["train"]["stepz"] = 1
+    raw["stepz"] = 1
     path.write_text(json.dumps(raw))
     with pytest.raises(ConfigError, match=r"config.json is not a valid run config: .*stepz"):
         parse_args(["--config", str(path)])
@@ -242,3 +245,74 @@ def test_a_bad_mask_tracker_spec_is_refused_before_any_data_work(tmp_path, monke
     cfg = TrainConfig.preset("smoke", tracker="kalman", run_dir=str(tmp_path / "run"))
     with pytest.raises(ConfigError, match="tracker 'kalman' is not a valid spec"):
         train(cfg)
+
+
+BEFORE_NESTING = Path(__file__).parent / "data" / "config_before_nesting.json"
+
+
+def test_a_config_json_written_before_the_policy_was_nested_loads(tmp_path):
+    """``{"train": ..., "policy": ...}``, as runs before the nested config wrote it."""
+    import shutil
+
+    from mmil.run_config import config_identity
+
+    legacy = json.loads(BEFORE_NESTING.read_text())
+    run = RunConfig.from_dict(legacy)
+    assert (run.train.method, run.train.views, run.train.crop_size) == (
+        "am",
+        ("in_hand",),
+        (24, 32),
+    )
+    assert (run.policy.num_inference_steps, run.train.seed, run.train.task) == (
+        3,
+        3,
+        "place_banana_on_plate",
+    )
+    # Its checkpoints (which store the same dict) still match the run on --resume.
+    assert config_identity(legacy) == config_identity(run.to_dict())
+    (tmp_path / "run").mkdir()
+    shutil.copy(BEFORE_NESTING, tmp_path / "run" / "config.json")
+    cfg, policy_overrides, _, _ = parse_args(["--config", str(tmp_path / "run")])
+    again = RunConfig.resolve(cfg, proprio_dim=9, policy_overrides=policy_overrides)
+    assert again.policy == run.policy and again.train.run_dir == ""
+
+
+def test_an_old_layout_whose_train_and_policy_disagree_is_refused():
+    legacy = json.loads(BEFORE_NESTING.read_text())
+    legacy["train"]["method"] = "original"
+    with pytest.raises(ConfigError, match="train.method 'original' differs from its policy.method"):
+        RunConfig.from_dict(legacy)
+
+
+def test_the_policy_is_nested_and_its_fields_are_defined_once():
+    import dataclasses
+
+    from mmil.policies.config import PolicyConfig
+
+    names = {f.name for f in dataclasses.fields(TrainConfig)}
+    assert not names & {"method", "views", "crop_size"} and "policy" in names
+    cfg = TrainConfig.preset("smoke", method="original", crop_size=(20, 30), policy={"horizon": 16})
+    assert cfg.policy == PolicyConfig.preset(
+        "smoke", method="original", image_shape=(20, 30), horizon=16
+    )
+    assert (cfg.method, cfg.crop_size) == ("original", (20, 30))
+    assert TrainConfig.from_dict(cfg.to_dict()) == cfg
+    assert cfg.replace(views=("head",), seed=5).policy.views == ("head",)
+
+
+def test_the_flat_layout_is_the_one_before_the_nesting():
+    legacy = json.loads(BEFORE_NESTING.read_text())["train"]
+    run = RunConfig.from_dict(json.loads(BEFORE_NESTING.read_text()))
+    assert run.train.flat_dict() == legacy
+
+
+def test_policy_flags_users_know_come_from_the_policy_fields(capsys):
+    from mmil.policies.config import PolicyConfig
+
+    with pytest.raises(SystemExit):
+        parse_args(["--help"])
+    help_text = " ".join(capsys.readouterr().out.split())
+    docs = field_docs(PolicyConfig)
+    for flag, name in (("--method", "method"), ("--crop-size", "image_shape")):
+        assert f"{flag} " in help_text and docs[name] in help_text
+    assert "--policy-method" not in help_text and "--policy-image-shape" not in help_text

@@ -73,7 +73,11 @@ def add_dataclass_flags(
     prefix: str = "",
     renames: dict[str, str] | None = None,
     skip: tuple[str, ...] = (),
+    only: tuple[str, ...] | None = None,
     defaults: Any | None = None,
+    default_text: str | None = None,
+    choices: dict[str, tuple[Any, ...]] | None = None,
+    title: str | None = None,
 ) -> dict[str, str]:
     """Add one flag per field of ``cls``; returns ``{argparse dest: field name}``.
 
@@ -83,16 +87,31 @@ def add_dataclass_flags(
         prefix: flag prefix, e.g. ``"policy-"`` gives ``--policy-down-dims``.
         renames: field name -> flag name without dashes (e.g. ``preset_name`` -> ``preset``).
         skip: fields that get no flag.
+        only: if given, the fields that get a flag (the others are skipped), e.g. the policy's
+            rollout fields of ``python -m mmil.eval``.
         defaults: an instance whose values are shown in the help text as the defaults.
+        default_text: the default shown instead, e.g. ``"the policy's"``.
+        choices: field name -> its valid values (argparse refuses others).
+        title: the argument group's title (default: the class name).
+
+    Examples:
+        >>> from mmil.policies.config import PolicyConfig
+        >>> parser = argparse.ArgumentParser()
+        >>> add_dataclass_flags(parser, PolicyConfig, only=("num_inference_steps",),
+        ...                     renames={"num_inference_steps": "inference_steps"})
+        {'inference_steps': 'num_inference_steps'}
+        >>> vars(parser.parse_args(["--inference-steps", "4"]))
+        {'inference_steps': 4}
     """
     renames = renames or {}
+    choices = choices or {}
     hints = typing.get_type_hints(cls)
     docs = field_docs(cls)
-    group = parser.add_argument_group(cls.__name__)
+    group = parser.add_argument_group(title or cls.__name__)
     dests: dict[str, str] = {}
     for f in dataclasses.fields(cls):
         spec = _parser_for(hints[f.name])
-        if f.name in skip or spec is None:
+        if f.name in skip or spec is None or (only is not None and f.name not in only):
             continue
         kwargs, metavar = spec
         flag = "--" + prefix + renames.get(f.name, f.name).replace("_", "-")
@@ -103,6 +122,10 @@ def add_dataclass_flags(
             if isinstance(shown, tuple):
                 shown = ",".join(map(str, shown)) if metavar == "A,B" else " ".join(map(str, shown))
             help_text += f" (default: {shown})"
+        elif default_text is not None:
+            help_text += f" (default: {default_text})"
+        if f.name in choices:
+            kwargs = {**kwargs, "choices": choices[f.name]}
         if metavar:
             kwargs = {**kwargs, "metavar": metavar}
         group.add_argument(flag, dest=dest, default=argparse.SUPPRESS, help=help_text, **kwargs)

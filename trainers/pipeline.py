@@ -13,7 +13,7 @@ the offline augmented copies).
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -175,7 +175,7 @@ def open_training_data(
     rank 0) or open the augmentation caches beside them; ``seed`` seeds the sample-time
     transforms."""
     demos, num_steps = open_demos(directory, cfg)
-    cfg = replace(cfg, views=dataset_views(cfg, demos))
+    cfg = cfg.replace(views=dataset_views(cfg, demos))
     augmentation = prepare_augmentation(demos, cfg, build=build, seed=seed)
     return TrainingData(demos, num_steps, augmentation, cfg)
 

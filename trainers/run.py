@@ -108,7 +108,7 @@ def resolve_run(
         )
     overrides = {k: v for k, v in overrides.items() if k in RESUMABLE_FIELDS}
     train = replace(saved.train, **overrides, run_dir=str(Path(resume).resolve()))
-    return RunConfig(train, saved.policy), train
+    return RunConfig(train), train
 
 
 def _same_folder(a: str | Path, b: str | Path) -> bool:

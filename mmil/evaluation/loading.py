@@ -27,6 +27,7 @@ import torch
 from mmil import run_dir as layout
 from mmil.errors import CheckpointError, ConfigError, MmilError
 from mmil.policies import DiffusionPolicy, PolicyConfig, read_policy
+from mmil.run_config import upgrade_run_dict
 
 _log = logging.getLogger(__name__)
 
@@ -75,7 +76,7 @@ def method_label(method: str, aug: str) -> str:
 
 def _policy_from_training(data: dict[str, Any], path: Path) -> DiffusionPolicy:
     try:
-        config = PolicyConfig.from_dict(data["config"]["policy"])
+        config = PolicyConfig.from_dict(upgrade_run_dict(data["config"])["policy"])
     except (KeyError, TypeError, MmilError) as exc:
         raise CheckpointError(f"{path} holds no valid policy config: {exc}") from exc
     policy = DiffusionPolicy(config)
@@ -146,9 +147,10 @@ def load_for_evaluation(
             raise CheckpointError(f"cannot read checkpoint {str(path)!r}: {exc}") from exc
         if isinstance(data, dict) and "ema" in data and "config" in data:
             data = layout.read_training_checkpoint(path)
+            # The nested training config (its task, image size and aug), either layout.
             policy, train, step = (
                 _policy_from_training(data, path),
-                data["config"]["train"],
+                upgrade_run_dict(data["config"]),
                 int(data["step"]),
             )
             run_dir = (

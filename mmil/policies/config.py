@@ -1,14 +1,8 @@
 """Configuration of the multi-view diffusion policy: one validated, JSON-able dataclass.
 
-The presets encode the three scales the project runs at:
-
-- ``"smoke"``: a few thousand parameters, for unit tests (seconds on CPU).
-- ``"cpu"``: the calibrated CPU model of docs/CALIBRATION.md (4-conv small CNN 16-32-64-64, strides
-  2-2-2-1, GroupNorm, spatial softmax with 32 keypoints -> 64-d, UNet (64, 128, 256)). Cameras
-  record 96x128 and training takes ~90 % random crops, so the policy input is 88x116; 8
-  DPM-Solver++(2M) steps at inference (as good as 16 DDIM steps for this model, measured).
-- ``"paper"``: the paper's Table I: ResNet18-GN trunk per camera, 288x216 crops of 320x240 frames
-  (``image_shape=(216, 288)``), UNet [256, 512, 1024], kernel 5, 8 groups, step embedding 128.
+It is the ``policy`` of a training config (:class:`mmil.run_config.TrainConfig`), which
+defines no policy field of its own; the presets (smoke, cpu, paper) are the policy part of the
+one table :data:`mmil.presets.PRESET_VALUES`.
 """
 
 from __future__ import annotations
@@ -19,13 +13,13 @@ from typing import Any
 
 from mmil.errors import ConfigError, check_choice, check_field_types, check_fields
 from mmil.keys import ACTION_DIM, CAMERAS, HEAD, IN_HAND, check_camera_name
+from mmil.presets import PRESET_VALUES, PRESETS
 
 #: Policy variants of the paper: original DP, VIB on z_h / z_f / both, spatial attention (AM).
 METHODS: tuple[str, ...] = ("original", "vib_h", "vib_f", "vib_hf", "am")
 ENCODERS: tuple[str, ...] = ("small_cnn", "resnet18_gn")
 POOLINGS: tuple[str, ...] = ("spatial_softmax", "avgpool")
 BETA_SCHEDULES: tuple[str, ...] = ("squaredcos_cap_v2", "linear")
-PRESETS: tuple[str, ...] = ("smoke", "cpu", "paper")
 SAMPLERS: tuple[str, ...] = ("ddim", "dpm", "ddpm")
 #: Samplers fit for rollouts (ddpm runs all training steps: a reference, not a controller).
 ROLLOUT_SAMPLERS: tuple[str, ...] = ("ddim", "dpm")
@@ -65,16 +59,20 @@ class PolicyConfig:
     """
 
     method: str = "am"
-    """One of :data:`METHODS`."""
-    views: tuple[str, ...] = CAMERAS
-    """Cameras the policy sees, one encoder each (the dataset's camera names; the built-in
-    robot's are ``mmil.keys.CAMERAS``); proprio always joins."""
+    """Policy variant: original, vib_h, vib_f, vib_hf or am (the paper's proposal)."""
+    views: tuple[str, ...] | None = CAMERAS
+    """Cameras the policy sees, one encoder each, comma-separated (proprio always joins): the
+    dataset's camera names (the built-in robot's are head,in_hand). None (an empty flag) leaves
+    them to the dataset: every camera of it, set when it opens (a policy needs them set).
+    Without dataset_dir the demos are the simulator's, whose cameras are head,in_hand; with one,
+    the views are checked against the dataset's cameras when it opens."""
     encoder: str = "small_cnn"
     """Per-camera trunk: ``"small_cnn"`` (CPU calibration) or ``"resnet18_gn"`` (paper)."""
     pooling: str = "spatial_softmax"
     """``"spatial_softmax"`` (keypoints -> Linear -> feature_dim) or ``"avgpool"``."""
     image_shape: tuple[int, int] = (88, 116)
-    """(h, w) of the policy's input images, already cropped."""
+    """(h, w) of the policy's input images: the random training crop of the recorded frames
+    (centre crop at evaluation)."""
     proprio_dim: int = 8
     """Size P of ``("observation", "proprio")``; set it from the dataset."""
     action_dim: int = ACTION_DIM
@@ -133,6 +131,8 @@ class PolicyConfig:
     def __post_init__(self) -> None:
         for name in _TUPLE_FIELDS:
             value = getattr(self, name)
+            if name == "views" and value is None:
+                continue
             if isinstance(value, (list, tuple)):
                 setattr(self, name, tuple(value))
             else:
@@ -143,18 +143,36 @@ class PolicyConfig:
         check_choice("pooling", self.pooling, POOLINGS)
         check_choice("beta_schedule", self.beta_schedule, BETA_SCHEDULES)
         check_choice("sampler", self.sampler, SAMPLERS)
-        if not self.views:
+        if self.views is not None:
+            self._check_views(self.views)
+        self._check_sizes()
+        self._check_horizon()
+        self._check_networks()
+        if self.num_inference_steps > self.num_train_timesteps:
+            raise ConfigError(
+                f"num_inference_steps={self.num_inference_steps} exceeds "
+                f"num_train_timesteps={self.num_train_timesteps}"
+            )
+        if self.vib_beta < 0:
+            raise ConfigError(f"vib_beta must be >= 0, got {self.vib_beta}")
+        if self.clip_sample_range <= 0:
+            raise ConfigError(f"clip_sample_range must be > 0, got {self.clip_sample_range}")
+
+    def _check_views(self, views: tuple[str, ...]) -> None:
+        if not views:
             raise ConfigError("views must name at least one camera, got ()")
-        for cam in self.views:
+        for cam in views:
             check_camera_name("camera in views", cam)
-        if len(set(self.views)) != len(self.views):
-            raise ConfigError(f"views must not repeat a camera, got {self.views}")
+        if len(set(views)) != len(views):
+            raise ConfigError(f"views must not repeat a camera, got {views}")
         for cam in self.vib_views:
-            if cam not in self.views:
+            if cam not in views:
                 raise ConfigError(
                     f"method {self.method!r} puts a VIB on camera {cam!r}, which is not in "
-                    f"views {self.views}. Valid views for it include {cam!r}"
+                    f"views {views}. Valid views for it include {cam!r}"
                 )
+
+    def _check_sizes(self) -> None:
         if len(self.image_shape) != 2 or min(self.image_shape) < 8:
             raise ConfigError(f"image_shape must be (h, w) with h, w >= 8, got {self.image_shape}")
         for name in (
@@ -178,17 +196,6 @@ class PolicyConfig:
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise ConfigError(f"{name} must be a positive integer, got {value!r}")
-        self._check_horizon()
-        self._check_networks()
-        if self.num_inference_steps > self.num_train_timesteps:
-            raise ConfigError(
-                f"num_inference_steps={self.num_inference_steps} exceeds "
-                f"num_train_timesteps={self.num_train_timesteps}"
-            )
-        if self.vib_beta < 0:
-            raise ConfigError(f"vib_beta must be >= 0, got {self.vib_beta}")
-        if self.clip_sample_range <= 0:
-            raise ConfigError(f"clip_sample_range must be > 0, got {self.clip_sample_range}")
 
     def _check_horizon(self) -> None:
         factor = 2 ** (len(self.down_dims) - 1)
@@ -252,7 +259,7 @@ class PolicyConfig:
         """JSON-able dict (tuples become lists); inverse of :meth:`from_dict`."""
         out = dataclasses.asdict(self)
         for name in _TUPLE_FIELDS:
-            out[name] = list(out[name])
+            out[name] = None if out[name] is None else list(out[name])
         return out
 
     @classmethod
@@ -263,42 +270,7 @@ class PolicyConfig:
 
     @classmethod
     def preset(cls, name: str, **overrides: Any) -> PolicyConfig:
-        """A named preset (one of :data:`PRESETS`) with field overrides applied on top."""
+        """A named preset (one of :data:`PRESETS`, :data:`mmil.presets.PRESET_VALUES`'s policy
+        part) with field overrides applied on top."""
         check_choice("preset", name, PRESETS)
-        base: dict[str, Any]
-        if name == "smoke":
-            base = dict(
-                image_shape=(24, 32),
-                cnn_channels=(8, 8, 16, 16),
-                cnn_groups=4,
-                num_keypoints=8,
-                feature_dim=16,
-                n_obs_steps=2,
-                n_action_steps=4,
-                horizon=8,
-                down_dims=(32, 64),
-                kernel_size=3,
-                n_groups=8,
-                diffusion_step_embed_dim=32,
-                vib_hidden_dim=32,
-                vib_latent_dim=16,
-            )
-        elif name == "cpu":
-            # 8 DPM-Solver++(2M) steps: the small model's 8 DDIM steps land the hand a few cm
-            # off. On the same 50 ID trials of one checkpoint (benchmarks/sampler_success.py):
-            # DDIM-16 64 %, DPM-8 62 %, DPM-6 56 %, DDIM-8 38 %; DPM-8 costs half of DDIM-16.
-            base = dict(image_shape=(88, 116), num_inference_steps=8, sampler="dpm")
-        else:
-            base = dict(
-                encoder="resnet18_gn",
-                image_shape=(216, 288),
-                down_dims=(256, 512, 1024),
-                kernel_size=5,
-                n_groups=8,
-                diffusion_step_embed_dim=128,
-                # A 3x3 c -> c conv at 512 channels would add 2.4M weights per camera; 1x1 keeps
-                # the vision side near the paper's 22M.
-                attention_kernel_size=1,
-            )
-        base.update(overrides)
-        return cls(**base)
+        return cls(**{**PRESET_VALUES[name].get("policy", {}), **overrides})

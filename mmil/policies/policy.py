@@ -58,6 +58,11 @@ class DiffusionPolicy(nn.Module):
 
     def __init__(self, config: PolicyConfig, normalizer: Normalizer | None = None) -> None:
         super().__init__()
+        if config.views is None:
+            raise ConfigError(
+                "the policy config's views are None (every camera of the dataset): set them "
+                "from the dataset first (mmil.run_config.RunConfig.resolve)"
+            )
         if normalizer is None:
             normalizer = Normalizer(config.action_dim, config.proprio_dim)
         if (normalizer.action_dim, normalizer.proprio_dim) != (
