@@ -100,9 +100,16 @@ def prepare_augmentation(
     )
     copies_dir = Path(dataset_dir) / AUGMENTED_DIR / name
     if build and not copies_dir.exists():
-        source = steps.select(*image_keys).clone(False).update(masks.select(*mask_keys))
-        for mask_key, robot_key in zip(mask_keys, robot_keys):
-            source.set(mask_key, source.get(mask_key) | steps.get(robot_key))
+        from mmil.transforms.pixmix import kept_mask
+
+        source = steps.select(*image_keys, *robot_keys).clone(False)
+        source.update(masks.select(*mask_keys))
+        for image_key, mask_key, robot_key in zip(image_keys, mask_keys, robot_keys):
+            # The copies keep what the online PixMix keeps (FractalPixMix keep_keys).
+            source.set(
+                mask_key, kept_mask(source, image_key, mask_key, robot_key, "offline PixMix")
+            )
+        source = source.exclude(*robot_keys)
         augment_dataset(
             source, cfg.aug_copies, cameras=cfg.views, pixmix=_pixmix(dataset_dir, cfg, cfg.seed),
             directory=copies_dir, progress=cfg.progress,

@@ -260,6 +260,40 @@ def _run_torch(images, masks, out, pool, fractals, rows, start_slot, mix_slot, f
             )  # fmt: skip
 
 
+def kept_mask(
+    td: TensorDictBase,
+    image_key: NestedKey,
+    mask_key: NestedKey,
+    keep_key: NestedKey | None = None,
+    owner: str = "FractalPixMix",
+) -> torch.Tensor:
+    """The pixels PixMix leaves as recorded in image ``image_key`` of ``td``: its task mask,
+    united with the bool mask at ``keep_key`` when given (the robot's own pixels,
+    ``mmil.keys.robot_mask_key``, for ``--aug-keep-robot``). Online
+    (:class:`FractalPixMix` with ``keep_keys``) and offline (the augmented copies of
+    :mod:`mmil.trainers.augmentation`) both take their mask from here.
+
+    Raises:
+        TransformInputError: a key is missing, or a mask does not fit the image.
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> td = TensorDict({"rgb": torch.zeros(3, 2, 2, dtype=torch.uint8),
+        ...                  "mask": torch.tensor([[[True, False], [False, False]]]),
+        ...                  "robot": torch.tensor([[[False, False], [False, True]]])}, [])
+        >>> kept_mask(td, "rgb", "mask", "robot").sum().item()
+        2
+    """
+    image = get_checked(td, image_key, "image", owner)
+    mask = get_checked(td, mask_key, "mask", owner)
+    check_image_and_mask(image, mask, image_key, mask_key, owner)
+    if keep_key is None:
+        return mask
+    keep = get_checked(td, keep_key, "mask", owner)
+    check_image_and_mask(image, keep, image_key, keep_key, owner)
+    return mask | keep
+
+
 class FractalPixMix(ImageTransform):
     """Replace the non-task pixels of camera images by fractal PixMix (task pixels bit-exact).
 
@@ -276,7 +310,8 @@ class FractalPixMix(ImageTransform):
         mask_keys: Mask key per image key; default the sibling ``mask`` key (``mmil.keys``).
         keep_keys: Optional second bool mask per image key whose True pixels are kept too (the
             union with the task mask is left unaugmented), e.g. the robot's own pixels
-            (``mmil.keys.robot_mask_key``) so the policy still sees where its hand is.
+            (``mmil.keys.robot_mask_key``) so the policy still sees where its hand is
+            (:func:`kept_mask`).
         k: Maximum number of mixing rounds (PixMix k, 0..8).
         beta: Beta parameter of the mixing weights (PixMix beta).
         severity: Augment-op severity (levels ~ U(0.1, severity)).
@@ -388,13 +423,8 @@ class FractalPixMix(ImageTransform):
         for in_key, out_key, m_key, keep_key in zip(
             self.in_keys, self.out_keys, self.mask_keys, keep_keys
         ):
-            image = get_checked(next_tensordict, in_key, "image", owner)
-            mask = get_checked(next_tensordict, m_key, "mask", owner)
-            check_image_and_mask(image, mask, in_key, m_key, owner)
-            if keep_key is not None:
-                keep = get_checked(next_tensordict, keep_key, "mask", owner)
-                check_image_and_mask(image, keep, in_key, keep_key, owner)
-                mask = mask | keep
+            mask = kept_mask(next_tensordict, in_key, m_key, keep_key, owner)
+            image = next_tensordict.get(in_key)
             if image.shape[-3] != 3:
                 raise TransformInputError(
                     f"{owner}: image {in_key!r} has {image.shape[-3]} channels; expected 3 (RGB)"
