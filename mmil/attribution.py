@@ -35,6 +35,7 @@ from mmil import run_dir as layout
 from mmil.atomic import atomic_write_png, ensure_writable_file
 from mmil.devices import resolve_device
 from mmil.errors import ConfigError, run_cli
+from mmil.eval import add_trial_flags
 from mmil.evaluation.gradcam import gradcam
 from mmil.evaluation.loading import load_for_evaluation
 from mmil.evaluation.rollout import worker_env
@@ -234,7 +235,6 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--trial", type=int, default=0, help="trial index (same initial state as in mmil.eval)"
     )
-    parser.add_argument("--seed", type=int, default=0, help="the evaluation's base seed")
     parser.add_argument(
         "--out", default=None, help="PNG path (default RUN_DIR/eval/gradcam_<variant>_trial<i>.png)"
     )
@@ -250,7 +250,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--max-steps", type=int, default=None, help="episode step limit (default: the task's)"
     )
-    parser.add_argument("--device", default="cpu")
+    add_trial_flags(parser)  # the evaluation's --seed and --device
     return parser
 
 

@@ -43,8 +43,30 @@ from mmil.evaluation.external import (
 )
 from mmil.evaluation.rollout import BACKENDS
 from mmil.evaluation.scoring import evaluate
-from mmil.policies.config import ROLLOUT_SAMPLERS
+from mmil.flags import add_dataclass_flags, collect_overrides
+from mmil.policies.config import ROLLOUT_SAMPLERS, PolicyConfig
 from mmil.precision import PRECISIONS
+from mmil.run_config import TrainConfig
+
+#: The policy fields an evaluation may change for its rollouts -> their flags (without ``--``).
+ROLLOUT_FLAGS: dict[str, str] = {
+    "n_action_steps": "action_steps",
+    "num_inference_steps": "inference_steps",
+    "sampler": "sampler",
+}
+
+
+def add_trial_flags(parser: argparse.ArgumentParser) -> None:
+    """``--seed`` (the trials' base seed, :attr:`TrainConfig.eval_seed`) and ``--device``
+    (:attr:`TrainConfig.device`, default cpu): the evaluation's and the attribution's."""
+    add_dataclass_flags(
+        parser,
+        TrainConfig,
+        only=("eval_seed", "device"),
+        renames={"eval_seed": "seed"},
+        values={"eval_seed": 0, "device": "cpu"},
+        title="trials and device",
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -108,11 +130,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--videos", type=int, default=0, help="mp4s of the first N trials per variant"
     )
-    parser.add_argument(
-        "--seed", type=int, default=0, help="base seed of the trials' initial states"
-    )
     parser.add_argument("--out", default=None, help="output folder (default RUN_DIR/eval)")
-    parser.add_argument("--device", default="cpu", help="policy device (default cpu)")
     parser.add_argument(
         "--worker-timeout",
         type=float,
@@ -124,29 +142,22 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     parser.add_argument(
-        "--action-steps",
-        type=int,
-        default=None,
-        help="actions executed per predicted chunk (default: the policy's Ta)",
-    )
-    parser.add_argument(
-        "--inference-steps",
-        type=int,
-        default=None,
-        help="denoising steps per chunk (default: the policy's)",
-    )
-    parser.add_argument(
         "--precision",
         choices=PRECISIONS,
         default="auto",
         help="policy arithmetic: auto (bf16 on CUDA, fp32 on CPU, where bf16 measured slower "
         "for a batch-1 chunk), fp32 or bf16 (weights cast once)",
     )
-    parser.add_argument(
-        "--sampler",
-        choices=ROLLOUT_SAMPLERS,
-        default=None,
-        help="denoising sampler: ddim or dpm (DPM-Solver++(2M)); default: the policy's",
+    # The flags that name a field of the training or policy config take its type and docs.
+    add_trial_flags(parser)
+    add_dataclass_flags(
+        parser,
+        PolicyConfig,
+        only=tuple(ROLLOUT_FLAGS),
+        renames=ROLLOUT_FLAGS,
+        default_text="the policy's",
+        choices={"sampler": ROLLOUT_SAMPLERS},
+        title="the policy's rollout",
     )
     return parser
 
@@ -199,11 +210,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             worker_timeout_s=args.worker_timeout,
             env_fn=env_fn,
             env_kwargs=None if args.max_steps is None else {"max_steps": args.max_steps},
-            n_action_steps=args.action_steps,
-            num_inference_steps=args.inference_steps,
             precision=args.precision,
-            sampler=args.sampler,
             step=args.step,
+            **collect_overrides(args, {flag: name for name, flag in ROLLOUT_FLAGS.items()}),
         )
         from mmil.evaluation.report import markdown_report
 

@@ -48,6 +48,7 @@ from mmil.evaluation.comparison import (
 )
 from mmil.evaluation.results import EvalResult
 from mmil.evaluation.scoring import evaluate, resolve_variants
+from mmil.flags import add_dataclass_flags, collect_overrides
 from mmil.keys import CAMERAS, HEAD, IN_HAND
 from mmil.policies.config import PolicyConfig
 from mmil.run_config import (
@@ -61,6 +62,8 @@ from mmil.run_config import (
 log = logging.getLogger(__name__)
 
 EXPERIMENTS: tuple[str, ...] = ("overall", "viewpoints", "regions")
+#: Training fields with a flag of their own (the others through ``--set``).
+_TRAINING_FLAGS: tuple[str, ...] = ("steps", "device")
 
 
 @dataclass(frozen=True)
@@ -409,15 +412,26 @@ def _parse_seeds(text: str, flag: str = "--seeds") -> list[int]:
 
 
 def _parse_set(items: Sequence[str]) -> dict[str, Any]:
+    """``--set`` items as training overrides: ``FIELD=VALUE`` a TrainConfig field (or the
+    policy's method, views, crop_size), ``policy.FIELD=VALUE`` a field of its policy; a value is
+    JSON where it parses (``30``, ``[32, 64]``, ``true``), else the text. The configs check the
+    names and types when the runs are planned."""
     out: dict[str, Any] = {}
     for item in items:
-        key, sep, value = item.partition("=")
+        key, sep, text = item.partition("=")
         if not sep:
-            raise ConfigError(f"--set expects FIELD=VALUE, got {item!r}")
+            raise ConfigError(f"--set expects FIELD=VALUE or policy.FIELD=VALUE, got {item!r}")
         try:
-            out[key.replace("-", "_")] = json.loads(value)
+            value = json.loads(text)
         except json.JSONDecodeError:
-            out[key.replace("-", "_")] = value
+            value = text
+        *path, name = key.replace("-", "_").split(".")
+        if path == ["policy"]:
+            out.setdefault("policy", {})[name] = value
+        elif not path:
+            out[name] = value
+        else:
+            raise ConfigError(f"--set {item!r}: a field is FIELD or policy.FIELD, got {key!r}")
     return out
 
 
@@ -430,18 +444,14 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--task", required=True, help="pick_bottle_from_shelf or place_banana_on_plate"
     )
-    parser.add_argument("--preset", default="cpu", help="training preset (smoke, cpu, paper)")
     parser.add_argument("--seeds", default="0", help="comma-separated training seeds (default 0)")
-    parser.add_argument(
-        "--steps", type=int, default=None, help="override the preset's gradient steps"
-    )
-    parser.add_argument("--device", default=None, help="training device (default: the preset's)")
     parser.add_argument(
         "--set",
         action="append",
         default=[],
         metavar="FIELD=VALUE",
-        help="any other TrainConfig field, e.g. --set n_demos=30",
+        help="any other TrainConfig field, e.g. --set n_demos=30, or policy field, e.g. --set "
+        "policy.num_inference_steps=16 (a value is JSON where it parses)",
     )
     parser.add_argument(
         "--episodes", type=int, default=30, help="evaluation trials per variant (default 30)"
@@ -458,12 +468,6 @@ def build_parser() -> argparse.ArgumentParser:
         default="",
         help="comma-separated row labels to train and evaluate now, e.g. am,am+aug (default: "
         "all); the table shows every row with records",
-    )
-    parser.add_argument(
-        "--eval-seed",
-        type=int,
-        default=0,
-        help="seed of the evaluation trials (same for every run)",
     )
     parser.add_argument(
         "--num-envs", type=int, default=1, help="envs stepped together in evaluation"
@@ -490,6 +494,22 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="only redraw the .md table and the .png chart from the .json records in --out",
     )
+    # The flags that name a training field take its type and docs.
+    add_dataclass_flags(
+        parser,
+        TrainConfig,
+        only=("preset_name", "eval_seed"),
+        renames={"preset_name": "preset"},
+        values={"preset_name": "cpu", "eval_seed": 0},
+        title="training preset and evaluation trials",
+    )
+    add_dataclass_flags(
+        parser,
+        TrainConfig,
+        only=_TRAINING_FLAGS,
+        default_text="the preset's",
+        title="training (overrides of the preset)",
+    )
     return parser
 
 
@@ -503,10 +523,7 @@ def main(argv: Sequence[str] | None = None, train_fn: Callable[[Any], Path] | No
             print(Path(paths["markdown"]).read_text())
             return 0
         overrides = _parse_set(args.set)
-        if args.steps is not None:
-            overrides["steps"] = args.steps
-        if args.device is not None:
-            overrides["device"] = args.device
+        overrides.update(collect_overrides(args, {name: name for name in _TRAINING_FLAGS}))
         seeds = _parse_seeds(args.seeds)
         variants = [v for v in args.variants.split(",") if v]
         results = run_experiment(

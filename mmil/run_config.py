@@ -11,7 +11,7 @@ files of runs written before the nesting still load (:func:`upgrade_run_dict`).
 
 Which fields do not change a run, for the resume check and the run identities alike:
 :data:`OPERATIONAL_FIELDS`, :data:`RESUMABLE_FIELDS`, :data:`NEUTRAL_VALUES`
-(:func:`identity_fields`). Every value can be overridden by a flag (:mod:`mmil.trainers.flags`).
+(:func:`identity_fields`). Every value can be overridden by a flag (:mod:`mmil.flags`).
 """
 
 from __future__ import annotations
@@ -168,7 +168,8 @@ class TrainConfig:
     """Tracker of the task masks: flow, flow:grabcut, sam2:CHECKPOINT[@CONFIG] or
     package.module:Class (``mmil.transforms.selection``)."""
     preset_name: str = "cpu"
-    """Preset this config started from (smoke, cpu or paper); also selects the policy preset."""
+    """Preset this config started from (smoke, cpu or paper: the training and policy values of
+    mmil.presets)."""
     dataset_dir: str = ""
     """Demonstration directory; empty means data/<task>-id-<H>x<W>, collected if missing."""
     n_demos: int = 50
@@ -210,8 +211,9 @@ class TrainConfig:
     eval_variants: tuple[str, ...] = ()
     """Variants to evaluate at the end (empty: every variant of the task)."""
     eval_seed: int = 0
-    """Seed of the evaluation trials' initial states; fixed across runs (not ``seed``) so that
-    every training seed and method is compared on the same trials."""
+    """Seed of the evaluation trials' initial states: trial i of a variant starts from the same
+    state for every policy evaluated under it, so results pair across runs (training keeps it
+    apart from ``seed``, so that every training seed and method meets the same trials)."""
     final_eval: bool = True
     """Evaluate on every variant after training."""
     seed: int = 0
@@ -392,6 +394,7 @@ class TrainConfig:
         overrides = dict(overrides)
         policy = {**_policy_dict(overrides.pop("policy", {})), **_pop_policy_aliases(overrides)}
         check_fields(cls, overrides)
+        check_fields(PolicyConfig, policy)
         values = {k: v for k, v in PRESET_VALUES[name].items() if k != "policy"}
         train = {**values, **overrides, "preset_name": name}
         task = train.get("task", DEFAULT_TASK)

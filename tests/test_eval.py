@@ -322,3 +322,22 @@ def test_cuda_device_without_a_gpu_is_a_clear_error(tmp_path, capsys):
     assert "device 'cuda' requested but CUDA is not available. Valid: cpu, auto" in (
         capsys.readouterr().err
     )
+
+
+def test_rollout_flags_are_the_policy_fields_with_their_docs(capsys):
+    from mmil.flags import field_docs
+    from mmil.policies import PolicyConfig
+
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    docs = field_docs(PolicyConfig)
+    for flag, name in (
+        ("--action-steps", "n_action_steps"),
+        ("--inference-steps", "num_inference_steps"),
+        ("--sampler", "sampler"),
+    ):
+        assert f"{flag} " in text and docs[name] in text
+    with pytest.raises(SystemExit):
+        main(["--checkpoint", "x", "--sampler", "ddpm"])  # not a rollout sampler
+    assert "invalid choice: 'ddpm'" in capsys.readouterr().err

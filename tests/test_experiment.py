@@ -2,13 +2,21 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import pytest
 
 from mmil.errors import ConfigError, UnknownVariantError
 from mmil.evaluation.results import EpisodeRecord, EvalResult, VariantResult
-from mmil.experiment import ROWS, comparison_table, main, plan_runs, run_experiment
+from mmil.experiment import (
+    ROWS,
+    comparison_table,
+    main,
+    plan_runs,
+    run_experiment,
+    run_identity,
+)
 
 PICK = "pick_bottle_from_shelf"
 PLACE = "place_banana_on_plate"
@@ -377,3 +385,44 @@ def test_run_identity_keeps_the_hashes_the_committed_records_are_keyed_by(preset
     from mmil.run_config import TrainConfig
 
     assert experiment.run_identity(TrainConfig.preset(preset, **fields)) == identity
+
+
+def test_set_reaches_the_nested_policy_and_a_policy_change_changes_the_identity():
+    from mmil.experiment import _parse_set
+
+    overrides = _parse_set(["policy.num_inference_steps=2", "n_demos=1"])
+    assert overrides == {"policy": {"num_inference_steps": 2}, "n_demos": 1}
+    ((_, _, changed),) = plan_runs("regions", PICK, "smoke", [0], Path("r"), overrides)[:1]
+    ((_, _, plain),) = plan_runs("regions", PICK, "smoke", [0], Path("r"), {"n_demos": 1})[:1]
+    assert changed.policy.num_inference_steps == 2
+    assert run_identity(changed) != run_identity(plain)
+    # The preset's own value is no change: the run keeps its name.
+    ((_, _, same),) = plan_runs(
+        "regions", PICK, "smoke", [0], Path("r"), _parse_set(["policy.horizon=8", "n_demos=1"])
+    )[:1]
+    assert same.run_dir == plain.run_dir
+
+
+@pytest.mark.parametrize(
+    ("item", "match"),
+    [
+        ("policy.horizonz=8", r"unknown PolicyConfig fields \['horizonz'\]"),
+        ("train.policy.horizon=8", "a field is FIELD or policy.FIELD"),
+    ],
+)
+def test_set_refuses_what_names_no_field(tmp_path, capsys, item, match):
+    trainer = FakeTrainer()
+    args = ["overall", "--task", PICK, "--preset", "smoke", "--runs-dir", str(tmp_path)]
+    assert main([*args, "--set", item, "--dry-run"], train_fn=trainer) == 2
+    assert re.search(match, capsys.readouterr().err) and trainer.configs == []
+
+
+def test_flags_naming_a_training_field_carry_its_docs(capsys):
+    from mmil.flags import field_docs
+    from mmil.run_config import TrainConfig
+
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    docs = field_docs(TrainConfig)
+    assert all(docs[name] in text for name in ("steps", "device", "eval_seed", "preset_name"))

@@ -30,7 +30,7 @@ CLI_MODULES = {
 #: Layer -> the module names (or package prefixes) in it.
 LAYERS = {
     "core": ("mmil", "mmil.errors", "mmil.keys", "mmil.atomic", "mmil.locks", "mmil.precision",
-             "mmil.threads", "mmil.devices", "mmil.specs", "mmil.presets"),
+             "mmil.threads", "mmil.devices", "mmil.specs", "mmil.presets", "mmil.flags"),
     "envs": ("mmil.envs",),
     "policies": ("mmil.policies",),
     "data": ("mmil.data",),

@@ -9,7 +9,7 @@ The command line is ``python -m mmil.train`` (:mod:`mmil.train`); in Python::
     train(TrainConfig.preset("cpu", **dataset_fields("data/my_robot"), aug="none"))
 
 Modules: :mod:`mmil.run_config` (TrainConfig, RunConfig, presets; below both training and
-evaluation), :mod:`~mmil.trainers.flags` (argparse from dataclasses), :mod:`~mmil.trainers.sampler`
+evaluation), :mod:`~mmil.trainers.flags` (:mod:`mmil.flags` re-exported), :mod:`~mmil.trainers.sampler`
 (EpisodeWindowSampler, WindowStorage), :mod:`~mmil.trainers.pipeline` and
 :mod:`~mmil.trainers.augmentation` (demos -> masks -> windows -> transforms),
 :mod:`~mmil.trainers.optim` (AdamW, warm-up + cosine, EMA), :mod:`~mmil.trainers.trainer`
