@@ -316,3 +316,32 @@ def test_policy_flags_users_know_come_from_the_policy_fields(capsys):
     for flag, name in (("--method", "method"), ("--crop-size", "image_shape")):
         assert f"{flag} " in help_text and docs[name] in help_text
     assert "--policy-method" not in help_text and "--policy-image-shape" not in help_text
+
+
+def test_one_list_of_fields_that_do_not_change_a_run_serves_resume_and_identity():
+    from mmil import experiment
+    from mmil.run_config import (
+        NEUTRAL_VALUES,
+        OPERATIONAL_FIELDS,
+        RESUMABLE_FIELDS,
+        config_identity,
+        identity_fields,
+    )
+
+    assert set(OPERATIONAL_FIELDS) < set(RESUMABLE_FIELDS)
+    base = TrainConfig.preset("smoke")
+    # What may change on resume but changes what is learned: same checkpoint, another run.
+    longer = base.replace(steps=9)
+    assert identity_fields(longer.to_dict(), resume=True) == identity_fields(
+        base.to_dict(), resume=True
+    )
+    assert experiment.run_identity(longer) != experiment.run_identity(base)
+    # What changes neither.
+    elsewhere = base.replace(device="cpu", keep_checkpoints=7, run_dir="x")
+    assert experiment.run_identity(elsewhere) == experiment.run_identity(base)
+    # A field at its neutral value counts as absent in both: a checkpoint written before the
+    # field existed still resumes.
+    run = RunConfig.resolve(base, 9).to_dict()
+    older = {k: v for k, v in run.items() if k not in NEUTRAL_VALUES}
+    assert config_identity(older) == config_identity(run)
+    assert config_identity({**run, "detector": "gt"}) != config_identity(run)
