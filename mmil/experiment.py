@@ -48,23 +48,22 @@ from mmil.evaluation.comparison import (
 )
 from mmil.evaluation.results import EvalResult
 from mmil.evaluation.scoring import evaluate, resolve_variants
+from mmil.flags import add_dataclass_flags, collect_overrides
 from mmil.keys import CAMERAS, HEAD, IN_HAND
 from mmil.policies.config import PolicyConfig
-from mmil.run_config import RESUMABLE_FIELDS, TrainConfig, task_policy_defaults
+from mmil.run_config import (
+    POLICY_FIELDS_FROM_TRAINING,
+    RESUMABLE_FIELDS,
+    TrainConfig,
+    identity_fields,
+    task_policy_defaults,
+)
 
 log = logging.getLogger(__name__)
 
 EXPERIMENTS: tuple[str, ...] = ("overall", "viewpoints", "regions")
-
-# Fields the trainer lets a resume change (``RESUMABLE_FIELDS``) that still change what is
-# learned, so they stay in a run's identity: the step count sets the learning-rate schedule, the
-# precision the arithmetic.
-_IDENTITY_DESPITE_RESUMABLE = ("steps", "precision")
-
-# Training fields added after records were first committed under results/, with the value that
-# reproduces how those runs were trained: at that value a field stays out of the hash, so adding
-# it does not orphan the records; any other value is part of the run's identity.
-_NEUTRAL_WHEN: dict[str, Any] = {"detector": "color", "tracker": "flow"}
+#: Training fields with a flag of their own (the others through ``--set``).
+_TRAINING_FLAGS: tuple[str, ...] = ("steps", "device")
 
 
 @dataclass(frozen=True)
@@ -123,19 +122,22 @@ def default_train(config: Any) -> Path:
 
 
 def run_identity(config: Any) -> str:
-    """Short hash of what decides what is learned: the training fields (all but where results
-    go, how often to log, checkpoint or evaluate, and on which device) and the policy preset's
-    hyperparameters, so a changed preset is never mistaken for a finished run."""
-    ignored = set(RESUMABLE_FIELDS) - set(_IDENTITY_DESPITE_RESUMABLE)
-    fields = {
-        k: v
-        for k, v in config.to_dict().items()
-        if k not in ignored and not (k in _NEUTRAL_WHEN and v == _NEUTRAL_WHEN[k])
-    }
+    """Short hash of what decides what is learned: the training fields in their flat layout
+    (:meth:`~mmil.run_config.TrainConfig.flat_dict`) but those that do not change a run
+    (:func:`~mmil.run_config.identity_fields`), the policy preset's hyperparameters, so a
+    changed preset is never mistaken for a finished run, and the policy fields set apart from
+    the preset (``--set policy.FIELD=VALUE``; none in the committed records' runs)."""
+    fields = identity_fields(config.flat_dict(), resume=False)
     policy = PolicyConfig.preset(
         config.preset_name, **task_policy_defaults(config.task, config.preset_name)
     )
-    fields["policy_preset"] = policy.to_dict()
+    fields["policy_preset"] = preset = policy.to_dict()
+    chosen = config.policy.to_dict()
+    changed = {
+        k: v for k, v in chosen.items() if k not in POLICY_FIELDS_FROM_TRAINING and v != preset[k]
+    }
+    if changed:
+        fields["policy"] = changed
     text = json.dumps(fields, sort_keys=True)
     return hashlib.sha1(text.encode()).hexdigest()[:10]
 
@@ -410,15 +412,26 @@ def _parse_seeds(text: str, flag: str = "--seeds") -> list[int]:
 
 
 def _parse_set(items: Sequence[str]) -> dict[str, Any]:
+    """``--set`` items as training overrides: ``FIELD=VALUE`` a TrainConfig field (or the
+    policy's method, views, crop_size), ``policy.FIELD=VALUE`` a field of its policy; a value is
+    JSON where it parses (``30``, ``[32, 64]``, ``true``), else the text. The configs check the
+    names and types when the runs are planned."""
     out: dict[str, Any] = {}
     for item in items:
-        key, sep, value = item.partition("=")
+        key, sep, text = item.partition("=")
         if not sep:
-            raise ConfigError(f"--set expects FIELD=VALUE, got {item!r}")
+            raise ConfigError(f"--set expects FIELD=VALUE or policy.FIELD=VALUE, got {item!r}")
         try:
-            out[key.replace("-", "_")] = json.loads(value)
+            value = json.loads(text)
         except json.JSONDecodeError:
-            out[key.replace("-", "_")] = value
+            value = text
+        *path, name = key.replace("-", "_").split(".")
+        if path == ["policy"]:
+            out.setdefault("policy", {})[name] = value
+        elif not path:
+            out[name] = value
+        else:
+            raise ConfigError(f"--set {item!r}: a field is FIELD or policy.FIELD, got {key!r}")
     return out
 
 
@@ -431,18 +444,14 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--task", required=True, help="pick_bottle_from_shelf or place_banana_on_plate"
     )
-    parser.add_argument("--preset", default="cpu", help="training preset (smoke, cpu, paper)")
     parser.add_argument("--seeds", default="0", help="comma-separated training seeds (default 0)")
-    parser.add_argument(
-        "--steps", type=int, default=None, help="override the preset's gradient steps"
-    )
-    parser.add_argument("--device", default=None, help="training device (default: the preset's)")
     parser.add_argument(
         "--set",
         action="append",
         default=[],
         metavar="FIELD=VALUE",
-        help="any other TrainConfig field, e.g. --set n_demos=30",
+        help="any other TrainConfig field, e.g. --set n_demos=30, or policy field, e.g. --set "
+        "policy.num_inference_steps=16 (a value is JSON where it parses)",
     )
     parser.add_argument(
         "--episodes", type=int, default=30, help="evaluation trials per variant (default 30)"
@@ -459,12 +468,6 @@ def build_parser() -> argparse.ArgumentParser:
         default="",
         help="comma-separated row labels to train and evaluate now, e.g. am,am+aug (default: "
         "all); the table shows every row with records",
-    )
-    parser.add_argument(
-        "--eval-seed",
-        type=int,
-        default=0,
-        help="seed of the evaluation trials (same for every run)",
     )
     parser.add_argument(
         "--num-envs", type=int, default=1, help="envs stepped together in evaluation"
@@ -491,6 +494,22 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="only redraw the .md table and the .png chart from the .json records in --out",
     )
+    # The flags that name a training field take its type and docs.
+    add_dataclass_flags(
+        parser,
+        TrainConfig,
+        only=("preset_name", "eval_seed"),
+        renames={"preset_name": "preset"},
+        values={"preset_name": "cpu", "eval_seed": 0},
+        title="training preset and evaluation trials",
+    )
+    add_dataclass_flags(
+        parser,
+        TrainConfig,
+        only=_TRAINING_FLAGS,
+        default_text="the preset's",
+        title="training (overrides of the preset)",
+    )
     return parser
 
 
@@ -504,10 +523,7 @@ def main(argv: Sequence[str] | None = None, train_fn: Callable[[Any], Path] | No
             print(Path(paths["markdown"]).read_text())
             return 0
         overrides = _parse_set(args.set)
-        if args.steps is not None:
-            overrides["steps"] = args.steps
-        if args.device is not None:
-            overrides["device"] = args.device
+        overrides.update(collect_overrides(args, {name: name for name in _TRAINING_FLAGS}))
         seeds = _parse_seeds(args.seeds)
         variants = [v for v in args.variants.split(",") if v]
         results = run_experiment(
