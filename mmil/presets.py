@@ -9,6 +9,10 @@ out as the config tree is: training fields at the top, the policy's under ``"pol
 - ``cpu``: the embedded default (``python -m mmil.train``). Budgeted in gradient steps from
   docs/CALIBRATION.md's calibration (a plain image DP reached 78 % after 2,668 steps at 96x128
   on this 2-core CPU): 3,000 steps of batch 64 with ~90 % random crops (88x116 of 96x128),
+  kept after the step curve of the place ``regions`` experiment (seed 0, 30 paired trials,
+  ``results/regions_place_banana_on_plate.md``): AM + Aug reached 36.7 / 76.7 / 96.7 % ID at
+  1k / 2k / 3k steps against AM only's 83.3 / 93.3 / 96.7 %, so 3,000 is the least budget at
+  which the augmentation costs no ID success (it is also the experiments' preset);
   AdamW 3e-4, 100 warm-up steps, EMA max decay 0.999; the 4-conv small CNN 16-32-64-64
   (strides 2-2-2-1, GroupNorm, spatial softmax with 32 keypoints -> 64-d), UNet (64, 128, 256)
   and 8 DPM-Solver++(2M) steps at inference. PixMix runs online on each sampled batch: with
