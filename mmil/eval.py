@@ -178,10 +178,8 @@ def _environment(
     if args.variants_from is not None:
         if variants:
             raise ConfigError("give --variants or --variants-from, not both")
-        from mmil.evaluation.loading import load_for_evaluation
-
-        task = load_for_evaluation(args.checkpoint, "cpu", step=args.step).task
-        return None, variants_from(args.variants_from, task)
+        # evaluate() checks each variant's task against the checkpoint it loads.
+        return None, variants_from(args.variants_from)
     return None, variants or None
 
 

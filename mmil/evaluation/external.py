@@ -57,8 +57,9 @@ FACTORY_KEYWORDS: tuple[str, ...] = ("variant", "seed", "image_size")
 DEFAULT_VARIANT = "default"
 
 
-def variants_from(spec: str, task: str) -> list[Any]:
-    """The :class:`~mmil.envs.variants.Variant` objects ``spec`` names, checked against ``task``.
+def variants_from(spec: str, task: str | None = None) -> list[Any]:
+    """The :class:`~mmil.envs.variants.Variant` objects ``spec`` names; with ``task``, checked
+    against it (:func:`~mmil.evaluation.evaluate` checks them against its checkpoint's task).
 
     Raises:
         ConfigError: ``spec`` does not import, is not a Variant or a list/tuple/dict of them, a
@@ -86,7 +87,7 @@ def variants_from(spec: str, task: str) -> list[Any]:
             raise ConfigError(
                 f"--variants-from {spec!r} holds a {type(v).__name__}: expected mmil.envs.Variant"
             )
-        if v.task != task:
+        if task is not None and v.task != task:
             raise ConfigError(
                 f"--variants-from {spec!r}: variant {v.name!r} is of task {v.task!r} but the "
                 f"checkpoint's task is {task!r}"

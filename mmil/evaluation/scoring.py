@@ -68,20 +68,19 @@ def _variant_args(
 
     if isinstance(env_fn, ExternalEnv):
         return [(name, name) for name in env_fn.variant_names(variants)]
-    objects = [v for v in variants or () if isinstance(v, Variant)]
-    if not objects:
+    if not any(isinstance(v, Variant) for v in variants or ()):
         return [(name, name) for name in resolve_variants(loaded.task, variants)]
     out: dict[str, Any] = {}
-    for v in variants or ():
-        if isinstance(v, Variant):
-            if v.task != loaded.task:
-                raise ConfigError(
-                    f"variant {v.name!r} is of task {v.task!r}, the checkpoint's task is "
-                    f"{loaded.task!r}"
-                )
-            out[v.name] = v
-        else:
+    for v in variants:
+        if not isinstance(v, Variant):
             out[resolve_variants(loaded.task, [v])[0]] = v
+        elif v.task != loaded.task:
+            raise ConfigError(
+                f"variant {v.name!r} is of task {v.task!r}, the checkpoint's task is "
+                f"{loaded.task!r}"
+            )
+        else:
+            out[v.name] = v
     return list(out.items())
 
 
