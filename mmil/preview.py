@@ -8,7 +8,9 @@ Rolls the scripted expert out for one episode, tracks the task-region masks with
 :class:`mmil.transforms.MaskTracker` (colour-prompt detection at t=0, no privileged data), applies
 :class:`mmil.transforms.FractalPixMix` to the non-task pixels, and writes a PNG grid: one row per
 chosen step; per camera the image, the tracked mask (green) over the image with the simulator's
-ground-truth outline (magenta, for reference only), and the augmented image.
+ground-truth outline (magenta, for reference only), and the augmented image (with
+``--colour-p``, also colour-shifted by :class:`mmil.transforms.MaskedColourShift`, as training
+with ``--aug-colour-p``).
 """
 
 from __future__ import annotations
@@ -141,6 +143,12 @@ def _parser() -> argparse.ArgumentParser:
         default="flow",
         help="mask tracker: flow, flow:grabcut, sam2:CHECKPOINT[@CONFIG] or package.module:Class",
     )
+    parser.add_argument(
+        "--colour-p",
+        type=float,
+        default=0.0,
+        help="probability of the colour shift after PixMix (training's --aug-colour-p)",
+    )
     return parser
 
 
@@ -155,17 +163,19 @@ def preview(
     out: Path = Path("preview.png"),
     detector: str = "color",
     tracker: str = "flow",
+    colour_p: float = 0.0,
 ) -> tuple[Path, list[int], int]:
     """Write the preview PNG of one expert episode; returns (path, steps shown, episode length).
 
     Raises:
         UnknownTaskError, UnknownVariantError: listing the valid names.
-        ConfigError: a negative seed, a scale below 1, a step outside the episode, or a bad
-            detector / tracker spec (``mmil.transforms.selection``).
+        ConfigError: a negative seed, a scale below 1, a step outside the episode, a colour
+            probability outside [0, 1], or a bad detector / tracker spec
+            (``mmil.transforms.selection``).
         OutputPathError: ``out`` cannot be written (checked before the rollout).
     """
     from mmil.envs.variants import get_variant
-    from mmil.transforms import FractalPixMix, MaskTracker
+    from mmil.transforms import FractalPixMix, MaskedColourShift, MaskTracker
     from mmil.transforms.selection import make_detector, make_tracker
 
     get_variant(task, variant)  # validates both names
@@ -174,6 +184,11 @@ def preview(
         raise ConfigError(f"need --seed >= 0 and --scale >= 1, got {seed}, {scale}")
     if steps is not None and min(steps) < 0:
         raise ConfigError(f"--steps must be >= 0, got {list(steps)}")
+    augmented = [("augmented", c) for c in CAMERAS]
+    # Built before the rollout so that a bad probability is refused first.
+    shift = MaskedColourShift(
+        in_keys=augmented, mask_keys=[mask_key(c) for c in CAMERAS], p=colour_p, seed=seed
+    )
     ensure_writable_file(out, "--out")
     episode = expert_episode(task, variant, seed, image_size)
     # OOD variants may hide the objects from the colour prompts: show that, do not refuse it.
@@ -182,12 +197,12 @@ def preview(
     )(episode)
     pixmix = FractalPixMix(
         in_keys=[rgb_key(c) for c in CAMERAS],
-        out_keys=[("augmented", c) for c in CAMERAS],
+        out_keys=augmented,
         num_fractals=32,
         fractal_size=128,
         seed=seed,
     )
-    episode = pixmix(episode)
+    episode = shift(pixmix(episode))
     length = episode.batch_size[0]
     chosen = list(steps) if steps else np.linspace(0, length - 1, 5).astype(int).tolist()
     outside = [t for t in chosen if t >= length]
@@ -207,7 +222,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         path, steps, length = preview(
             args.task, args.variant, seed=args.seed, steps=args.steps,
             image_size=args.image_size, scale=args.scale, out=args.out,
-            detector=args.detector, tracker=args.tracker,
+            detector=args.detector, tracker=args.tracker, colour_p=args.colour_p,
         )  # fmt: skip
         print(f"wrote {path} ({len(steps)} steps of a {length}-step episode)")
         return 0

@@ -95,7 +95,7 @@ OPERATIONAL_FIELDS: tuple[str, ...] = tuple(
 #: directories), with the value that reproduces how those runs were trained: at that value a
 #: field counts as absent, so adding it neither orphans a record nor refuses a resume; any
 #: other value is part of the run.
-NEUTRAL_VALUES: dict[str, Any] = {"detector": "color", "tracker": "flow"}
+NEUTRAL_VALUES: dict[str, Any] = {"detector": "color", "tracker": "flow", "aug_colour_p": 0.0}
 
 
 def identity_fields(train: dict[str, Any], *, resume: bool) -> dict[str, Any]:
@@ -155,6 +155,12 @@ class TrainConfig:
     background changes between two frames 0.1 s apart, which no camera ever shows. Online mode
     only (the offline copies were drawn per frame). Run configs written before this field
     existed load with it off, as they were trained."""
+    aug_colour_p: float = 0.0
+    """Beyond the paper: probability that a window's non-task pixels also get a random colour
+    shift after fractal PixMix (hue rotated over the whole circle, saturation x0.33-3, brightness
+    x0.7-1.3; one map per window shared by its cameras, :class:`mmil.transforms.MaskedColourShift`),
+    for scenes of strong unseen colours, which PixMix alone does not produce. 0 (default): off,
+    the paper's recipe. Needs ``aug fractal`` in the online mode."""
     aug_keep_robot: bool = False
     """Also keep the robot's own pixels (the demos' robot masks) out of PixMix, so the policy
     still sees its gripper; off by default as in the paper (object-only masks), since the
@@ -294,6 +300,14 @@ class TrainConfig:
             raise ConfigError(f"ema_max_decay must lie in [0, 1), got {self.ema_max_decay}")
         if not 0.0 <= self.aug_p <= 1.0:
             raise ConfigError(f"aug_p must lie in [0, 1], got {self.aug_p}")
+        if not 0.0 <= self.aug_colour_p <= 1.0:
+            raise ConfigError(f"aug_colour_p must lie in [0, 1], got {self.aug_colour_p}")
+        if self.aug_colour_p > 0 and (self.aug, self.aug_mode) != ("fractal", "online"):
+            raise ConfigError(
+                f"aug_colour_p={self.aug_colour_p:g} needs aug fractal in the online mode (the "
+                f"colour shift runs after the online PixMix), got aug {self.aug!r}, aug mode "
+                f"{self.aug_mode!r}; valid: aug fractal, aug mode online, or aug_colour_p 0"
+            )
         if self.lr <= 0 or self.grad_clip < 0:
             raise ConfigError(f"lr must be > 0 and grad_clip >= 0, got {self.lr}, {self.grad_clip}")
         if self.weight_decay < 0 or self.ema_power <= 0:

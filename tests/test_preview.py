@@ -39,6 +39,7 @@ def test_writes_a_grid_with_one_row_per_step(tmp_path, fake_episode, capsys):
         (["--seed", "-1"], "need --seed >= 0 and --scale >= 1"),
         (["--tracker", "kalman"], "tracker 'kalman' is not a valid spec. Valid forms: flow"),
         (["--detector", "color:"], "detector 'color:' names no prompt"),
+        (["--colour-p", "2"], "MaskedColourShift: p=2.0 is out of range [0, 1]"),
     ],
 )
 def test_bad_inputs_exit_2_on_stderr(tmp_path, fake_episode, capsys, flags, match):
@@ -54,3 +55,16 @@ def test_the_same_colour_mask_variant_and_a_chosen_detector_are_accepted(tmp_pat
     flags = ["--variant", "lookalike_blue", "--detector", "color:blue bottle", "--out", str(out)]
     assert main([*flags, "--tracker", "flow:grabcut", "--steps", "0", "5"]) == 0
     assert out.is_file()
+
+
+def test_colour_shift_changes_the_augmented_column_only(tmp_path, fake_episode):
+    plain, shifted = tmp_path / "plain.png", tmp_path / "shifted.png"
+    assert main(["--steps", "0", "--scale", "1", "--out", str(plain)]) == 0
+    assert main(["--steps", "0", "--scale", "1", "--colour-p", "1", "--out", str(shifted)]) == 0
+    a, b = cv2.imread(str(plain)), cv2.imread(str(shifted))
+    width = a.shape[1] // 6  # per camera: image, mask, augmented
+    differs = [
+        (a[18:, i * width : (i + 1) * width] != b[18:, i * width : (i + 1) * width]).any()
+        for i in range(6)
+    ]
+    assert differs == [False, False, True, False, False, True]

@@ -90,3 +90,44 @@ def test_online_pixmix_gives_the_frames_of_a_window_one_plan_when_asked(demos, s
     for cam in cfg.views:
         image = out.get(keys.rgb_key(cam))
         assert torch.equal(image[:, 0], image[:, 1]) == same_window
+
+
+def test_colour_shift_follows_pixmix_on_the_same_masks_when_asked(demos):
+    from mmil.transforms import FractalPixMix, MaskedColourShift
+
+    cfg = TrainConfig.preset("smoke", crop_size=SIZE, aug_colour_p=1.0, progress=False)
+    _, _, transforms = prepare_augmentation(load_demos(demos), cfg, build=True)
+    assert [type(t) for t in transforms[1:]] == [FractalPixMix, MaskedColourShift]
+    assert transforms[2].mask_keys == transforms[1].mask_keys and transforms[2].sample_dims == 1
+    frames = _frames(demos)
+    out = Compose(*transforms)(frames.clone())
+    for cam in cfg.views:
+        image, orig = out.get(keys.rgb_key(cam)), frames.get(keys.rgb_key(cam))
+        task = frames.get(keys.mask_key(cam)).expand_as(orig)
+        assert torch.equal(image[task], orig[task])
+    off = TrainConfig.preset("smoke", crop_size=SIZE, progress=False)
+    _, _, plain = prepare_augmentation(load_demos(demos), off, build=True)
+    assert not any(isinstance(t, MaskedColourShift) for t in plain)
+
+
+@pytest.mark.parametrize(
+    ("fields", "match"),
+    [
+        ({"aug_colour_p": -0.1}, r"aug_colour_p must lie in \[0, 1\], got -0.1"),
+        ({"aug_colour_p": 0.5, "aug": "none"}, "aug_colour_p=0.5 needs aug fractal"),
+        ({"aug_colour_p": 0.5, "aug_mode": "offline"}, "aug mode 'offline'"),
+    ],
+)
+def test_colour_shift_settings_that_cannot_run_are_refused(fields, match):
+    from mmil.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=match):
+        TrainConfig.preset("smoke", **fields)
+
+
+def test_colour_shift_off_leaves_the_run_identity_unchanged():
+    from mmil.experiment import run_identity
+
+    base = TrainConfig.preset("cpu")
+    assert run_identity(TrainConfig.preset("cpu", aug_colour_p=0.0)) == run_identity(base)
+    assert run_identity(TrainConfig.preset("cpu", aug_colour_p=0.5)) != run_identity(base)

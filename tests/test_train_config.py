@@ -303,7 +303,13 @@ def test_the_policy_is_nested_and_its_fields_are_defined_once():
 def test_the_flat_layout_is_the_one_before_the_nesting():
     legacy = json.loads(BEFORE_NESTING.read_text())["train"]
     run = RunConfig.from_dict(json.loads(BEFORE_NESTING.read_text()))
-    assert run.train.flat_dict() == legacy
+    from mmil.run_config import NEUTRAL_VALUES
+
+    flat = run.train.flat_dict()
+    # Fields added since load at their neutral value (how that run was trained).
+    added = {k for k in flat.keys() - legacy.keys() if flat[k] == NEUTRAL_VALUES.get(k, object())}
+    assert added == {"aug_colour_p"}
+    assert {k: v for k, v in flat.items() if k not in added} == legacy
 
 
 def test_policy_flags_users_know_come_from_the_policy_fields(capsys):

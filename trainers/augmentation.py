@@ -12,6 +12,9 @@ PixMix, either
   choosing the original or one of the copies per sample at sample time (the paper's
   "augmented dataset").
 
+With ``aug_colour_p > 0`` (online only, beyond the paper) a
+:class:`mmil.transforms.MaskedColourShift` follows PixMix on the same masks.
+
 The random crop (:class:`mmil.transforms.RandomCrop`) uses one offset for all time steps of a
 window, like the DP reference; online it runs before PixMix (images and masks together, so
 PixMix touches fewer pixels), offline after the picker.
@@ -86,7 +89,18 @@ def prepare_augmentation(
             dataset_dir, cfg, seed + 1, in_keys=image_keys, mask_keys=mask_keys,
             keep_keys=robot_keys or None, sample_dims=1 if cfg.aug_same_window else None,
         )  # fmt: skip
-        return Augmentation([masks], mask_keys + robot_keys, [crop, pixmix])
+        shift = []
+        if cfg.aug_colour_p > 0:
+            from mmil.transforms.colour_shift import MaskedColourShift
+
+            shift = [
+                MaskedColourShift(
+                    in_keys=image_keys, mask_keys=mask_keys, keep_keys=robot_keys or None,
+                    p=cfg.aug_colour_p, seed=seed + 2,
+                    sample_dims=1 if cfg.aug_same_window else None,
+                )
+            ]  # fmt: skip
+        return Augmentation([masks], mask_keys + robot_keys, [crop, pixmix, *shift])
     from mmil.transforms.augmented_dataset import (
         SampleAugmentedCopy,
         augment_dataset,

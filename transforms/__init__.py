@@ -9,7 +9,8 @@ Two concepts, one module each:
 - augmentation: :func:`generate_fractals` / :class:`FractalBank` (IFS fractals), the
   :class:`FractalPixMix` transform (PixMix of non-task pixels only), :func:`augment_dataset` +
   :class:`SampleAugmentedCopy` (the offline "augmented dataset" mode), :class:`RandomCrop` and
-  :func:`make_center_crop`.
+  :func:`make_center_crop`, and (beyond the paper) :class:`MaskedColourShift`, a random hue,
+  saturation and brightness map of the non-task pixels after PixMix.
 
 Examples:
     >>> from mmil.keys import rgb_key
@@ -35,6 +36,7 @@ from .trackers import FlowColorTracker, Tracker  # noqa: F401
 # isort: split
 from .augment_ops import OPS as AUGMENT_OPS  # noqa: F401
 from .augmented_dataset import SampleAugmentedCopy, augment_dataset, load_augmented  # noqa: F401
+from .colour_shift import MaskedColourShift, apply_colour_matrices, colour_matrices  # noqa: F401
 from .crop import RandomCrop, make_center_crop  # noqa: F401
 from .fractals import FractalBank, generate_fractals  # noqa: F401
 from .pixmix import FractalPixMix, fractal_pixmix  # noqa: F401

@@ -79,7 +79,10 @@ def check_image_and_mask(
 
 
 class ImageTransform(Transform):
-    """Base of transforms that treat env outputs and sampled batches alike."""
+    """Base of transforms that treat env outputs and sampled batches alike.
+
+    Its observation spec is that of a shape-preserving transform: an out key other than its in
+    key gets a copy of the in key's spec (transforms that change shapes override it)."""
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         return self._call(tensordict)
@@ -88,3 +91,9 @@ class ImageTransform(Transform):
         self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
     ) -> TensorDictBase:
         return self._call(tensordict_reset)
+
+    def transform_observation_spec(self, observation_spec):
+        for in_key, out_key in zip(self.in_keys, self.out_keys):
+            if out_key != in_key and in_key in observation_spec.keys(True, True):
+                observation_spec[out_key] = observation_spec[in_key].clone()
+        return observation_spec

@@ -457,9 +457,3 @@ class FractalPixMix(ImageTransform):
         samples = int(np.prod(lead[: self.sample_dims], dtype=np.int64))
         frames = int(np.prod(lead[self.sample_dims :], dtype=np.int64))
         return torch.arange(samples).repeat_interleave(frames)
-
-    def transform_observation_spec(self, observation_spec):
-        for in_key, out_key in zip(self.in_keys, self.out_keys):
-            if out_key != in_key and in_key in observation_spec.keys(True, True):
-                observation_spec[out_key] = observation_spec[in_key].clone()
-        return observation_spec
