@@ -15,7 +15,8 @@ Rows per experiment (the paper's tables):
 
 Each (row, training seed) is one training run in ``--runs-dir``, named after a hash of its
 resolved training config: the same config always maps to the same directory, and a run whose
-final checkpoint exists is not trained again. Every run is evaluated with the same
+final checkpoint exists is not trained again, also when another row of the same config trained
+it (viewpoints' ``both`` is the ``am+aug`` of the other two experiments). Every run is evaluated with the same
 ``--eval-seed``, so trial i starts from the same state for every row and seed (paired). The
 ``--out`` folder (default ``results/``) gets ``<experiment>_<task>.json`` (every run's trials,
 :mod:`mmil.evaluation.comparison`), ``.md`` (the table beside the paper's numbers, with Wilson
@@ -28,6 +29,7 @@ be completed over several sittings; ``--render`` redraws the ``.md`` and ``.png`
 from __future__ import annotations
 
 import argparse
+import glob
 import hashlib
 import json
 import logging
@@ -148,6 +150,13 @@ def is_finished(run_dir: Path, steps: int) -> bool:
     return layout.checkpoint_path(run_dir, steps).is_file()
 
 
+def _finished_twin(runs_dir: Path, task: str, seed: int, identity: str, steps: int) -> Path | None:
+    """A finished run of the same identity under another row's name, e.g. viewpoints' ``both``
+    is the ``am+aug`` row of ``overall`` and ``regions``: one training serves all three."""
+    twins = sorted(Path(runs_dir).glob(f"{glob.escape(task)}-*-s{seed}-{identity}"))
+    return next((twin for twin in twins if is_finished(twin, steps)), None)
+
+
 def plan_runs(
     experiment: str,
     task: str,
@@ -170,10 +179,10 @@ def plan_runs(
                 "seed": seed,
             }
             cfg = TrainConfig.preset(preset, **fields)
-            name = f"{task}-{row.label.replace('+', '_')}-s{seed}-{run_identity(cfg)}"
-            cfg = TrainConfig.preset(
-                preset, **fields, run_dir=str(runs_dir / name), final_eval=False
-            )
+            identity = run_identity(cfg)
+            name = f"{task}-{row.label.replace('+', '_')}-s{seed}-{identity}"
+            run_dir = _finished_twin(runs_dir, task, seed, identity, cfg.steps) or runs_dir / name
+            cfg = TrainConfig.preset(preset, **fields, run_dir=str(run_dir), final_eval=False)
             plan.append((row, seed, cfg))
     return plan
 

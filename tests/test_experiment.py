@@ -426,3 +426,23 @@ def test_flags_naming_a_training_field_carry_its_docs(capsys):
     text = " ".join(capsys.readouterr().out.split())
     docs = field_docs(TrainConfig)
     assert all(docs[name] in text for name in ("steps", "device", "eval_seed", "preset_name"))
+
+
+def test_a_row_of_the_same_config_reuses_the_run_another_row_finished(tmp_path):
+    trainer, evaluator = FakeTrainer(), FakeEvaluator()
+    kwargs = dict(
+        preset="smoke", episodes=4, runs_dir=tmp_path, train_fn=trainer, eval_fn=evaluator
+    )
+    run_experiment("regions", PICK, rows=["am+aug"], **kwargs)
+    (am_aug,) = [Path(c.run_dir) for c in trainer.configs]
+    run_experiment("viewpoints", PICK, **kwargs)
+    # viewpoints' 'both' is regions' 'am+aug' (same identity): only the one-camera rows train.
+    assert [c.views for c in trainer.configs[1:]] == [("in_hand",), ("head",)]
+    both = {
+        row.label: cfg for row, _, cfg in plan_runs("viewpoints", PICK, "smoke", [0], tmp_path, {})
+    }
+    assert Path(both["both"].run_dir) == am_aug
+    # An unfinished twin is not borrowed: the row trains under its own name.
+    (am_aug / "checkpoints").rename(am_aug / "moved")
+    again = plan_runs("viewpoints", PICK, "smoke", [0], tmp_path, {})
+    assert Path(again[2][2].run_dir).name.startswith(f"{PICK}-both-s0-")
