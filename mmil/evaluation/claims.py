@@ -25,6 +25,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
+from mmil.errors import ConfigError
 from mmil.evaluation.paper import PAPER_RESULTS, PICK, PLACE, ROW_TITLES, VARIANT_TITLES
 from mmil.evaluation.results import EvalResult, VariantResult
 from mmil.evaluation.stats import paired_difference_interval
@@ -224,10 +225,29 @@ def paired_counts(
             va, vb = _variant(a, name), _variant(b, name)
             if va is None or vb is None:
                 continue
-            outcome_b = {r.trial: r.success for r in vb.records}
-            for r in va.records:
-                if r.trial in outcome_b:
-                    counts[2 * (not r.success) + (not outcome_b[r.trial])] += 1
+            counts = [c + d for c, d in zip(counts, variant_pair_counts(va, vb))]
+    return counts[0], counts[1], counts[2], counts[3]
+
+
+def variant_pair_counts(a: VariantResult, b: VariantResult) -> tuple[int, int, int, int]:
+    """(both, only a, only b, neither) over the trial indices both results hold.
+
+    Raises:
+        ConfigError: a trial index started from another seed on the two sides (the results
+            were not evaluated with the same trial seed, so they do not pair).
+    """
+    other = {r.trial: r for r in b.records}
+    counts = [0, 0, 0, 0]
+    for record in a.records:
+        twin = other.get(record.trial)
+        if twin is None:
+            continue
+        if twin.seed != record.seed:
+            raise ConfigError(
+                f"trial {record.trial} of variant {a.name!r} started from seed {record.seed} in "
+                f"A and {twin.seed} in B: not the same trials (evaluate both with the same --seed)"
+            )
+        counts[2 * (not record.success) + (not twin.success)] += 1
     return counts[0], counts[1], counts[2], counts[3]
 
 

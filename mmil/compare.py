@@ -1,0 +1,200 @@
+"""Compare two evaluations on the same trials: per variant, both rates and their paired difference.
+
+Usage::
+
+    python -m mmil.compare runs/colour runs/default            # run dirs (their eval/results.json)
+    python -m mmil.compare a/results.json results/regions_pick_bottle_from_shelf.json:am+aug
+    python -m mmil.compare A B --names "colour shift" default --out compare.md
+
+Each side is an evaluation's ``results.json`` (``python -m mmil.eval``), a run directory (its
+``eval/results.json``), or ``RECORDS.json:ROW[@SEED]``, a row of an experiment's records
+(``python -m mmil.experiment``; the seed may be left out when the row has one). Trial ``i`` of a
+variant is paired with trial ``i`` of the other side, and only if both started from the same
+seed: evaluations made with the same ``--seed`` meet the same initial states, others are refused.
+The difference carries the Bonett-Price interval of paired proportions
+(:func:`mmil.evaluation.stats.paired_difference_interval`), which uses the discordant trials only
+and is narrower than comparing the two Wilson intervals when the two policies agree on most
+trials.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from mmil.atomic import atomic_write_text, ensure_writable_file
+from mmil.errors import ConfigError, run_cli
+from mmil.evaluation.claims import variant_pair_counts
+from mmil.evaluation.comparison import ExperimentRecords
+from mmil.evaluation.results import EvalResult, VariantResult
+from mmil.evaluation.stats import paired_difference_interval
+
+#: Where ``python -m mmil.eval`` writes its results inside a run directory.
+RUN_RESULTS = Path("eval") / "results.json"
+
+
+@dataclass(frozen=True)
+class Row:
+    """One variant's comparison: rates of A and B, A minus B with its interval, pair count."""
+
+    variant: str
+    a: VariantResult
+    b: VariantResult
+    difference: float
+    low: float
+    high: float
+    pairs: int
+
+    @property
+    def verdict(self) -> str:
+        """``A above`` / ``B above`` when the interval excludes 0, else ``level``."""
+        return "A above" if self.low > 0 else "B above" if self.high < 0 else "level"
+
+
+def load_side(spec: str) -> EvalResult:
+    """The evaluation named by ``spec`` (module docstring).
+
+    Raises:
+        ConfigError: the file or row does not exist, or the seed is ambiguous; the message lists
+            what there is.
+        CheckpointError: the file cannot be read as results or records.
+    """
+    path, row = spec, ""
+    if ".json:" in spec:
+        head, _, row = spec.rpartition(".json:")
+        path = head + ".json"
+    target = Path(path)
+    if target.is_dir():
+        target = target / RUN_RESULTS
+        if not target.is_file():
+            raise ConfigError(
+                f"{spec!r} is a folder without {RUN_RESULTS}: evaluate it first "
+                f"(python -m mmil.eval --checkpoint {path})"
+            )
+    if not target.is_file():
+        raise ConfigError(
+            f"{spec!r} names no results: give a results.json, a run directory or RECORDS.json:ROW"
+        )
+    if not row:
+        return EvalResult.load_json(target)
+    return _record_row(ExperimentRecords.load(target), row, spec)
+
+
+def _record_row(records: ExperimentRecords, row: str, spec: str) -> EvalResult:
+    label, _, seed_text = row.partition("@")
+    planned = records.planned()
+    if label not in planned or not planned[label]:
+        measured = ", ".join(k for k, v in planned.items() if v) or "none"
+        raise ConfigError(f"{spec!r}: no measured row {label!r}. Measured rows: {measured}")
+    seeds = planned[label]
+    if seed_text:
+        try:
+            seed = int(seed_text)
+        except ValueError:
+            raise ConfigError(f"{spec!r}: seed {seed_text!r} is not an integer") from None
+        if seed not in seeds:
+            raise ConfigError(
+                f"{spec!r}: row {label!r} has no seed {seed}. Its seeds: "
+                f"{', '.join(map(str, seeds))}"
+            )
+        return seeds[seed]
+    if len(seeds) > 1:
+        raise ConfigError(
+            f"{spec!r}: row {label!r} has seeds {', '.join(map(str, seeds))}; name one as "
+            f"{label}@SEED"
+        )
+    return next(iter(seeds.values()))
+
+
+def compare(a: EvalResult, b: EvalResult, variants: Sequence[str] | None = None) -> list[Row]:
+    """One :class:`Row` per variant both evaluations measured (or per ``variants``).
+
+    Raises:
+        ConfigError: the tasks differ, a named variant is missing on a side, no variant is
+            shared, or a paired trial started from another seed on the two sides.
+    """
+    if a.task != b.task:
+        raise ConfigError(f"the evaluations are of different tasks: {a.task!r} and {b.task!r}")
+    names_a, names_b = [v.name for v in a.variants], {v.name for v in b.variants}
+    shared = [n for n in names_a if n in names_b]
+    if variants:
+        for name in variants:
+            if name not in shared:
+                raise ConfigError(
+                    f"variant {name!r} is not measured on both sides. Valid choices: "
+                    f"{', '.join(shared) or 'none'}"
+                )
+        shared = list(variants)
+    if not shared:
+        raise ConfigError(
+            f"no variant is measured on both sides: A has {', '.join(names_a) or 'none'}, "
+            f"B has {', '.join(sorted(names_b)) or 'none'}"
+        )
+    return [_row(a.variant(name), b.variant(name)) for name in shared]
+
+
+def _row(a: VariantResult, b: VariantResult) -> Row:
+    counts = variant_pair_counts(a, b)
+    if not sum(counts):
+        raise ConfigError(f"variant {a.name!r}: the two sides share no trial index")
+    difference, low, high = paired_difference_interval(*counts)
+    return Row(a.name, a, b, difference, low, high, sum(counts))
+
+
+def markdown(rows: Sequence[Row], names: tuple[str, str]) -> str:
+    """The comparison as a Markdown table (rates with Wilson 95 % intervals, in %)."""
+    a, b = names
+    lines = [
+        f"| variant | {a} | {b} | {a} minus {b} [95 % paired] | pairs | verdict |",
+        "|---|---|---|---|---|---|",
+    ]
+    for row in rows:
+        cells = [row.variant, _rate(row.a), _rate(row.b)]
+        cells.append(f"{100 * row.difference:+.1f} [{100 * row.low:+.1f}, {100 * row.high:+.1f}]")
+        verdict = {"A above": f"{a} above", "B above": f"{b} above"}.get(row.verdict, "level")
+        cells += [str(row.pairs), verdict]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _rate(result: VariantResult) -> str:
+    low, high = result.interval
+    return f"{100 * result.rate:.1f} [{100 * low:.1f}, {100 * high:.1f}] ({result.successes}/{result.episodes})"
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="python -m mmil.compare",
+        description="Compare two evaluations of one task on the same trials (paired).",
+    )
+    for side in ("a", "b"):
+        parser.add_argument(side, help="results.json, a run directory, or RECORDS.json:ROW[@SEED]")
+    parser.add_argument("--names", nargs=2, metavar=("A", "B"), help="column names (default A B)")
+    parser.add_argument("--variants", default="", help="comma-separated (default: all shared)")
+    parser.add_argument("--out", type=Path, help="also write the table to this Markdown file")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``python -m mmil.compare``; returns the exit code (2 for a user error)."""
+    args = _parser().parse_args(argv)
+
+    def body() -> int:
+        if args.out is not None:
+            ensure_writable_file(args.out, "--out")
+        a, b = load_side(args.a), load_side(args.b)
+        rows = compare(a, b, [v for v in args.variants.split(",") if v] or None)
+        text = markdown(rows, tuple(args.names) if args.names else ("A", "B"))
+        if args.out is not None:
+            atomic_write_text(args.out, text)
+        print(text, end="")
+        return 0
+
+    return run_cli(body)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
