@@ -19,7 +19,7 @@ itself (privileged, for measuring only); the trackers never see it after t=0.
 
 Usage::
 
-    python benchmarks/masks.py --episodes 3 [--cache /tmp/mask-episodes]
+    python benchmarks/masks.py --episodes 3 [--cache /tmp/mask-episodes] [--tracker flow:rigid]
 """
 
 from __future__ import annotations
@@ -37,11 +37,11 @@ from mmil.envs.render import CameraRig
 from mmil.envs.scene import TASK_OBJECTS, geom_ids_with_prefix
 from mmil.envs.variants import MASK_VARIANTS, Variant, get_variant
 from mmil.transforms import (
-    FlowColorTracker,
     GroundTruthDetector,
     MaskTracker,
     Tracker,
 )
+from mmil.transforms.selection import make_tracker
 from tqdm import tqdm
 
 from mmil.keys import ACTION, CAMERAS, NEXT, gt_mask_key, rgb_key, robot_mask_key
@@ -161,7 +161,9 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0, help="first env seed")
     parser.add_argument("--image-size", type=int, nargs=2, default=(96, 128), metavar=("H", "W"))
     parser.add_argument(
-        "--refine", default="none", choices=("none", "grabcut"), help="tracker outline refinement"
+        "--tracker",
+        default="flow",
+        help="flow tracker spec of the gt@t0 and colour rows: flow, flow:rigid, flow:grabcut, ...",
     )
     parser.add_argument("--cache", default=None, help="folder keeping the collected episodes")
     args = parser.parse_args()
@@ -176,16 +178,19 @@ def main() -> None:
         for i in range(args.episodes):
             steps, objects = cached_collect(cache, task, variant, args.seed + 1000 * i + 1, size)
             data.setdefault(task, []).append((variant.name, steps, objects))
+    if not args.tracker.startswith("flow"):
+        parser.error(f"--tracker {args.tracker!r}: this benchmark compares flow trackers")
+    make_tracker(args.tracker)  # a bad spec fails before the collection
     methods = {
         "gt@t0": lambda task: MaskTracker(
-            detector=GroundTruthDetector(), tracker=FlowColorTracker(refine=args.refine)
+            detector=GroundTruthDetector(), tracker=make_tracker(args.tracker)
         ),
-        "colour": lambda task: MaskTracker(task=task, tracker=FlowColorTracker(refine=args.refine)),
+        "colour": lambda task: MaskTracker(task=task, tracker=make_tracker(args.tracker)),
         "flow": lambda task: MaskTracker(detector=GroundTruthDetector(), tracker=FlowOnlyTracker()),
     }
     print(
         f"\n{sum(len(v) for v in data.values())} episodes, {sum(s.batch_size[0] for v in data.values() for _, s, _ in v)} steps, "
-        f"{size[0]}x{size[1]}, refine={args.refine}; CPU shared with other jobs: fps is noisy"
+        f"{size[0]}x{size[1]}, tracker {args.tracker}; CPU shared with other jobs: fps is noisy"
     )
     print(f"{'method':16} {'object':7} {'camera':8} {'mean':>6} {'p10':>6} {'<0.3':>6} {'n':>5}")
     summary, per_variant = {}, {}

@@ -141,7 +141,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--tracker",
         default="flow",
-        help="mask tracker: flow, flow:grabcut, sam2:CHECKPOINT[@CONFIG] or package.module:Class",
+        help="mask tracker: flow, flow:grabcut, flow:rigid[+grabcut], sam2:CHECKPOINT[@CONFIG] or "
+        "package.module:Class",
     )
     parser.add_argument(
         "--colour-p",

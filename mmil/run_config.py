@@ -171,8 +171,8 @@ class TrainConfig:
     """t=0 detector of the task masks: color (the task's colour prompts), color:PROMPT[;...],
     gt (simulator ground truth) or package.module:Class (``mmil.transforms.selection``)."""
     tracker: str = "flow"
-    """Tracker of the task masks: flow, flow:grabcut, sam2:CHECKPOINT[@CONFIG] or
-    package.module:Class (``mmil.transforms.selection``)."""
+    """Tracker of the task masks: flow, flow:grabcut, flow:rigid[+grabcut] (rigid part templates),
+    sam2:CHECKPOINT[@CONFIG] or package.module:Class (``mmil.transforms.selection``)."""
     preset_name: str = "cpu"
     """Preset this config started from (smoke, cpu or paper: the training and policy values of
     mmil.presets)."""

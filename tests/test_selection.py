@@ -31,6 +31,9 @@ def test_detector_specs_build_what_they_name():
 def test_tracker_specs_build_what_they_name(tmp_path):
     assert make_tracker("flow").refine == "none"
     assert make_tracker("flow:grabcut").refine == "grabcut"
+    both = make_tracker("flow:rigid+grabcut")
+    assert (both.refine, both.parts) == ("grabcut", "rigid")
+    assert make_tracker("flow:rigid").parts == "rigid" and make_tracker("flow").parts == "none"
     ckpt = tmp_path / "sam2.1_hiera_small.pt"
     ckpt.write_bytes(b"")
     sam = make_tracker(f"sam2:{ckpt}")
@@ -46,7 +49,9 @@ def test_tracker_specs_build_what_they_name(tmp_path):
         ("detector", "color:", "names no prompt"),
         ("detector", "nowhere.module:Thing", "cannot be imported"),
         ("detector", "mmil.transforms:FlowColorTracker", "not a subclass of"),
-        ("tracker", "optical-flow", "Valid forms: flow, flow:grabcut"),
+        ("tracker", "optical-flow", r"Valid forms: flow, flow:OPTION\[\+OPTION\]"),
+        ("tracker", "flow:soft", "'soft' is not one"),
+        ("tracker", "flow:rigid+rigid", "options must be distinct ones of grabcut, rigid"),
         ("tracker", "sam2:sam2.1_hiera_tiny.pt", "does not exist"),
     ],
 )

@@ -10,8 +10,9 @@ Detector specs (``--detector``):
 
 Tracker specs (``--tracker``):
 
-- ``flow``: :class:`~mmil.transforms.trackers.FlowColorTracker`; ``flow:grabcut`` with GrabCut
-  outlines;
+- ``flow``: :class:`~mmil.transforms.trackers.FlowColorTracker`; ``flow:OPTION[+OPTION]`` with
+  options ``grabcut`` (GrabCut outlines) and ``rigid`` (rigid part templates,
+  :mod:`~mmil.transforms.part_template`), e.g. ``flow:rigid`` or ``flow:rigid+grabcut``;
 - ``sam2:CHECKPOINT[@CONFIG]``: :class:`~mmil.transforms.sam2_tracker.Sam2Tracker` with your
   SAM 2 checkpoint; the config follows from an official checkpoint's file name
   (``sam2.1_hiera_tiny.pt`` -> ``configs/sam2.1/sam2.1_hiera_t.yaml``) or is given after ``@``;
@@ -32,7 +33,12 @@ from .detectors import TASK_PROMPTS, ColorPromptDetector, Detector, GroundTruthD
 from .trackers import FlowColorTracker, Tracker
 
 DETECTOR_FORMS = "color, color:PROMPT[;PROMPT...], gt or package.module:Class"
-TRACKER_FORMS = "flow, flow:grabcut, sam2:CHECKPOINT[@CONFIG] or package.module:Class"
+TRACKER_FORMS = (
+    "flow, flow:OPTION[+OPTION] (options grabcut, rigid), sam2:CHECKPOINT[@CONFIG] or "
+    "package.module:Class"
+)
+#: Options of the ``flow`` tracker spec: the FlowColorTracker argument each one sets.
+FLOW_OPTIONS = {"grabcut": ("refine", "grabcut"), "rigid": ("parts", "rigid")}
 
 _SAM2_SIZES = {"tiny": "t", "small": "s", "base_plus": "b+", "large": "l"}
 
@@ -59,10 +65,8 @@ def make_detector(spec: str, task: str | None) -> Detector:
 
 def make_tracker(spec: str) -> Tracker:
     """The tracker ``spec`` names (module doc)."""
-    if spec == "flow":
-        return FlowColorTracker()
-    if spec == "flow:grabcut":
-        return FlowColorTracker(refine="grabcut")
+    if spec == "flow" or spec.startswith("flow:"):
+        return FlowColorTracker(**_flow_options(spec))
     if spec.startswith("sam2:"):
         from .sam2_tracker import Sam2Tracker
 
@@ -74,11 +78,27 @@ def make_tracker(spec: str) -> Tracker:
 def check_spec(kind: str, spec: str) -> None:
     """Refuse a spec of the wrong form before any work starts (nothing is imported or built)."""
     forms = DETECTOR_FORMS if kind == "detector" else TRACKER_FORMS
-    builtin = {"color", "gt"} if kind == "detector" else {"flow", "flow:grabcut"}
+    builtin = {"color", "gt"} if kind == "detector" else {"flow"}
     prefixes = ("color:",) if kind == "detector" else ("sam2:",)
+    if kind == "tracker" and spec.startswith("flow:"):
+        _flow_options(spec)
+        return
     if spec in builtin or spec.startswith(prefixes) or is_object_spec(spec):
         return
     raise ConfigError(f"{kind} {spec!r} is not a valid spec. Valid forms: {forms}")
+
+
+def _flow_options(spec: str) -> dict[str, str]:
+    """FlowColorTracker arguments of a ``flow[:OPTION[+OPTION]]`` spec."""
+    names = spec[len("flow:") :].split("+") if spec != "flow" else []
+    bad = [n for n in names if n not in FLOW_OPTIONS]
+    if bad or len(set(names)) != len(names):
+        raise ConfigError(
+            f"tracker {spec!r}: options must be distinct ones of {', '.join(FLOW_OPTIONS)} "
+            f"joined by '+', e.g. flow:rigid+grabcut"
+            + (f"; {', '.join(map(repr, bad))} is not one" if bad else "")
+        )
+    return dict(FLOW_OPTIONS[n] for n in names)
 
 
 def _sam2_config(checkpoint: str) -> str:

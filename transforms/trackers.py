@@ -18,6 +18,7 @@ from mmil.errors import ConfigError, check_choice
 
 from .color_model import ColorModel, color_index, fill_holes
 from .detectors import CameraFrame, Frames
+from .part_template import RigidTemplate
 
 
 class Tracker(abc.ABC):
@@ -69,6 +70,10 @@ class Tracker(abc.ABC):
         return [dict(masks)] + [self.track(frames) for frames in clip[1:]]
 
 
+#: Part models of :class:`FlowColorTracker`: none, or rigid part templates.
+PARTS = ("none", "rigid")
+
+
 def _disk(radius: int) -> np.ndarray:
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
 
@@ -92,6 +97,8 @@ class _CameraState:
         self.area = int(mask.sum())
         # Object views (indices into model.objects) this camera has shown at least once.
         self.seen: set[int] = set()
+        # Ambiguous-coloured parts carried with the confident part (``parts="rigid"``).
+        self.template: RigidTemplate | None = None
 
 
 class FlowColorTracker(Tracker):
@@ -114,6 +121,10 @@ class FlowColorTracker(Tracker):
        that saw nothing at t=0 picks them up later); with ``redetect="always"`` also, every
        step, the colours of a t=0 object the camera's mask lacks: near its memory if the robot
        hides a part of it, else anywhere.
+    4b. Optionally (``parts="rigid"``) a :class:`~mmil.transforms.part_template.RigidTemplate`
+       per camera brings back the object's ambiguous-coloured parts (the grey cap) where the
+       confident part's anchor places them and their colour is still their t=0 colour, and drops
+       ambiguous pixels away from them (a grey board touching the cap).
     5. Optionally GrabCut refines the outline; the background histogram is relearned from pixels
        well outside the window.
 
@@ -139,6 +150,7 @@ class FlowColorTracker(Tracker):
             colours of a t=0 object that the camera's mask lacks are searched for.
         gate_radius: How far (pixels at 96 rows) from the last known mask a re-detected region of
             an object seen before may lie.
+        parts: ``"none"`` or ``"rigid"`` (step 4b).
 
     Examples:
         >>> import numpy as np
@@ -165,8 +177,10 @@ class FlowColorTracker(Tracker):
         refine: str = "none",
         redetect: str = "always",
         gate_radius: int = 16,
+        parts: str = "none",
     ) -> None:
         check_choice("refine", refine, ("none", "grabcut"))
+        check_choice("parts", parts, PARTS)
         check_choice("redetect", redetect, ("collapse", "always"))
         for name, value in (("prior_inside", prior_inside), ("prior_window", prior_window)):
             if not 0.0 < value < 1.0:
@@ -180,6 +194,7 @@ class FlowColorTracker(Tracker):
         self.refine = refine
         self.redetect = redetect
         self.gate_radius = gate_radius
+        self.parts = parts
         self._flow = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST)
         self._states: dict[str, _CameraState] = {}
         self._grid: tuple[np.ndarray, np.ndarray] | None = None
@@ -196,6 +211,7 @@ class FlowColorTracker(Tracker):
             self.refine,
             self.redetect,
             self.gate_radius,
+            self.parts,
         )
 
     def reset(self) -> None:
@@ -219,6 +235,10 @@ class FlowColorTracker(Tracker):
             index = color_index(frame.rgb)
             missing = set(cam_model.missing_objects(index, state.mask))
             state.seen = set(range(len(cam_model.objects))) - missing
+            if self.parts == "rigid":
+                known = frame.robot_mask if frame.robot_known else None
+                colour = cam_model.posterior(index)
+                state.template = RigidTemplate.fit(state.mask, colour, frame.rgb, known)
             self._states[cam] = state
 
     def track(self, frames: Frames) -> dict[str, np.ndarray]:
@@ -285,6 +305,10 @@ class FlowColorTracker(Tracker):
                 # the hand camera) may appear anywhere, and gating that was measured to lose the
                 # plate without a robot mask (IoU 0.59 against 0.94).
                 fg |= _touching(found, gate()) if i in state.seen and hidden.any() else found
+        if state.template is not None and fg.any():
+            known = robot if frame.robot_known else None
+            kept = state.template.apply(fg, colour, rgb, robot, known)
+            fg = _touching(kept, fg & kept)
         fg = fill_holes(fg) & ~robot
         if self.refine == "grabcut" and fg.any():
             fg = self._grabcut(rgb, fg, window, robot)
