@@ -20,6 +20,7 @@ FOLDERS = {"mmil": "mmil", "envs": "mmil.envs", "transforms": "mmil.transforms",
 CLI_MODULES = {
     "mmil.attribution",
     "mmil.collect",
+    "mmil.compare",
     "mmil.data.__main__",
     "mmil.eval",
     "mmil.experiment",

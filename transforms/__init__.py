@@ -4,8 +4,9 @@ Two concepts, one module each:
 
 - masks: :class:`Detector` (t=0 image(s) -> mask; :class:`GroundTruthDetector`,
   :class:`ColorPromptDetector`), :class:`Tracker` (next mask from the previous ones;
-  :class:`FlowColorTracker`), the :class:`MaskTracker` transform (episodes or a live env) and
-  :func:`compute_masks` (a demo directory's masks, cached beside it);
+  :class:`FlowColorTracker`, optionally with rigid part templates, :mod:`.part_template`), the
+  :class:`MaskTracker` transform (episodes or a live env) and :func:`compute_masks` (a demo
+  directory's masks, cached beside it);
 - augmentation: :func:`generate_fractals` / :class:`FractalBank` (IFS fractals), the
   :class:`FractalPixMix` transform (PixMix of non-task pixels only), :func:`augment_dataset` +
   :class:`SampleAugmentedCopy` (the offline "augmented dataset" mode), :class:`RandomCrop` and
