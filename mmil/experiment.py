@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import argparse
 import glob
-import hashlib
 import json
 import logging
 import sys
@@ -52,14 +51,8 @@ from mmil.evaluation.results import EvalResult
 from mmil.evaluation.scoring import evaluate, resolve_variants
 from mmil.flags import add_dataclass_flags, collect_overrides
 from mmil.keys import CAMERAS, HEAD, IN_HAND
-from mmil.policies.config import PolicyConfig
-from mmil.run_config import (
-    POLICY_FIELDS_FROM_TRAINING,
-    RESUMABLE_FIELDS,
-    TrainConfig,
-    identity_fields,
-    task_policy_defaults,
-)
+from mmil.run_config import TrainConfig
+from mmil.run_identity import RESUMABLE_FIELDS, run_identity
 
 log = logging.getLogger(__name__)
 
@@ -121,27 +114,6 @@ def default_train(config: Any) -> Path:
         overrides = {k: getattr(config, k) for k in RESUMABLE_FIELDS if k != "run_dir"}
         return Path(train(resume=run_dir, resume_overrides=overrides).run_dir)
     return Path(train(config).run_dir)
-
-
-def run_identity(config: Any) -> str:
-    """Short hash of what decides what is learned: the training fields in their flat layout
-    (:meth:`~mmil.run_config.TrainConfig.flat_dict`) but those that do not change a run
-    (:func:`~mmil.run_config.identity_fields`), the policy preset's hyperparameters, so a
-    changed preset is never mistaken for a finished run, and the policy fields set apart from
-    the preset (``--set policy.FIELD=VALUE``; none in the committed records' runs)."""
-    fields = identity_fields(config.flat_dict(), resume=False)
-    policy = PolicyConfig.preset(
-        config.preset_name, **task_policy_defaults(config.task, config.preset_name)
-    )
-    fields["policy_preset"] = preset = policy.to_dict()
-    chosen = config.policy.to_dict()
-    changed = {
-        k: v for k, v in chosen.items() if k not in POLICY_FIELDS_FROM_TRAINING and v != preset[k]
-    }
-    if changed:
-        fields["policy"] = changed
-    text = json.dumps(fields, sort_keys=True)
-    return hashlib.sha1(text.encode()).hexdigest()[:10]
 
 
 def is_finished(run_dir: Path, steps: int) -> bool:

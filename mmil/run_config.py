@@ -9,9 +9,8 @@ policy's cameras, proprio and action sizes from the dataset), written to ``RUN_D
 as the nested tree and checked again on ``--resume``; the ``{"train": ..., "policy": ...}``
 files of runs written before the nesting still load (:func:`upgrade_run_dict`).
 
-Which fields do not change a run, for the resume check and the run identities alike:
-:data:`OPERATIONAL_FIELDS`, :data:`RESUMABLE_FIELDS`, :data:`NEUTRAL_VALUES`
-(:func:`identity_fields`). Every value can be overridden by a flag (:mod:`mmil.flags`).
+What identifies a run (the resume check and the experiments' run names) is
+:mod:`mmil.run_identity`. Every value can be overridden by a flag (:mod:`mmil.flags`).
 """
 
 from __future__ import annotations
@@ -35,8 +34,6 @@ LOGGERS: tuple[str, ...] = ("csv", "tensorboard")
 DEFAULT_TASK = "pick_bottle_from_shelf"
 
 _TUPLE_FIELDS = ("image_size", "betas", "eval_variants")
-#: Fields of older run configs that a newer field replaced (``amp`` -> ``precision``).
-_LEGACY_FIELDS: tuple[str, ...] = ("amp",)
 
 #: Policy fields with no ``--policy-*`` flag, refused as policy overrides: those of
 #: :data:`POLICY_ALIASES` (flags of their own) and what a run takes from its dataset and
@@ -62,63 +59,6 @@ _POLICY_FIELD_SOURCES: dict[str, str] = {
 #: (:meth:`TrainConfig.flat_dict`) that name a field of the nested policy: the flags users know
 #: (``--method``, ``--views``, ``--crop-size``) -> :class:`PolicyConfig` field.
 POLICY_ALIASES: dict[str, str] = {"method": "method", "views": "views", "crop_size": "image_shape"}
-
-#: Fields that may change on ``--resume`` without making the checkpoint "from another config".
-RESUMABLE_FIELDS: tuple[str, ...] = (
-    "steps",
-    "checkpoint_every",
-    "keep_checkpoints",
-    "log_every",
-    "eval_every",
-    "eval_episodes",
-    "eval_variants",
-    "eval_seed",
-    "final_eval",
-    "device",
-    "precision",
-    "num_threads",
-    "num_workers",
-    "run_dir",
-    "logger",
-    "progress",
-)
-#: Resumable fields that still change what is learned, so they stay in a run's identity: the
-#: step count sets the learning-rate schedule, the precision the arithmetic (a resume may change
-#: them: a run continued to more steps, checkpoints float32 whatever the precision).
-RESUMABLE_LEARNING_FIELDS: tuple[str, ...] = ("steps", "precision")
-#: Fields that do not change what a run learns: where results go, how often to log, checkpoint
-#: or evaluate, and on which device and threads. Out of every run identity, free on resume.
-OPERATIONAL_FIELDS: tuple[str, ...] = tuple(
-    f for f in RESUMABLE_FIELDS if f not in RESUMABLE_LEARNING_FIELDS
-)
-#: Training fields added after runs and records were first written (``results/``, run
-#: directories), with the value that reproduces how those runs were trained: at that value a
-#: field counts as absent, so adding it neither orphans a record nor refuses a resume; any
-#: other value is part of the run.
-NEUTRAL_VALUES: dict[str, Any] = {"detector": "color", "tracker": "flow", "aug_colour_p": 0.0}
-
-
-def identity_fields(train: dict[str, Any], *, resume: bool) -> dict[str, Any]:
-    """The training fields of ``train`` (a flat training dict) that make the run what it is.
-
-    The one definition both checks read: ``resume=True`` is what a resumed checkpoint must
-    match (:func:`config_identity`: everything but :data:`RESUMABLE_FIELDS`), ``resume=False``
-    what names a run (:func:`mmil.experiment.run_identity`: everything but
-    :data:`OPERATIONAL_FIELDS`). Both leave out fields at their :data:`NEUTRAL_VALUES` and the
-    fields of older configs that a newer one replaced (``amp``).
-
-    Examples:
-        >>> identity_fields({"seed": 1, "steps": 9, "device": "cpu"}, resume=False)
-        {'seed': 1, 'steps': 9}
-        >>> identity_fields({"seed": 1, "steps": 9, "detector": "color"}, resume=True)
-        {'seed': 1}
-    """
-    ignored = {*(RESUMABLE_FIELDS if resume else OPERATIONAL_FIELDS), *_LEGACY_FIELDS}
-    return {
-        k: v
-        for k, v in train.items()
-        if k not in ignored and not (k in NEUTRAL_VALUES and v == NEUTRAL_VALUES[k])
-    }
 
 
 @dataclass
@@ -584,12 +524,3 @@ def task_policy_defaults(task: str, preset: str) -> dict[str, Any]:
     if preset == "smoke":
         return {}
     return dict(TASK_POLICY_DEFAULTS.get(task, {}))
-
-
-def config_identity(run_dict: dict[str, Any]) -> dict[str, Any]:
-    """What a resumed checkpoint's run config must match: the nested run config dict (either
-    layout, :func:`upgrade_run_dict`) without what may change on resume
-    (:func:`identity_fields` with ``resume=True``)."""
-    data = upgrade_run_dict(run_dict)
-    policy = data.pop("policy", None)
-    return {**identity_fields(data, resume=True), "policy": policy}

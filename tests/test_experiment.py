@@ -15,8 +15,8 @@ from mmil.experiment import (
     main,
     plan_runs,
     run_experiment,
-    run_identity,
 )
+from mmil.run_identity import run_identity
 
 PICK = "pick_bottle_from_shelf"
 PLACE = "place_banana_on_plate"
@@ -353,13 +353,12 @@ def test_a_curve_step_that_is_no_checkpoint_is_refused_before_training(tmp_path)
 
 
 def test_a_field_added_later_keeps_old_identities_at_its_neutral_value(monkeypatch):
-    import mmil.experiment as experiment
-    import mmil.run_config as run_config
+    import mmil.run_identity as experiment
     from mmil.run_config import TrainConfig
 
     cfg = TrainConfig.preset("smoke", aug_p=0.5)
     before = experiment.run_identity(cfg)
-    monkeypatch.setattr(run_config, "NEUTRAL_VALUES", {"aug_p": 0.5})
+    monkeypatch.setattr(experiment, "NEUTRAL_VALUES", {"aug_p": 0.5})
     assert experiment.run_identity(cfg) != before  # the field left the hash
     assert experiment.run_identity(
         TrainConfig.preset("smoke", aug_p=0.7)

@@ -126,7 +126,7 @@ def test_colour_shift_settings_that_cannot_run_are_refused(fields, match):
 
 
 def test_colour_shift_off_leaves_the_run_identity_unchanged():
-    from mmil.experiment import run_identity
+    from mmil.run_identity import run_identity
 
     base = TrainConfig.preset("cpu")
     assert run_identity(TrainConfig.preset("cpu", aug_colour_p=0.0)) == run_identity(base)

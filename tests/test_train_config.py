@@ -254,7 +254,7 @@ def test_a_config_json_written_before_the_policy_was_nested_loads(tmp_path):
     """``{"train": ..., "policy": ...}``, as runs before the nested config wrote it."""
     import shutil
 
-    from mmil.run_config import config_identity
+    from mmil.run_identity import config_identity
 
     legacy = json.loads(BEFORE_NESTING.read_text())
     run = RunConfig.from_dict(legacy)
@@ -303,7 +303,7 @@ def test_the_policy_is_nested_and_its_fields_are_defined_once():
 def test_the_flat_layout_is_the_one_before_the_nesting():
     legacy = json.loads(BEFORE_NESTING.read_text())["train"]
     run = RunConfig.from_dict(json.loads(BEFORE_NESTING.read_text()))
-    from mmil.run_config import NEUTRAL_VALUES
+    from mmil.run_identity import NEUTRAL_VALUES
 
     flat = run.train.flat_dict()
     # Fields added since load at their neutral value (how that run was trained).
@@ -325,8 +325,8 @@ def test_policy_flags_users_know_come_from_the_policy_fields(capsys):
 
 
 def test_one_list_of_fields_that_do_not_change_a_run_serves_resume_and_identity():
-    from mmil import experiment
-    from mmil.run_config import (
+    from mmil import run_identity as experiment
+    from mmil.run_identity import (
         NEUTRAL_VALUES,
         OPERATIONAL_FIELDS,
         RESUMABLE_FIELDS,

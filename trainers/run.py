@@ -43,7 +43,8 @@ from mmil.errors import CheckpointConfigError
 from mmil.evaluation import simulator_mismatch
 from mmil.locks import DirectoryLock
 from mmil.policies import DiffusionPolicy, save_policy
-from mmil.run_config import RESUMABLE_FIELDS, RunConfig, TrainConfig
+from mmil.run_config import RunConfig, TrainConfig
+from mmil.run_identity import RESUMABLE_FIELDS
 
 _log = logging.getLogger(__name__)
 

@@ -21,7 +21,7 @@ import torch
 from mmil import run_dir as layout
 from mmil.atomic import atomic_write
 from mmil.errors import CheckpointConfigError, CheckpointError
-from mmil.run_config import config_identity
+from mmil.run_identity import config_identity
 
 _log = logging.getLogger(__name__)
 
