@@ -114,7 +114,7 @@ def prepare_augmentation(
     )
     copies_dir = Path(dataset_dir) / AUGMENTED_DIR / name
     if build and not copies_dir.exists():
-        from mmil.transforms.pixmix import kept_mask
+        from mmil.transforms import kept_mask
 
         source = steps.select(*image_keys, *robot_keys).clone(False)
         source.update(masks.select(*mask_keys))

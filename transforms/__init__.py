@@ -35,6 +35,7 @@ from .trackers import FlowColorTracker, Tracker  # noqa: F401
 
 # Fractal PixMix of non-task regions, the offline augmented dataset, crops.
 # isort: split
+from ._base import kept_mask  # noqa: F401
 from .augment_ops import OPS as AUGMENT_OPS  # noqa: F401
 from .augmented_dataset import SampleAugmentedCopy, augment_dataset, load_augmented  # noqa: F401
 from .colour_shift import MaskedColourShift, apply_colour_matrices, colour_matrices  # noqa: F401

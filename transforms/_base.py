@@ -9,13 +9,14 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import numpy as np
 import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.envs.transforms import Transform
 
-from mmil.errors import TransformInputError
-from mmil.keys import mask_key, rgb_key
+from mmil.errors import ConfigError, TransformInputError
+from mmil.keys import CAMERAS, mask_key, rgb_key
 
 _MASK_LEAF = mask_key("cam")[-1]
 
@@ -97,3 +98,116 @@ class ImageTransform(Transform):
             if out_key != in_key and in_key in observation_spec.keys(True, True):
                 observation_spec[out_key] = observation_spec[in_key].clone()
         return observation_spec
+
+
+def kept_mask(
+    td: TensorDictBase,
+    image_key: NestedKey,
+    mask_key: NestedKey,
+    keep_key: NestedKey | None = None,
+    owner: str = "FractalPixMix",
+) -> torch.Tensor:
+    """The pixels a masked transform leaves as recorded in image ``image_key`` of ``td``: its
+    task mask, united with the bool mask at ``keep_key`` when given (the robot's own pixels,
+    ``mmil.keys.robot_mask_key``, for ``--aug-keep-robot``). Online
+    (:class:`MaskedImageTransform` with ``keep_keys``) and offline (the augmented copies of
+    :mod:`mmil.trainers.augmentation`) both take their mask from here.
+
+    Raises:
+        TransformInputError: a key is missing, or a mask does not fit the image.
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> td = TensorDict({"rgb": torch.zeros(3, 2, 2, dtype=torch.uint8),
+        ...                  "mask": torch.tensor([[[True, False], [False, False]]]),
+        ...                  "robot": torch.tensor([[[False, False], [False, True]]])}, [])
+        >>> kept_mask(td, "rgb", "mask", "robot").sum().item()
+        2
+    """
+    image = get_checked(td, image_key, "image", owner)
+    mask = get_checked(td, mask_key, "mask", owner)
+    check_image_and_mask(image, mask, image_key, mask_key, owner)
+    if keep_key is None:
+        return mask
+    keep = get_checked(td, keep_key, "mask", owner)
+    check_image_and_mask(image, keep, image_key, keep_key, owner)
+    return mask | keep
+
+
+class MaskedImageTransform(ImageTransform):
+    """Base of transforms that rewrite the non-task pixels of RGB camera images: the keys (an
+    out key, a mask key and optionally a keep key per image key), the random generator, and
+    which images of a batch form one sample (``sample_dims``: the frames of a window share
+    their sample's draws).
+
+    Args:
+        in_keys: Image keys (uint8 [..., 3, H, W]); default the RGB keys of both cameras.
+        out_keys: Where to write; default ``in_keys``.
+        mask_keys: Mask key per image key (bool [..., 1, H, W], True = task-related, kept);
+            default the sibling ``mask`` key (``mmil.keys``).
+        keep_keys: Optional second bool mask per image key whose True pixels are kept too
+            (:func:`kept_mask`), e.g. the robot's own pixels.
+        seed: Seed of the generator (ignored if ``generator`` is given).
+        generator: CPU generator of the random draws.
+        sample_dims: Leading dims that index independent samples; None: every image is one.
+    """
+
+    def __init__(
+        self,
+        in_keys: Sequence[NestedKey] | None,
+        out_keys: Sequence[NestedKey] | None,
+        mask_keys: Sequence[NestedKey] | None,
+        keep_keys: Sequence[NestedKey] | None,
+        *,
+        seed: int | None,
+        generator: torch.Generator | None,
+        sample_dims: int | None,
+    ) -> None:
+        owner = type(self).__name__
+        in_keys = list(in_keys) if in_keys is not None else default_image_keys(CAMERAS)
+        out_keys = list(out_keys) if out_keys is not None else list(in_keys)
+        mask_keys = (
+            list(mask_keys) if mask_keys is not None else [sibling_mask_key(k) for k in in_keys]
+        )
+        keep_keys = list(keep_keys) if keep_keys is not None else []
+        per_key = len(in_keys) == len(out_keys) == len(mask_keys)
+        if not per_key or len(keep_keys) not in (0, len(in_keys)):
+            raise ConfigError(
+                f"{owner} needs one out key and one mask key (and none or one keep key) per "
+                f"in key; got {len(in_keys)} in_keys, {len(out_keys)} out_keys, "
+                f"{len(mask_keys)} mask_keys, {len(keep_keys)} keep_keys"
+            )
+        if sample_dims is not None and sample_dims < 0:
+            raise ConfigError(f"{owner}: sample_dims must be >= 0 or None, got {sample_dims}")
+        if generator is not None and generator.device.type != "cpu":
+            raise ConfigError(f"{owner}: generator must be on cpu, got {generator.device}")
+        super().__init__(in_keys=in_keys, out_keys=out_keys)
+        self.mask_keys, self.keep_keys = mask_keys, keep_keys
+        self.sample_dims = sample_dims
+        self.generator = make_generator(seed, generator)
+
+    def masked_images(self, td: TensorDictBase):
+        """Per image key: (out key, image, kept mask), with the inputs checked."""
+        owner = type(self).__name__
+        keep_keys = self.keep_keys or [None] * len(self.in_keys)
+        for in_key, out_key, m_key, keep_key in zip(
+            self.in_keys, self.out_keys, self.mask_keys, keep_keys
+        ):
+            mask = kept_mask(td, in_key, m_key, keep_key, owner)
+            image = td.get(in_key)
+            if image.shape[-3] != 3:
+                raise TransformInputError(
+                    f"{owner}: image {in_key!r} has {image.shape[-3]} channels; expected 3 (RGB)"
+                )
+            yield out_key, image, mask
+
+    def frames_per_sample(self, lead: torch.Size) -> int:
+        """How many consecutive images of a batch with dims ``lead`` form one sample."""
+        if self.sample_dims is None:
+            return 1
+        if len(lead) < self.sample_dims:
+            raise TransformInputError(
+                f"{type(self).__name__}: image batch dims {list(lead)} have fewer than "
+                f"sample_dims={self.sample_dims} dims"
+            )
+        return int(np.prod(lead[self.sample_dims :], dtype=np.int64))

@@ -39,10 +39,8 @@ from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 
 from mmil.errors import ConfigError, TransformInputError
-from mmil.keys import CAMERAS
 
-from ._base import ImageTransform, default_image_keys, make_generator, sibling_mask_key
-from .pixmix import kept_mask
+from ._base import MaskedImageTransform
 
 _GREY = torch.full((3,), 1 / math.sqrt(3.0))
 
@@ -83,7 +81,7 @@ def apply_colour_matrices(
     return torch.where(masks, images, mapped)
 
 
-class MaskedColourShift(ImageTransform):
+class MaskedColourShift(MaskedImageTransform):
     """Shift the colours of the non-task pixels of camera images (task pixels bit-exact).
 
     Keys and masks as :class:`~mmil.transforms.FractalPixMix` (run it after PixMix); the images
@@ -129,21 +127,6 @@ class MaskedColourShift(ImageTransform):
         generator: torch.Generator | None = None,
         sample_dims: int | None = None,
     ) -> None:
-        in_keys = list(in_keys) if in_keys is not None else default_image_keys(CAMERAS)
-        out_keys = list(out_keys) if out_keys is not None else list(in_keys)
-        mask_keys = (
-            list(mask_keys) if mask_keys is not None else [sibling_mask_key(k) for k in in_keys]
-        )
-        keep_keys = list(keep_keys) if keep_keys is not None else []
-        if not len(in_keys) == len(out_keys) == len(mask_keys) or len(keep_keys) not in (
-            0,
-            len(in_keys),
-        ):
-            raise ConfigError(
-                f"MaskedColourShift needs one out key and one mask key (and none or one keep "
-                f"key) per in key; got {len(in_keys)} in_keys, {len(out_keys)} out_keys, "
-                f"{len(mask_keys)} mask_keys, {len(keep_keys)} keep_keys"
-            )
         if not 0.0 <= p <= 1.0:
             raise ConfigError(f"MaskedColourShift: p={p!r} is out of range [0, 1]")
         if not 0.0 <= hue <= math.pi:
@@ -153,59 +136,32 @@ class MaskedColourShift(ImageTransform):
                 raise ConfigError(
                     f"MaskedColourShift: {name}=({lo!r}, {hi!r}) needs 0 < low <= high"
                 )
-        if sample_dims is not None and sample_dims < 0:
-            raise ConfigError(
-                f"MaskedColourShift: sample_dims must be >= 0 or None, got {sample_dims}"
-            )
-        if generator is not None and generator.device.type != "cpu":
-            raise ConfigError(
-                f"MaskedColourShift: generator must be on cpu, got {generator.device}"
-            )
-        super().__init__(in_keys=in_keys, out_keys=out_keys)
-        self.mask_keys, self.keep_keys = mask_keys, keep_keys
+        super().__init__(
+            in_keys, out_keys, mask_keys, keep_keys,
+            seed=seed, generator=generator, sample_dims=sample_dims,
+        )  # fmt: skip
         self.p, self.hue = p, hue
         self.saturation, self.brightness = tuple(saturation), tuple(brightness)
-        self.sample_dims = sample_dims
-        self.generator = make_generator(seed, generator)
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
-        owner = type(self).__name__
-        keep_keys = self.keep_keys or [None] * len(self.in_keys)
-        lead = None
-        maps = shifted = None
-        for in_key, out_key, m_key, keep_key in zip(
-            self.in_keys, self.out_keys, self.mask_keys, keep_keys
-        ):
-            mask = kept_mask(next_tensordict, in_key, m_key, keep_key, owner)
-            image = next_tensordict.get(in_key)
-            if image.shape[-3] != 3:
-                raise TransformInputError(
-                    f"{owner}: image {in_key!r} has {image.shape[-3]} channels; expected 3 (RGB)"
-                )
+        lead = maps = shifted = None
+        for out_key, image, mask in self.masked_images(next_tensordict):
             if lead is None:
                 lead = image.shape[:-3]
                 maps, shifted = self._draw(lead)
             elif image.shape[:-3] != lead:
                 raise TransformInputError(
-                    f"{owner}: image {in_key!r} has batch dims {list(image.shape[:-3])}, the "
-                    f"first image {list(lead)}; every camera of a sample shares its colour map"
+                    f"{type(self).__name__}: image for {out_key!r} has batch dims "
+                    f"{list(image.shape[:-3])}, the first image {list(lead)}; every camera of a "
+                    "sample shares its colour map"
                 )
             next_tensordict.set(out_key, self._shift(image, mask, maps, shifted))
         return next_tensordict
 
     def _draw(self, lead: torch.Size) -> tuple[torch.Tensor, torch.Tensor]:
         """Per image of a batch with dims ``lead``: its map and whether it is shifted at all."""
-        n_images = int(np.prod(lead, dtype=np.int64))
-        if self.sample_dims is None:
-            frames = 1
-        elif len(lead) < self.sample_dims:
-            raise TransformInputError(
-                f"{type(self).__name__}: image batch dims {list(lead)} have fewer than "
-                f"sample_dims={self.sample_dims} dims"
-            )
-        else:
-            frames = int(np.prod(lead[self.sample_dims :], dtype=np.int64))
-        samples = n_images // frames if frames else 0
+        frames = self.frames_per_sample(lead)
+        samples = int(np.prod(lead, dtype=np.int64)) // frames if frames else 0
         chosen = torch.rand(samples, generator=self.generator) < self.p
         maps = colour_matrices(
             samples, self.generator, hue=self.hue, saturation=self.saturation,

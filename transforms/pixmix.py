@@ -39,17 +39,9 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 
-from mmil.errors import ConfigError, TransformInputError, check_choice
-from mmil.keys import CAMERAS
+from mmil.errors import ConfigError, check_choice
 
-from ._base import (
-    ImageTransform,
-    check_image_and_mask,
-    default_image_keys,
-    get_checked,
-    make_generator,
-    sibling_mask_key,
-)
+from ._base import MaskedImageTransform
 from .augment_ops import AugmentParams, apply_augment, op_coefficients, sample_augment_params
 from .fractals import FractalBank
 from .pixmix_kernel import (
@@ -260,41 +252,7 @@ def _run_torch(images, masks, out, pool, fractals, rows, start_slot, mix_slot, f
             )  # fmt: skip
 
 
-def kept_mask(
-    td: TensorDictBase,
-    image_key: NestedKey,
-    mask_key: NestedKey,
-    keep_key: NestedKey | None = None,
-    owner: str = "FractalPixMix",
-) -> torch.Tensor:
-    """The pixels PixMix leaves as recorded in image ``image_key`` of ``td``: its task mask,
-    united with the bool mask at ``keep_key`` when given (the robot's own pixels,
-    ``mmil.keys.robot_mask_key``, for ``--aug-keep-robot``). Online
-    (:class:`FractalPixMix` with ``keep_keys``) and offline (the augmented copies of
-    :mod:`mmil.trainers.augmentation`) both take their mask from here.
-
-    Raises:
-        TransformInputError: a key is missing, or a mask does not fit the image.
-
-    Examples:
-        >>> from tensordict import TensorDict
-        >>> td = TensorDict({"rgb": torch.zeros(3, 2, 2, dtype=torch.uint8),
-        ...                  "mask": torch.tensor([[[True, False], [False, False]]]),
-        ...                  "robot": torch.tensor([[[False, False], [False, True]]])}, [])
-        >>> kept_mask(td, "rgb", "mask", "robot").sum().item()
-        2
-    """
-    image = get_checked(td, image_key, "image", owner)
-    mask = get_checked(td, mask_key, "mask", owner)
-    check_image_and_mask(image, mask, image_key, mask_key, owner)
-    if keep_key is None:
-        return mask
-    keep = get_checked(td, keep_key, "mask", owner)
-    check_image_and_mask(image, keep, image_key, keep_key, owner)
-    return mask | keep
-
-
-class FractalPixMix(ImageTransform):
+class FractalPixMix(MaskedImageTransform):
     """Replace the non-task pixels of camera images by fractal PixMix (task pixels bit-exact).
 
     For each image key (uint8 [..., 3, H, W], any batch/time dims) it reads the mask key (bool
@@ -311,7 +269,7 @@ class FractalPixMix(ImageTransform):
         keep_keys: Optional second bool mask per image key whose True pixels are kept too (the
             union with the task mask is left unaugmented), e.g. the robot's own pixels
             (``mmil.keys.robot_mask_key``) so the policy still sees where its hand is
-            (:func:`kept_mask`).
+            (:func:`~mmil.transforms._base.kept_mask`).
         k: Maximum number of mixing rounds (PixMix k, 0..8).
         beta: Beta parameter of the mixing weights (PixMix beta).
         severity: Augment-op severity (levels ~ U(0.1, severity)).
@@ -368,19 +326,6 @@ class FractalPixMix(ImageTransform):
         backend: str = "auto",
         sample_dims: int | None = None,
     ) -> None:
-        in_keys = list(in_keys) if in_keys is not None else default_image_keys(CAMERAS)
-        out_keys = list(out_keys) if out_keys is not None else list(in_keys)
-        mask_keys = (
-            list(mask_keys) if mask_keys is not None else [sibling_mask_key(key) for key in in_keys]
-        )
-        keep_keys = list(keep_keys) if keep_keys is not None else []
-        per_key = len(in_keys) == len(out_keys) == len(mask_keys)
-        if not per_key or len(keep_keys) not in (0, len(in_keys)):
-            raise ConfigError(
-                f"FractalPixMix needs one out key and one mask key (and none or one keep key) per "
-                f"in key; got {len(in_keys)} in_keys, {len(out_keys)} out_keys, "
-                f"{len(mask_keys)} mask_keys, {len(keep_keys)} keep_keys"
-            )
         check_choice("backend", backend, BACKENDS)
         for name, value, lo, hi in (
             ("k", k, 0, MAX_ROUNDS),
@@ -392,22 +337,17 @@ class FractalPixMix(ImageTransform):
         ):
             if not lo <= value <= hi:
                 raise ConfigError(f"FractalPixMix: {name}={value!r} is out of range [{lo}, {hi}]")
-        if sample_dims is not None and sample_dims < 0:
-            raise ConfigError(f"FractalPixMix: sample_dims must be >= 0 or None, got {sample_dims}")
-        if generator is not None and generator.device.type != "cpu":
-            raise ConfigError(f"FractalPixMix: generator must be on cpu, got {generator.device}")
-        super().__init__(in_keys=in_keys, out_keys=out_keys)
-        self.mask_keys = mask_keys
-        self.keep_keys = keep_keys
+        super().__init__(
+            in_keys, out_keys, mask_keys, keep_keys,
+            seed=seed, generator=generator, sample_dims=sample_dims,
+        )  # fmt: skip
         self.k, self.beta, self.severity, self.p = k, beta, severity, p
         self.start_augment_p, self.mix_augment_p = start_augment_p, mix_augment_p
         self.backend = backend
-        self.sample_dims = sample_dims
         if isinstance(fractals, torch.Tensor):
             fractals = FractalBank.from_images(fractals)
         self._bank = fractals
         self._bank_args = (num_fractals, fractal_size, fractal_seed, cache_dir)
-        self.generator = make_generator(seed, generator)
 
     @property
     def bank(self) -> FractalBank:
@@ -418,17 +358,7 @@ class FractalPixMix(ImageTransform):
         return self._bank
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
-        owner = type(self).__name__
-        keep_keys = self.keep_keys or [None] * len(self.in_keys)
-        for in_key, out_key, m_key, keep_key in zip(
-            self.in_keys, self.out_keys, self.mask_keys, keep_keys
-        ):
-            mask = kept_mask(next_tensordict, in_key, m_key, keep_key, owner)
-            image = next_tensordict.get(in_key)
-            if image.shape[-3] != 3:
-                raise TransformInputError(
-                    f"{owner}: image {in_key!r} has {image.shape[-3]} channels; expected 3 (RGB)"
-                )
+        for out_key, image, mask in self.masked_images(next_tensordict):
             next_tensordict.set(out_key, self.augment(image, mask))
         return next_tensordict
 
@@ -449,11 +379,6 @@ class FractalPixMix(ImageTransform):
     def _groups(self, lead: torch.Size) -> torch.Tensor | None:
         if self.sample_dims is None:
             return None
-        if len(lead) < self.sample_dims:
-            raise TransformInputError(
-                f"{type(self).__name__}: image batch dims {list(lead)} have fewer than "
-                f"sample_dims={self.sample_dims} dims"
-            )
-        samples = int(np.prod(lead[: self.sample_dims], dtype=np.int64))
-        frames = int(np.prod(lead[self.sample_dims :], dtype=np.int64))
+        frames = self.frames_per_sample(lead)
+        samples = int(np.prod(lead, dtype=np.int64)) // frames if frames else 0
         return torch.arange(samples).repeat_interleave(frames)
