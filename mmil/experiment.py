@@ -15,7 +15,8 @@ Rows per experiment (the paper's tables):
 
 Each (row, training seed) is one training run in ``--runs-dir``, named after a hash of its
 resolved training config: the same config always maps to the same directory, and a run whose
-final checkpoint exists is not trained again. Every run is evaluated with the same
+final checkpoint exists is not trained again, also when another row of the same config trained
+it (viewpoints' ``both`` is the ``am+aug`` of the other two experiments). Every run is evaluated with the same
 ``--eval-seed``, so trial i starts from the same state for every row and seed (paired). The
 ``--out`` folder (default ``results/``) gets ``<experiment>_<task>.json`` (every run's trials,
 :mod:`mmil.evaluation.comparison`), ``.md`` (the table beside the paper's numbers, with Wilson
@@ -28,7 +29,7 @@ be completed over several sittings; ``--render`` redraws the ``.md`` and ``.png`
 from __future__ import annotations
 
 import argparse
-import hashlib
+import glob
 import json
 import logging
 import sys
@@ -50,14 +51,8 @@ from mmil.evaluation.results import EvalResult
 from mmil.evaluation.scoring import evaluate, resolve_variants
 from mmil.flags import add_dataclass_flags, collect_overrides
 from mmil.keys import CAMERAS, HEAD, IN_HAND
-from mmil.policies.config import PolicyConfig
-from mmil.run_config import (
-    POLICY_FIELDS_FROM_TRAINING,
-    RESUMABLE_FIELDS,
-    TrainConfig,
-    identity_fields,
-    task_policy_defaults,
-)
+from mmil.run_config import TrainConfig
+from mmil.run_identity import RESUMABLE_FIELDS, run_identity
 
 log = logging.getLogger(__name__)
 
@@ -121,31 +116,17 @@ def default_train(config: Any) -> Path:
     return Path(train(config).run_dir)
 
 
-def run_identity(config: Any) -> str:
-    """Short hash of what decides what is learned: the training fields in their flat layout
-    (:meth:`~mmil.run_config.TrainConfig.flat_dict`) but those that do not change a run
-    (:func:`~mmil.run_config.identity_fields`), the policy preset's hyperparameters, so a
-    changed preset is never mistaken for a finished run, and the policy fields set apart from
-    the preset (``--set policy.FIELD=VALUE``; none in the committed records' runs)."""
-    fields = identity_fields(config.flat_dict(), resume=False)
-    policy = PolicyConfig.preset(
-        config.preset_name, **task_policy_defaults(config.task, config.preset_name)
-    )
-    fields["policy_preset"] = preset = policy.to_dict()
-    chosen = config.policy.to_dict()
-    changed = {
-        k: v for k, v in chosen.items() if k not in POLICY_FIELDS_FROM_TRAINING and v != preset[k]
-    }
-    if changed:
-        fields["policy"] = changed
-    text = json.dumps(fields, sort_keys=True)
-    return hashlib.sha1(text.encode()).hexdigest()[:10]
-
-
 def is_finished(run_dir: Path, steps: int) -> bool:
     """True if ``run_dir`` holds the checkpoint of its final step ``steps`` (the trainer always
     writes one when a run completes; an interrupted run lacks it and is resumed by training)."""
     return layout.checkpoint_path(run_dir, steps).is_file()
+
+
+def _finished_twin(runs_dir: Path, task: str, seed: int, identity: str, steps: int) -> Path | None:
+    """A finished run of the same identity under another row's name, e.g. viewpoints' ``both``
+    is the ``am+aug`` row of ``overall`` and ``regions``: one training serves all three."""
+    twins = sorted(Path(runs_dir).glob(f"{glob.escape(task)}-*-s{seed}-{identity}"))
+    return next((twin for twin in twins if is_finished(twin, steps)), None)
 
 
 def plan_runs(
@@ -170,10 +151,10 @@ def plan_runs(
                 "seed": seed,
             }
             cfg = TrainConfig.preset(preset, **fields)
-            name = f"{task}-{row.label.replace('+', '_')}-s{seed}-{run_identity(cfg)}"
-            cfg = TrainConfig.preset(
-                preset, **fields, run_dir=str(runs_dir / name), final_eval=False
-            )
+            identity = run_identity(cfg)
+            name = f"{task}-{row.label.replace('+', '_')}-s{seed}-{identity}"
+            run_dir = _finished_twin(runs_dir, task, seed, identity, cfg.steps) or runs_dir / name
+            cfg = TrainConfig.preset(preset, **fields, run_dir=str(run_dir), final_eval=False)
             plan.append((row, seed, cfg))
     return plan
 

@@ -15,8 +15,8 @@ from mmil.experiment import (
     main,
     plan_runs,
     run_experiment,
-    run_identity,
 )
+from mmil.run_identity import run_identity
 
 PICK = "pick_bottle_from_shelf"
 PLACE = "place_banana_on_plate"
@@ -353,13 +353,12 @@ def test_a_curve_step_that_is_no_checkpoint_is_refused_before_training(tmp_path)
 
 
 def test_a_field_added_later_keeps_old_identities_at_its_neutral_value(monkeypatch):
-    import mmil.experiment as experiment
-    import mmil.run_config as run_config
+    import mmil.run_identity as experiment
     from mmil.run_config import TrainConfig
 
     cfg = TrainConfig.preset("smoke", aug_p=0.5)
     before = experiment.run_identity(cfg)
-    monkeypatch.setattr(run_config, "NEUTRAL_VALUES", {"aug_p": 0.5})
+    monkeypatch.setattr(experiment, "NEUTRAL_VALUES", {"aug_p": 0.5})
     assert experiment.run_identity(cfg) != before  # the field left the hash
     assert experiment.run_identity(
         TrainConfig.preset("smoke", aug_p=0.7)
@@ -426,3 +425,23 @@ def test_flags_naming_a_training_field_carry_its_docs(capsys):
     text = " ".join(capsys.readouterr().out.split())
     docs = field_docs(TrainConfig)
     assert all(docs[name] in text for name in ("steps", "device", "eval_seed", "preset_name"))
+
+
+def test_a_row_of_the_same_config_reuses_the_run_another_row_finished(tmp_path):
+    trainer, evaluator = FakeTrainer(), FakeEvaluator()
+    kwargs = dict(
+        preset="smoke", episodes=4, runs_dir=tmp_path, train_fn=trainer, eval_fn=evaluator
+    )
+    run_experiment("regions", PICK, rows=["am+aug"], **kwargs)
+    (am_aug,) = [Path(c.run_dir) for c in trainer.configs]
+    run_experiment("viewpoints", PICK, **kwargs)
+    # viewpoints' 'both' is regions' 'am+aug' (same identity): only the one-camera rows train.
+    assert [c.views for c in trainer.configs[1:]] == [("in_hand",), ("head",)]
+    both = {
+        row.label: cfg for row, _, cfg in plan_runs("viewpoints", PICK, "smoke", [0], tmp_path, {})
+    }
+    assert Path(both["both"].run_dir) == am_aug
+    # An unfinished twin is not borrowed: the row trains under its own name.
+    (am_aug / "checkpoints").rename(am_aug / "moved")
+    again = plan_runs("viewpoints", PICK, "smoke", [0], tmp_path, {})
+    assert Path(again[2][2].run_dir).name.startswith(f"{PICK}-both-s0-")

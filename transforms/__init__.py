@@ -4,12 +4,14 @@ Two concepts, one module each:
 
 - masks: :class:`Detector` (t=0 image(s) -> mask; :class:`GroundTruthDetector`,
   :class:`ColorPromptDetector`), :class:`Tracker` (next mask from the previous ones;
-  :class:`FlowColorTracker`), the :class:`MaskTracker` transform (episodes or a live env) and
-  :func:`compute_masks` (a demo directory's masks, cached beside it);
+  :class:`FlowColorTracker`, optionally with rigid part templates, :mod:`.part_template`), the
+  :class:`MaskTracker` transform (episodes or a live env) and :func:`compute_masks` (a demo
+  directory's masks, cached beside it);
 - augmentation: :func:`generate_fractals` / :class:`FractalBank` (IFS fractals), the
   :class:`FractalPixMix` transform (PixMix of non-task pixels only), :func:`augment_dataset` +
   :class:`SampleAugmentedCopy` (the offline "augmented dataset" mode), :class:`RandomCrop` and
-  :func:`make_center_crop`.
+  :func:`make_center_crop`, and (beyond the paper) :class:`MaskedColourShift`, a random hue,
+  saturation and brightness map of the non-task pixels after PixMix.
 
 Examples:
     >>> from mmil.keys import rgb_key
@@ -33,8 +35,10 @@ from .trackers import FlowColorTracker, Tracker  # noqa: F401
 
 # Fractal PixMix of non-task regions, the offline augmented dataset, crops.
 # isort: split
+from ._base import kept_mask  # noqa: F401
 from .augment_ops import OPS as AUGMENT_OPS  # noqa: F401
 from .augmented_dataset import SampleAugmentedCopy, augment_dataset, load_augmented  # noqa: F401
+from .colour_shift import MaskedColourShift, apply_colour_matrices, colour_matrices  # noqa: F401
 from .crop import RandomCrop, make_center_crop  # noqa: F401
 from .fractals import FractalBank, generate_fractals  # noqa: F401
 from .pixmix import FractalPixMix, fractal_pixmix  # noqa: F401
