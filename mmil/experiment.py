@@ -51,7 +51,7 @@ from mmil.evaluation.results import EvalResult
 from mmil.evaluation.scoring import evaluate, resolve_variants
 from mmil.flags import add_dataclass_flags, collect_overrides
 from mmil.keys import CAMERAS, HEAD, IN_HAND
-from mmil.run_config import TrainConfig
+from mmil.run_config import AUG_FIELDS, TrainConfig
 from mmil.run_identity import RESUMABLE_FIELDS, run_identity
 
 log = logging.getLogger(__name__)
@@ -137,13 +137,25 @@ def plan_runs(
     runs_dir: Path,
     overrides: dict[str, Any],
 ) -> list[tuple[Row, int, Any]]:
-    """Every (row, seed, TrainConfig with its run_dir) of ``experiment``."""
+    """Every (row, seed, TrainConfig with its run_dir) of ``experiment``. Overrides of the
+    augmentation (:data:`~mmil.run_config.AUG_FIELDS`, e.g. ``--set aug_colour_p=0.5``) apply to
+    the rows with augmentation only: a row without it learns the same whatever they are, so it
+    keeps its run (and its records)."""
     check_choice("experiment", experiment, EXPERIMENTS)
     plan = []
     for row in ROWS[experiment]:
+        own = overrides
+        if row.aug == "none":
+            own = {k: v for k, v in overrides.items() if k not in AUG_FIELDS}
+            if own != overrides:
+                log.info(
+                    "%s: no augmentation, so %s do not apply",
+                    row.label,
+                    sorted(overrides.keys() - own.keys()),
+                )
         for seed in seeds:
             fields = {
-                **overrides,
+                **own,
                 "task": task,
                 "method": row.method,
                 "aug": row.aug,

@@ -32,6 +32,20 @@ AUGMENTATIONS: tuple[str, ...] = ("none", "fractal")
 AUG_MODES: tuple[str, ...] = ("offline", "online")
 LOGGERS: tuple[str, ...] = ("csv", "tensorboard")
 DEFAULT_TASK = "pick_bottle_from_shelf"
+#: Fields only a run with image augmentation reads (its masks and PixMix): a run trained with
+#: ``aug none`` learns the same whatever their values (``mmil.experiment`` leaves them out of its
+#: rows without augmentation).
+AUG_FIELDS: tuple[str, ...] = (
+    "aug_mode",
+    "aug_copies",
+    "aug_p",
+    "aug_same_window",
+    "aug_colour_p",
+    "aug_keep_robot",
+    "num_fractals",
+    "detector",
+    "tracker",
+)
 
 _TUPLE_FIELDS = ("image_size", "betas", "eval_variants")
 

@@ -445,3 +445,15 @@ def test_a_row_of_the_same_config_reuses_the_run_another_row_finished(tmp_path):
     (am_aug / "checkpoints").rename(am_aug / "moved")
     again = plan_runs("viewpoints", PICK, "smoke", [0], tmp_path, {})
     assert Path(again[2][2].run_dir).name.startswith(f"{PICK}-both-s0-")
+
+
+def test_augmentation_overrides_leave_the_rows_without_augmentation_as_they_are(tmp_path):
+    plain = {r.label: c for r, _, c in plan_runs("regions", PICK, "smoke", [0], tmp_path, {})}
+    shifted = plan_runs("regions", PICK, "smoke", [0], tmp_path, {"aug_colour_p": 0.5, "lr": 2e-4})
+    by_label = {r.label: c for r, _, c in shifted}
+    assert by_label["am"].aug_colour_p == 0.0 and by_label["am"].lr == 2e-4
+    assert by_label["am+aug"].aug_colour_p == 0.5 and by_label["aug"].aug_colour_p == 0.5
+    only_aug = plan_runs("regions", PICK, "smoke", [0], tmp_path, {"aug_colour_p": 0.5})
+    am = {r.label: c for r, _, c in only_aug}["am"]
+    assert am.run_dir == plain["am"].run_dir  # the same run: trained once, reused
+    assert {r.label: c for r, _, c in only_aug}["am+aug"].run_dir != plain["am+aug"].run_dir
