@@ -25,15 +25,14 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from mmil import run_dir as layout
 from mmil.atomic import atomic_write_text, ensure_writable_file
 from mmil.errors import ConfigError, run_cli
 from mmil.evaluation.claims import variant_pair_counts
 from mmil.evaluation.comparison import ExperimentRecords
+from mmil.evaluation.report import RESULTS_FILE
 from mmil.evaluation.results import EvalResult, VariantResult
 from mmil.evaluation.stats import paired_difference_interval
-
-#: Where ``python -m mmil.eval`` writes its results inside a run directory.
-RUN_RESULTS = Path("eval") / "results.json"
 
 
 @dataclass(frozen=True)
@@ -68,10 +67,10 @@ def load_side(spec: str) -> EvalResult:
         path = head + ".json"
     target = Path(path)
     if target.is_dir():
-        target = target / RUN_RESULTS
+        target = layout.eval_dir(target) / RESULTS_FILE
         if not target.is_file():
             raise ConfigError(
-                f"{spec!r} is a folder without {RUN_RESULTS}: evaluate it first "
+                f"{spec!r} is a folder without eval/{RESULTS_FILE}: evaluate it first "
                 f"(python -m mmil.eval --checkpoint {path})"
             )
     if not target.is_file():

@@ -47,6 +47,7 @@ from mmil.evaluation.comparison import (
     comparison_table,
     render,
 )
+from mmil.evaluation.report import RESULTS_FILE
 from mmil.evaluation.results import EvalResult
 from mmil.evaluation.scoring import evaluate, resolve_variants
 from mmil.flags import add_dataclass_flags, collect_overrides
@@ -370,7 +371,7 @@ def _own_evaluation(
 ) -> EvalResult | None:
     """``run_dir/eval/results.json`` (the trainer's final evaluation writes it) reduced to the
     ``variants`` measured with this protocol on the final weights, else None."""
-    path = layout.eval_dir(run_dir) / "results.json"
+    path = layout.eval_dir(run_dir) / RESULTS_FILE
     if max_steps is not None or not path.is_file():
         return None
     try:

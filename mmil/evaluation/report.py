@@ -13,6 +13,9 @@ from pathlib import Path
 from .paper import PLACE, ROW_TITLES, VARIANT_TITLES
 from .results import DISTANCE_THRESHOLD, EvalResult, VariantResult
 
+#: The evaluation record in an output folder (``RUN_DIR/eval/`` by default).
+RESULTS_FILE = "results.json"
+
 
 def format_cell(result: VariantResult) -> str:
     """``"86.7 [62.1, 96.3] (13/15)"``: rate and Wilson interval in percent, then the counts."""
@@ -123,7 +126,7 @@ def write_report(result: EvalResult, out_dir: Path) -> dict[str, Path]:
     md = out_dir / "results.md"
     md.write_text(markdown_report([result]))
     return {
-        "json": result.save_json(out_dir / "results.json"),
+        "json": result.save_json(out_dir / RESULTS_FILE),
         "markdown": md,
         "chart": bar_chart([result], out_dir / "results.png"),
     }
