@@ -201,13 +201,16 @@ class MaskedImageTransform(ImageTransform):
                 )
             yield out_key, image, mask
 
-    def frames_per_sample(self, lead: torch.Size) -> int:
-        """How many consecutive images of a batch with dims ``lead`` form one sample."""
+    def sample_layout(self, lead: torch.Size) -> tuple[int, int]:
+        """(samples, frames per sample) of a batch of images with dims ``lead``: consecutive
+        images of one sample share its draws."""
+        images = int(np.prod(lead, dtype=np.int64))
         if self.sample_dims is None:
-            return 1
+            return images, 1
         if len(lead) < self.sample_dims:
             raise TransformInputError(
                 f"{type(self).__name__}: image batch dims {list(lead)} have fewer than "
                 f"sample_dims={self.sample_dims} dims"
             )
-        return int(np.prod(lead[self.sample_dims :], dtype=np.int64))
+        frames = int(np.prod(lead[self.sample_dims :], dtype=np.int64))
+        return (images // frames if frames else 0), frames

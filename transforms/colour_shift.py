@@ -33,7 +33,6 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-import numpy as np
 import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
@@ -160,8 +159,7 @@ class MaskedColourShift(MaskedImageTransform):
 
     def _draw(self, lead: torch.Size) -> tuple[torch.Tensor, torch.Tensor]:
         """Per image of a batch with dims ``lead``: its map and whether it is shifted at all."""
-        frames = self.frames_per_sample(lead)
-        samples = int(np.prod(lead, dtype=np.int64)) // frames if frames else 0
+        samples, frames = self.sample_layout(lead)
         chosen = torch.rand(samples, generator=self.generator) < self.p
         maps = colour_matrices(
             samples, self.generator, hue=self.hue, saturation=self.saturation,

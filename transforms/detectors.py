@@ -171,7 +171,8 @@ def _disk(radius: int) -> np.ndarray:
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
 
 
-def _largest_component(mask: np.ndarray, min_area: int) -> np.ndarray:
+def largest_component(mask: np.ndarray, min_area: int = 1) -> np.ndarray:
+    """The largest 8-connected region of ``mask``; empty when none has ``min_area`` pixels."""
     n, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
     if n <= 1:
         return np.zeros_like(mask)
@@ -230,7 +231,7 @@ class ColorPromptDetector(Detector):
             hsv = cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2HSV)
             mask = np.zeros(frame.rgb.shape[:2], bool)
             for box, parts in zip(self.boxes, self.part_boxes):
-                body = _largest_component(_in_box(hsv, box) & ~frame.robot_mask, self.min_area)
+                body = largest_component(_in_box(hsv, box) & ~frame.robot_mask, self.min_area)
                 for part in parts:
                     body |= _attached_parts(_in_box(hsv, part) & ~frame.robot_mask & ~body, body)
                 mask |= body

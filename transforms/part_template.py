@@ -29,6 +29,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from .detectors import largest_component
+
 #: Colour posterior above which a pixel counts as confidently the object's.
 CONFIDENT = 0.8
 #: Rows (at 96 rows) below the top edge over which the anchor's centre is measured.
@@ -44,14 +46,6 @@ class Anchor:
     top: int
     centre: float
     width: float
-
-
-def largest_region(mask: np.ndarray) -> np.ndarray | None:
-    """The largest 8-connected region of ``mask`` (None if it is empty)."""
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
-    if n <= 1:
-        return None
-    return labels == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
 
 
 def find_anchor(part: np.ndarray, robot: np.ndarray | None) -> Anchor | None:
@@ -142,9 +136,7 @@ class RigidTemplate:
         """The template of the object whose confident part is largest in the t=0 ``mask``
         (posterior ``colour``, image ``rgb``); None when the object has no ambiguous part or no
         measurable anchor."""
-        part = largest_region(mask & (colour > CONFIDENT))
-        if part is None:
-            return None
+        part = largest_component(mask & (colour > CONFIDENT))
         anchor = find_anchor(part, robot)
         if anchor is None:
             return None
@@ -170,8 +162,8 @@ class RigidTemplate:
         ``fg`` itself when this step's anchor cannot be measured. ``robot`` is never object;
         ``known_robot`` is the robot mask if the frame has one (else None)."""
         confident = fg & (colour > CONFIDENT)
-        part = largest_region(confident)
-        anchor = None if part is None else find_anchor(part, known_robot)
+        part = largest_component(confident)
+        anchor = find_anchor(part, known_robot)
         if anchor is None:
             return fg
         placed, reference, (y0, x0) = self._placed(anchor)

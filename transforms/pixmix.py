@@ -379,6 +379,5 @@ class FractalPixMix(MaskedImageTransform):
     def _groups(self, lead: torch.Size) -> torch.Tensor | None:
         if self.sample_dims is None:
             return None
-        frames = self.frames_per_sample(lead)
-        samples = int(np.prod(lead, dtype=np.int64)) // frames if frames else 0
+        samples, frames = self.sample_layout(lead)
         return torch.arange(samples).repeat_interleave(frames)
