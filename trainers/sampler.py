@@ -67,6 +67,7 @@ class EpisodeWindowSampler(Sampler):
         episode_key / step_key: storage keys holding the trajectory id and the step index.
 
     Examples:
+        >>> from tensordict import TensorDict
         >>> from torchrl.data import LazyTensorStorage
         >>> steps = TensorDict({"episode": torch.tensor([0, 0, 0, 1, 1]),
         ...                     "step": torch.tensor([0, 1, 2, 0, 1])}, [5])
@@ -182,6 +183,7 @@ class WindowStorage(Storage):
             augmented copies; their keys can be gathered like the demo's own.
 
     Examples:
+        >>> from tensordict import TensorDict
         >>> from torchrl.data import LazyTensorStorage
         >>> steps = TensorDict({"x": torch.arange(6.0), "action": torch.zeros(6, 7)}, [6])
         >>> base = LazyTensorStorage(6); base.set(torch.arange(6), steps)

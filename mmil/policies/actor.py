@@ -57,6 +57,7 @@ class ChunkedActor(TensorDictModuleBase):
             networks are cast to bfloat16 once; ``policy`` itself is left untouched.
 
     Examples:
+        >>> from mmil.keys import rgb_key
         >>> from mmil.policies import PolicyConfig
         >>> policy = DiffusionPolicy(PolicyConfig.preset("smoke", proprio_dim=4)).eval()
         >>> actor = ChunkedActor(policy, seed=0)
