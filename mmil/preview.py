@@ -141,7 +141,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--tracker",
         default="flow",
-        help="mask tracker: flow, flow:grabcut, flow:rigid[+grabcut], sam2:CHECKPOINT[@CONFIG] or "
+        help="mask tracker: flow, flow:OPTION[+OPTION] (grabcut, rigid, memory), sam2:CHECKPOINT[@CONFIG] or "
         "package.module:Class",
     )
     parser.add_argument(

@@ -125,7 +125,7 @@ class TrainConfig:
     """t=0 detector of the task masks: color (the task's colour prompts), color:PROMPT[;...],
     gt (simulator ground truth) or package.module:Class (``mmil.transforms.selection``)."""
     tracker: str = "flow"
-    """Tracker of the task masks: flow, flow:grabcut, flow:rigid[+grabcut] (rigid part templates),
+    """Tracker of the task masks: flow, flow:OPTION[+OPTION] (grabcut, rigid: part templates, memory),
     sam2:CHECKPOINT[@CONFIG] or package.module:Class (``mmil.transforms.selection``)."""
     preset_name: str = "cpu"
     """Preset this config started from (smoke, cpu or paper: the training and policy values of

@@ -34,6 +34,8 @@ def test_tracker_specs_build_what_they_name(tmp_path):
     both = make_tracker("flow:rigid+grabcut")
     assert (both.refine, both.parts) == ("grabcut", "rigid")
     assert make_tracker("flow:rigid").parts == "rigid" and make_tracker("flow").parts == "none"
+    assert make_tracker("flow:rigid+memory").background_memory == 0.5
+    assert make_tracker("flow").background_memory == 0.0
     ckpt = tmp_path / "sam2.1_hiera_small.pt"
     ckpt.write_bytes(b"")
     sam = make_tracker(f"sam2:{ckpt}")
@@ -51,7 +53,7 @@ def test_tracker_specs_build_what_they_name(tmp_path):
         ("detector", "mmil.transforms:FlowColorTracker", "not a subclass of"),
         ("tracker", "optical-flow", r"Valid forms: flow, flow:OPTION\[\+OPTION\]"),
         ("tracker", "flow:soft", "'soft' is not one"),
-        ("tracker", "flow:rigid+rigid", "options must be distinct ones of grabcut, rigid"),
+        ("tracker", "flow:rigid+rigid", "options must be distinct ones of grabcut, rigid, memory"),
         ("tracker", "sam2:sam2.1_hiera_tiny.pt", "does not exist"),
     ],
 )

@@ -78,7 +78,9 @@ def test_flow_color_tracker_grabcut_refinement_tracks_too():
     assert np.mean([iou(m, g) for m, g in zip(masks, ep["gt"])]) > 0.85
 
 
-@pytest.mark.parametrize("kwargs", [{"refine": "xmem"}, {"prior_inside": 1.0}])
+@pytest.mark.parametrize(
+    "kwargs", [{"refine": "xmem"}, {"prior_inside": 1.0}, {"background_memory": 1.5}]
+)
 def test_flow_color_tracker_rejects_bad_config(kwargs):
     with pytest.raises(ConfigError):
         FlowColorTracker(**kwargs)
@@ -149,3 +151,43 @@ def test_flow_color_tracker_runs_without_a_robot_mask():
     tracker.start(frames(0), {"head": ep["gt"][0]})
     masks = [tracker.track(frames(t))["head"] for t in range(1, len(ep["rgb"]))]
     assert min(iou(m, g) for m, g in zip(masks, ep["gt"][1:])) > 0.85
+
+
+def _arm_scene(t: int) -> tuple[np.ndarray, np.ndarray]:
+    """A blue bottle with a small grey cap; the robot's grey wrist (one shade off the cap's grey)
+    on a white arm moves from the bottom left, far from the bottle at t=0, to right under it by
+    step 8 and stays there: image and object mask."""
+    h, w = 48, 64
+    rgb = np.full((h, w, 3), (150, 140, 120), np.uint8)
+    body = np.zeros((h, w), bool)
+    body[14:30, 28:36] = True
+    cap = np.zeros((h, w), bool)
+    cap[11:14, 30:34] = True
+    rgb[body], rgb[cap] = (25, 90, 210), (175, 175, 180)
+    k = min(t, 8) / 8
+    y, x = round(28 + 2 * k), round(24 * k)
+    wrist = np.zeros((h, w), bool)
+    wrist[y : y + 8, x : x + 16] = True
+    arm = np.zeros((h, w), bool)
+    arm[y + 8 :, x + 2 : x + 14] = True
+    rgb[wrist], rgb[arm] = (160, 160, 168), (235, 235, 235)
+    return rgb, (body | cap) & ~wrist
+
+
+@pytest.mark.parametrize(("memory", "joins"), [(0.0, True), (0.5, False)])
+def test_without_a_robot_mask_the_wrist_joins_the_cap_unless_the_background_is_remembered(
+    memory, joins
+):
+    # With no robot mask the wrist seen at t=0 is background evidence; once the wrist only
+    # shows next to the bottle, the freely relearned background forgets its colour.
+    tracker = FlowColorTracker(background_memory=memory)
+    none = np.zeros((48, 64), bool)
+    rgb, mask = _arm_scene(0)
+    tracker.start({"c": CameraFrame(rgb, none, robot_known=False)}, {"c": mask})
+    strays = []
+    for t in range(1, 16):
+        rgb, mask = _arm_scene(t)
+        out = tracker.track({"c": CameraFrame(rgb, none, robot_known=False)})["c"]
+        strays.append(int((out & ~mask).sum()))
+    assert (max(strays) > 60) is joins
+    assert copy.deepcopy(tracker).background_memory == memory

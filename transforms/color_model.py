@@ -11,6 +11,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from mmil.errors import ConfigError
+
 #: Quantisation levels per RGB channel (16 -> 4096 bins; fine enough for shading, coarse enough
 #: to generalise from the few hundred pixels an object covers at 96x128).
 LEVELS = 16
@@ -68,6 +70,8 @@ class ColorModel:
         self.fg = _blur(fg_hist)
         self.bg = _blur(bg_hist)
         self.bg_rate = bg_rate
+        # Floor under the background histogram (:meth:`keep_background`); None: no floor.
+        self._bg_floor: np.ndarray | None = None
         #: Colour histogram of each connected t=0 region (one per object view), set by ``fit``.
         self.objects: list[np.ndarray] = []
         self._refresh()
@@ -107,6 +111,7 @@ class ColorModel:
         other = ColorModel.__new__(ColorModel)
         other.fg, other.bg, other.bg_rate = self.fg.copy(), self.bg.copy(), self.bg_rate
         other.objects = self.objects
+        other._bg_floor = None if self._bg_floor is None else self._bg_floor.copy()
         other._lut = self._lut.copy()
         return other
 
@@ -115,7 +120,34 @@ class ColorModel:
         if where.sum() < 50:
             return
         self.bg = (1 - self.bg_rate) * self.bg + self.bg_rate * _blur(histogram(index, where))
+        if self._bg_floor is not None:
+            self.bg = np.maximum(self.bg, self._bg_floor)
         self._refresh()
+
+    def keep_background(self, share: float) -> None:
+        """From now on no background colour falls below ``share`` of its present weight.
+
+        The running average of :meth:`update_background` learns only from pixels far from the
+        object, so a colour seen at t=0 that later shows only next to the object fades out of
+        it within a few steps. Without a robot mask that colour is often the robot's: the
+        wrist visible at t=0 is background evidence, and once forgotten the grey wrist passes
+        for the bottle's grey cap as it reaches the bottle (head IoU 0.84 against 0.87 with
+        ``share=0.5`` on the unseen shelf, ``benchmarks/masks.py``).
+
+        Examples:
+            >>> rgb = np.zeros((8, 8, 3), np.uint8); rgb[:, 4:] = 200
+            >>> obj = np.zeros((8, 8), bool); obj[2:5, 1:3] = True
+            >>> model = ColorModel.fit([rgb], [obj], [np.zeros_like(obj)])
+            >>> white = color_index(rgb)[0, 5]; before = model.bg[white]
+            >>> model.keep_background(0.5)
+            >>> grey = color_index(np.full((8, 8, 3), 90, np.uint8))
+            >>> for _ in range(10): model.update_background(grey, ~obj)
+            >>> round(float(model.bg[white] / before), 2)  # 0.03 (0.7 ** 10) without the floor
+            0.5
+        """
+        if not 0.0 <= share <= 1.0:
+            raise ConfigError(f"background share must lie in [0, 1], got {share!r}")
+        self._bg_floor = share * self.bg if share > 0 else None
 
     def missing_colors(self, index: np.ndarray, mask: np.ndarray) -> np.ndarray | None:
         """Bins (bool, 4096) of the t=0 objects whose colours ``mask`` does not show, or None.

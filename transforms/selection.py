@@ -11,8 +11,10 @@ Detector specs (``--detector``):
 Tracker specs (``--tracker``):
 
 - ``flow``: :class:`~mmil.transforms.trackers.FlowColorTracker`; ``flow:OPTION[+OPTION]`` with
-  options ``grabcut`` (GrabCut outlines) and ``rigid`` (rigid part templates,
-  :mod:`~mmil.transforms.part_template`), e.g. ``flow:rigid`` or ``flow:rigid+grabcut``;
+  options ``grabcut`` (GrabCut outlines), ``rigid`` (rigid part templates,
+  :mod:`~mmil.transforms.part_template`) and ``memory`` (the background model keeps half of its
+  t=0 weights, which matters without a robot mask), e.g. ``flow:rigid`` or
+  ``flow:rigid+memory``;
 - ``sam2:CHECKPOINT[@CONFIG]``: :class:`~mmil.transforms.sam2_tracker.Sam2Tracker` with your
   SAM 2 checkpoint; the config follows from an official checkpoint's file name
   (``sam2.1_hiera_tiny.pt`` -> ``configs/sam2.1/sam2.1_hiera_t.yaml``) or is given after ``@``;
@@ -34,11 +36,15 @@ from .trackers import FlowColorTracker, Tracker
 
 DETECTOR_FORMS = "color, color:PROMPT[;PROMPT...], gt or package.module:Class"
 TRACKER_FORMS = (
-    "flow, flow:OPTION[+OPTION] (options grabcut, rigid), sam2:CHECKPOINT[@CONFIG] or "
+    "flow, flow:OPTION[+OPTION] (options grabcut, rigid, memory), sam2:CHECKPOINT[@CONFIG] or "
     "package.module:Class"
 )
 #: Options of the ``flow`` tracker spec: the FlowColorTracker argument each one sets.
-FLOW_OPTIONS = {"grabcut": ("refine", "grabcut"), "rigid": ("parts", "rigid")}
+FLOW_OPTIONS = {
+    "grabcut": ("refine", "grabcut"),
+    "rigid": ("parts", "rigid"),
+    "memory": ("background_memory", 0.5),
+}
 
 _SAM2_SIZES = {"tiny": "t", "small": "s", "base_plus": "b+", "large": "l"}
 

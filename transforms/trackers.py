@@ -126,7 +126,9 @@ class FlowColorTracker(Tracker):
        confident part's anchor places them and their colour is still their t=0 colour, and drops
        ambiguous pixels away from them (a grey board touching the cap).
     5. Optionally GrabCut refines the outline; the background histogram is relearned from pixels
-       well outside the window.
+       well outside the window; with ``background_memory`` > 0 no colour of the camera's t=0
+       background falls below that share of its t=0 weight
+       (:meth:`~mmil.transforms.color_model.ColorModel.keep_background`).
 
     Without a robot mask (a recording from a real robot that renders none,
     ``CameraFrame.robot_known`` False) nothing is known to be hidden: the memory is the visible
@@ -151,6 +153,9 @@ class FlowColorTracker(Tracker):
         gate_radius: How far (pixels at 96 rows) from the last known mask a re-detected region of
             an object seen before may lie.
         parts: ``"none"`` or ``"rigid"`` (step 4b).
+        background_memory: Share of the t=0 background histogram the relearned one keeps at
+            least (step 5); 0 relearns freely. Without a robot mask the robot's t=0 colours
+            are background evidence that the free running average forgets.
 
     Examples:
         >>> import numpy as np
@@ -178,6 +183,7 @@ class FlowColorTracker(Tracker):
         redetect: str = "always",
         gate_radius: int = 16,
         parts: str = "none",
+        background_memory: float = 0.0,
     ) -> None:
         check_choice("refine", refine, ("none", "grabcut"))
         check_choice("parts", parts, PARTS)
@@ -185,6 +191,8 @@ class FlowColorTracker(Tracker):
         for name, value in (("prior_inside", prior_inside), ("prior_window", prior_window)):
             if not 0.0 < value < 1.0:
                 raise ConfigError(f"{name} must lie in (0, 1), got {value!r}")
+        if not 0.0 <= background_memory <= 1.0:
+            raise ConfigError(f"background_memory must lie in [0, 1], got {background_memory!r}")
         self.search_radius = search_radius
         self.collapse_ratio = collapse_ratio
         self.min_area = min_area
@@ -195,6 +203,7 @@ class FlowColorTracker(Tracker):
         self.redetect = redetect
         self.gate_radius = gate_radius
         self.parts = parts
+        self.background_memory = background_memory
         self._flow = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST)
         self._states: dict[str, _CameraState] = {}
         self._grid: tuple[np.ndarray, np.ndarray] | None = None
@@ -212,6 +221,7 @@ class FlowColorTracker(Tracker):
             self.redetect,
             self.gate_radius,
             self.parts,
+            self.background_memory,
         )
 
     def reset(self) -> None:
@@ -230,6 +240,8 @@ class FlowColorTracker(Tracker):
             cam_model = model.copy()
             cam_model.bg = own.bg
             cam_model._refresh()
+            if self.background_memory:
+                cam_model.keep_background(self.background_memory)
             gray = cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2GRAY)
             state = _CameraState(gray, masks[cam] & ~frame.robot_mask, cam_model)
             index = color_index(frame.rgb)
