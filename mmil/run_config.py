@@ -320,7 +320,7 @@ class TrainConfig:
     def flat_dict(self) -> dict[str, Any]:
         """The training fields in the layout before the policy was nested: no ``policy``, its
         ``method``, ``views`` and ``image_shape`` (as ``crop_size``) beside the others. Run
-        identities (:func:`mmil.experiment.run_identity`) hash it, so the nesting left every
+        identities (:func:`mmil.run_identity.run_identity`) hash it, so the nesting left every
         committed record's key as it was."""
         out = self.to_dict()
         out.pop("policy")

@@ -62,7 +62,7 @@ def identity_fields(train: dict[str, Any], *, resume: bool) -> dict[str, Any]:
 
     The one definition both checks read: ``resume=True`` is what a resumed checkpoint must
     match (:func:`config_identity`: everything but :data:`RESUMABLE_FIELDS`), ``resume=False``
-    what names a run (:func:`mmil.experiment.run_identity`: everything but
+    what names a run (:func:`mmil.run_identity.run_identity`: everything but
     :data:`OPERATIONAL_FIELDS`). Both leave out fields at their :data:`NEUTRAL_VALUES` and the
     fields of older configs that a newer one replaced (``amp``).
 

@@ -380,10 +380,10 @@ def test_a_field_added_later_keeps_old_identities_at_its_neutral_value(monkeypat
 def test_run_identity_keeps_the_hashes_the_committed_records_are_keyed_by(preset, fields, identity):
     # Computed at 52ad300, before the run-directory and config modules moved: records under
     # results/ are keyed by these hashes, so a refactoring must not change them.
-    from mmil import experiment
     from mmil.run_config import TrainConfig
+    from mmil.run_identity import run_identity
 
-    assert experiment.run_identity(TrainConfig.preset(preset, **fields)) == identity
+    assert run_identity(TrainConfig.preset(preset, **fields)) == identity
 
 
 def test_set_reaches_the_nested_policy_and_a_policy_change_changes_the_identity():

@@ -39,6 +39,7 @@ LAYERS = {
     "transforms": ("mmil.transforms",),
     "evaluation": ("mmil.evaluation",),
     "trainers": ("mmil.trainers",),
+    "experiments": ("mmil.experiment_plan", "mmil.experiment_runner"),
 }  # fmt: skip
 #: Layer -> the other layers its modules may import (besides their own).
 ALLOWED = {
@@ -50,6 +51,7 @@ ALLOWED = {
     "transforms": {"core", "data"},
     "evaluation": {"core", "envs", "policies", "run"},
     "trainers": {"core", "policies", "data", "run", "transforms", "evaluation"},
+    "experiments": {"core", "run", "evaluation", "trainers"},
 }
 
 

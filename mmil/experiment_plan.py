@@ -1,0 +1,140 @@
+"""What an experiment trains: its rows, and one training run per (row, seed).
+
+Each (row, training seed) is one run in the runs folder, named after a hash of its resolved
+training config (:func:`mmil.run_identity.run_identity`): the same config always maps to the
+same directory, and a run whose final checkpoint exists is not trained again, also when another
+row of the same config trained it (viewpoints' ``both`` is the ``am+aug`` of ``overall`` and
+``regions``). :mod:`mmil.experiment_runner` trains and scores the plan; ``python -m
+mmil.experiment`` is its command.
+"""
+
+from __future__ import annotations
+
+import glob
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+from mmil import run_dir as layout
+from mmil.errors import check_choice
+from mmil.evaluation.results import EvalResult
+from mmil.keys import CAMERAS, HEAD, IN_HAND
+from mmil.run_config import AUG_FIELDS, TrainConfig
+from mmil.run_identity import RESUMABLE_FIELDS, run_identity
+
+log = logging.getLogger(__name__)
+
+#: The paper's experiments, by name.
+EXPERIMENTS: tuple[str, ...] = ("overall", "viewpoints", "regions")
+
+
+@dataclass(frozen=True)
+class Row:
+    """One row of an experiment table: a label and the training fields that make it."""
+
+    label: str
+    method: str
+    aug: str
+    views: tuple[str, ...] = CAMERAS
+
+
+ROWS: dict[str, tuple[Row, ...]] = {
+    "overall": (
+        Row("original", "original", "none"),
+        Row("vib_h+aug", "vib_h", "fractal"),
+        Row("vib_f+aug", "vib_f", "fractal"),
+        Row("vib_hf+aug", "vib_hf", "fractal"),
+        Row("am+aug", "am", "fractal"),
+    ),
+    "viewpoints": (
+        Row("in_hand", "am", "fractal", (IN_HAND,)),
+        Row("head", "am", "fractal", (HEAD,)),
+        Row("both", "am", "fractal", CAMERAS),
+    ),
+    "regions": (
+        Row("am", "am", "none"),
+        Row("aug", "original", "fractal"),
+        Row("am+aug", "am", "fractal"),
+    ),
+}
+
+
+class TrainFn(Protocol):
+    """Trains one run from a ``TrainConfig`` (whose ``run_dir`` is set) and returns its dir."""
+
+    def __call__(self, config: Any) -> Path: ...
+
+
+class EvalFn(Protocol):
+    """Evaluates a run directory (same signature subset as :func:`mmil.evaluation.evaluate`)."""
+
+    def __call__(self, checkpoint: Path, **kwargs: Any) -> EvalResult: ...
+
+
+def default_train(config: Any) -> Path:
+    """Train with the trainer's Python entry point, ``mmil.trainers.run.train``; a run directory
+    that already holds checkpoints (a run stopped by a signal or a crash) is resumed."""
+    from mmil.trainers.run import train
+
+    run_dir = Path(config.run_dir)
+    if layout.list_checkpoints(run_dir):
+        overrides = {k: getattr(config, k) for k in RESUMABLE_FIELDS if k != "run_dir"}
+        return Path(train(resume=run_dir, resume_overrides=overrides).run_dir)
+    return Path(train(config).run_dir)
+
+
+def is_finished(run_dir: Path, steps: int) -> bool:
+    """True if ``run_dir`` holds the checkpoint of its final step ``steps`` (the trainer always
+    writes one when a run completes; an interrupted run lacks it and is resumed by training)."""
+    return layout.checkpoint_path(run_dir, steps).is_file()
+
+
+def _finished_twin(runs_dir: Path, task: str, seed: int, identity: str, steps: int) -> Path | None:
+    """A finished run of the same identity under another row's name, e.g. viewpoints' ``both``
+    is the ``am+aug`` row of ``overall`` and ``regions``: one training serves all three."""
+    twins = sorted(Path(runs_dir).glob(f"{glob.escape(task)}-*-s{seed}-{identity}"))
+    return next((twin for twin in twins if is_finished(twin, steps)), None)
+
+
+def plan_runs(
+    experiment: str,
+    task: str,
+    preset: str,
+    seeds: Sequence[int],
+    runs_dir: Path,
+    overrides: dict[str, Any],
+) -> list[tuple[Row, int, Any]]:
+    """Every (row, seed, TrainConfig with its run_dir) of ``experiment``. Overrides of the
+    augmentation (:data:`~mmil.run_config.AUG_FIELDS`, e.g. ``--set aug_colour_p=0.5``) apply to
+    the rows with augmentation only: a row without it learns the same whatever they are, so it
+    keeps its run (and its records)."""
+    check_choice("experiment", experiment, EXPERIMENTS)
+    plan = []
+    for row in ROWS[experiment]:
+        own = overrides
+        if row.aug == "none":
+            own = {k: v for k, v in overrides.items() if k not in AUG_FIELDS}
+            if own != overrides:
+                log.info(
+                    "%s: no augmentation, so %s do not apply",
+                    row.label,
+                    sorted(overrides.keys() - own.keys()),
+                )
+        for seed in seeds:
+            fields = {
+                **own,
+                "task": task,
+                "method": row.method,
+                "aug": row.aug,
+                "views": row.views,
+                "seed": seed,
+            }
+            cfg = TrainConfig.preset(preset, **fields)
+            identity = run_identity(cfg)
+            name = f"{task}-{row.label.replace('+', '_')}-s{seed}-{identity}"
+            run_dir = _finished_twin(runs_dir, task, seed, identity, cfg.steps) or runs_dir / name
+            cfg = TrainConfig.preset(preset, **fields, run_dir=str(run_dir), final_eval=False)
+            plan.append((row, seed, cfg))
+    return plan

@@ -1,0 +1,262 @@
+"""Run an experiment: train what is missing, evaluate what has no record, write the tables.
+
+Every run is evaluated with the same evaluation seed, so trial i starts from the same state for
+every row and seed (paired). The output folder gets ``<experiment>_<task>.json`` (every run's
+trials, :mod:`mmil.evaluation.comparison`), ``.md`` (the table beside the paper's numbers, with
+Wilson intervals, and the paper's claims judged on paired trials, :mod:`mmil.evaluation.claims`)
+and ``.png``. A (row, seed) found in the ``.json`` is not trained or evaluated again, so a grid
+can be completed over several sittings; :func:`render_experiment` redraws the ``.md`` and
+``.png`` from the ``.json`` alone. The plan (rows, runs) is :mod:`mmil.experiment_plan`.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+from mmil import run_dir as layout
+from mmil.atomic import ensure_writable_dir
+from mmil.errors import CheckpointError, ConfigError, check_choice
+from mmil.evaluation.comparison import ExperimentRecords, RunRecord, render
+from mmil.evaluation.report import RESULTS_FILE
+from mmil.evaluation.results import EvalResult
+from mmil.evaluation.scoring import evaluate, resolve_variants
+from mmil.experiment_plan import (
+    EXPERIMENTS,
+    ROWS,
+    EvalFn,
+    TrainFn,
+    default_train,
+    is_finished,
+    plan_runs,
+)
+from mmil.run_identity import run_identity
+
+log = logging.getLogger(__name__)
+
+
+def run_experiment(
+    experiment: str,
+    task: str,
+    *,
+    preset: str = "cpu",
+    seeds: Sequence[int] = (0,),
+    episodes: int = 30,
+    variants: Sequence[str] | None = None,
+    eval_seed: int = 0,
+    num_envs: int = 1,
+    runs_dir: Path = Path("runs/experiments"),
+    out: Path | None = None,
+    overrides: dict[str, Any] | None = None,
+    train_fn: TrainFn | None = None,
+    eval_fn: EvalFn | None = None,
+    dry_run: bool = False,
+    max_steps: int | None = None,
+    rows: Sequence[str] | None = None,
+    curve_steps: Sequence[int] = (),
+) -> dict[str, dict[int, EvalResult]]:
+    """Train what is missing, evaluate what has no record yet, write the records and the table.
+
+    A (row, seed) whose record with this protocol (``episodes``, ``eval_seed``) is in
+    ``out/<experiment>_<task>.json`` is neither trained nor evaluated again, even when its run
+    directory is gone; a finished run directory is evaluated without training; a run's own
+    ``eval/results.json`` with this protocol (the trainer's final evaluation) is reused. The
+    records, the Markdown table and the chart are rewritten after every run, so an interrupted
+    grid keeps what it measured. ``rows`` (labels) limits what is trained and evaluated now; the
+    table still shows every row that has records. ``curve_steps`` also scores each run's
+    checkpoints of those steps on the same trials (the step curve); the runs then keep all their
+    checkpoints (``keep_checkpoints`` does not change what is learned, so not the run's name).
+
+    Returns:
+        row label -> training seed -> :class:`EvalResult` (empty for a dry run).
+    """
+    names = resolve_variants(task, variants)
+    if not seeds:
+        raise ConfigError("seeds must name at least one training seed, e.g. --seeds 0,1,2")
+    plan = plan_runs(experiment, task, preset, seeds, Path(runs_dir), dict(overrides or {}))
+    for label in rows or ():
+        check_choice("row", label, [row.label for row in ROWS[experiment]])
+    if curve_steps:
+        plan = [(row, seed, _keeping_curve(cfg, curve_steps)) for row, seed, cfg in plan]
+    out = Path(out) if out is not None else Path(runs_dir)
+    if not dry_run:
+        # Before hours of training, not when the table is written at the end.
+        ensure_writable_dir(runs_dir, "--runs-dir")
+        ensure_writable_dir(out, "--out")
+    records_path = ExperimentRecords.path(out, experiment, task)
+    records = (
+        ExperimentRecords.load(records_path)
+        if records_path.is_file()
+        else ExperimentRecords(experiment, task)
+    )
+    records.variants = list(names)
+    records.plan = [(row.label, seed, run_identity(cfg)) for row, seed, cfg in plan]
+    train_fn = train_fn or default_train
+    eval_fn = eval_fn or evaluate
+    for row, seed, cfg in plan:
+        run_dir = Path(cfg.run_dir)
+        key = (row.label, seed, run_identity(cfg), episodes, eval_seed, None)
+        record = records.find(key)
+        have = {v.name for v in record.result.variants} if record is not None else set()
+        missing = [n for n in names if n not in have]
+        done = is_finished(run_dir, cfg.steps)
+        state = "measured" if not missing else "finished" if done else "train"
+        if rows and row.label not in rows:
+            state = "skipped: not in --rows"
+            missing = []
+        log.info("%s seed %d: %s (%s)", row.label, seed, run_dir, state)
+        if dry_run:
+            print(f"{row.label:12s} seed {seed}: {run_dir} [{state}]")
+            continue
+        if not missing:
+            continue
+        if not done:
+            run_dir = Path(train_fn(cfg))
+        own = _own_evaluation(run_dir, missing, episodes, eval_seed, cfg.steps, max_steps)
+        measured = list(own.variants) if own is not None else []
+        todo = [n for n in missing if n not in {v.name for v in measured}]
+        if todo:
+            res = eval_fn(
+                run_dir,
+                variants=todo,
+                out=layout.eval_dir(run_dir),
+                **_protocol(episodes, eval_seed, num_envs, max_steps),
+            )
+            measured += [v for v in res.variants if v.name in todo]
+        else:
+            res = own  # every variant measured by the trainer: keep its weights and step
+        kept = [v for v in record.result.variants] if record is not None else []
+        res.variants = kept + measured
+        res.method = row.label
+        records.put(RunRecord(row.label, seed, key[2], run_dir.name, episodes, eval_seed, res))
+        records.save(records_path)
+        render(records, out)
+    for row, seed, cfg in [] if dry_run else plan:
+        if (rows and row.label not in rows) or not is_finished(Path(cfg.run_dir), cfg.steps):
+            continue
+        for step in curve_steps:
+            _score_step(
+                records,
+                row.label,
+                seed,
+                cfg,
+                step,
+                names,
+                episodes,
+                eval_seed,
+                eval_fn,
+                num_envs,
+                max_steps,
+            )
+            records.save(records_path)
+            render(records, out)
+    results = {} if dry_run else records.planned()
+    if not dry_run:
+        records.save(records_path)
+        render(records, out)
+    return results
+
+
+def _protocol(episodes: int, eval_seed: int, num_envs: int, max_steps: int | None) -> dict:
+    """The evaluation arguments every run of an experiment shares (paired trials)."""
+    return {
+        "episodes": episodes,
+        "seed": eval_seed,
+        "num_envs": num_envs,
+        "env_kwargs": None if max_steps is None else {"max_steps": max_steps},
+    }
+
+
+def _keeping_curve(cfg: Any, curve_steps: Sequence[int]) -> Any:
+    """``cfg`` keeping every checkpoint, after checking each curve step is one it writes."""
+    for step in curve_steps:
+        if not 0 < step < cfg.steps or step % cfg.checkpoint_every:
+            raise ConfigError(
+                f"curve step {step} is not a checkpoint of the run: valid steps are multiples of "
+                f"checkpoint_every={cfg.checkpoint_every} below steps={cfg.steps}"
+            )
+    keep = max(cfg.keep_checkpoints, cfg.steps // cfg.checkpoint_every + 1)
+    return replace(cfg, keep_checkpoints=keep)
+
+
+def _score_step(
+    records: ExperimentRecords,
+    label: str,
+    seed: int,
+    cfg: Any,
+    step: int,
+    names: Sequence[str],
+    episodes: int,
+    eval_seed: int,
+    eval_fn: EvalFn,
+    num_envs: int,
+    max_steps: int | None,
+) -> None:
+    """Add the record of checkpoint ``step`` of one run (the variants it lacks), if that
+    checkpoint is still on disk."""
+    run_dir = Path(cfg.run_dir)
+    key = (label, seed, run_identity(cfg), episodes, eval_seed, step)
+    record = records.find(key)
+    have = {v.name for v in record.result.variants} if record is not None else set()
+    todo = [n for n in names if n not in have]
+    if not todo:
+        return
+    if not layout.checkpoint_path(run_dir, step).is_file():
+        log.warning(
+            "%s seed %d: no checkpoint of step %d in %s, left out of the curve",
+            label,
+            seed,
+            step,
+            run_dir,
+        )
+        return
+    res = eval_fn(
+        run_dir,
+        variants=todo,
+        out=layout.curve_eval_dir(run_dir, step),
+        step=step,
+        **_protocol(episodes, eval_seed, num_envs, max_steps),
+    )
+    res.variants = (list(record.result.variants) if record is not None else []) + [
+        v for v in res.variants if v.name in todo
+    ]
+    res.method, res.step = label, step
+    records.put(RunRecord(label, seed, key[2], run_dir.name, episodes, eval_seed, res, step))
+
+
+def _own_evaluation(
+    run_dir: Path,
+    variants: Sequence[str],
+    episodes: int,
+    eval_seed: int,
+    steps: int,
+    max_steps: int | None,
+) -> EvalResult | None:
+    """``run_dir/eval/results.json`` (the trainer's final evaluation writes it) reduced to the
+    ``variants`` measured with this protocol on the final weights, else None."""
+    path = layout.eval_dir(run_dir) / RESULTS_FILE
+    if max_steps is not None or not path.is_file():
+        return None
+    try:
+        res = EvalResult.load_json(path)
+    except CheckpointError:
+        return None
+    if res.seed != eval_seed or res.step != steps:
+        return None
+    res.variants = [v for v in res.variants if v.name in variants and v.episodes == episodes]
+    return res
+
+
+def render_experiment(experiment: str, task: str, out: Path) -> dict[str, Path]:
+    """Redraw ``out/<experiment>_<task>.md`` and ``.png`` from its ``.json`` records alone."""
+    check_choice("experiment", experiment, EXPERIMENTS)
+    path = ExperimentRecords.path(out, experiment, task)
+    if not path.is_file():
+        raise ConfigError(
+            f"no records to render: {str(path)!r} does not exist (run the experiment first, "
+            f"or point --out at the folder that holds {path.name})"
+        )
+    return render(ExperimentRecords.load(path), out)
