@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 import torch
 from mmil.trainers import training_state as ckpt
+from mmil.trainers.bottleneck import BottleneckWatch
 from mmil.trainers.distributed import DistInfo, barrier, init_distributed, shutdown
 from mmil.trainers.evaluation import PeriodicEvaluation, evaluate_run
 from mmil.trainers.logs import LossPlotHook, truncate_logs
@@ -43,6 +44,7 @@ from mmil.errors import CheckpointConfigError
 from mmil.evaluation import simulator_mismatch
 from mmil.locks import DirectoryLock
 from mmil.policies import DiffusionPolicy, save_policy
+from mmil.policies.config import PolicyConfig, vib_cameras
 from mmil.run_config import RunConfig, TrainConfig
 from mmil.run_identity import RESUMABLE_FIELDS
 
@@ -116,6 +118,17 @@ def _same_folder(a: str | Path, b: str | Path) -> bool:
     return Path(a).resolve() == Path(b).resolve()
 
 
+def training_hooks(policy: PolicyConfig, eval_every: int) -> list[Any]:
+    """The trainer's hooks: the loss plot, a bottleneck-collapse warning for the VIB methods,
+    and a periodic evaluation every ``eval_every`` steps (0: none)."""
+    hooks: list[Any] = [LossPlotHook()]
+    if vib_cameras(policy.method):
+        hooks.append(BottleneckWatch(vib_cameras(policy.method), policy.vib_beta))
+    if eval_every:
+        hooks.append(PeriodicEvaluation(eval_every))
+    return hooks
+
+
 def train(
     cfg: TrainConfig | None = None,
     *,
@@ -182,9 +195,7 @@ def _train(
         extra_obs_keys=augmentation.extra_obs_keys,
         sources=augmentation.sources,
     )
-    hooks: list[Any] = [LossPlotHook()]
-    if cfg.eval_every and in_simulator:
-        hooks.append(PeriodicEvaluation(cfg.eval_every))
+    hooks = training_hooks(policy.config, cfg.eval_every if in_simulator else 0)
     trainer = Trainer(run, policy, buffer, run_dir, device, info, hooks)
     if resuming:
         state = ckpt.load_latest_checkpoint(run_dir, run.to_dict())
