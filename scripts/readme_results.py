@@ -17,9 +17,12 @@ import argparse
 import sys
 from pathlib import Path
 
+from mmil.envs import TASKS
+
+from mmil.atomic import atomic_write_text
+from mmil.experiment_plan import EXPERIMENTS
+
 BEGIN, END = "<!-- results:begin -->", "<!-- results:end -->"
-EXPERIMENTS = ("overall", "viewpoints", "regions")
-TASKS = ("pick_bottle_from_shelf", "place_banana_on_plate")
 
 
 def section(path: Path) -> str:
@@ -59,9 +62,7 @@ def main(argv: list[str] | None = None) -> int:
         print("README tables are up to date" if new == old else "README tables are stale")
         return int(new != old)
     if new != old:
-        tmp = args.readme.with_name(args.readme.name + ".tmp")
-        tmp.write_text(new)
-        tmp.replace(args.readme)  # atomic: a crash leaves the old README whole
+        atomic_write_text(args.readme, new)  # a crash leaves the old README whole
     print(f"{args.readme}: {'updated' if new != old else 'already up to date'}")
     return 0
 

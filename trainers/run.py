@@ -122,8 +122,9 @@ def training_hooks(policy: PolicyConfig, eval_every: int) -> list[Any]:
     """The trainer's hooks: the loss plot, a bottleneck-collapse warning for the VIB methods,
     and a periodic evaluation every ``eval_every`` steps (0: none)."""
     hooks: list[Any] = [LossPlotHook()]
-    if vib_cameras(policy.method):
-        hooks.append(BottleneckWatch(vib_cameras(policy.method), policy.vib_beta))
+    bottlenecked = vib_cameras(policy.method)
+    if bottlenecked:
+        hooks.append(BottleneckWatch(bottlenecked, policy.vib_beta))
     if eval_every:
         hooks.append(PeriodicEvaluation(eval_every))
     return hooks

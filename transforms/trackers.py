@@ -240,8 +240,7 @@ class FlowColorTracker(Tracker):
             cam_model = model.copy()
             cam_model.bg = own.bg
             cam_model._refresh()
-            if self.background_memory:
-                cam_model.keep_background(self.background_memory)
+            cam_model.keep_background(self.background_memory)  # 0: relearn freely
             gray = cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2GRAY)
             state = _CameraState(gray, masks[cam] & ~frame.robot_mask, cam_model)
             index = color_index(frame.rgb)
