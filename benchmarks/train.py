@@ -39,7 +39,8 @@ from torchrl.data import LazyMemmapStorage
 from mmil import keys
 from mmil.policies import DiffusionPolicy, Normalizer
 from mmil.precision import autocast, cpu_has_fast_bf16
-from mmil.run_config import RunConfig, TrainConfig
+from mmil.run_config import TrainConfig
+from mmil.run_resolved import RunConfig
 
 
 class _Demos:

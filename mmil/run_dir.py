@@ -32,7 +32,7 @@ import torch
 
 from mmil.atomic import atomic_write_text
 from mmil.errors import CheckpointError, ConfigError
-from mmil.run_config import RunConfig
+from mmil.run_resolved import RunConfig
 
 CONFIG_FILE = "config.json"
 CHECKPOINT_DIR = "checkpoints"
@@ -130,7 +130,7 @@ def read_config(run_dir: str | Path) -> dict[str, Any]:
 
 
 def read_run_config(run_dir: str | Path) -> RunConfig:
-    """``RUN_DIR/config.json`` as a validated :class:`~mmil.run_config.RunConfig`.
+    """``RUN_DIR/config.json`` as a validated :class:`~mmil.run_resolved.RunConfig`.
 
     Raises:
         CheckpointError: the file is missing or malformed, or a field is unknown or of the wrong
@@ -147,7 +147,7 @@ def read_run_config(run_dir: str | Path) -> RunConfig:
 def read_config_file(path: str | Path) -> RunConfig:
     """A resolved run config saved as JSON: a run directory's ``config.json`` (a directory is
     read as its ``config.json``) or a copy of one, validated; configs of older runs load too,
-    the ``{"train": ..., "policy": ...}`` layout included (:meth:`mmil.run_config.RunConfig.from_dict`).
+    the ``{"train": ..., "policy": ...}`` layout included (:meth:`mmil.run_resolved.RunConfig.from_dict`).
 
     Raises:
         ConfigError: the file is missing, is not JSON, or is not a valid run config (the

@@ -18,7 +18,8 @@ import json
 from typing import Any
 
 from mmil.policies.config import PolicyConfig
-from mmil.run_config import POLICY_FIELDS_FROM_TRAINING, task_policy_defaults, upgrade_run_dict
+from mmil.run_config import POLICY_FIELDS_FROM_TRAINING, task_policy_defaults
+from mmil.run_resolved import upgrade_run_dict
 
 #: Fields of older run configs that a newer field replaced (``amp`` -> ``precision``).
 LEGACY_FIELDS: tuple[str, ...] = ("amp",)

@@ -22,7 +22,8 @@ from test_data import write
 
 from mmil.locks import DirectoryLock
 from mmil.policies import DiffusionPolicy, PolicyConfig, save_policy
-from mmil.run_config import RunConfig, TrainConfig
+from mmil.run_config import TrainConfig
+from mmil.run_resolved import RunConfig
 
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
 SMOKE = ["--preset", "smoke", "--num-threads", "1", "--no-progress", "--no-final-eval"]

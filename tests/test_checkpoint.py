@@ -11,7 +11,8 @@ from mmil.trainers import training_state as ckpt
 
 from mmil import run_dir as layout
 from mmil.errors import CheckpointConfigError, CheckpointError
-from mmil.run_config import RunConfig, TrainConfig
+from mmil.run_config import TrainConfig
+from mmil.run_resolved import RunConfig
 
 EMPTY_STATE = {"policy": {}, "ema": {}, "optimizer": {}, "scheduler": {}}
 

@@ -35,7 +35,7 @@ LAYERS = {
     "envs": ("mmil.envs",),
     "policies": ("mmil.policies",),
     "data": ("mmil.data",),
-    "run": ("mmil.run_config", "mmil.run_identity", "mmil.run_dir"),
+    "run": ("mmil.run_config", "mmil.run_resolved", "mmil.run_identity", "mmil.run_dir"),
     "transforms": ("mmil.transforms",),
     "evaluation": ("mmil.evaluation",),
     "trainers": ("mmil.trainers",),

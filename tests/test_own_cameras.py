@@ -17,7 +17,8 @@ from mmil.data import DemoMeta, DemoWriter, load_demos
 from mmil.errors import ConfigError, DatasetError
 from mmil.evaluation import simulator_mismatch
 from mmil.policies import ChunkedActor, PolicyConfig, load_policy, read_policy
-from mmil.run_config import RunConfig, TrainConfig
+from mmil.run_config import TrainConfig
+from mmil.run_resolved import RunConfig
 from mmil.train import main
 
 CAMERAS = ("left", "right", "wrist")

@@ -10,7 +10,8 @@ from mmil.trainers.flags import field_docs
 from mmil.trainers.optim import ema_decay, warmup_cosine
 
 from mmil.errors import ConfigError
-from mmil.run_config import RunConfig, TrainConfig
+from mmil.run_config import TrainConfig
+from mmil.run_resolved import RunConfig
 from mmil.train import parse_args
 
 
@@ -150,7 +151,8 @@ def test_lr_nan_flag_is_a_config_error():
 
 
 def test_place_runs_longer_chunks_by_default_and_a_flag_wins():
-    from mmil.run_config import RunConfig, TrainConfig
+    from mmil.run_config import TrainConfig
+    from mmil.run_resolved import RunConfig
 
     place = TrainConfig.preset("cpu", task="place_banana_on_plate")
     assert RunConfig.resolve(place, proprio_dim=9).policy.n_action_steps == 15

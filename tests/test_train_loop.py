@@ -14,7 +14,8 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from mmil import keys
 from mmil.errors import ConfigError, TrainingError
 from mmil.policies import DiffusionPolicy, Normalizer
-from mmil.run_config import RunConfig, TrainConfig
+from mmil.run_config import TrainConfig
+from mmil.run_resolved import RunConfig
 
 P = 5
 HW = (24, 32)  # the smoke policy's input size: no crop needed

@@ -24,7 +24,8 @@ from mmil.trainers.run import TrainOutcome, train
 from mmil.trainers.sampler import EpisodeWindowSampler, WindowStorage
 from mmil.trainers.trainer import Trainer, TrainerHook
 
-from mmil.run_config import PRESETS, RunConfig, TrainConfig
+from mmil.run_config import PRESETS, TrainConfig
+from mmil.run_resolved import RunConfig
 
 __all__ = [
     "PRESETS",

@@ -29,7 +29,8 @@ from mmil.data import META_FILE, DemoDataset, load_demos, read_meta
 from mmil.errors import ConfigError, DatasetError
 from mmil.policies import METHODS, Normalizer
 from mmil.policies.config import vib_cameras
-from mmil.run_config import RunConfig, TrainConfig
+from mmil.run_config import TrainConfig
+from mmil.run_resolved import RunConfig
 
 _log = logging.getLogger(__name__)
 

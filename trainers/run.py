@@ -45,8 +45,9 @@ from mmil.evaluation import simulator_mismatch
 from mmil.locks import DirectoryLock
 from mmil.policies import DiffusionPolicy, save_policy
 from mmil.policies.config import PolicyConfig, vib_cameras
-from mmil.run_config import RunConfig, TrainConfig
+from mmil.run_config import TrainConfig
 from mmil.run_identity import RESUMABLE_FIELDS
+from mmil.run_resolved import RunConfig
 
 _log = logging.getLogger(__name__)
 

@@ -36,7 +36,7 @@ from mmil import run_dir as layout
 from mmil.errors import CheckpointConfigError, TrainingError, TrainingInterrupted
 from mmil.policies import DiffusionLoss
 from mmil.precision import autocast, resolve_precision
-from mmil.run_config import RunConfig
+from mmil.run_resolved import RunConfig
 from mmil.threads import AdaptiveThreads
 
 _log = logging.getLogger(__name__)

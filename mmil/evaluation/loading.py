@@ -27,7 +27,7 @@ import torch
 from mmil import run_dir as layout
 from mmil.errors import CheckpointError, ConfigError, MmilError
 from mmil.policies import DiffusionPolicy, PolicyConfig, read_policy
-from mmil.run_config import upgrade_run_dict
+from mmil.run_resolved import upgrade_run_dict
 
 _log = logging.getLogger(__name__)
 

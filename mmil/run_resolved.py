@@ -1,0 +1,130 @@
+"""The resolved configuration of a run, and the upgrade of older run config files.
+
+A :class:`~mmil.run_config.TrainConfig` is resolved once into a :class:`RunConfig`: the policy's
+cameras, proprio and action sizes are the dataset's. It is written to ``RUN_DIR/config.json`` as
+the nested tree and checked again on ``--resume``; the ``{"train": ..., "policy": ...}`` files of
+runs written before the policy was nested still load (:func:`upgrade_run_dict`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+from mmil.errors import ConfigError, check_fields
+from mmil.keys import ACTION_DIM
+from mmil.policies.config import PolicyConfig
+from mmil.run_config import POLICY_ALIASES, POLICY_FIELDS_FROM_TRAINING, TrainConfig
+
+# Where the policy fields of POLICY_FIELDS_FROM_TRAINING without a flag of their own come from.
+_POLICY_FIELD_SOURCES: dict[str, str] = {
+    "image_shape": "--crop-size",
+    "proprio_dim": "the dataset's proprio size",
+    "action_dim": "the dataset's action size",
+    "extra": "the training config (task, image size, aug)",
+}
+
+
+@dataclass
+class RunConfig:
+    """The resolved configuration of a run: a training config whose policy's cameras, proprio
+    and action sizes are the dataset's.
+
+    Examples:
+        >>> run = RunConfig.resolve(TrainConfig.preset("smoke"), proprio_dim=9)
+        >>> run.policy.image_shape == run.train.crop_size, run.policy.proprio_dim
+        (True, 9)
+    """
+
+    train: TrainConfig
+
+    def __post_init__(self) -> None:
+        if self.train.policy.views is None:
+            raise ConfigError(
+                "the training config's views are empty (every camera of the dataset): open the "
+                "dataset first, which sets them, or give views"
+            )
+
+    @property
+    def policy(self) -> PolicyConfig:
+        """The resolved policy config (``train.policy``)."""
+        return self.train.policy
+
+    @classmethod
+    def resolve(
+        cls,
+        train: TrainConfig,
+        proprio_dim: int,
+        policy_overrides: dict[str, Any] | None = None,
+        *,
+        action_dim: int = ACTION_DIM,
+    ) -> RunConfig:
+        """Set the policy's proprio and action sizes to the dataset's, its notes from the
+        training config, and ``policy_overrides`` (``--policy-*`` flags) on top.
+
+        Raises:
+            ConfigError: ``train.views`` is still empty (a ``dataset_dir`` run's views come from
+                the dataset: :func:`mmil.trainers.pipeline.open_training_data` sets them), or a
+                policy override names a field the training config sets.
+        """
+        overrides = dict(policy_overrides or {})
+        for name in POLICY_FIELDS_FROM_TRAINING:
+            if name in overrides:
+                raise ConfigError(
+                    f"policy field {name!r} is set by the training config; valid way: "
+                    + _POLICY_FIELD_SOURCES.get(name, f"--{name.replace('_', '-')}")
+                )
+        check_fields(PolicyConfig, overrides)
+        policy = dataclasses.replace(
+            train.policy,
+            proprio_dim=proprio_dim,
+            action_dim=action_dim,
+            # Notes that make an exported policy file self-describing for mmil.eval.
+            extra={"task": train.task, "image_size": list(train.image_size), "aug": train.aug},
+            **overrides,
+        )
+        return cls(dataclasses.replace(train, policy=policy))
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able dict: the nested training config (:meth:`TrainConfig.to_dict`)."""
+        return self.train.to_dict()
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> RunConfig:
+        """Inverse of :meth:`to_dict`; also reads the ``{"train": ..., "policy": ...}`` layout
+        of runs written before the policy was nested (:func:`upgrade_run_dict`)."""
+        return cls(TrainConfig.from_dict(upgrade_run_dict(data)))
+
+
+def upgrade_run_dict(data: dict[str, Any]) -> dict[str, Any]:
+    """A run config dict in the nested layout of :meth:`RunConfig.to_dict`.
+
+    Runs written before the policy was nested store ``{"train": {...}, "policy": {...}}``, the
+    training dict holding the policy's ``method``, ``views`` and ``crop_size`` too; those merge
+    into the nested tree (they must agree with the policy's). A nested dict is returned as is.
+
+    Raises:
+        ConfigError: ``data`` is not a dict, or an old layout's training and policy disagree.
+    """
+    if not isinstance(data, dict):
+        raise ConfigError(f"a run config must be a JSON object, got {type(data).__name__}")
+    if set(data) != {"train", "policy"}:
+        return dict(data)
+    train, policy = data["train"], data["policy"]
+    if not isinstance(train, dict) or not isinstance(policy, dict):
+        raise ConfigError("a run config's train and policy must be JSON objects")
+    train = dict(train)
+    for alias, name in POLICY_ALIASES.items():
+        if alias in train:
+            value = train.pop(alias)
+            if name in policy and _as_list(value) != _as_list(policy[name]):
+                raise ConfigError(
+                    f"the run config's train.{alias} {value!r} differs from its "
+                    f"policy.{name} {policy[name]!r}"
+                )
+    return {**train, "policy": policy}
+
+
+def _as_list(value: Any) -> Any:
+    return list(value) if isinstance(value, (list, tuple)) else value
