@@ -7,9 +7,11 @@ Usage::
     python -m mmil.attribution --checkpoint AM_RUN AUG_RUN AM_AUG_RUN --labels AM Aug "AM + Aug"
         --variant ood_shelf --trial 3 --out compare.png
 
-Replays trial ``--trial`` of ``--variant`` from the same initial state as ``python -m mmil.eval
---seed S`` (the policy's sampling noise, and so the motion, can differ from the evaluation run),
-and at every ``--every``-th step (default: each replanning, Ta steps) computes the GradCAM map of
+Replays trial ``--trial`` of ``--variant`` as ``python -m mmil.eval --seed S`` ran it: from the same
+initial state and with the same sampling noise (``--noise episode``, the evaluation's default), so
+the motion is the evaluated one up to floating-point differences between batch sizes. Evaluations
+with ``--noise shared`` (and the results written before that flag) drew other noise: their replay
+starts from the same state but may move differently. At every ``--every``-th step (default: each replanning, Ta steps) computes the GradCAM map of
 the predicted action for each camera. The PNG has one row per camera, time left to right, each
 tile the camera image with the map blended over it. Given several checkpoints (the paper's
 attribution figure: AM, Aug and AM + Aug), each replays the same trial from the same initial

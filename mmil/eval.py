@@ -44,6 +44,7 @@ from mmil.evaluation.external import (
 from mmil.evaluation.rollout import BACKENDS
 from mmil.evaluation.scoring import evaluate
 from mmil.flags import add_dataclass_flags, collect_overrides
+from mmil.policies.actor import NOISE_MODES
 from mmil.policies.config import ROLLOUT_SAMPLERS, PolicyConfig
 from mmil.precision import PRECISIONS
 from mmil.run_config import TrainConfig
@@ -148,6 +149,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="policy arithmetic: auto (bf16 on CUDA, fp32 on CPU, where bf16 measured slower "
         "for a batch-1 chunk), fp32 or bf16 (weights cast once)",
     )
+    parser.add_argument(
+        "--noise",
+        choices=NOISE_MODES,
+        default="episode",
+        help="sampling noise: episode (each trial its own, from --seed and the trial's seed, so "
+        "that the records do not depend on --num-envs and mmil.attribution replays a trial "
+        "exactly) or shared (one generator for all envs, as evaluations before this flag)",
+    )
     # The flags that name a field of the training or policy config take its type and docs.
     add_trial_flags(parser)
     add_dataclass_flags(
@@ -210,6 +219,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             env_kwargs=None if args.max_steps is None else {"max_steps": args.max_steps},
             precision=args.precision,
             step=args.step,
+            noise=args.noise,
             **collect_overrides(args, {flag: name for name, flag in ROLLOUT_FLAGS.items()}),
         )
         from mmil.evaluation.report import markdown_report

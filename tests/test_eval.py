@@ -19,6 +19,7 @@ from mmil.errors import CheckpointError, UnknownVariantError
 from mmil.eval import main
 from mmil.evaluation import evaluate, resolve_variants
 from mmil.evaluation.loading import load_for_evaluation, method_label
+from mmil.keys import EPISODE_SEED
 from mmil.policies import DiffusionPolicy, PolicyConfig, save_policy
 
 PLACE = "place_banana_on_plate"
@@ -130,6 +131,62 @@ def test_diverging_episode_is_recorded_as_failure_and_evaluation_goes_on(tmp_pat
     assert all(not r.success and r.reason == "diverged" and r.length == 2 for r in records)
 
 
+_ACTIONS: dict[int, list[torch.Tensor]] = {}
+
+
+class _RecordActions(Transform):
+    """Keeps every action the env receives, by episode seed, in ``_ACTIONS``."""
+
+    def _reset(self, tensordict, tensordict_reset):
+        self.seed = int(tensordict_reset.get(EPISODE_SEED))
+        _ACTIONS[self.seed] = []
+        return tensordict_reset
+
+    def _step(self, tensordict, next_tensordict):
+        _ACTIONS[self.seed].append(tensordict.get("action").clone())
+        return next_tensordict
+
+
+def recording_env(**kwargs):
+    from mmil.envs import make_env
+
+    env = make_env(**kwargs)
+    env.append_transform(_RecordActions())
+    return env
+
+
+def _actions_of(ckpt, tmp_path, num_envs, noise):
+    _ACTIONS.clear()
+    result = evaluate(
+        ckpt,
+        ["id"],
+        episodes=3,
+        num_envs=num_envs,
+        backend="serial",
+        env_fn=recording_env,
+        env_kwargs=SHORT,
+        out=tmp_path / f"{num_envs}-{noise}",
+        progress=False,
+        noise=noise,
+    )
+    seeds = [r.seed for r in result.variant("id").records]
+    return result, {s: torch.stack(_ACTIONS[s]) for s in seeds}
+
+
+def test_episode_noise_makes_each_trial_independent_of_num_envs(tmp_path):
+    ckpt = _policy_file(tmp_path / "policy.pt", seed=0, method="original")
+    one, alone = _actions_of(ckpt, tmp_path, 1, "episode")
+    assert one.noise == "episode"
+    assert json.loads((tmp_path / "1-episode" / "results.json").read_text())["noise"] == "episode"
+    _, beside = _actions_of(ckpt, tmp_path, 2, "episode")
+    for seed, actions in alone.items():
+        torch.testing.assert_close(beside[seed], actions, atol=1e-5, rtol=1e-5)
+    # A shared generator hands a trial other noise when it runs beside another.
+    _, shared_one = _actions_of(ckpt, tmp_path, 1, "shared")
+    _, shared_two = _actions_of(ckpt, tmp_path, 2, "shared")
+    assert any(not torch.allclose(shared_two[s], a, atol=1e-3) for s, a in shared_one.items())
+
+
 def test_run_directory_loads_the_ema_weights(tmp_path):
     run, ema = _run_dir(tmp_path)
     loaded = load_for_evaluation(run)
@@ -222,6 +279,7 @@ def test_cli_help_lists_the_flags(capsys):
         "--out",
         "--action-steps",
         "--inference-steps",
+        "--noise",
     ):
         assert flag in out
 

@@ -61,6 +61,13 @@ def test_results_json_round_trips_and_holds_the_documented_fields(tmp_path):
     assert data["variants"][1]["rate"] is None  # empty variant: JSON null, not NaN
     back = EvalResult.load_json(path)
     assert back.variant("id").records == res.variant("id").records
+    assert (data["noise"], back.noise) == ("episode", "episode")
+    episode = EvalResult(PICK, "am", noise="shared").to_dict()
+    assert EvalResult.from_dict(episode).noise == "shared"
+    # Results written before the field existed drew their noise from one shared generator.
+    episode = res.to_dict()
+    del episode["noise"]
+    assert EvalResult.from_dict(episode).noise == "shared"
 
 
 def test_raises_if_results_file_is_not_json(tmp_path):

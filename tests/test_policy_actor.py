@@ -8,7 +8,7 @@ from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.envs import EnvBase, InitTracker, TransformedEnv
 
 from mmil.errors import ConfigError, PolicyInputError
-from mmil.keys import ACTION, PROPRIO, attention_key, rgb_key
+from mmil.keys import ACTION, EPISODE_SEED, PROPRIO, attention_key, rgb_key
 from mmil.policies import ChunkedActor, DiffusionPolicy, PolicyConfig
 
 CFG = PolicyConfig.preset("smoke", method="am", proprio_dim=3)  # To=2, Ta=4, Tp=8
@@ -43,7 +43,7 @@ def test_replans_every_ta_steps_for_each_env(policy):
 
 
 def test_executes_the_chunk_from_index_to_minus_one(policy):
-    actor = ChunkedActor(policy, seed=11)
+    actor = ChunkedActor(policy, seed=11, noise="shared")
     obs = _step_obs(0)
     actions = [actor(obs.clone())[ACTION] for _ in range(CFG.n_action_steps)]
     history = obs.unsqueeze(0).unsqueeze(0).expand(1, CFG.n_obs_steps)
@@ -57,18 +57,18 @@ def test_num_inference_steps_sets_the_ddim_steps_of_each_chunk(policy):
     history = obs.unsqueeze(0).unsqueeze(0).expand(1, CFG.n_obs_steps)
     start = CFG.n_obs_steps - 1
     for steps in (1, CFG.num_inference_steps + 2):
-        actor = ChunkedActor(policy, seed=5, num_inference_steps=steps)
+        actor = ChunkedActor(policy, seed=5, num_inference_steps=steps, noise="shared")
         action = actor(obs.clone())[ACTION]
         chunk = policy.predict_action_chunk(
             history, torch.Generator().manual_seed(5), num_steps=steps
         )
         torch.testing.assert_close(action, chunk[0, start])
-    default = ChunkedActor(policy, seed=5)(obs.clone())[ACTION]
+    default = ChunkedActor(policy, seed=5, noise="shared")(obs.clone())[ACTION]
     assert not torch.allclose(default, action)
 
 
 def test_replanning_conditions_on_the_last_to_observations(policy):
-    actor = ChunkedActor(policy, seed=3)
+    actor = ChunkedActor(policy, seed=3, noise="shared")
     steps = [_step_obs(i) for i in range(CFG.n_action_steps + 1)]
     actions = [actor(o.clone())[ACTION] for o in steps]
     gen = torch.Generator().manual_seed(3)
@@ -104,6 +104,58 @@ def test_reset_reseeds_and_repeats_the_actions(policy):
     assert not torch.equal(other(_step_obs(0))[ACTION], run[0])
 
 
+def _with_seeds(td, seeds):
+    td.set(EPISODE_SEED, torch.tensor(seeds, dtype=torch.int64))
+    return td
+
+
+def test_episode_noise_follows_the_episode_not_its_batch_position(policy):
+    # The same episode (env seed 9, same observations) alone, and beside another in slot 1.
+    obs = [_step_obs(i) for i in range(CFG.n_action_steps + 1)]
+    alone = ChunkedActor(policy, seed=4)
+    solo = [alone(_with_seeds(o.unsqueeze(0), [9]))[ACTION][0] for o in obs]
+    beside = ChunkedActor(policy, seed=4)
+    pair = [
+        beside(_with_seeds(torch.stack([_step_obs(100 + i), o]), [3, 9]))[ACTION][1]
+        for i, o in enumerate(obs)
+    ]
+    torch.testing.assert_close(torch.stack(pair), torch.stack(solo))
+    # The shared generator hands slot 1 the batch's second draw: other noise, other actions.
+    shared = ChunkedActor(policy, seed=4, noise="shared")
+    moved = shared(_with_seeds(torch.stack([_step_obs(100), obs[0]]), [3, 9]))[ACTION][1]
+    assert not torch.allclose(moved, solo[0])
+
+
+def test_episode_noise_is_reseeded_by_each_new_episode(policy):
+    actor = ChunkedActor(policy, seed=4)
+    first = actor(_with_seeds(_step_obs(0, (1,)), [9]))[ACTION]
+    # A new episode with another env seed in the same slot draws other noise ...
+    td = _with_seeds(_step_obs(0, (1,)), [10])
+    td["is_init"] = torch.tensor([[True]])
+    other = actor(td)[ACTION]
+    assert not torch.allclose(other, first)
+    # ... and one with the first seed again draws the first noise.
+    td = _with_seeds(_step_obs(0, (1,)), [9])
+    td["is_init"] = torch.tensor([[True]])
+    torch.testing.assert_close(actor(td)[ACTION], first)
+    # Without env seeds, episodes in a slot still draw different noise from each other.
+    blind = ChunkedActor(policy, seed=4)
+    one = blind(_step_obs(0, (1,)))[ACTION]
+    td = _step_obs(0, (1,))
+    td["is_init"] = torch.tensor([[True]])
+    assert not torch.allclose(blind(td)[ACTION], one)
+
+
+def test_sample_starts_from_the_given_noise(policy):
+    history = _step_obs(0, (2,)).unsqueeze(1).expand(2, CFG.n_obs_steps)
+    noise = torch.randn(2, CFG.horizon, CFG.action_dim, generator=torch.Generator().manual_seed(1))
+    by_noise = policy.predict_action_chunk(history, noise=noise)
+    by_generator = policy.predict_action_chunk(history, torch.Generator().manual_seed(1))
+    torch.testing.assert_close(by_noise, by_generator)
+    with pytest.raises(PolicyInputError, match=r"noise must have shape \[2, 8, 7\]"):
+        policy.predict_action_chunk(history, noise=noise[:1])
+
+
 def test_writes_attention_maps_of_the_last_replanning(policy):
     actor = ChunkedActor(policy, write_attention=True)
     out = actor(_step_obs(0, (2,)))
@@ -123,6 +175,8 @@ def test_raises_on_bad_settings_and_inputs(policy):
     original = DiffusionPolicy(PolicyConfig.preset("smoke", method="original")).eval()
     with pytest.raises(ConfigError, match="write_attention needs an attention method"):
         ChunkedActor(original, write_attention=True)
+    with pytest.raises(ConfigError, match="noise.*'batch'.*episode, shared"):
+        ChunkedActor(policy, noise="batch")
     actor = ChunkedActor(policy)
     with pytest.raises(PolicyInputError, match="lacks keys"):
         actor(_step_obs(0).exclude(PROPRIO))

@@ -159,6 +159,9 @@ class EvalResult:
     """The file whose weights were scored (absolute path)."""
     step: int | None = None
     """Gradient steps behind those weights (None if the file does not say)."""
+    noise: str = "episode"
+    """Where the rollouts' sampling noise came from (``ChunkedActor``'s ``noise``); results
+    written before the field existed drew it ``shared`` (what :meth:`from_dict` reads for them)."""
 
     def variant(self, name: str) -> VariantResult:
         """The result of variant ``name`` (KeyError-compatible ``CheckpointError`` if absent)."""
@@ -178,6 +181,7 @@ class EvalResult:
             "weights": self.weights,
             "step": self.step,
             "seed": self.seed,
+            "noise": self.noise,
             "variants": [v.to_dict() for v in self.variants],
         }
 
@@ -191,6 +195,7 @@ class EvalResult:
             seed=data.get("seed", 0),
             weights=data.get("weights", ""),
             step=data.get("step"),
+            noise=data.get("noise", "shared"),
         )
 
     def save_json(self, path: Path) -> Path:

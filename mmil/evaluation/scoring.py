@@ -132,6 +132,7 @@ def evaluate(
     precision: str = "auto",
     sampler: str | None = None,
     step: int | None = None,
+    noise: str = "episode",
 ) -> EvalResult:
     """Roll a checkpoint's policy out over variants and write the report.
 
@@ -161,6 +162,10 @@ def evaluate(
             ``fp32`` or ``bf16`` (see :class:`~mmil.policies.ChunkedActor`).
         sampler: ``ddim`` or ``dpm`` (default: the policy's).
         step: of a run directory, the checkpoint step to score (default: its ``policy.pt``).
+        noise: where the sampling noise comes from, ``episode`` (per trial, from ``seed`` and
+            the trial's seed: the records do not depend on ``num_envs``, up to floating-point
+            differences between batch sizes) or ``shared`` (one generator for the batch, as
+            evaluations before this option; see :class:`~mmil.policies.ChunkedActor`).
 
     Returns:
         The :class:`EvalResult` (also written to ``out/results.json``).
@@ -218,6 +223,7 @@ def evaluate(
         num_inference_steps=num_inference_steps,
         precision=precision,
         sampler=sampler,
+        noise=noise,
     )
     result = EvalResult(
         loaded.task,
@@ -226,6 +232,7 @@ def evaluate(
         seed=seed,
         weights=str(loaded.weights.resolve()) if loaded.weights is not None else "",
         step=loaded.step if loaded.step >= 0 else None,
+        noise=noise,
     )
     # The simulator renders both of its cameras (videos show both); your env, the policy's views.
     cameras = tuple(loaded.views) if isinstance(env_fn, ExternalEnv) else CAMERAS

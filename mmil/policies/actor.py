@@ -9,6 +9,7 @@ does all three itself and works for unbatched (batch []) and batched (batch [K])
 from __future__ import annotations
 
 import copy
+import hashlib
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -16,12 +17,26 @@ from tensordict.nn import TensorDictModuleBase
 from torch import Tensor
 
 from mmil.errors import ConfigError, PolicyInputError, check_choice
-from mmil.keys import ACTION, PROPRIO, attention_key, observation_keys
+from mmil.keys import ACTION, EPISODE_SEED, PROPRIO, attention_key, observation_keys
 from mmil.policies.config import ROLLOUT_SAMPLERS
 from mmil.policies.policy import DiffusionPolicy
 from mmil.precision import resolve_inference_precision
 
 IS_INIT = "is_init"
+
+#: Where a rollout's sampling noise comes from (:class:`ChunkedActor`'s ``noise``).
+NOISE_MODES: tuple[str, ...] = ("episode", "shared")
+
+
+def episode_noise_seed(seed: int, episode_seed: int | str) -> int:
+    """Seed of the sampling-noise generator of the episode whose env seed is ``episode_seed``.
+
+    Examples:
+        >>> episode_noise_seed(0, 7) == episode_noise_seed(0, 7) != episode_noise_seed(1, 7)
+        True
+    """
+    digest = hashlib.blake2b(f"noise/{seed}/{episode_seed}".encode(), digest_size=8).digest()
+    return int.from_bytes(digest, "little") & 0x7FFFFFFFFFFFFFFF
 
 
 class ChunkedActor(TensorDictModuleBase):
@@ -35,14 +50,25 @@ class ChunkedActor(TensorDictModuleBase):
     Key contract (batch [] or [K])::
 
         in:  ("observation", cam, "rgb") uint8 [..., 3, h, w] for cam in config.views,
-             ("observation", "proprio") float32 [..., P], optional "is_init" bool [..., 1]
+             ("observation", "proprio") float32 [..., P], optional "is_init" bool [..., 1],
+             optional ("info", "seed") int64 [...] (the episode's env seed, for ``noise``)
         out: "action" float32 [..., 7]; with ``write_attention`` also
              ("attention", cam, "map") float32 [..., 1, h', w'] from the last replanning
 
     Under a TorchRL ``Collector`` add ``InitTracker`` to the env: the collector calls its policy
     once while it sets up, and ``is_init`` makes the first real step start afresh.
-    Put the policy in ``eval()`` mode for rollouts. Sampling noise comes from the actor's own
-    generator, so a rollout is reproducible given ``seed``.
+    Put the policy in ``eval()`` mode for rollouts.
+
+    Sampling noise (the starting noise of each chunk; ddim and dpm are deterministic after it)
+    comes from the actor's own generators, so a rollout is reproducible given ``seed``. With
+    ``noise="episode"`` (the default) each env has a generator of its own, seeded when its episode
+    starts from ``seed`` and the episode's env seed (``("info", "seed")``, which the simulator and
+    the evaluation's trial seeds provide; without it, from the env's index and episode count).
+    An episode then draws the same noise whatever the number of envs beside it and whichever
+    worker runs it, so a replay of one trial (``mmil.attribution``) retraces the evaluated one
+    and every method meets the same noise on the same trial. ``noise="shared"`` draws the whole
+    batch's noise from one generator, re-seeded by :meth:`reset` (evaluations before
+    ``noise`` existed).
 
     Args:
         policy: the trained policy.
@@ -52,6 +78,7 @@ class ChunkedActor(TensorDictModuleBase):
         write_attention: also write the attention maps (``am`` policies only).
         sampler: ``ddim`` or ``dpm`` (default ``config.sampler``; see
             :meth:`DiffusionPolicy.sample`).
+        noise: ``episode`` or ``shared`` (see above).
         precision: ``auto``, ``fp32`` or ``bf16`` (:func:`mmil.precision.resolve_inference_precision`:
             ``auto`` is bf16 on CUDA, fp32 on CPU). bf16 runs a copy of the policy whose
             networks are cast to bfloat16 once; ``policy`` itself is left untouched.
@@ -77,11 +104,14 @@ class ChunkedActor(TensorDictModuleBase):
         num_inference_steps: int | None = None,
         precision: str = "auto",
         sampler: str | None = None,
+        noise: str = "episode",
     ) -> None:
         super().__init__()
         cfg = policy.config
         self.sampler = sampler or cfg.sampler
         check_choice("sampler", self.sampler, ROLLOUT_SAMPLERS)
+        check_choice("noise", noise, NOISE_MODES)
+        self.noise = noise
         self.precision = resolve_inference_precision(precision, policy.device)
         if self.precision == "bf16" and policy.compute_dtype != torch.bfloat16:
             policy = copy.deepcopy(policy).to_compute_dtype(torch.bfloat16)
@@ -101,7 +131,7 @@ class ChunkedActor(TensorDictModuleBase):
         self.num_inference_steps = steps
         self.write_attention = write_attention
         self.obs_keys = observation_keys(cfg.views)
-        self.in_keys = [*self.obs_keys, IS_INIT]
+        self.in_keys = [*self.obs_keys, IS_INIT, EPISODE_SEED]
         self.out_keys = [ACTION]
         if write_attention:
             self.out_keys += [attention_key(c) for c in cfg.attention_views]
@@ -113,6 +143,8 @@ class ChunkedActor(TensorDictModuleBase):
     def reset(self) -> None:
         """Forget every env's history and queue, and re-seed the generator."""
         self.generator.manual_seed(self.seed)
+        self._env_generators: list[torch.Generator] = []
+        self._episodes: list[int] = []
         self._history: TensorDict | None = None
         self._queue: Tensor | None = None
         self._remaining: Tensor | None = None
@@ -124,6 +156,8 @@ class ChunkedActor(TensorDictModuleBase):
         ta, a = self.n_action_steps, self.policy.config.action_dim
         self._queue = obs[PROPRIO].new_zeros(k, ta, a)
         self._remaining = torch.zeros(k, dtype=torch.long, device=obs.device)
+        self._env_generators = [torch.Generator(device="cpu") for _ in range(k)]
+        self._episodes = [0] * k
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Write the next action (and optionally attention maps) into ``tensordict``."""
@@ -152,6 +186,7 @@ class ChunkedActor(TensorDictModuleBase):
             to = self.policy.config.n_obs_steps
             self._history[fresh] = obs[fresh].unsqueeze(1).expand(int(fresh.sum()), to)
             self._remaining[fresh] = 0
+            self._seed_episodes(fresh, flat.get(EPISODE_SEED, None))
         replan = self._remaining == 0
         if replan.any():
             self._replan(replan)
@@ -167,14 +202,30 @@ class ChunkedActor(TensorDictModuleBase):
                 tensordict.set(key, flat.get(key)[0])
         return tensordict
 
+    def _seed_episodes(self, fresh: Tensor, episode_seeds: Tensor | None) -> None:
+        """Seed the noise generator of every env that starts an episode now."""
+        seeds = None if episode_seeds is None else episode_seeds.reshape(-1).tolist()
+        for i in fresh.nonzero().flatten().tolist():
+            key = seeds[i] if seeds is not None else f"env{i}/{self._episodes[i]}"
+            self._env_generators[i].manual_seed(episode_noise_seed(self.seed, key))
+            self._episodes[i] += 1
+
     def _replan(self, envs: Tensor) -> None:
         cfg = self.policy.config
         history = self._history[envs]
+        noise = None
+        if self.noise == "episode":
+            shape = (cfg.horizon, cfg.action_dim)
+            chosen = envs.nonzero().flatten().tolist()
+            noise = torch.stack(
+                [torch.randn(shape, generator=self._env_generators[i]) for i in chosen]
+            )
         chunk = self.policy.predict_action_chunk(
             history,
             generator=self.generator,
             sampler=self.sampler,
             num_steps=self.num_inference_steps,
+            noise=noise,
         )
         start = cfg.n_obs_steps - 1
         self._queue[envs] = chunk[:, start : start + self.n_action_steps].to(self._queue.dtype)

@@ -202,6 +202,7 @@ class DiffusionPolicy(nn.Module):
         generator: torch.Generator | None = None,
         sampler: str | None = None,
         num_steps: int | None = None,
+        noise: Tensor | None = None,
     ) -> Tensor:
         """Denoise pure noise into normalised actions [B, Tp, A].
 
@@ -209,13 +210,22 @@ class DiffusionPolicy(nn.Module):
         ``config.num_inference_steps``) deterministic DDIM steps, ``"dpm"`` as many
         DPM-Solver++(2M) steps on the same timesteps; ``"ddpm"`` runs all training steps
         ancestrally (the slow reference the benchmark compares against).
+
+        ``noise`` [B, Tp, A], if given, is the starting noise instead of a draw from
+        ``generator``; ddim and dpm are then deterministic functions of it (ddpm still draws its
+        per-step noise from ``generator``).
         """
         sampler = sampler or self.config.sampler
         if sampler not in SAMPLERS:
             raise ConfigError(f"unknown sampler {sampler!r}. Valid choices: {', '.join(SAMPLERS)}")
         cfg = self.config
         shape = (global_cond.shape[0], cfg.horizon, cfg.action_dim)
-        x = randn(shape, generator, global_cond.device, global_cond.dtype)
+        if noise is None:
+            x = randn(shape, generator, global_cond.device, global_cond.dtype)
+        elif tuple(noise.shape) != shape:
+            raise PolicyInputError(f"noise must have shape {list(shape)}, got {list(noise.shape)}")
+        else:
+            x = noise.to(global_cond.device, global_cond.dtype)
         if sampler == "ddpm":
             steps = list(range(cfg.num_train_timesteps - 1, -1, -1))
         else:  # ddim and dpm share the timestep spacing
@@ -243,8 +253,11 @@ class DiffusionPolicy(nn.Module):
         generator: torch.Generator | None = None,
         sampler: str | None = None,
         num_steps: int | None = None,
+        noise: Tensor | None = None,
     ) -> Tensor:
         """Observations (last To steps used) -> unnormalised actions [B, Tp, A].
+
+        ``noise``: the starting noise of :meth:`sample` (default: drawn from ``generator``).
 
         Also stores the attention maps of this call in :attr:`last_attention`
         (camera -> [B, 1, h', w'], empty unless the method is ``am``). Call ``eval()`` first for
@@ -252,5 +265,5 @@ class DiffusionPolicy(nn.Module):
         """
         encoded = self.encode(obs)
         self.last_attention = encoded.attention
-        chunk = self.sample(encoded.global_cond, generator, sampler, num_steps)
+        chunk = self.sample(encoded.global_cond, generator, sampler, num_steps, noise)
         return self.normalizer.unnormalize_action(chunk)
