@@ -89,6 +89,39 @@ def test_color_prompt_detector_adds_an_attached_cap_but_not_a_shelf_band_beside_
     assert mask[10:40, 28:36].all()
 
 
+def _bottle_and_lookalike():
+    """A capped blue bottle with a shorter blue box standing against its lower left side."""
+    rgb = np.full((48, 64, 3), (150, 100, 60), np.uint8)
+    rgb[10:40, 30:38] = (25, 90, 210)  # bottle body
+    rgb[6:10, 32:36] = (130, 130, 130)  # its grey cap
+    rgb[22:40, 22:30] = (30, 100, 220)  # the look-alike, touching the body
+    bottle = np.zeros((48, 64), bool)
+    bottle[6:40, 30:38] = True
+    bottle[6:10, 30:32] = bottle[6:10, 36:38] = False
+    return CameraFrame(rgb, np.zeros((48, 64), bool)), bottle
+
+
+@pytest.mark.parametrize(("split", "good"), [(False, False), (True, True)])
+def test_the_cap_splits_a_same_coloured_lookalike_off_the_bottle(split, good):
+    frame, bottle = _bottle_and_lookalike()
+    detector = ColorPromptDetector(["blue bottle with grey cap"], split=split)
+    mask = detector.detect({"head": frame})["head"]
+    assert (iou(mask, bottle) > 0.95) is good
+    assert mask[6:10, 32:36].all()  # the cap either way
+
+
+def test_the_split_leaves_a_body_that_does_not_bulge_alone():
+    frame, bottle = _bottle_and_lookalike()
+    frame.rgb[22:40, 22:30] = (150, 100, 60)  # no look-alike: a plain capped bottle
+    rgb = frame.rgb.copy()
+    rgb[30:40, 28:40] = (25, 90, 210)  # a base 1.5 times the width: not more, kept whole
+    for image, truth in ((frame.rgb, bottle), (rgb, bottle | (rgb == (25, 90, 210)).all(-1))):
+        mask = ColorPromptDetector(["blue bottle with grey cap"]).detect(
+            {"head": CameraFrame(image, frame.robot_mask)}
+        )["head"]
+        assert iou(mask, truth) > 0.97
+
+
 def test_task_prompts_cover_every_task_of_the_envs():
     from mmil.envs import TASKS
 

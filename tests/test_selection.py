@@ -36,6 +36,10 @@ def test_tracker_specs_build_what_they_name(tmp_path):
     assert make_tracker("flow:rigid").parts == "rigid" and make_tracker("flow").parts == "none"
     assert make_tracker("flow:rigid+memory").background_memory == 0.5
     assert make_tracker("flow").background_memory == 0.0
+    assert make_tracker("flow:rigid+memory+saturation").saturation is True
+    assert make_tracker("flow:rigid+memory").saturation is False
+    assert make_tracker("flow:lookalikes").lookalikes is True
+    assert make_tracker("flow").lookalikes is False
     ckpt = tmp_path / "sam2.1_hiera_small.pt"
     ckpt.write_bytes(b"")
     sam = make_tracker(f"sam2:{ckpt}")

@@ -191,3 +191,52 @@ def test_without_a_robot_mask_the_wrist_joins_the_cap_unless_the_background_is_r
         strays.append(int((out & ~mask).sum()))
     assert (max(strays) > 60) is joins
     assert copy.deepcopy(tracker).background_memory == memory
+
+
+@pytest.mark.parametrize(("saturation", "found"), [(False, False), (True, True)])
+def test_an_object_clipping_to_white_in_a_brighter_camera_is_found_with_saturation(
+    saturation, found
+):
+    # The head camera sees the plate cream at t=0; the brighter hand camera sees it clip to
+    # white as it slides in: colours no camera showed at t=0 (place ood_light, episode 4001).
+    h, w = 48, 64
+    background = np.full((h, w, 3), 110, np.uint8)
+    none = np.zeros((h, w), bool)
+    head = background.copy()
+    head[10:20, 10:20] = (25, 90, 210)
+    head[30:40, 40:56] = (231, 224, 206)
+
+    def hand(t):
+        img = background.copy()
+        img[5:40, 5:25] = (25, 90, 210)
+        img[10:30, max(w - 4 * t, 30) :] = (255, 252, 242)
+        return img
+
+    tracker = FlowColorTracker(saturation=saturation)
+    tracker.start(
+        {"head": CameraFrame(head, none), "in_hand": CameraFrame(hand(0), none)},
+        {"head": (head != 110).any(-1), "in_hand": (hand(0) == (25, 90, 210)).all(-1)},
+    )
+    for t in range(1, 6):
+        out = tracker.track(
+            {"head": CameraFrame(head, none), "in_hand": CameraFrame(hand(t), none)}
+        )
+    plate = (hand(5) == (255, 252, 242)).all(-1)
+    assert (iou(out["in_hand"] & plate, plate) > 0.9) is found
+    assert iou(out["in_hand"] & ~plate, (hand(5) == (25, 90, 210)).all(-1)) > 0.9
+    assert copy.deepcopy(tracker).saturation is saturation
+
+
+@pytest.mark.parametrize(("lookalikes", "joins"), [(False, True), (True, False)])
+def test_a_lookalike_touching_the_object_at_t0_stays_out_only_when_remembered(lookalikes, joins):
+    from _mask_scenes import BLUE
+
+    ep = blob_episode(occlude=(100, 100))  # the blob moves right by 1 px a step
+    cols = np.flatnonzero(ep["gt"][0].any(0))
+    lookalike = np.zeros(ep["gt"].shape[1:], bool)
+    lookalike[16:32, cols[0] - 4 : cols[0]] = True  # static, against the blob's left side
+    ep["rgb"][:, lookalike] = BLUE
+    masks = _run(FlowColorTracker(lookalikes=lookalikes), ep)
+    assert any((m & lookalike).sum() > 20 for m in masks[1:]) is joins
+    if not joins:
+        assert min(iou(m, g) for m, g in zip(masks[1:], ep["gt"][1:])) > 0.85

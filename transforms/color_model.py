@@ -34,6 +34,46 @@ def histogram(index: np.ndarray, where: np.ndarray) -> np.ndarray:
     return counts / total if total > 0 else counts
 
 
+#: Exposure gains of :func:`saturated_colors`: up to 30 % brighter than the t=0 view.
+CLIP_GAINS: tuple[float, ...] = tuple(np.round(np.linspace(1.02, 1.3, 15), 3))
+
+
+def saturated_colors(hist: np.ndarray, gains: tuple[float, ...] = CLIP_GAINS) -> np.ndarray:
+    """The colours of ``hist`` seen brighter by ``gains``, where a channel saturates at 255.
+
+    A camera that sees the scene brighter than the t=0 view (its own exposure, or a light close
+    to it) scales every colour up and clips at 255: the cream plate of one camera, (231, 224,
+    206), is (252, 250, 239) to (255, 255, 255) in the other, bins the t=0 histogram never held.
+    Only the colours that clip are returned (a merely brighter colour is a neighbouring bin,
+    which the histogram blur already covers). Bin centres are scaled, so this works on the
+    4096-bin histogram alone.
+
+    Returns:
+        A 4096-bin histogram (sums to the share of ``hist`` whose brightened colours clip, up to
+        1; zero when none does).
+
+    Examples:
+        >>> cream = np.zeros(LEVELS**3); cream[color_index(np.array([[[231, 224, 206]]], np.uint8))[0, 0]] = 1
+        >>> out = saturated_colors(cream)
+        >>> white = color_index(np.array([[[255, 252, 240]]], np.uint8))[0, 0]
+        >>> bool(out[white] > 0), round(float(out.sum()), 2)
+        (True, 0.67)
+    """
+    bins = np.flatnonzero(hist)
+    if bins.size == 0:
+        return np.zeros(LEVELS**3)
+    q = np.stack([bins // (LEVELS * LEVELS), (bins // LEVELS) % LEVELS, bins % LEVELS], 1)
+    centre = (q + 0.5) * (256 // LEVELS)
+    out = np.zeros(LEVELS**3)
+    for gain in gains:
+        bright = centre * gain
+        clips = (bright >= 256).any(1)
+        level = np.minimum(bright, 255).astype(np.int32) >> _SHIFT
+        index = (level[:, 0] * LEVELS + level[:, 1]) * LEVELS + level[:, 2]
+        np.add.at(out, index[clips], hist[bins[clips]] / len(gains))
+    return out
+
+
 def _blur(hist: np.ndarray) -> np.ndarray:
     """Spread each bin to its 6 neighbours so that a shading shift of one level still scores."""
     cube = hist.reshape(LEVELS, LEVELS, LEVELS)
@@ -83,8 +123,16 @@ class ColorModel:
         masks: list[np.ndarray],
         robot_masks: list[np.ndarray],
         bg_rate: float = 0.3,
+        saturation: bool = False,
     ) -> ColorModel:
-        """Learn both histograms from images, object masks and robot masks of several cameras."""
+        """Learn both histograms from images, object masks and robot masks of several cameras.
+
+        With ``saturation`` each object view also adds its :func:`saturated_colors` that no
+        camera showed as background at t=0, as an object view of its own (so that a camera
+        that sees only the saturated colours has "seen" the object) and as foreground (half
+        the view's weight). A saturated colour that does show in the background later is
+        relearned as background like any other.
+        """
         fg = np.zeros(LEVELS**3)
         bg = np.zeros(LEVELS**3)
         objects = []
@@ -96,9 +144,16 @@ class ColorModel:
             for label in range(1, n):
                 region = labels == label
                 if region.sum() >= MIN_OBJECT_PIXELS:
-                    objects.append(histogram(index, region))
+                    objects.append((histogram(index, region), int(region.sum())))
+        views = [hist for hist, _ in objects]
+        if saturation:
+            for hist, area in objects:
+                extra = np.where(bg > 0, 0.0, saturated_colors(hist))
+                if extra.sum() > 0.05:
+                    views.append(extra / extra.sum())
+                    fg += 0.5 * area * views[-1]
         model = cls(fg / max(fg.sum(), 1.0), bg / max(bg.sum(), 1.0), bg_rate)
-        model.objects = objects
+        model.objects = views
         return model
 
     @property

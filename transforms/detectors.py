@@ -167,6 +167,39 @@ def _attached_parts(candidates: np.ndarray, body: np.ndarray) -> np.ndarray:
     return np.isin(labels, keep)
 
 
+def _trim_to_part_band(body: np.ndarray, part: np.ndarray, ratio: float = 1.5) -> np.ndarray:
+    """The band of ``body`` that continues ``part`` along the body's axis, if ``body`` bulges.
+
+    A same-coloured object touching the body in the image (a blue look-alike beside the blue
+    bottle) merges with it into one region. The attached part (the cap) marks which end is the
+    object's: the body's extent across its axis next to the part is the object's width, and a
+    region whose far rows are over ``ratio`` times wider than that holds something else beside
+    it. Then only the band of that width is kept; otherwise ``body`` is
+    returned as it is.
+    """
+    if not part.any() or body.sum() < 12:
+        return body
+    ys, xs = np.nonzero(body)
+    py, px = np.nonzero(part)
+    vertical = abs(py.mean() - ys.mean()) >= abs(px.mean() - xs.mean())
+    along, across = (ys, xs) if vertical else (xs, ys)
+    p_along = py.mean() if vertical else px.mean()
+    near_end = (
+        along.min() if abs(p_along - along.min()) < abs(p_along - along.max()) else along.max()
+    )
+    length = along.max() - along.min() + 1
+    slab = np.abs(along - near_end) < max(2, length // 4)
+    lo, hi = across[slab].min(), across[slab].max()
+    width = hi - lo + 1
+    widths = [np.ptp(across[along == a]) + 1 for a in np.unique(along[~slab])]
+    if not widths or max(widths) <= ratio * width:
+        return body
+    grid = np.arange(body.shape[1] if vertical else body.shape[0])
+    band = (grid >= lo) & (grid <= hi)
+    keep = band[None, :] if vertical else band[:, None]
+    return body & keep
+
+
 def _disk(radius: int) -> np.ndarray:
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
 
@@ -191,8 +224,8 @@ class ColorPromptDetector(Detector):
     pixels outside the robot's own mask; the largest connected region per prompt and camera is
     the object. The union of those regions then trains a colour histogram (object vs the rest of
     the image) that re-scores pixels near the regions, which recovers the shaded and outline
-    pixels a fixed HSV box misses. The noun is not used: two objects of the same colour are not
-    told apart (a limitation shared with any colour-only model).
+    pixels a fixed HSV box misses. The noun is not used: two objects of the same colour are told
+    apart only by the attached parts a prompt names (``split``).
 
     Args:
         prompts: One phrase per task object, each containing a colour word of
@@ -200,6 +233,11 @@ class ColorPromptDetector(Detector):
             or a task name of :data:`TASK_PROMPTS`.
         min_area: Smallest region (pixels) accepted as a detection.
         refine: Re-score pixels near each detection with a colour histogram.
+        split: Where a body with an attached part (the bottle's cap) bulges to over 1.5 times
+            its width next to that part, keep only the band the part continues: a same-coloured
+            look-alike standing against the object in the image merges with it into one region
+            (pick ``lookalike_blue`` episode 3001: head-camera IoU at t=0 0.75 -> 0.89). It
+            changed none of the t=0 detections of the 100 ID demonstrations of either task.
 
     Examples:
         >>> import numpy as np
@@ -214,6 +252,7 @@ class ColorPromptDetector(Detector):
         prompts: Sequence[str] | str = "pick_bottle_from_shelf",
         min_area: int = 6,
         refine: bool = True,
+        split: bool = True,
     ) -> None:
         if isinstance(prompts, str):
             check_choice("task", prompts, TASK_PROMPTS, TransformInputError)
@@ -224,16 +263,24 @@ class ColorPromptDetector(Detector):
         self.part_boxes = [[COLOR_PRIORS[c] for c in w[1:]] for w in words]
         self.min_area = min_area
         self.refine = refine
+        self.split = split
 
     def detect(self, frames: Frames) -> dict[str, np.ndarray]:
-        coarse = {}
+        coarse, cut = {}, {}
         for cam, frame in frames.items():
             hsv = cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2HSV)
             mask = np.zeros(frame.rgb.shape[:2], bool)
+            cut[cam] = np.zeros_like(mask)
             for box, parts in zip(self.boxes, self.part_boxes):
-                body = largest_component(_in_box(hsv, box) & ~frame.robot_mask, self.min_area)
+                core = largest_component(_in_box(hsv, box) & ~frame.robot_mask, self.min_area)
+                body = core.copy()
                 for part in parts:
                     body |= _attached_parts(_in_box(hsv, part) & ~frame.robot_mask & ~body, body)
+                if self.split and parts:
+                    trimmed = largest_component(_trim_to_part_band(core, body & ~core))
+                    if trimmed.sum() < core.sum():
+                        body = trimmed | _attached_parts(body & ~core, trimmed)
+                        cut[cam] |= core & ~trimmed
                 mask |= body
             coarse[cam] = fill_holes(mask) & ~frame.robot_mask
         if not self.refine or not any(m.any() for m in coarse.values()):
@@ -248,5 +295,6 @@ class ColorPromptDetector(Detector):
         for cam, frame in frames.items():
             near = cv2.dilate(coarse[cam].astype(np.uint8), kernel).astype(bool)
             posterior = model.posterior(color_index(frame.rgb))
-            out[cam] = (coarse[cam] | (near & (posterior > 0.5))) & ~frame.robot_mask
+            # What the split cut off is the look-alike's, however well its colour scores.
+            out[cam] = (coarse[cam] | (near & (posterior > 0.5) & ~cut[cam])) & ~frame.robot_mask
         return out

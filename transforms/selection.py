@@ -12,9 +12,11 @@ Tracker specs (``--tracker``):
 
 - ``flow``: :class:`~mmil.transforms.trackers.FlowColorTracker`; ``flow:OPTION[+OPTION]`` with
   options ``grabcut`` (GrabCut outlines), ``rigid`` (rigid part templates,
-  :mod:`~mmil.transforms.part_template`) and ``memory`` (the background model keeps half of its
-  t=0 weights, which matters without a robot mask), e.g. ``flow:rigid`` or
-  ``flow:rigid+memory``;
+  :mod:`~mmil.transforms.part_template`), ``memory`` (the background model keeps half of its
+  t=0 weights, which matters without a robot mask), ``saturation`` (an object's colours as a
+  brighter camera clips them) and ``lookalikes`` (same-coloured regions against the object at t=0
+  are remembered and kept out), e.g. ``flow:rigid`` or
+  ``flow:rigid+memory+saturation+lookalikes``;
 - ``sam2:CHECKPOINT[@CONFIG]``: :class:`~mmil.transforms.sam2_tracker.Sam2Tracker` with your
   SAM 2 checkpoint; the config follows from an official checkpoint's file name
   (``sam2.1_hiera_tiny.pt`` -> ``configs/sam2.1/sam2.1_hiera_t.yaml``) or is given after ``@``;
@@ -36,14 +38,16 @@ from .trackers import FlowColorTracker, Tracker
 
 DETECTOR_FORMS = "color, color:PROMPT[;PROMPT...], gt or package.module:Class"
 TRACKER_FORMS = (
-    "flow, flow:OPTION[+OPTION] (options grabcut, rigid, memory), sam2:CHECKPOINT[@CONFIG] or "
-    "package.module:Class"
+    "flow, flow:OPTION[+OPTION] (options grabcut, rigid, memory, saturation, lookalikes), "
+    "sam2:CHECKPOINT[@CONFIG] or package.module:Class"
 )
 #: Options of the ``flow`` tracker spec: the FlowColorTracker argument each one sets.
 FLOW_OPTIONS = {
     "grabcut": ("refine", "grabcut"),
     "rigid": ("parts", "rigid"),
     "memory": ("background_memory", 0.5),
+    "saturation": ("saturation", True),
+    "lookalikes": ("lookalikes", True),
 }
 
 _SAM2_SIZES = {"tiny": "t", "small": "s", "base_plus": "b+", "large": "l"}

@@ -99,6 +99,9 @@ class _CameraState:
         self.seen: set[int] = set()
         # Ambiguous-coloured parts carried with the confident part (``parts="rigid"``).
         self.template: RigidTemplate | None = None
+        # Object-coloured pixels next to the object that are not it (``lookalikes``).
+        self.lookalike: np.ndarray | None = None
+        self.warped_lookalike: np.ndarray | None = None
 
 
 class FlowColorTracker(Tracker):
@@ -114,7 +117,8 @@ class FlowColorTracker(Tracker):
        pixels excluded) combined with a spatial prior (higher on the warped mask) decides each
        pixel; robot pixels are never object (the visible part is the answer).
     3b. Motion consistency: only regions touching the warped mask (or the memory of the hidden
-       part) are kept, so a same-colour look-alike next to the object never joins it.
+       part) are kept, so a same-colour look-alike next to the object never joins it; with
+       ``lookalikes`` one that touches it at t=0 is remembered and kept out too.
     4. Confident colour regions are re-detected: when the tracked area collapses below
        ``collapse_ratio`` of the previous step or is empty, near the last known place
        (``gate_radius``) if this camera has shown the objects before, else anywhere (how a camera
@@ -156,6 +160,14 @@ class FlowColorTracker(Tracker):
         background_memory: Share of the t=0 background histogram the relearned one keeps at
             least (step 5); 0 relearns freely. Without a robot mask the robot's t=0 colours
             are background evidence that the free running average forgets.
+        lookalikes: Remember the object-coloured regions that touch the t=0 mask but are not in
+            it (a same-coloured look-alike against the object, which the detector's ``split``
+            cut off), carry them with the flow and keep them out of the mask (step 3b only
+            keeps regions that touch the object, and these do). Regions smaller than a tenth of
+            the mask are ignored.
+        saturation: Also look for the t=0 objects' colours as a brighter view saturates them
+            (:meth:`~mmil.transforms.color_model.ColorModel.fit`): a cream plate of the head
+            camera that clips to white in the hand camera.
 
     Examples:
         >>> import numpy as np
@@ -184,6 +196,8 @@ class FlowColorTracker(Tracker):
         gate_radius: int = 16,
         parts: str = "none",
         background_memory: float = 0.0,
+        saturation: bool = False,
+        lookalikes: bool = False,
     ) -> None:
         check_choice("refine", refine, ("none", "grabcut"))
         check_choice("parts", parts, PARTS)
@@ -204,6 +218,8 @@ class FlowColorTracker(Tracker):
         self.gate_radius = gate_radius
         self.parts = parts
         self.background_memory = background_memory
+        self.saturation = saturation
+        self.lookalikes = lookalikes
         self._flow = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST)
         self._states: dict[str, _CameraState] = {}
         self._grid: tuple[np.ndarray, np.ndarray] | None = None
@@ -222,6 +238,8 @@ class FlowColorTracker(Tracker):
             self.gate_radius,
             self.parts,
             self.background_memory,
+            self.saturation,
+            self.lookalikes,
         )
 
     def reset(self) -> None:
@@ -232,6 +250,7 @@ class FlowColorTracker(Tracker):
             [f.rgb for f in frames.values()],
             [masks[c] for c in frames],
             [f.robot_mask for f in frames.values()],
+            saturation=self.saturation,
         )
         self._states = {}
         for cam, frame in frames.items():
@@ -246,11 +265,32 @@ class FlowColorTracker(Tracker):
             index = color_index(frame.rgb)
             missing = set(cam_model.missing_objects(index, state.mask))
             state.seen = set(range(len(cam_model.objects))) - missing
+            if self.lookalikes:
+                state.lookalike = self._lookalike_at_start(cam_model, index, state.mask, frame)
             if self.parts == "rigid":
                 known = frame.robot_mask if frame.robot_known else None
                 colour = cam_model.posterior(index)
                 state.template = RigidTemplate.fit(state.mask, colour, frame.rgb, known)
             self._states[cam] = state
+
+    def _lookalike_at_start(
+        self, model: ColorModel, index: np.ndarray, mask: np.ndarray, frame: CameraFrame
+    ) -> np.ndarray | None:
+        """Confidently object-coloured regions touching the t=0 mask that the detector left out
+        of it (a shaded board or shelf side that only resembles the object is not one)."""
+        same = (model.posterior(index) > self.redetect_threshold) & ~mask & ~frame.robot_mask
+        near = cv2.dilate(mask.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(
+            same.astype(np.uint8), connectivity=8
+        )
+        least = max(self.min_area * (mask.shape[0] / 96) ** 2, 0.1 * mask.sum())
+        keep = [
+            i
+            for i in np.unique(labels[near & same])
+            if i > 0 and stats[i, cv2.CC_STAT_AREA] >= least
+        ]
+        found = np.isin(labels, keep)
+        return found if found.any() else None
 
     def track(self, frames: Frames) -> dict[str, np.ndarray]:
         return {cam: self._track_camera(self._states[cam], f) for cam, f in frames.items()}
@@ -259,6 +299,8 @@ class FlowColorTracker(Tracker):
         return max(1, round(pixels * height / 96))
 
     def _warp(self, state: _CameraState, gray: np.ndarray) -> np.ndarray:
+        """The mask moved by the optical flow from the last frame to ``gray`` (and the
+        look-alike memory with it, into ``state.warped_lookalike``)."""
         h, w = gray.shape
         if self._grid is None or self._grid[0].shape != (h, w):
             ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
@@ -266,8 +308,13 @@ class FlowColorTracker(Tracker):
         flow = self._flow.calc(gray, state.gray, None)
         map_x = self._grid[0] + flow[..., 0]
         map_y = self._grid[1] + flow[..., 1]
-        warped = cv2.remap(state.mask.astype(np.uint8), map_x, map_y, cv2.INTER_NEAREST)
-        return warped.astype(bool)
+
+        def warp(mask: np.ndarray) -> np.ndarray:
+            return cv2.remap(mask.astype(np.uint8), map_x, map_y, cv2.INTER_NEAREST).astype(bool)
+
+        if state.lookalike is not None:
+            state.warped_lookalike = warp(state.lookalike)
+        return warp(state.mask)
 
     def _track_camera(self, state: _CameraState, frame: CameraFrame) -> np.ndarray:
         rgb, robot = frame.rgb, frame.robot_mask
@@ -278,6 +325,9 @@ class FlowColorTracker(Tracker):
             return np.zeros(robot.shape, bool)
         # What the robot covers stays where it was (its memory); the rest follows the flow.
         prior = np.where(robot, state.mask, self._warp(state, gray))
+        other = None
+        if state.lookalike is not None:
+            other = np.where(robot, state.lookalike, state.warped_lookalike) & ~prior
         radius = self._scale(self.search_radius, h)
         window = cv2.dilate(prior.astype(np.uint8), _disk(radius)).astype(bool)
         index = color_index(rgb)
@@ -285,6 +335,8 @@ class FlowColorTracker(Tracker):
         spatial = np.where(prior, self.prior_inside, self.prior_window).astype(np.float32)
         odds = colour * spatial
         fg = window & (odds > (1 - colour) * (1 - spatial)) & ~robot
+        if other is not None:
+            fg &= ~other
         anchor = cv2.dilate(prior.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
         fg = _touching(fg, anchor)
         hidden = prior & robot
@@ -321,6 +373,10 @@ class FlowColorTracker(Tracker):
             kept = state.template.apply(fg, colour, rgb, robot, known)
             fg = _touching(kept, fg & kept)
         fg = fill_holes(fg) & ~robot
+        if other is not None:
+            fg &= ~other
+            same = (colour > 0.5) & ~fg & ~robot & ~prior
+            state.lookalike = _touching(same, other) | (other & robot)
         if self.refine == "grabcut" and fg.any():
             fg = self._grabcut(rgb, fg, window, robot)
         far = ~cv2.dilate(window.astype(np.uint8), _disk(2 * radius)).astype(bool) & ~robot
