@@ -33,6 +33,7 @@ from mmil.experiment_plan import (
     is_finished,
     plan_runs,
 )
+from mmil.locks import DirectoryLock
 from mmil.run_identity import run_identity
 
 log = logging.getLogger(__name__)
@@ -131,14 +132,14 @@ def run_experiment(
         kept = [v for v in record.result.variants] if record is not None else []
         res.variants = kept + measured
         res.method = row.label
-        records.put(RunRecord(row.label, seed, key[2], run_dir.name, episodes, eval_seed, res))
-        records.save(records_path)
+        record = RunRecord(row.label, seed, key[2], run_dir.name, episodes, eval_seed, res)
+        records = _save_record(records_path, records, record)
         render(records, out)
     for row, seed, cfg in [] if dry_run else plan:
         if (rows and row.label not in rows) or not is_finished(Path(cfg.run_dir), cfg.steps):
             continue
         for step in curve_steps:
-            _score_step(
+            scored = _score_step(
                 records,
                 row.label,
                 seed,
@@ -151,13 +152,13 @@ def run_experiment(
                 num_envs,
                 max_steps,
             )
-            records.save(records_path)
-            render(records, out)
-    results = {} if dry_run else records.planned()
+            if scored is not None:
+                records = _save_record(records_path, records, scored)
+                render(records, out)
     if not dry_run:
-        records.save(records_path)
+        records = _save_record(records_path, records)
         render(records, out)
-    return results
+    return {} if dry_run else records.planned()
 
 
 def _protocol(episodes: int, eval_seed: int, num_envs: int, max_steps: int | None) -> dict:
@@ -194,16 +195,16 @@ def _score_step(
     eval_fn: EvalFn,
     num_envs: int,
     max_steps: int | None,
-) -> None:
-    """Add the record of checkpoint ``step`` of one run (the variants it lacks), if that
-    checkpoint is still on disk."""
+) -> RunRecord | None:
+    """The record of checkpoint ``step`` of one run with the variants it lacked scored, if that
+    checkpoint is still on disk (None when there is nothing to add)."""
     run_dir = Path(cfg.run_dir)
     key = (label, seed, run_identity(cfg), episodes, eval_seed, step)
     record = records.find(key)
     have = {v.name for v in record.result.variants} if record is not None else set()
     todo = [n for n in names if n not in have]
     if not todo:
-        return
+        return None
     if not layout.checkpoint_path(run_dir, step).is_file():
         log.warning(
             "%s seed %d: no checkpoint of step %d in %s, left out of the curve",
@@ -212,7 +213,7 @@ def _score_step(
             step,
             run_dir,
         )
-        return
+        return None
     res = eval_fn(
         run_dir,
         variants=todo,
@@ -224,7 +225,7 @@ def _score_step(
         v for v in res.variants if v.name in todo
     ]
     res.method, res.step = label, step
-    records.put(RunRecord(label, seed, key[2], run_dir.name, episodes, eval_seed, res, step))
+    return RunRecord(label, seed, key[2], run_dir.name, episodes, eval_seed, res, step)
 
 
 def _own_evaluation(
@@ -248,6 +249,29 @@ def _own_evaluation(
         return None
     res.variants = [v for v in res.variants if v.name in variants and v.episodes == episodes]
     return res
+
+
+def _save_record(
+    path: Path, records: ExperimentRecords, record: RunRecord | None = None
+) -> ExperimentRecords:
+    """Put ``record`` (if any) and this experiment's plan into the records on disk and save
+    them; returns what was saved.
+
+    The file is read again under a lock on its folder rather than overwritten with the copy
+    this process loaded when it started, hours earlier: two experiments writing the same
+    records (other rows, other seeds, or a file restored meanwhile) keep each other's runs.
+    """
+    with DirectoryLock(path.parent, "experiment records folder", wait=True):
+        current = (
+            ExperimentRecords.load(path)
+            if path.is_file()
+            else ExperimentRecords(records.experiment, records.task)
+        )
+        current.variants, current.plan = records.variants, records.plan
+        if record is not None:
+            current.put(record)
+        current.save(path)
+    return current
 
 
 def render_experiment(experiment: str, task: str, out: Path) -> dict[str, Path]:

@@ -33,6 +33,8 @@ class DirectoryLock:
         what: what the folder is, for the refusal's message (``"run directory"``).
         error: the exception raised when another process holds the lock.
         advice: appended to the refusal's message (what to do instead).
+        wait: block until the holder releases the lock instead of refusing (for short critical
+            sections, such as merging a record into a shared file).
 
     Raises:
         LockedError: (or ``error``) another process holds the lock; the message names the
@@ -46,13 +48,14 @@ class DirectoryLock:
         *,
         error: type[MmilError] = LockedError,
         advice: str = "wait for it to finish or choose another folder",
+        wait: bool = False,
     ) -> None:
         self.directory = Path(directory)
         self.directory.mkdir(parents=True, exist_ok=True)
         # "a+" does not truncate: the holder's pid stays readable for the refusal below.
         self._handle = open(self.directory / LOCK_FILE, "a+")  # noqa: SIM115 (held until release)
         try:
-            fcntl.flock(self._handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            fcntl.flock(self._handle, fcntl.LOCK_EX if wait else fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError as err:
             self._handle.seek(0)
             holder = self._handle.read().strip() or "unknown"

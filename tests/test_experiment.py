@@ -457,3 +457,35 @@ def test_augmentation_overrides_leave_the_rows_without_augmentation_as_they_are(
     am = {r.label: c for r, _, c in only_aug}["am"]
     assert am.run_dir == plain["am"].run_dir  # the same run: trained once, reused
     assert {r.label: c for r, _, c in only_aug}["am+aug"].run_dir != plain["am+aug"].run_dir
+
+
+class RowWhileTraining(FakeTrainer):
+    """While it 'trains' row am+aug, another experiment process finishes row am."""
+
+    def __init__(self, tmp_path):
+        super().__init__()
+        self.tmp_path = tmp_path
+
+    def __call__(self, config):
+        if config.aug == "fractal" and config.method == "am":
+            run_experiment(
+                "regions",
+                PICK,
+                **_kwargs(self.tmp_path, FakeTrainer(), FakeEvaluator(), rows=["am"]),
+            )
+        return super().__call__(config)
+
+
+def test_two_experiments_writing_the_same_records_keep_each_others_rows(tmp_path):
+    from mmil.evaluation.comparison import ExperimentRecords
+
+    run_experiment(
+        "regions",
+        PICK,
+        **_kwargs(tmp_path, RowWhileTraining(tmp_path), FakeEvaluator(), rows=["am+aug"]),
+    )
+    path = ExperimentRecords.path(tmp_path / "results", "regions", PICK)
+    rows = sorted(r.row for r in ExperimentRecords.load(path).runs)
+    # The first process loaded the records before the second wrote row am; it keeps that row.
+    assert rows == ["am", "am+aug"]
+    assert (tmp_path / "results" / ".lock").read_text().strip().isdigit()  # names its holder

@@ -47,3 +47,21 @@ def test_a_killed_holder_leaves_no_stale_lock(tmp_path):
         holder.send_signal(signal.SIGKILL)
         holder.wait()
     DirectoryLock(tmp_path, "x").release()
+
+
+def test_wait_blocks_until_the_holder_releases(tmp_path):
+    import threading
+
+    held = DirectoryLock(tmp_path, "records folder")
+    got = threading.Event()
+
+    def second():
+        with DirectoryLock(tmp_path, "records folder", wait=True):
+            got.set()
+
+    thread = threading.Thread(target=second)
+    thread.start()
+    assert not got.wait(0.3)  # refused without wait; with it, still waiting
+    held.release()
+    assert got.wait(5)
+    thread.join()
