@@ -86,34 +86,51 @@ def test_flow_color_tracker_rejects_bad_config(kwargs):
         FlowColorTracker(**kwargs)
 
 
-def test_flow_color_tracker_finds_a_second_object_entering_a_view_that_tracks_the_first():
+_BLUE_OBJECT = (25, 90, 210)
+
+
+def _entry_scene(second_in_head, second_in_hand):
+    """The head camera sees a blue object and a second one; the hand camera sees the blue one
+    fill part of its view while the second slides in from the right over steps 1-5.
+
+    Returns ``(head image, hand(t) image factory)``.
+    """
     h, w = 48, 64
     background = np.full((h, w, 3), 110, np.uint8)
-    no_robot = np.zeros((h, w), bool)
     head = background.copy()
-    head[10:20, 10:20] = (25, 90, 210)
-    head[30:40, 40:56] = (240, 240, 240)
-    head_mask = (head != 110).any(-1)
+    head[10:20, 10:20] = _BLUE_OBJECT
+    head[30:40, 40:56] = second_in_head
 
     def hand(t):
         img = background.copy()
-        img[5:40, 5:25] = (25, 90, 210)  # the tracked object fills part of the view
-        img[10:30, max(w - 4 * t, 30) :] = (240, 240, 240)  # the second one slides in
+        img[5:40, 5:25] = _BLUE_OBJECT  # the tracked object fills part of the view
+        img[10:30, max(w - 4 * t, 30) :] = second_in_hand  # the second one slides in
         return img
 
-    hand_mask0 = (hand(0) == (25, 90, 210)).all(-1)
-    results = {}
-    for mode in ("always", "collapse"):
-        tracker = FlowColorTracker(redetect=mode)
-        tracker.start(
-            {"head": CameraFrame(head, no_robot), "in_hand": CameraFrame(hand(0), no_robot)},
-            {"head": head_mask, "in_hand": hand_mask0},
+    return head, hand
+
+
+def _track_entry(tracker, head, hand):
+    """Start on both cameras (the hand camera showing only the blue object), track 5 steps and
+    return the hand camera's last mask."""
+    none = np.zeros(head.shape[:2], bool)
+    tracker.start(
+        {"head": CameraFrame(head, none), "in_hand": CameraFrame(hand(0), none)},
+        {"head": (head != 110).any(-1), "in_hand": (hand(0) == _BLUE_OBJECT).all(-1)},
+    )
+    for t in range(1, 6):
+        out = tracker.track(
+            {"head": CameraFrame(head, none), "in_hand": CameraFrame(hand(t), none)}
         )
-        for t in range(1, 6):
-            out = tracker.track(
-                {"head": CameraFrame(head, no_robot), "in_hand": CameraFrame(hand(t), no_robot)}
-            )
-        results[mode] = out["in_hand"]
+    return out["in_hand"]
+
+
+def test_flow_color_tracker_finds_a_second_object_entering_a_view_that_tracks_the_first():
+    head, hand = _entry_scene((240, 240, 240), (240, 240, 240))
+    results = {
+        mode: _track_entry(FlowColorTracker(redetect=mode), head, hand)
+        for mode in ("always", "collapse")
+    }
     truth = (hand(5) != 110).any(-1)
     assert iou(results["always"], truth) > 0.9
     assert iou(results["collapse"], truth) < 0.8
@@ -199,31 +216,12 @@ def test_an_object_clipping_to_white_in_a_brighter_camera_is_found_with_saturati
 ):
     # The head camera sees the plate cream at t=0; the brighter hand camera sees it clip to
     # white as it slides in: colours no camera showed at t=0 (place ood_light, episode 4001).
-    h, w = 48, 64
-    background = np.full((h, w, 3), 110, np.uint8)
-    none = np.zeros((h, w), bool)
-    head = background.copy()
-    head[10:20, 10:20] = (25, 90, 210)
-    head[30:40, 40:56] = (231, 224, 206)
-
-    def hand(t):
-        img = background.copy()
-        img[5:40, 5:25] = (25, 90, 210)
-        img[10:30, max(w - 4 * t, 30) :] = (255, 252, 242)
-        return img
-
+    head, hand = _entry_scene((231, 224, 206), (255, 252, 242))
     tracker = FlowColorTracker(saturation=saturation)
-    tracker.start(
-        {"head": CameraFrame(head, none), "in_hand": CameraFrame(hand(0), none)},
-        {"head": (head != 110).any(-1), "in_hand": (hand(0) == (25, 90, 210)).all(-1)},
-    )
-    for t in range(1, 6):
-        out = tracker.track(
-            {"head": CameraFrame(head, none), "in_hand": CameraFrame(hand(t), none)}
-        )
+    mask = _track_entry(tracker, head, hand)
     plate = (hand(5) == (255, 252, 242)).all(-1)
-    assert (iou(out["in_hand"] & plate, plate) > 0.9) is found
-    assert iou(out["in_hand"] & ~plate, (hand(5) == (25, 90, 210)).all(-1)) > 0.9
+    assert (iou(mask & plate, plate) > 0.9) is found
+    assert iou(mask & ~plate, (hand(5) == _BLUE_OBJECT).all(-1)) > 0.9
     assert copy.deepcopy(tracker).saturation is saturation
 
 

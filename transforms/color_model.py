@@ -68,8 +68,7 @@ def saturated_colors(hist: np.ndarray, gains: tuple[float, ...] = CLIP_GAINS) ->
     for gain in gains:
         bright = centre * gain
         clips = (bright >= 256).any(1)
-        level = np.minimum(bright, 255).astype(np.int32) >> _SHIFT
-        index = (level[:, 0] * LEVELS + level[:, 1]) * LEVELS + level[:, 2]
+        index = color_index(np.minimum(bright, 255).astype(np.uint8))
         np.add.at(out, index[clips], hist[bins[clips]] / len(gains))
     return out
 

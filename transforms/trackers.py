@@ -101,7 +101,6 @@ class _CameraState:
         self.template: RigidTemplate | None = None
         # Object-coloured pixels next to the object that are not it (``lookalikes``).
         self.lookalike: np.ndarray | None = None
-        self.warped_lookalike: np.ndarray | None = None
 
 
 class FlowColorTracker(Tracker):
@@ -298,9 +297,9 @@ class FlowColorTracker(Tracker):
     def _scale(self, pixels: int, height: int) -> int:
         return max(1, round(pixels * height / 96))
 
-    def _warp(self, state: _CameraState, gray: np.ndarray) -> np.ndarray:
-        """The mask moved by the optical flow from the last frame to ``gray`` (and the
-        look-alike memory with it, into ``state.warped_lookalike``)."""
+    def _warp(self, state: _CameraState, gray: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """The mask and the look-alike memory (None without one) moved by the optical flow from
+        the last frame to ``gray``."""
         h, w = gray.shape
         if self._grid is None or self._grid[0].shape != (h, w):
             ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
@@ -312,9 +311,8 @@ class FlowColorTracker(Tracker):
         def warp(mask: np.ndarray) -> np.ndarray:
             return cv2.remap(mask.astype(np.uint8), map_x, map_y, cv2.INTER_NEAREST).astype(bool)
 
-        if state.lookalike is not None:
-            state.warped_lookalike = warp(state.lookalike)
-        return warp(state.mask)
+        lookalike = None if state.lookalike is None else warp(state.lookalike)
+        return warp(state.mask), lookalike
 
     def _track_camera(self, state: _CameraState, frame: CameraFrame) -> np.ndarray:
         rgb, robot = frame.rgb, frame.robot_mask
@@ -324,10 +322,11 @@ class FlowColorTracker(Tracker):
             state.gray = gray
             return np.zeros(robot.shape, bool)
         # What the robot covers stays where it was (its memory); the rest follows the flow.
-        prior = np.where(robot, state.mask, self._warp(state, gray))
+        warped, warped_lookalike = self._warp(state, gray)
+        prior = np.where(robot, state.mask, warped)
         other = None
-        if state.lookalike is not None:
-            other = np.where(robot, state.lookalike, state.warped_lookalike) & ~prior
+        if warped_lookalike is not None:
+            other = np.where(robot, state.lookalike, warped_lookalike) & ~prior
         radius = self._scale(self.search_radius, h)
         window = cv2.dilate(prior.astype(np.uint8), _disk(radius)).astype(bool)
         index = color_index(rgb)
