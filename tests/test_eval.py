@@ -264,6 +264,12 @@ def test_method_labels_follow_the_paper_rows():
     assert method_label("vib_f", "none") == "vib_f"
 
 
+def test_method_labels_name_the_cameras_of_a_camera_subset():
+    assert method_label("am", "fractal", ("head",)) == "am+aug [head]"
+    assert method_label("original", "none", ("in_hand",)) == "original [in_hand]"
+    assert method_label("am", "fractal", ("in_hand", "head")) == "am+aug"
+
+
 def test_cli_help_lists_the_flags(capsys):
     with pytest.raises(SystemExit) as exit_info:
         main(["--help"])

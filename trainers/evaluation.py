@@ -64,7 +64,7 @@ def in_memory_policy(trainer: Any) -> LoadedCheckpoint:
     return LoadedCheckpoint(
         policy=trainer.ema.module,
         task=cfg.task,
-        method=method_label(cfg.method, cfg.aug),
+        method=method_label(cfg.method, cfg.aug, trainer.ema.module.config.views),
         image_size=(int(cfg.image_size[0]), int(cfg.image_size[1])),
         run_dir=Path(trainer.run_dir),
         step=trainer.step,

@@ -26,6 +26,7 @@ import torch
 
 from mmil import run_dir as layout
 from mmil.errors import CheckpointError, ConfigError, MmilError
+from mmil.keys import CAMERAS
 from mmil.policies import DiffusionPolicy, PolicyConfig, read_policy
 from mmil.run_resolved import upgrade_run_dict
 
@@ -66,12 +67,22 @@ class LoadedCheckpoint:
         return tuple(self.policy.config.views)
 
 
-def method_label(method: str, aug: str) -> str:
+def method_label(method: str, aug: str, views: tuple[str, ...] | None = None) -> str:
     """Row label of a run: the policy method plus ``+aug`` when trained with fractal PixMix
-    (``"aug"`` alone for an original policy with augmentation, as in the paper's ablation)."""
-    if aug == "none":
-        return method
-    return "aug" if method == "original" else f"{method}+aug"
+    (``"aug"`` alone for an original policy with augmentation, as in the paper's ablation), plus
+    the cameras in brackets when the policy sees only some of the robot's, so that a head-only
+    and a two-camera run of the same method do not share a row.
+
+    Examples:
+        >>> method_label("am", "fractal"), method_label("original", "fractal")
+        ('am+aug', 'aug')
+        >>> method_label("am", "fractal", ("head",)), method_label("am", "none", CAMERAS)
+        ('am+aug [head]', 'am')
+    """
+    label = method if aug == "none" else ("aug" if method == "original" else f"{method}+aug")
+    if views is not None and set(views) != set(CAMERAS):
+        label += f" [{','.join(views)}]"
+    return label
 
 
 def _policy_from_training(data: dict[str, Any], path: Path) -> DiffusionPolicy:
@@ -178,7 +189,11 @@ def load_for_evaluation(
     return LoadedCheckpoint(
         policy=policy,
         task=task,
-        method=method_label(train.get("method", policy.config.method), train.get("aug", "none")),
+        method=method_label(
+            train.get("method", policy.config.method),
+            train.get("aug", "none"),
+            policy.config.views,
+        ),
         image_size=(int(size[0]), int(size[1])),
         run_dir=run_dir,
         step=step,
