@@ -1,8 +1,11 @@
+import json
+
 import numpy as np
 import pytest
 import torch
 from _mask_scenes import blob_episode, blob_tensordict, iou
 from mmil.transforms import (
+    FlowColorTracker,
     GroundTruthDetector,
     MaskTracker,
     compute_masks,
@@ -226,6 +229,21 @@ def test_compute_masks_writes_a_cache_beside_the_demos_and_reuses_it(tmp_path):
     other = compute_masks(directory, detector=GroundTruthDetector(), progress=False)
     assert other != path and other.parent == path.parent
     assert not list(path.parent.glob(".tmp-*"))
+
+
+def test_the_cache_key_names_only_the_settings_off_their_defaults(tmp_path):
+    directory = _demo_dir(tmp_path)
+    default = compute_masks(directory, tracker=FlowColorTracker(), progress=False)
+    params = json.loads((default / "params.json").read_text())
+    assert params["tracker"] == {"class": "mmil.transforms.trackers.FlowColorTracker"}
+    # Spelling a default out is the same cache; a setting off its default is another one.
+    assert (
+        compute_masks(directory, tracker=FlowColorTracker(lookalikes=False), progress=False)
+        == default
+    )
+    other = compute_masks(directory, tracker=FlowColorTracker(lookalikes=True), progress=False)
+    assert other != default
+    assert json.loads((other / "params.json").read_text())["tracker"]["lookalikes"] is True
 
 
 def test_load_masks_raises_on_a_folder_that_is_no_cache(tmp_path):

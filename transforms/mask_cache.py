@@ -13,6 +13,7 @@ and a matching one is reused. The source storage is only read.
 from __future__ import annotations
 
 import hashlib
+import inspect
 import json
 from collections.abc import Sequence
 from pathlib import Path
@@ -36,8 +37,10 @@ if TYPE_CHECKING:
 MASKS_DIR = "masks"
 PARAMS_FILE = "params.json"
 STEPS_DIR = "steps"
-#: Bumped when the tracker's output for the same parameters changes (invalidates caches).
-MASKS_VERSION = 1
+#: Bumped when the output for the same parameters changes (invalidates caches), a changed
+#: default of a detector's or tracker's setting included (the key leaves defaults out). 2: the
+#: key leaves out settings at their defaults.
+MASKS_VERSION = 2
 
 
 def mask_episodes(
@@ -66,12 +69,33 @@ def mask_episodes(
 
 
 def _describe(obj: object) -> dict[str, Any]:
-    """JSON description of a detector/tracker: its class and its plain public settings."""
+    """JSON description of a detector/tracker: its class and its plain public settings.
+
+    A setting at its constructor's default is left out, so that a new option added with an
+    off default keeps the caches of the settings that existed before it (a changed default
+    bumps :data:`MASKS_VERSION` instead).
+    """
     plain = (bool, int, float, str, list, tuple, type(None))
+    defaults = {
+        name: p.default
+        for name, p in inspect.signature(type(obj).__init__).parameters.items()
+        if p.default is not inspect.Parameter.empty
+    }
     settings = {
-        k: v for k, v in sorted(vars(obj).items()) if not k.startswith("_") and isinstance(v, plain)
+        k: v
+        for k, v in sorted(vars(obj).items())
+        if not k.startswith("_")
+        and isinstance(v, plain)
+        and not (k in defaults and _same(v, defaults[k]))
     }
     return {"class": f"{type(obj).__module__}.{type(obj).__qualname__}", **settings}
+
+
+def _same(value: Any, default: Any) -> bool:
+    """Whether a setting equals its default (a tuple default and a list setting compare equal)."""
+    if isinstance(value, (list, tuple)) and isinstance(default, (list, tuple)):
+        return list(value) == list(default)
+    return type(value) is type(default) and value == default
 
 
 def compute_masks(
