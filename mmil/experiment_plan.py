@@ -21,7 +21,8 @@ from mmil import run_dir as layout
 from mmil.errors import check_choice
 from mmil.evaluation.results import EvalResult
 from mmil.keys import CAMERAS, HEAD, IN_HAND
-from mmil.run_config import AUG_FIELDS, TrainConfig
+from mmil.policies.config import vib_cameras
+from mmil.run_config import AUG_FIELDS, VIB_FIELDS, TrainConfig
 from mmil.run_identity import RESUMABLE_FIELDS, run_identity
 
 log = logging.getLogger(__name__)
@@ -108,20 +109,19 @@ def plan_runs(
 ) -> list[tuple[Row, int, Any]]:
     """Every (row, seed, TrainConfig with its run_dir) of ``experiment``. Overrides of the
     augmentation (:data:`~mmil.run_config.AUG_FIELDS`, e.g. ``--set aug_colour_p=0.5``) apply to
-    the rows with augmentation only: a row without it learns the same whatever they are, so it
-    keeps its run (and its records)."""
+    the rows with augmentation only, those of a VIB (:data:`~mmil.run_config.VIB_FIELDS`, e.g.
+    ``--set vib_warmup=1000``) to the VIB rows only: another row learns the same whatever they
+    are, so it keeps its run (and its records)."""
     check_choice("experiment", experiment, EXPERIMENTS)
     plan = []
     for row in ROWS[experiment]:
-        own = overrides
-        if row.aug == "none":
-            own = {k: v for k, v in overrides.items() if k not in AUG_FIELDS}
-            if own != overrides:
-                log.info(
-                    "%s: no augmentation, so %s do not apply",
-                    row.label,
-                    sorted(overrides.keys() - own.keys()),
-                )
+        ignored = {
+            *(AUG_FIELDS if row.aug == "none" else ()),
+            *(() if vib_cameras(row.method) else VIB_FIELDS),
+        }
+        own = {k: v for k, v in overrides.items() if k not in ignored}
+        if own != overrides:
+            log.info("%s: %s do not apply to it", row.label, sorted(overrides.keys() - own.keys()))
         for seed in seeds:
             fields = {
                 **own,

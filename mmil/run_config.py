@@ -24,7 +24,7 @@ from typing import Any
 
 from mmil.errors import ConfigError, check_choice, check_field_types, check_fields
 from mmil.keys import CAMERAS, check_camera_name
-from mmil.policies.config import PolicyConfig
+from mmil.policies.config import PolicyConfig, vib_cameras
 from mmil.precision import PRECISIONS
 from mmil.presets import PRESET_VALUES, PRESETS
 
@@ -46,6 +46,10 @@ AUG_FIELDS: tuple[str, ...] = (
     "detector",
     "tracker",
 )
+
+#: Fields only a run with a VIB reads (the KL's annealing): ``mmil.experiment`` leaves them out
+#: of its rows whose method has none.
+VIB_FIELDS: tuple[str, ...] = ("vib_warmup",)
 
 _TUPLE_FIELDS = ("image_size", "betas", "eval_variants")
 
@@ -140,6 +144,11 @@ class TrainConfig:
     """AdamW betas."""
     warmup_steps: int = 100
     """Linear warm-up steps before the cosine decay to zero."""
+    vib_warmup: int = 0
+    """Beyond the paper: steps over which the weight of the VIBs' KL rises linearly from 0 to
+    ``policy.vib_beta`` (KL annealing, Bowman et al. 2016, against the posterior collapse that the
+    paper's constant beta shows here; README). 0: the paper's constant beta. Only the VIB methods
+    have a KL to weigh."""
     ema_power: float = 0.75
     """EMA warm-up power: decay = 1 - (1 + step) ** -power, capped at ema_max_decay."""
     ema_max_decay: float = 0.999
@@ -230,6 +239,7 @@ class TrainConfig:
                 raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
         for name in (
             "warmup_steps",
+            "vib_warmup",
             "eval_every",
             "eval_episodes",
             "num_workers",
@@ -263,6 +273,12 @@ class TrainConfig:
             )
         if not all(0.0 <= b < 1.0 for b in self.betas):
             raise ConfigError(f"betas must lie in [0, 1), got {self.betas}")
+        if self.vib_warmup and not vib_cameras(self.policy.method):
+            raise ConfigError(
+                f"vib_warmup={self.vib_warmup} anneals the KL of a VIB, and method "
+                f"{self.policy.method!r} has none; valid: a VIB method (vib_h, vib_f, vib_hf) "
+                "or vib_warmup 0"
+            )
 
     @property
     def method(self) -> str:

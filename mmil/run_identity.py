@@ -55,7 +55,12 @@ OPERATIONAL_FIELDS: tuple[str, ...] = tuple(
 #: directories), with the value that reproduces how those runs were trained: at that value a
 #: field counts as absent, so adding it neither orphans a record nor refuses a resume; any
 #: other value is part of the run.
-NEUTRAL_VALUES: dict[str, Any] = {"detector": "color", "tracker": "flow", "aug_colour_p": 0.0}
+NEUTRAL_VALUES: dict[str, Any] = {
+    "detector": "color",
+    "tracker": "flow",
+    "aug_colour_p": 0.0,
+    "vib_warmup": 0,
+}
 
 
 def identity_fields(train: dict[str, Any], *, resume: bool) -> dict[str, Any]:

@@ -34,6 +34,22 @@ def test_a_collapsing_bottleneck_is_reported_and_a_working_one_is_not(
         assert "head, in_hand" in messages[0] and "now 1000" in messages[0]
 
 
+def test_vib_warmup_raises_the_kl_weight_from_zero_over_its_steps(tmp_path):
+    trainer = _trainer(tmp_path, steps=6, method="vib_f", log_every=1, vib_warmup=4)
+    history = trainer.train()
+    # Logged after each step: the weight the step was taken with, 0/4 .. 3/4, then 1.
+    assert [round(h["kl_weight"], 2) for h in history] == [0.0, 0.25, 0.5, 0.75, 1.0, 1.0]
+    assert trainer.loss.kl_weight == 1.0
+
+
+def test_vib_warmup_is_refused_for_a_method_without_a_vib():
+    from mmil.errors import ConfigError
+    from mmil.run_config import TrainConfig
+
+    with pytest.raises(ConfigError, match="vib_warmup=50 .* method 'am' has none"):
+        TrainConfig.preset("smoke", method="am", vib_warmup=50)
+
+
 def test_only_the_vib_methods_are_watched():
     vib = training_hooks(PolicyConfig.preset("smoke", method="vib_f", proprio_dim=5), 0)
     am = training_hooks(PolicyConfig.preset("smoke", method="am", proprio_dim=5), 10)

@@ -459,6 +459,18 @@ def test_augmentation_overrides_leave_the_rows_without_augmentation_as_they_are(
     assert {r.label: c for r, _, c in only_aug}["am+aug"].run_dir != plain["am+aug"].run_dir
 
 
+def test_vib_overrides_apply_to_the_vib_rows_only(tmp_path):
+    plain = {r.label: c for r, _, c in plan_runs("overall", PICK, "smoke", [0], tmp_path, {})}
+    warm = plan_runs("overall", PICK, "smoke", [0], tmp_path, {"vib_warmup": 100})
+    by_label = {r.label: c for r, _, c in warm}
+    for label in ("vib_h+aug", "vib_f+aug", "vib_hf+aug"):
+        assert by_label[label].vib_warmup == 100
+        assert by_label[label].run_dir != plain[label].run_dir
+    for label in ("original", "am+aug"):
+        assert by_label[label].vib_warmup == 0
+        assert by_label[label].run_dir == plain[label].run_dir
+
+
 class RowWhileTraining(FakeTrainer):
     """While it 'trains' row am+aug, another experiment process finishes row am."""
 

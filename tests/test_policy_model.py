@@ -106,6 +106,22 @@ def test_kl_is_positive_and_enters_the_loss_times_beta():
         torch.testing.assert_close(out["loss"], out["loss_diffusion"] + beta * out["loss_kl"])
 
 
+def test_the_kl_weight_scales_beta_and_leaves_the_reported_kl_alone():
+    cfg = PolicyConfig.preset("smoke", method="vib_hf")
+    batch = random_batch(cfg, 4)
+    policy = _vib_policy(2.0)
+    outs = {}
+    for weight in (0.0, 0.25, 1.0):
+        torch.manual_seed(1)  # the VIBs' latent draws
+        outs[weight] = policy.compute_loss(batch, torch.Generator().manual_seed(5), weight)
+    torch.testing.assert_close(outs[0.0]["loss"], outs[0.0]["loss_diffusion"])
+    torch.testing.assert_close(outs[0.25]["loss_kl"], outs[1.0]["loss_kl"])
+    for weight, out in outs.items():
+        torch.testing.assert_close(
+            out["loss"], out["loss_diffusion"] + weight * 2.0 * out["loss_kl"]
+        )
+
+
 def test_training_with_larger_beta_shrinks_the_kl():
     cfg = PolicyConfig.preset("smoke", method="vib_hf")
     batch = random_batch(cfg, 8)

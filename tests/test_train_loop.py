@@ -84,8 +84,8 @@ def test_nan_loss_raises_training_error_and_keeps_the_last_checkpoint(tmp_path):
     trainer = _trainer(tmp_path, steps=6, checkpoint_every=2)
     original = trainer.policy.compute_loss
 
-    def poisoned(batch, generator=None):
-        out = original(batch, generator)
+    def poisoned(batch, generator=None, kl_weight=1.0):
+        out = original(batch, generator, kl_weight)
         if trainer.step >= 3:
             out["loss"] = out["loss"] * float("nan")
         return out

@@ -45,6 +45,17 @@ def warmup_cosine(warmup_steps: int, total_steps: int) -> Callable[[int], float]
     return factor
 
 
+def kl_weight(step: int, warmup: int) -> float:
+    """Factor on the VIBs' beta before gradient step ``step`` (0-based): linear from 0 over
+    ``warmup`` steps, then 1 (KL annealing, Bowman et al. 2016); always 1 when ``warmup`` is 0.
+
+    Examples:
+        >>> kl_weight(0, 0), kl_weight(0, 100), kl_weight(50, 100), kl_weight(300, 100)
+        (1.0, 0.0, 0.5, 1.0)
+    """
+    return 1.0 if warmup <= 0 else min(1.0, step / warmup)
+
+
 def make_scheduler(optimizer: torch.optim.Optimizer, cfg: TrainConfig) -> LambdaLR:
     """Warm-up + cosine as a ``LambdaLR`` (its state_dict holds no code for a plain function)."""
     return LambdaLR(optimizer, warmup_cosine(cfg.warmup_steps, cfg.steps))

@@ -25,7 +25,7 @@ import torch
 from mmil.trainers import training_state as ckpt
 from mmil.trainers.distributed import DistInfo, all_finite, any_rank, mean_over_ranks
 from mmil.trainers.logs import flush_logger, make_logger
-from mmil.trainers.optim import make_ema, make_optimizer, make_scheduler
+from mmil.trainers.optim import kl_weight, make_ema, make_optimizer, make_scheduler
 from tensordict import TensorDictBase
 from torch import nn
 from torch.nn.parallel import DistributedDataParallel
@@ -93,7 +93,8 @@ class Trainer:
         self.ema = make_ema(policy, self.cfg.ema_power, self.cfg.ema_max_decay)
         self.precision = resolve_precision(self.cfg.precision, device)
         _log.info("training precision: %s (asked: %s)", self.precision, self.cfg.precision)
-        self.model: nn.Module = DiffusionLoss(policy)
+        self.loss = DiffusionLoss(policy)
+        self.model: nn.Module = self.loss
         if self.dist.enabled:
             ids = [device.index] if device.type == "cuda" else None
             self.model = DistributedDataParallel(self.model, device_ids=ids)
@@ -146,6 +147,7 @@ class Trainer:
         return batch.to(self.device, non_blocking=True)
 
     def _optimise(self, batch: TensorDictBase) -> dict[str, torch.Tensor]:
+        self.loss.kl_weight = kl_weight(self.step, self.cfg.vib_warmup)
         # Autocast covers forward and loss only: backward follows the forward's dtypes, and the
         # optimiser and EMA then work on the float32 master weights.
         with autocast(self.device, self.precision):
@@ -168,6 +170,7 @@ class Trainer:
             "loss_diffusion": out["loss_diffusion"].detach(),
             "loss_kl": out["loss_kl"].detach(),
             "grad_norm": grad_norm.detach(),
+            **({"kl_weight": torch.tensor(self.loss.kl_weight)} if self.cfg.vib_warmup else {}),
         }
 
     def _after_step(self, losses: dict[str, torch.Tensor], bar: tqdm) -> None:

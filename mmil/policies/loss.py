@@ -17,7 +17,7 @@ from mmil.policies.policy import DiffusionPolicy
 
 
 class DiffusionLoss(LossModule):
-    """Epsilon MSE over the whole horizon + ``config.vib_beta`` * KL of the VIBs.
+    """Epsilon MSE over the whole horizon + ``kl_weight * config.vib_beta`` * KL of the VIBs.
 
     Key contract (batch size [B])::
 
@@ -29,6 +29,10 @@ class DiffusionLoss(LossModule):
         policy: the policy whose parameters are trained (held as a regular submodule: behaviour
             cloning needs no target networks, so no functional copy is made).
 
+    Attributes:
+        kl_weight: factor on ``vib_beta``, 1 unless a trainer anneals the KL in (it sets it
+            before each step, :func:`mmil.trainers.optim.kl_weight`).
+
     Examples:
         >>> from mmil.policies import PolicyConfig
         >>> loss_fn = DiffusionLoss(DiffusionPolicy(PolicyConfig.preset("smoke")))
@@ -39,6 +43,7 @@ class DiffusionLoss(LossModule):
     def __init__(self, policy: DiffusionPolicy) -> None:
         super().__init__()
         self.policy = policy
+        self.kl_weight = 1.0
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         # No value estimator in behaviour cloning; LossModule requires the hook.
@@ -54,4 +59,4 @@ class DiffusionLoss(LossModule):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         """Batch (see the key contract) -> TensorDict of scalar losses."""
-        return self.policy.compute_loss(tensordict)
+        return self.policy.compute_loss(tensordict, kl_weight=self.kl_weight)

@@ -160,9 +160,13 @@ class DiffusionPolicy(nn.Module):
         return Encoded(global_cond, kl, attention)
 
     def compute_loss(
-        self, batch: TensorDictBase, generator: torch.Generator | None = None
+        self,
+        batch: TensorDictBase,
+        generator: torch.Generator | None = None,
+        kl_weight: float = 1.0,
     ) -> TensorDict:
-        """Epsilon MSE over the horizon + vib_beta * KL.
+        """Epsilon MSE over the horizon + kl_weight * vib_beta * KL (``kl_weight`` < 1 while the
+        trainer anneals the KL in, ``TrainConfig.vib_warmup``; ``"loss_kl"`` is the unweighted KL).
 
         Returns:
             TensorDict (batch size []) with ``"loss"``, ``"loss_diffusion"``, ``"loss_kl"``.
@@ -186,7 +190,7 @@ class DiffusionPolicy(nn.Module):
         ).to(target.device)
         noisy = self.scheduler.add_noise(target, noise, steps)
         loss_diffusion = F.mse_loss(self.unet(noisy, steps, encoded.global_cond), noise)
-        loss = loss_diffusion + cfg.vib_beta * encoded.kl
+        loss = loss_diffusion + kl_weight * cfg.vib_beta * encoded.kl
         return TensorDict(
             {"loss": loss, "loss_diffusion": loss_diffusion, "loss_kl": encoded.kl},
             batch_size=[],
