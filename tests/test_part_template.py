@@ -68,7 +68,7 @@ def test_a_template_needs_an_ambiguous_part_and_leaves_frames_without_an_anchor_
     assert RigidTemplate.fit(mask, colour, rgb, None) is None  # every pixel confident
     colour[cap] = 0.5
     template = RigidTemplate.fit(mask, colour, rgb, None)
-    assert template is not None and template.patch.sum() == cap.sum()
+    assert template is not None and template.patch.mask.sum() == cap.sum()
     lost = mask & ~cap
     lost[:, 28:36] = False  # nothing confident left to anchor on
     blank = np.zeros((H, W), bool)
@@ -100,3 +100,33 @@ def test_an_unknown_parts_option_is_refused():
 
     with pytest.raises(ConfigError, match="parts"):
         FlowColorTracker(parts="soft")
+
+
+def _cut_scene(t: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The bottle standing still while a dark bar (a gripper, no robot mask) first covers its
+    lower part, then moves up across its middle and uncovers that part again: image, visible
+    object mask, the visible part below the bar."""
+    rgb, mask, _ = _scene(0)  # body rows 30-45, cap rows 25-29
+    bar = slice(38, 46) if t < 4 else slice(34, 38)
+    rgb[bar, 24:40] = (60, 60, 65)
+    mask = mask.copy()
+    mask[bar, 24:40] = False
+    below = mask.copy()
+    below[: bar.stop] = False
+    return rgb, mask, below
+
+
+@pytest.mark.parametrize(("parts", "found"), [("rigid", True), ("none", False)])
+def test_a_part_cut_off_by_an_occluder_is_found_again_by_the_silhouette(parts, found):
+    tracker = FlowColorTracker(parts=parts)
+    rgb, mask, _ = _cut_scene(0)
+    no_robot = np.zeros((H, W), bool)
+    tracker.start({"c": CameraFrame(_scene(0)[0], no_robot)}, {"c": _scene(0)[1]})
+    for t in range(1, 9):
+        rgb, mask, below = _cut_scene(t)
+        out = tracker.track({"c": CameraFrame(rgb, no_robot)})["c"]
+        assert not (out & ~mask).any()  # never the bar, never the wall
+    # Uncovered below the bar, disconnected from the tracked part above it.
+    assert below.sum() >= 40
+    recall = (out & below).sum() / below.sum()
+    assert recall > 0.9 if found else recall < 0.1

@@ -39,8 +39,9 @@ PARAMS_FILE = "params.json"
 STEPS_DIR = "steps"
 #: Bumped when the output for the same parameters changes (invalidates caches), a changed
 #: default of a detector's or tracker's setting included (the key leaves defaults out). 2: the
-#: key leaves out settings at their defaults.
-MASKS_VERSION = 2
+#: key leaves out settings at their defaults; 3: ``parts="rigid"`` also shows the confident part
+#: cut off from the mask.
+MASKS_VERSION = 3
 
 
 def mask_episodes(

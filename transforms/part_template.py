@@ -15,6 +15,10 @@ is placed by it (shifted and scaled by the width ratio), and
 - an ambiguous-coloured mask pixel farther than ``margin`` from every placed pixel leaves it (the
   board next to the cap does not join).
 
+The confident part's own t=0 silhouette is placed the same way (:meth:`RigidTemplate.body_pixels`):
+where an occluder cuts it in two (the gripper across the bottle), the cut-off piece no longer
+touches the tracked mask, and the silhouette finds it again by its t=0 colour.
+
 Nothing happens on a step whose anchor cannot be measured: the confident part is too small, at
 the image border, or has robot pixels right above its top edge (the top may be hidden). Measured
 on ``benchmarks/masks.py`` (``flow:rigid``); it is an option of
@@ -82,16 +86,16 @@ class RigidTemplate:
 
     Kept as a patch in t=0 pixels (their mask and colours) with its place relative to the
     anchor; a later anchor places it shifted and resized by the ratio of the widths (nearest
-    neighbour, so the colours compared are t=0 colours).
+    neighbour, so the colours compared are t=0 colours). The confident part's silhouette is kept
+    the same way.
 
     Args:
-        patch: bool ``(h, w)``, the ambiguous pixels within their bounding box at t=0.
-        colours: uint8 ``(h, w, 3)``, the t=0 image over that box.
-        origin: (row, column) of the box's corner minus the anchor's (top, centre), at t=0.
+        patch: The ambiguous pixels at t=0.
         width: The anchor's width at t=0.
         tolerance: Largest per-channel difference from its t=0 colour at which a placed pixel
             joins the mask.
         margin: Pixels around the placed template where ambiguous-coloured mask pixels may stay.
+        body: The confident part at t=0 (None: :meth:`body_pixels` finds nothing).
 
     Examples:
         >>> mask = np.zeros((24, 24), bool); mask[6:20, 8:14] = True   # body
@@ -99,7 +103,7 @@ class RigidTemplate:
         >>> colour = np.where(mask, 0.95, 0.0); colour[2:6, 10:12] = 0.5
         >>> rgb = np.zeros((24, 24, 3), np.uint8); rgb[2:6, 10:12] = 180
         >>> template = RigidTemplate.fit(mask, colour, rgb, None)
-        >>> int(template.patch.sum())
+        >>> int(template.patch.mask.sum())
         8
         >>> moved = np.zeros_like(mask); moved[8:22, 9:15] = True      # the body, 2 down 1 right
         >>> rgb2 = np.zeros_like(rgb); rgb2[4:8, 11:13] = 180           # the cap came along
@@ -110,19 +114,17 @@ class RigidTemplate:
 
     def __init__(
         self,
-        patch: np.ndarray,
-        colours: np.ndarray,
-        origin: tuple[float, float],
+        patch: Patch,
         width: float,
         tolerance: int = 40,
         margin: int = 1,
+        body: Patch | None = None,
     ) -> None:
         self.patch = patch
-        self.colours = colours
-        self.origin = origin
         self.width = width
         self.tolerance = tolerance
         self.margin = margin
+        self.body = body
 
     @classmethod
     def fit(
@@ -143,12 +145,10 @@ class RigidTemplate:
         _, labels = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
         own = np.isin(labels, np.unique(labels[part]))  # the object the part belongs to
         weak = own & ~(colour > CONFIDENT)
-        ys, xs = np.nonzero(weak)
-        if ys.size < _MIN_PARTS:
+        if weak.sum() < _MIN_PARTS:
             return None
-        y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
-        origin = (float(y0 - anchor.top), float(x0 - anchor.centre))
-        return cls(weak[y0:y1, x0:x1], rgb[y0:y1, x0:x1], origin, anchor.width, **kwargs)
+        parts, body = Patch.cut(weak, rgb, anchor), Patch.cut(part, rgb, anchor)
+        return cls(parts, anchor.width, body=body, **kwargs)
 
     def apply(
         self,
@@ -166,38 +166,73 @@ class RigidTemplate:
         anchor = find_anchor(part, known_robot)
         if anchor is None:
             return fg
-        placed, reference, (y0, x0) = self._placed(anchor)
-        h, w = fg.shape
-        # The placed box, clipped to the image.
-        top, left = max(y0, 0), max(x0, 0)
-        bottom, right = min(y0 + placed.shape[0], h), min(x0 + placed.shape[1], w)
-        if bottom <= top or right <= left:
+        placed, same = self.patch.place(anchor, anchor.width / self.width, rgb, self.tolerance)
+        if not placed.any():  # placed outside the image
             return fg
-        placed = placed[top - y0 : bottom - y0, left - x0 : right - x0]
-        reference = reference[top - y0 : bottom - y0, left - x0 : right - x0]
-        seen = rgb[top:bottom, left:right].astype(np.int16)
-        same = placed & (np.abs(seen - reference.astype(np.int16)).max(-1) <= self.tolerance)
-        out = fg.copy()
-        out[top:bottom, left:right] |= same
-        out &= ~robot
+        out = (fg | same) & ~robot
         if self.margin:
             side = 2 * self.margin + 1
-            where = np.zeros_like(fg)
-            where[top:bottom, left:right] = placed
-            near = cv2.dilate(where.astype(np.uint8), np.ones((side, side), np.uint8))
+            near = cv2.dilate(placed.astype(np.uint8), np.ones((side, side), np.uint8))
             beside = cv2.dilate(part.astype(np.uint8), np.ones((3, 3), np.uint8))
             out &= confident | near.astype(bool) | beside.astype(bool)
         return out
 
-    def _placed(self, anchor: Anchor) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
-        """The patch and its colours resized to ``anchor``'s scale, and the box's corner."""
-        scale = anchor.width / self.width
-        ph, pw = self.patch.shape
+    def body_pixels(
+        self, fg: np.ndarray, colour: np.ndarray, rgb: np.ndarray, known_robot: np.ndarray | None
+    ) -> np.ndarray:
+        """Pixels of the confident part that ``fg`` lacks, found where this step's anchor places
+        its t=0 silhouette: confidently coloured and within ``tolerance`` of their t=0 colour.
+        Empty when the anchor cannot be measured (arguments as :meth:`apply`)."""
+        anchor = find_anchor(largest_component(fg & (colour > CONFIDENT)), known_robot)
+        if anchor is None or self.body is None:
+            return np.zeros(fg.shape, bool)
+        _, same = self.body.place(anchor, anchor.width / self.width, rgb, self.tolerance)
+        return same & (colour > CONFIDENT) & ~fg
+
+
+@dataclass(frozen=True)
+class Patch:
+    """Pixels of an object at t=0 and their colours, placed relative to an :class:`Anchor`.
+
+    Attributes:
+        mask: bool ``(h, w)``, the pixels within their bounding box.
+        colours: uint8 ``(h, w, 3)``, the t=0 image over that box.
+        origin: (row, column) of the box's corner minus the anchor's (top, centre), at t=0.
+    """
+
+    mask: np.ndarray
+    colours: np.ndarray
+    origin: tuple[float, float]
+
+    @classmethod
+    def cut(cls, mask: np.ndarray, rgb: np.ndarray, anchor: Anchor) -> Patch:
+        """The patch of the (non-empty) ``mask`` of image ``rgb`` relative to ``anchor``."""
+        ys, xs = np.nonzero(mask)
+        y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
+        origin = (float(y0 - anchor.top), float(x0 - anchor.centre))
+        return cls(mask[y0:y1, x0:x1], rgb[y0:y1, x0:x1], origin)
+
+    def place(
+        self, anchor: Anchor, scale: float, rgb: np.ndarray, tolerance: int
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Where the patch lies under ``anchor`` at ``scale`` (nearest-neighbour resize), and
+        the part of that whose colour in ``rgb`` is within ``tolerance`` of its t=0 colour; both
+        bool at ``rgb``'s size, clipped to the image."""
+        h, w = rgb.shape[:2]
+        placed, same = np.zeros((h, w), bool), np.zeros((h, w), bool)
+        ph, pw = self.mask.shape
         size = (max(1, round(pw * scale)), max(1, round(ph * scale)))
-        patch = cv2.resize(self.patch.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST)
+        patch = cv2.resize(self.mask.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST)
         colours = cv2.resize(self.colours, size, interpolation=cv2.INTER_NEAREST)
-        corner = (
-            round(anchor.top + self.origin[0] * scale),
-            round(anchor.centre + self.origin[1] * scale),
-        )
-        return patch.astype(bool), colours, corner
+        y0 = round(anchor.top + self.origin[0] * scale)
+        x0 = round(anchor.centre + self.origin[1] * scale)
+        top, left = max(y0, 0), max(x0, 0)
+        bottom, right = min(y0 + size[1], h), min(x0 + size[0], w)
+        if bottom <= top or right <= left:
+            return placed, same
+        box = (slice(top, bottom), slice(left, right))
+        crop = (slice(top - y0, bottom - y0), slice(left - x0, right - x0))
+        placed[box] = patch[crop].astype(bool)
+        diff = np.abs(rgb[box].astype(np.int16) - colours[crop].astype(np.int16)).max(-1)
+        same[box] = placed[box] & (diff <= tolerance)
+        return placed, same

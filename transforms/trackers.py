@@ -127,7 +127,9 @@ class FlowColorTracker(Tracker):
     4b. Optionally (``parts="rigid"``) a :class:`~mmil.transforms.part_template.RigidTemplate`
        per camera brings back the object's ambiguous-coloured parts (the grey cap) where the
        confident part's anchor places them and their colour is still their t=0 colour, and drops
-       ambiguous pixels away from them (a grey board touching the cap).
+       ambiguous pixels away from them (a grey board touching the cap). It also places the
+       confident part's t=0 silhouette and shows the pixels of it that an occluder cut off from
+       the mask (the bottle below the gripper), in this step's mask only.
     5. Optionally GrabCut refines the outline; the background histogram is relearned from pixels
        well outside the window; with ``background_memory`` > 0 no colour of the camera's t=0
        background falls below that share of its t=0 weight
@@ -367,10 +369,12 @@ class FlowColorTracker(Tracker):
                 # the hand camera) may appear anywhere, and gating that was measured to lose the
                 # plate without a robot mask (IoU 0.59 against 0.94).
                 fg |= _touching(found, gate()) if i in state.seen and hidden.any() else found
+        cut_off = None
         if state.template is not None and fg.any():
             known = robot if frame.robot_known else None
             kept = state.template.apply(fg, colour, rgb, robot, known)
             fg = _touching(kept, fg & kept)
+            cut_off = state.template.body_pixels(fg, colour, rgb, known) & ~robot
         fg = fill_holes(fg) & ~robot
         if other is not None:
             fg &= ~other
@@ -386,6 +390,11 @@ class FlowColorTracker(Tracker):
             state.model.missing_objects(index, fg)
         )
         state.gray = gray
+        if cut_off is not None:
+            # Shown, not tracked: grown from by the next step, these pixels let a never-seen
+            # occluder whose colour passes for the object's (the white arm, without a robot
+            # mask) spread along them into the mask (look-alike episode 3001 0.798 -> 0.769).
+            return fg | (cut_off if other is None else cut_off & ~other)
         return fg
 
     def _redetect(self, colour: np.ndarray, robot: np.ndarray, min_area: int) -> np.ndarray:
