@@ -21,8 +21,7 @@ from mmil import run_dir as layout
 from mmil.errors import check_choice
 from mmil.evaluation.results import EvalResult
 from mmil.keys import CAMERAS, HEAD, IN_HAND
-from mmil.policies.config import vib_cameras
-from mmil.run_config import AUG_FIELDS, VIB_FIELDS, TrainConfig
+from mmil.run_config import TrainConfig, unread_fields
 from mmil.run_identity import RESUMABLE_FIELDS, run_identity
 
 log = logging.getLogger(__name__)
@@ -115,10 +114,7 @@ def plan_runs(
     check_choice("experiment", experiment, EXPERIMENTS)
     plan = []
     for row in ROWS[experiment]:
-        ignored = {
-            *(AUG_FIELDS if row.aug == "none" else ()),
-            *(() if vib_cameras(row.method) else VIB_FIELDS),
-        }
+        ignored = unread_fields(row.method, row.aug)
         own = {k: v for k, v in overrides.items() if k not in ignored}
         if own != overrides:
             log.info("%s: %s do not apply to it", row.label, sorted(overrides.keys() - own.keys()))

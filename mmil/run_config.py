@@ -51,6 +51,19 @@ AUG_FIELDS: tuple[str, ...] = (
 #: of its rows whose method has none.
 VIB_FIELDS: tuple[str, ...] = ("vib_warmup",)
 
+
+def unread_fields(method: str, aug: str) -> set[str]:
+    """Training fields that a run of ``method`` with augmentation ``aug`` never reads
+    (:data:`AUG_FIELDS` without augmentation, :data:`VIB_FIELDS` without a VIB): it learns the
+    same whatever their values.
+
+    Examples:
+        >>> sorted(unread_fields("vib_f", "fractal")), "vib_warmup" in unread_fields("am", "fractal")
+        ([], True)
+    """
+    return {*(AUG_FIELDS if aug == "none" else ()), *(() if vib_cameras(method) else VIB_FIELDS)}
+
+
 _TUPLE_FIELDS = ("image_size", "betas", "eval_variants")
 
 #: Policy fields with no ``--policy-*`` flag, refused as policy overrides: those of
