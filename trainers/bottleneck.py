@@ -59,8 +59,10 @@ class BottleneckWatch:
         self.warned = True
         _log.warning(
             "the variational bottleneck of %s has collapsed to its prior (KL %.1e nats at step "
-            "%d): those cameras no longer reach the policy. A smaller beta lets them through "
-            "(now %g: --policy-vib-beta in mmil.train, --set policy.vib_beta=... in mmil.experiment)",
+            "%d): those cameras no longer reach the policy. A smaller beta may let them through "
+            "(now %g: --policy-vib-beta in mmil.train, --set policy.vib_beta=... in mmil.experiment; "
+            "on the built-in pick task beta 1/128 collapsed too, and so did beta 1 with the KL "
+            "annealed in over 1,500 steps, --vib-warmup: README)",
             ", ".join(self.cameras),
             kl,
             trainer.step,
