@@ -91,11 +91,17 @@ def is_finished(run_dir: Path, steps: int) -> bool:
     return layout.checkpoint_path(run_dir, steps).is_file()
 
 
-def _finished_twin(runs_dir: Path, task: str, seed: int, identity: str, steps: int) -> Path | None:
-    """A finished run of the same identity under another row's name, e.g. viewpoints' ``both``
-    is the ``am+aug`` row of ``overall`` and ``regions``: one training serves all three."""
+def _twin(runs_dir: Path, task: str, seed: int, identity: str, steps: int) -> Path | None:
+    """A run of the same identity under any row's name, e.g. viewpoints' ``both`` is the
+    ``am+aug`` row of ``overall`` and ``regions``: one training serves all three. A finished run
+    first; else the stopped one furthest on (it resumes from its last checkpoint rather than a
+    twin starting from step 0; the run's lock refuses a second writer while one trains it)."""
     twins = sorted(Path(runs_dir).glob(f"{glob.escape(task)}-*-s{seed}-{identity}"))
-    return next((twin for twin in twins if is_finished(twin, steps)), None)
+    finished = [twin for twin in twins if is_finished(twin, steps)]
+    if finished:
+        return finished[0]
+    started = [(done[-1], twin) for twin in twins if (done := layout.checkpoint_steps(twin))]
+    return max(started, key=lambda item: item[0])[1] if started else None
 
 
 def plan_runs(
@@ -130,7 +136,7 @@ def plan_runs(
             cfg = TrainConfig.preset(preset, **fields)
             identity = run_identity(cfg)
             name = f"{task}-{row.label.replace('+', '_')}-s{seed}-{identity}"
-            run_dir = _finished_twin(runs_dir, task, seed, identity, cfg.steps) or runs_dir / name
+            run_dir = _twin(runs_dir, task, seed, identity, cfg.steps) or runs_dir / name
             cfg = TrainConfig.preset(preset, **fields, run_dir=str(run_dir), final_eval=False)
             plan.append((row, seed, cfg))
     return plan

@@ -16,6 +16,8 @@ from mmil.experiment import (
     plan_runs,
     run_experiment,
 )
+from mmil.experiment_plan import is_finished
+from mmil.run_dir import checkpoint_name
 from mmil.run_identity import run_identity
 
 PICK = "pick_bottle_from_shelf"
@@ -441,10 +443,26 @@ def test_a_row_of_the_same_config_reuses_the_run_another_row_finished(tmp_path):
         row.label: cfg for row, _, cfg in plan_runs("viewpoints", PICK, "smoke", [0], tmp_path, {})
     }
     assert Path(both["both"].run_dir) == am_aug
-    # An unfinished twin is not borrowed: the row trains under its own name.
+    # A stopped twin is borrowed too (the trainer resumes it from its last checkpoint) ...
+    final = sorted((am_aug / "checkpoints").glob("step_*.pt"))[-1]
+    final.rename(final.with_name(checkpoint_name(1)))
+    stopped = plan_runs("viewpoints", PICK, "smoke", [0], tmp_path, {})
+    assert not is_finished(am_aug, stopped[2][2].steps) and Path(stopped[2][2].run_dir) == am_aug
+    # ... but not one without a checkpoint: the row trains under its own name.
     (am_aug / "checkpoints").rename(am_aug / "moved")
     again = plan_runs("viewpoints", PICK, "smoke", [0], tmp_path, {})
     assert Path(again[2][2].run_dir).name.startswith(f"{PICK}-both-s0-")
+
+
+def test_of_two_stopped_twins_the_one_furthest_on_is_resumed(tmp_path):
+    cfg = plan_runs("viewpoints", PICK, "smoke", [0], tmp_path, {})[2][2]
+    identity = run_identity(cfg)
+    for row, step in (("am_aug", 2), ("both", 1)):
+        folder = tmp_path / f"{PICK}-{row}-s0-{identity}" / "checkpoints"
+        folder.mkdir(parents=True)
+        (folder / checkpoint_name(step)).write_bytes(b"")
+    again = plan_runs("viewpoints", PICK, "smoke", [0], tmp_path, {})
+    assert Path(again[2][2].run_dir).name == f"{PICK}-am_aug-s0-{identity}"
 
 
 def test_augmentation_overrides_leave_the_rows_without_augmentation_as_they_are(tmp_path):
