@@ -5,12 +5,15 @@ Usage::
     python -m mmil.compare runs/colour runs/default            # run dirs (their eval/results.json)
     python -m mmil.compare a/results.json results/regions_pick_bottle_from_shelf.json:am+aug
     python -m mmil.compare A B --names "colour shift" default --out compare.md
+    python -m mmil.compare R.json:am+aug@all R.json:aug@all  # every training seed, pooled
 
 Each side is an evaluation's ``results.json`` (``python -m mmil.eval``), a run directory (its
 ``eval/results.json``), or ``RECORDS.json:ROW[@SEED]``, a row of an experiment's records
 (``python -m mmil.experiment``; the seed may be left out when the row has one). Trial ``i`` of a
 variant is paired with trial ``i`` of the other side, and only if both started from the same
 seed: evaluations made with the same ``--seed`` meet the same initial states, others are refused.
+``ROW@all`` on both sides pools the training seeds the two rows share, pairing seed 0 with seed
+0 and so on (as the experiment's claims do), and leaves out the seeds one row lacks.
 The difference carries the Bonett-Price interval of paired proportions
 (:func:`mmil.evaluation.stats.paired_difference_interval`), which uses the discordant trials only
 and is narrower than comparing the two Wilson intervals when the two policies agree on most
@@ -21,7 +24,7 @@ from __future__ import annotations
 
 import argparse
 import sys
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -33,6 +36,8 @@ from mmil.evaluation.comparison import ExperimentRecords
 from mmil.evaluation.report import RESULTS_FILE
 from mmil.evaluation.results import EvalResult, VariantResult
 from mmil.evaluation.stats import paired_difference_interval
+
+POOLED = "all"  # ROW@all: every training seed of the row
 
 
 @dataclass(frozen=True)
@@ -61,6 +66,30 @@ def load_side(spec: str) -> EvalResult:
             what there is.
         CheckpointError: the file cannot be read as results or records.
     """
+    target, row = _source(spec)
+    if not row:
+        return EvalResult.load_json(target)
+    if row.endswith(f"@{POOLED}"):
+        raise ConfigError(f"{spec!r}: @{POOLED} names several evaluations; use load_seeds")
+    return _record_row(ExperimentRecords.load(target), row, spec)
+
+
+def load_seeds(spec: str) -> dict[int, EvalResult]:
+    """Training seed -> evaluation of ``RECORDS.json:ROW@all``.
+
+    Raises:
+        ConfigError: ``spec`` is not of that form, or the row does not exist.
+    """
+    target, row = _source(spec)
+    label, _, seed_text = row.partition("@")
+    if seed_text != POOLED:
+        raise ConfigError(f"{spec!r} names one evaluation; the seeds of a row are ROW@{POOLED}")
+    planned = _planned_row(ExperimentRecords.load(target), label, spec)
+    return dict(sorted(planned.items()))
+
+
+def _source(spec: str) -> tuple[Path, str]:
+    """(the results or records file, the ROW[@SEED] after it or "") of ``spec``."""
     path, row = spec, ""
     if ".json:" in spec:
         head, _, row = spec.rpartition(".json:")
@@ -77,18 +106,20 @@ def load_side(spec: str) -> EvalResult:
         raise ConfigError(
             f"{spec!r} names no results: give a results.json, a run directory or RECORDS.json:ROW"
         )
-    if not row:
-        return EvalResult.load_json(target)
-    return _record_row(ExperimentRecords.load(target), row, spec)
+    return target, row
 
 
-def _record_row(records: ExperimentRecords, row: str, spec: str) -> EvalResult:
-    label, _, seed_text = row.partition("@")
+def _planned_row(records: ExperimentRecords, label: str, spec: str) -> dict[int, EvalResult]:
     planned = records.planned()
     if label not in planned or not planned[label]:
         measured = ", ".join(k for k, v in planned.items() if v) or "none"
         raise ConfigError(f"{spec!r}: no measured row {label!r}. Measured rows: {measured}")
-    seeds = planned[label]
+    return planned[label]
+
+
+def _record_row(records: ExperimentRecords, row: str, spec: str) -> EvalResult:
+    label, _, seed_text = row.partition("@")
+    seeds = _planned_row(records, label, spec)
     if seed_text:
         try:
             seed = int(seed_text)
@@ -103,22 +134,34 @@ def _record_row(records: ExperimentRecords, row: str, spec: str) -> EvalResult:
     if len(seeds) > 1:
         raise ConfigError(
             f"{spec!r}: row {label!r} has seeds {', '.join(map(str, seeds))}; name one as "
-            f"{label}@SEED"
+            f"{label}@SEED, or pool them as {label}@{POOLED}"
         )
     return next(iter(seeds.values()))
 
 
-def compare(a: EvalResult, b: EvalResult, variants: Sequence[str] | None = None) -> list[Row]:
-    """One :class:`Row` per variant both evaluations measured (or per ``variants``).
+def compare(
+    a: EvalResult | Mapping[int, EvalResult],
+    b: EvalResult | Mapping[int, EvalResult],
+    variants: Sequence[str] | None = None,
+) -> list[Row]:
+    """One :class:`Row` per variant both evaluations measured (or per ``variants``). Either side
+    may be one evaluation or, both sides, training seed -> evaluation (:func:`load_seeds`): then
+    the seeds both have are paired seed by seed and pooled.
 
     Raises:
-        ConfigError: the tasks differ, a named variant is missing on a side, no variant is
-            shared, or a paired trial started from another seed on the two sides.
+        ConfigError: the tasks differ, the sides share no training seed, a named variant is
+            missing on a side, no variant is shared, or a paired trial started from another seed
+            on the two sides.
     """
-    if a.task != b.task:
-        raise ConfigError(f"the evaluations are of different tasks: {a.task!r} and {b.task!r}")
-    names_a, names_b = [v.name for v in a.variants], {v.name for v in b.variants}
-    shared = [n for n in names_a if n in names_b]
+    by_seed_a, by_seed_b = _by_seed(a, b)
+    tasks = {r.task for r in [*by_seed_a.values(), *by_seed_b.values()]}
+    if len(tasks) > 1:
+        raise ConfigError(
+            f"the evaluations are of different tasks: {', '.join(map(repr, sorted(tasks)))}"
+        )
+    pairs = [(by_seed_a[seed], by_seed_b[seed]) for seed in by_seed_a if seed in by_seed_b]
+    names_a = [v.name for v in pairs[0][0].variants]
+    shared = [n for n in names_a if all(_has(x, n) and _has(y, n) for x, y in pairs)]
     if variants:
         for name in variants:
             if name not in shared:
@@ -128,19 +171,47 @@ def compare(a: EvalResult, b: EvalResult, variants: Sequence[str] | None = None)
                 )
         shared = list(variants)
     if not shared:
+        names_b = sorted({v.name for _, y in pairs for v in y.variants})
         raise ConfigError(
             f"no variant is measured on both sides: A has {', '.join(names_a) or 'none'}, "
-            f"B has {', '.join(sorted(names_b)) or 'none'}"
+            f"B has {', '.join(names_b) or 'none'}"
         )
-    return [_row(a.variant(name), b.variant(name)) for name in shared]
+    return [_row([(x.variant(name), y.variant(name)) for x, y in pairs]) for name in shared]
 
 
-def _row(a: VariantResult, b: VariantResult) -> Row:
-    counts = variant_pair_counts(a, b)
+def _by_seed(
+    a: EvalResult | Mapping[int, EvalResult], b: EvalResult | Mapping[int, EvalResult]
+) -> tuple[Mapping[int, EvalResult], Mapping[int, EvalResult]]:
+    if isinstance(a, EvalResult) and isinstance(b, EvalResult):
+        return {0: a}, {0: b}
+    if isinstance(a, EvalResult) or isinstance(b, EvalResult):
+        raise ConfigError(
+            f"one side is a row's training seeds (@{POOLED}) and the other one evaluation: "
+            f"pool both sides or name one seed on each"
+        )
+    if not set(a) & set(b):
+        raise ConfigError(
+            f"the two rows share no training seed: A has {', '.join(map(str, a)) or 'none'}, "
+            f"B has {', '.join(map(str, b)) or 'none'}"
+        )
+    return a, b
+
+
+def _has(result: EvalResult, name: str) -> bool:
+    return any(v.name == name for v in result.variants)
+
+
+def _row(pairs: Sequence[tuple[VariantResult, VariantResult]]) -> Row:
+    name = pairs[0][0].name
+    counts = [0, 0, 0, 0]
+    for a, b in pairs:
+        counts = [c + n for c, n in zip(counts, variant_pair_counts(a, b), strict=True)]
     if not sum(counts):
-        raise ConfigError(f"variant {a.name!r}: the two sides share no trial index")
+        raise ConfigError(f"variant {name!r}: the two sides share no trial index")
     difference, low, high = paired_difference_interval(*counts)
-    return Row(a.name, a, b, difference, low, high, sum(counts))
+    pooled_a = VariantResult(name, [r for a, _ in pairs for r in a.records])
+    pooled_b = VariantResult(name, [r for _, b in pairs for r in b.records])
+    return Row(name, pooled_a, pooled_b, difference, low, high, sum(counts))
 
 
 def markdown(rows: Sequence[Row], names: tuple[str, str]) -> str:
@@ -170,7 +241,11 @@ def _parser() -> argparse.ArgumentParser:
         description="Compare two evaluations of one task on the same trials (paired).",
     )
     for side in ("a", "b"):
-        parser.add_argument(side, help="results.json, a run directory, or RECORDS.json:ROW[@SEED]")
+        parser.add_argument(
+            side,
+            help=f"results.json, a run directory, or RECORDS.json:ROW[@SEED] (ROW@{POOLED}: "
+            "every training seed of the row, paired seed by seed with the other side's)",
+        )
     parser.add_argument("--names", nargs=2, metavar=("A", "B"), help="column names (default A B)")
     parser.add_argument("--variants", default="", help="comma-separated (default: all shared)")
     parser.add_argument("--out", type=Path, help="also write the table to this Markdown file")
@@ -184,15 +259,33 @@ def main(argv: Sequence[str] | None = None) -> int:
     def body() -> int:
         if args.out is not None:
             ensure_writable_file(args.out, "--out")
-        a, b = load_side(args.a), load_side(args.b)
+        a, b = (_load(spec) for spec in (args.a, args.b))
         rows = compare(a, b, [v for v in args.variants.split(",") if v] or None)
         text = markdown(rows, tuple(args.names) if args.names else ("A", "B"))
+        if isinstance(a, dict) and isinstance(b, dict):
+            paired = [str(seed) for seed in a if seed in b]
+            left = [
+                f"{side} {seed}"
+                for side, x, y in (("A", a, b), ("B", b, a))
+                for seed in x
+                if seed not in y
+            ]
+            text = (
+                f"Training seeds paired: {', '.join(paired)}"
+                + (f" (left out: {', '.join(left)})" if left else "")
+                + ".\n\n"
+                + text
+            )
         if args.out is not None:
             atomic_write_text(args.out, text)
         print(text, end="")
         return 0
 
     return run_cli(body)
+
+
+def _load(spec: str) -> EvalResult | dict[int, EvalResult]:
+    return load_seeds(spec) if spec.endswith(f"@{POOLED}") else load_side(spec)
 
 
 if __name__ == "__main__":

@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from mmil.compare import compare, load_side, main
+from mmil.compare import compare, load_seeds, load_side, main
 from mmil.errors import ConfigError
 from mmil.evaluation.comparison import ExperimentRecords, RunRecord
 from mmil.evaluation.results import EpisodeRecord, EvalResult, VariantResult
@@ -68,7 +68,7 @@ def test_results_file_run_dir_and_records_row_are_all_accepted(tmp_path):
     assert load_side(str(tmp_path / "run")).variants[1].successes == 9
     assert load_side(str(tmp_path / "bad.json")).variants[1].successes == 0
     assert load_side(f"{tmp_path / 'regions.json'}:am@1").variants[1].successes == 0
-    with pytest.raises(ConfigError, match="row 'am' has seeds 0, 1; name one as am@SEED"):
+    with pytest.raises(ConfigError, match="row 'am' has seeds 0, 1; name one as am@SEED, or pool"):
         load_side(f"{tmp_path / 'regions.json'}:am")
     with pytest.raises(ConfigError, match="no measured row 'aug'. Measured rows: am"):
         load_side(f"{tmp_path / 'regions.json'}:aug")
@@ -89,3 +89,56 @@ def test_cli_prints_and_writes_the_table_and_exits_2_on_bad_input(tmp_path, caps
     assert main([str(tmp_path / "a.json"), str(tmp_path / "nope.json")]) == 2
     assert "names no results" in capsys.readouterr().err
     json.loads((tmp_path / "a.json").read_text())  # inputs untouched
+
+
+def _records(path, rows):
+    """An experiment's records with ``rows``: label -> training seed -> EvalResult."""
+    plan = [(label, seed, "h") for label, seeds in rows.items() for seed in seeds]
+    records = ExperimentRecords("regions", PICK, ["id", "ood_shelf"], plan=plan)
+    for label, seeds in rows.items():
+        for seed, result in seeds.items():
+            records.put(RunRecord(label, seed, "h", f"{label}{seed}", 10, 0, result))
+    records.save(path)
+    return path
+
+
+def test_all_seeds_pair_seed_by_seed_and_pool(tmp_path):
+    # seed 0: A 10/10 and 9/10, B 9/10 and 0/10; seed 1 the other way round on the shelf.
+    path = _records(
+        tmp_path / "r.json",
+        {
+            "a": {0: _result(GOOD), 1: _result(BAD), 2: _result(GOOD)},
+            "b": {0: _result(BAD), 1: _result(GOOD)},
+        },
+    )
+    a, b = load_seeds(f"{path}:a@all"), load_seeds(f"{path}:b@all")
+    assert list(a) == [0, 1, 2] and list(b) == [0, 1]
+    shelf = compare(a, b, ["ood_shelf"])[0]
+    # Seed 2 (A only) is left out; +9 and -9 discordant trials cancel over 20 pairs.
+    assert shelf.pairs == 20 and shelf.difference == pytest.approx(0.0)
+    assert (shelf.a.successes, shelf.a.episodes) == (9, 20) and shelf.verdict == "level"
+    # Pooling pairs within a seed: pairing A's seed 0 with B's seed 1 would read +0.9 / -0.9.
+    assert compare(a[0], b[0], ["ood_shelf"])[0].difference == pytest.approx(0.9)
+
+
+def test_all_seeds_on_one_side_only_or_no_shared_seed_is_refused(tmp_path, capsys):
+    path = _records(tmp_path / "r.json", {"a": {0: _result(GOOD)}, "b": {1: _result(BAD)}})
+    with pytest.raises(ConfigError, match="share no training seed: A has 0, B has 1"):
+        compare(load_seeds(f"{path}:a@all"), load_seeds(f"{path}:b@all"))
+    with pytest.raises(ConfigError, match="pool both sides or name one seed on each"):
+        compare(load_seeds(f"{path}:a@all"), _result(BAD))
+    with pytest.raises(ConfigError, match="names one evaluation; the seeds of a row are ROW@all"):
+        load_seeds(f"{path}:a@0")
+    assert main([f"{path}:a@all", f"{path}:b@1"]) == 2
+    assert "pool both sides" in capsys.readouterr().err
+
+
+def test_cli_names_the_training_seeds_it_paired(tmp_path, capsys):
+    path = _records(
+        tmp_path / "r.json",
+        {"a": {0: _result(GOOD), 1: _result(GOOD)}, "b": {0: _result(BAD)}},
+    )
+    assert main([f"{path}:a@all", f"{path}:b@all"]) == 0
+    printed = capsys.readouterr().out
+    assert printed.startswith("Training seeds paired: 0 (left out: A 1).")
+    assert "| ood_shelf | 90.0 [59.6, 98.2] (9/10) | 0.0 [0.0, 27.8] (0/10) | +90.0" in printed
