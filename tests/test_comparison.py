@@ -70,3 +70,20 @@ def test_load_refuses_damaged_or_foreign_records(tmp_path):
     bad.write_text('{"format": 1}')
     with pytest.raises(CheckpointError, match="format 1"):
         ExperimentRecords.load(bad)
+
+
+def test_a_curve_pools_the_seeds_scored_at_every_step_and_the_table_names_them():
+    from mmil.evaluation.comparison import curve_points, curve_table
+
+    def result(wins: int) -> EvalResult:
+        return run("am", 0, wins).result
+
+    # Seed 0 scored at steps 2 and 4; seed 1's final weights (step 4) only, and all its trials fail.
+    steps = {2: {0: result(2)}, 4: {0: result(4), 1: result(0)}}
+    points = curve_points("id", steps)
+    assert [(step, p.successes, p.episodes) for step, p in points] == [(2, 2, 4), (4, 4, 4)]
+    table = curve_table(["id"], {"am": steps})
+    assert "| method | step | seeds | ID |" in table
+    assert "| AM | 2 | 0 | 50.0 [15.0, 85.0] |" in table
+    assert "| AM | 4 | 0, 1 | 50.0 ± 70.7 [21.5, 78.5] |" in table
+    assert curve_points("ood_light", steps) == []  # no trial of that variant: no point

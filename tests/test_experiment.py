@@ -338,7 +338,7 @@ def test_curve_steps_score_kept_checkpoints_on_the_same_trials(tmp_path):
     assert all(kw["seed"] == 0 for _, kw in evaluator.calls)
     text = (tmp_path / "o" / f"regions_{PICK}.md").read_text()
     assert "## Success against training steps" in text
-    assert "| AM | 2 | 50.0 [15.0, 85.0] |" in text
+    assert "| AM | 2 | 0 | 50.0 [15.0, 85.0] |" in text
     assert (tmp_path / "o" / f"regions_{PICK}_steps.png").is_file()
     evaluator.calls.clear()
     run()

@@ -304,14 +304,30 @@ def comparison_chart(
 def curve_table(
     variants: Sequence[str], curve: Mapping[str, Mapping[int, Mapping[int, EvalResult]]]
 ) -> str:
-    """Markdown: per row and checkpoint step, each variant's pooled rate and Wilson interval."""
-    header = ["method", "step", *(VARIANT_TITLES.get(v, v) for v in variants)]
+    """Markdown: per row and checkpoint step, the training seeds scored there and each
+    variant's pooled rate and Wilson interval (a step may have fewer seeds than the final one)."""
+    header = ["method", "step", "seeds", *(VARIANT_TITLES.get(v, v) for v in variants)]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for label, steps in curve.items():
         for step, runs in steps.items():
-            cells = [_cell(v, runs) for v in variants]
-            lines.append(f"| {ROW_TITLES.get(label, label)} | {step} | " + " | ".join(cells) + " |")
+            cells = [ROW_TITLES.get(label, label), str(step), ", ".join(map(str, sorted(runs)))]
+            cells += [_cell(v, runs) for v in variants]
+            lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
+
+
+def curve_points(
+    name: str, steps: Mapping[int, Mapping[int, EvalResult]]
+) -> list[tuple[int, VariantResult]]:
+    """(step, variant ``name`` pooled) of one row's curve, over the training seeds scored at
+    every one of its steps, so a seed whose final weights alone were scored does not move the
+    last point; steps without a trial of ``name`` are left out."""
+    common = sorted(set.intersection(*(set(runs) for runs in steps.values()))) if steps else []
+    points = [
+        (step, VariantResult.pooled(name, [runs[seed] for seed in common]))
+        for step, runs in steps.items()
+    ]
+    return [(step, pooled) for step, pooled in points if pooled.episodes]
 
 
 def curve_chart(
@@ -322,7 +338,7 @@ def curve_chart(
     path: Path,
 ) -> Path:
     """PNG: one panel per variant, success rate (pooled over seeds, Wilson band) against the
-    training step, one line per row."""
+    training step, one line per row (:func:`curve_points`)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -334,10 +350,7 @@ def curve_chart(
     for ax, name in zip(axes[0], variants):
         for label, steps in curve.items():
             xs, ys, los, his = [], [], [], []
-            for step, runs in steps.items():
-                pooled = VariantResult.pooled(name, runs.values())
-                if not pooled.episodes:
-                    continue
+            for step, pooled in curve_points(name, steps):
                 lo, hi = pooled.interval
                 xs.append(step)
                 ys.append(100 * pooled.rate)
