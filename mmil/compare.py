@@ -31,7 +31,7 @@ from pathlib import Path
 from mmil import run_dir as layout
 from mmil.atomic import atomic_write_text, ensure_writable_file
 from mmil.errors import ConfigError, run_cli
-from mmil.evaluation.claims import variant_pair_counts
+from mmil.evaluation.claims import paired_counts
 from mmil.evaluation.comparison import ExperimentRecords
 from mmil.evaluation.report import RESULTS_FILE
 from mmil.evaluation.results import EvalResult, VariantResult
@@ -176,7 +176,7 @@ def compare(
             f"no variant is measured on both sides: A has {', '.join(names_a) or 'none'}, "
             f"B has {', '.join(names_b) or 'none'}"
         )
-    return [_row([(x.variant(name), y.variant(name)) for x, y in pairs]) for name in shared]
+    return [_row(name, by_seed_a, by_seed_b) for name in shared]
 
 
 def _by_seed(
@@ -201,16 +201,14 @@ def _has(result: EvalResult, name: str) -> bool:
     return any(v.name == name for v in result.variants)
 
 
-def _row(pairs: Sequence[tuple[VariantResult, VariantResult]]) -> Row:
-    name = pairs[0][0].name
-    counts = [0, 0, 0, 0]
-    for a, b in pairs:
-        counts = [c + n for c, n in zip(counts, variant_pair_counts(a, b), strict=True)]
+def _row(name: str, a: Mapping[int, EvalResult], b: Mapping[int, EvalResult]) -> Row:
+    counts = paired_counts(a, b, [name])
     if not sum(counts):
         raise ConfigError(f"variant {name!r}: the two sides share no trial index")
     difference, low, high = paired_difference_interval(*counts)
-    pooled_a = VariantResult(name, [r for a, _ in pairs for r in a.records])
-    pooled_b = VariantResult(name, [r for _, b in pairs for r in b.records])
+    shared = [seed for seed in a if seed in b]
+    pooled_a = VariantResult.pooled(name, [a[seed] for seed in shared])
+    pooled_b = VariantResult.pooled(name, [b[seed] for seed in shared])
     return Row(name, pooled_a, pooled_b, difference, low, high, sum(counts))
 
 
