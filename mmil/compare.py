@@ -159,7 +159,7 @@ def compare(
         raise ConfigError(
             f"the evaluations are of different tasks: {', '.join(map(repr, sorted(tasks)))}"
         )
-    pairs = [(by_seed_a[seed], by_seed_b[seed]) for seed in by_seed_a if seed in by_seed_b]
+    pairs = list(zip(by_seed_a.values(), by_seed_b.values(), strict=True))
     names_a = [v.name for v in pairs[0][0].variants]
     shared = [n for n in names_a if all(_has(x, n) and _has(y, n) for x, y in pairs)]
     if variants:
@@ -182,6 +182,7 @@ def compare(
 def _by_seed(
     a: EvalResult | Mapping[int, EvalResult], b: EvalResult | Mapping[int, EvalResult]
 ) -> tuple[Mapping[int, EvalResult], Mapping[int, EvalResult]]:
+    """Both sides keyed by training seed, kept to the seeds they share, in the same order."""
     if isinstance(a, EvalResult) and isinstance(b, EvalResult):
         return {0: a}, {0: b}
     if isinstance(a, EvalResult) or isinstance(b, EvalResult):
@@ -189,12 +190,13 @@ def _by_seed(
             f"one side is a row's training seeds (@{POOLED}) and the other one evaluation: "
             f"pool both sides or name one seed on each"
         )
-    if not set(a) & set(b):
+    shared = [seed for seed in a if seed in b]
+    if not shared:
         raise ConfigError(
             f"the two rows share no training seed: A has {', '.join(map(str, a)) or 'none'}, "
             f"B has {', '.join(map(str, b)) or 'none'}"
         )
-    return a, b
+    return {seed: a[seed] for seed in shared}, {seed: b[seed] for seed in shared}
 
 
 def _has(result: EvalResult, name: str) -> bool:
@@ -206,9 +208,10 @@ def _row(name: str, a: Mapping[int, EvalResult], b: Mapping[int, EvalResult]) ->
     if not sum(counts):
         raise ConfigError(f"variant {name!r}: the two sides share no trial index")
     difference, low, high = paired_difference_interval(*counts)
-    shared = [seed for seed in a if seed in b]
-    pooled_a = VariantResult.pooled(name, [a[seed] for seed in shared])
-    pooled_b = VariantResult.pooled(name, [b[seed] for seed in shared])
+    pooled_a, pooled_b = (
+        VariantResult.pooled(name, a.values()),
+        VariantResult.pooled(name, b.values()),
+    )
     return Row(name, pooled_a, pooled_b, difference, low, high, sum(counts))
 
 
