@@ -3,8 +3,11 @@
 ``python -m mmil.experiment ... `` rewrites ``results/<experiment>_<task>.md`` after every run;
 this puts each of those files, folded (``<details>``), between the README's markers
 ``<!-- results:begin -->`` and ``<!-- results:end -->``, so that the README shows every table
-beside the paper's numbers. ``--check`` only reports whether the README is up to date (exit 1
-when it is not).
+beside the paper's numbers. Between ``<!-- runs:begin -->`` and ``<!-- runs:end -->`` (when the
+README has them) it writes the grid's progress, drawn from the records
+(``results/<experiment>_<task>.json``): which rows are measured at which training seeds, and
+which of the grid's seeds (:data:`GRID_SEEDS`) each row still lacks. ``--check`` only reports
+whether the README is up to date (exit 1 when it is not).
 
 Usage::
 
@@ -20,9 +23,15 @@ from pathlib import Path
 from mmil.envs import TASKS
 
 from mmil.atomic import atomic_write_text
-from mmil.experiment_plan import EXPERIMENTS
+from mmil.evaluation.comparison import ExperimentRecords
+from mmil.evaluation.paper import ROW_TITLES
+from mmil.experiment_plan import EXPERIMENTS, ROWS
 
 BEGIN, END = "<!-- results:begin -->", "<!-- results:end -->"
+RUNS_BEGIN, RUNS_END = "<!-- runs:begin -->", "<!-- runs:end -->"
+
+#: The training seeds of the full grid (the README's loop runs ``--seeds 0,1``).
+GRID_SEEDS: tuple[int, ...] = (0, 1)
 
 
 def section(path: Path) -> str:
@@ -42,12 +51,59 @@ def render(results: Path) -> str:
     return "\n\n".join([BEGIN, *parts, END])
 
 
-def update(readme: str, region: str) -> str:
+def _seeds(seeds) -> str:
+    seeds = sorted(seeds)
+    return f"seed{'s' if len(seeds) > 1 else ''} {', '.join(map(str, seeds))}"
+
+
+def _steps(steps) -> str:
+    return "/".join(f"{s // 1000}k" if s % 1000 == 0 else str(s) for s in steps)
+
+
+def progress_row(records: ExperimentRecords) -> tuple[str, str]:
+    """(rows measured, rows missing) of one experiment's records: each row with the training
+    seeds of its final-policy records and, when it has one, its step curve; missing: the grid's
+    seeds a row of the experiment has no record at."""
+    planned, curve = records.planned(), records.curve()
+    measured, missing = [], []
+    for row in ROWS[records.experiment]:
+        title = ROW_TITLES.get(row.label, row.label)
+        seeds = planned.get(row.label, {})
+        if seeds:
+            text = f"{title} ({_seeds(seeds)})"
+            steps = curve.get(row.label, {})
+            if len(steps) > 1:
+                curve_seeds = {s for by_seed in steps.values() for s in by_seed}
+                text += f", its step curve at {_steps(steps)} ({_seeds(curve_seeds)})"
+            measured.append(text)
+        lacking = [s for s in GRID_SEEDS if s not in seeds]
+        if lacking:
+            missing.append(f"{title} ({_seeds(lacking)})")
+    return "; ".join(measured) or "none", "; ".join(missing) or "none"
+
+
+def render_progress(results: Path) -> str:
+    """The README's grid-progress region: one line per experiment and task with records."""
+    lines = [
+        "| experiment | task | rows measured (30 paired trials per variant and seed) "
+        "| rows missing |",
+        "|---|---|---|---|",
+    ]
+    for experiment in EXPERIMENTS:
+        for task in TASKS:
+            path = ExperimentRecords.path(results, experiment, task)
+            if path.is_file():
+                measured, missing = progress_row(ExperimentRecords.load(path))
+                lines.append(f"| {experiment} | {task} | {measured} | {missing} |")
+    return "\n".join([RUNS_BEGIN, "", *lines, "", RUNS_END])
+
+
+def update(readme: str, region: str, begin: str = BEGIN, end_marker: str = END) -> str:
     """``readme`` with the text between its markers replaced by ``region``."""
-    start, end = readme.find(BEGIN), readme.find(END)
+    start, end = readme.find(begin), readme.find(end_marker)
     if start < 0 or end < start:
-        raise SystemExit(f"the README has no {BEGIN} ... {END} region to fill")
-    return readme[:start] + region + readme[end + len(END) :]
+        raise SystemExit(f"the README has no {begin} ... {end_marker} region to fill")
+    return readme[:start] + region + readme[end + len(end_marker) :]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -58,6 +114,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     old = args.readme.read_text()
     new = update(old, render(args.results))
+    if RUNS_BEGIN in new:
+        new = update(new, render_progress(args.results), RUNS_BEGIN, RUNS_END)
     if args.check:
         print("README tables are up to date" if new == old else "README tables are stale")
         return int(new != old)

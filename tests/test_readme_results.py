@@ -12,6 +12,7 @@ _spec = importlib.util.spec_from_file_location("readme_results", ROOT / "scripts
 readme_results = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(readme_results)
 
+PICK = "pick_bottle_from_shelf"
 TABLE = "# regions: pick_bottle_from_shelf\n\n| method | ID |\n|---|---|\n| AM | 96.7 |\n\n## Claims\n\nnone\n"
 
 
@@ -48,3 +49,64 @@ def test_a_readme_without_the_markers_is_refused(tmp_path):
 def test_the_committed_readme_has_the_region():
     text = (ROOT / "README.md").read_text()
     assert text.count(readme_results.BEGIN) == 1 and text.count(readme_results.END) == 1
+
+
+def _regions_records(results: Path) -> None:
+    """Regions records on pick: AM at seeds 0 and 1, AM + Aug at seed 0 with a step curve, Aug
+    planned but never measured."""
+    from mmil.evaluation.comparison import ExperimentRecords, RunRecord
+    from mmil.evaluation.results import EpisodeRecord, EvalResult, VariantResult
+
+    def record(row: str, seed: int, step: int | None, weights_step: int) -> RunRecord:
+        episodes = [EpisodeRecord(i, i, i < 2, 5) for i in range(4)]
+        res = EvalResult(PICK, row, [VariantResult("id", episodes)], step=weights_step)
+        return RunRecord(row, seed, "abc", f"{row}-s{seed}", 4, 0, res, step=step)
+
+    rec = ExperimentRecords("regions", PICK, ["id"])
+    rec.plan = [(row, seed, "abc") for row in ("am", "aug", "am+aug") for seed in (0, 1)]
+    for r in (
+        record("am", 0, None, 3000),
+        record("am", 1, None, 3000),
+        record("am+aug", 0, None, 3000),
+        record("am+aug", 0, 1000, 1000),
+    ):
+        rec.put(r)
+    rec.save(results / f"regions_{PICK}.json")
+
+
+def test_the_grid_progress_is_drawn_from_the_records(tmp_path):
+    readme, results = _setup(tmp_path)
+    _regions_records(results)
+    readme.write_text(readme.read_text() + "<!-- runs:begin -->\nold\n<!-- runs:end -->\nend\n")
+    args = ["--readme", str(readme), "--results", str(results)]
+    assert readme_results.main([*args, "--check"]) == 1
+    assert readme_results.main(args) == 0
+    text = readme.read_text()
+    line = next(ln for ln in text.splitlines() if ln.startswith("| regions |"))
+    measured, missing = line.split(" | ")[2:4]
+    assert measured == (
+        "AM (seeds 0, 1); AM + Aug (proposal) (seed 0), its step curve at 1k/3k (seed 0)"
+    )
+    assert missing == "Aug (seeds 0, 1); AM + Aug (proposal) (seed 1) |"
+    assert "old" not in text and text.endswith("end\n")
+    assert readme_results.main([*args, "--check"]) == 0
+    # A new record lands: the README is stale until it is rendered again.
+    from mmil.evaluation.comparison import ExperimentRecords
+
+    path = ExperimentRecords.path(results, "regions", PICK)
+    rec = ExperimentRecords.load(path)
+    rec.runs = [r for r in rec.runs if r.row != "am" or r.seed != 1]
+    rec.save(path)
+    assert readme_results.main([*args, "--check"]) == 1
+
+
+def test_a_readme_without_the_progress_markers_keeps_only_the_tables(tmp_path):
+    readme, results = _setup(tmp_path)
+    _regions_records(results)
+    assert readme_results.main(["--readme", str(readme), "--results", str(results)]) == 0
+    assert "rows missing" not in readme.read_text()
+
+
+def test_the_committed_readme_has_the_progress_region():
+    text = (ROOT / "README.md").read_text()
+    assert text.count(readme_results.RUNS_BEGIN) == 1 and text.count(readme_results.RUNS_END) == 1
