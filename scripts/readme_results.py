@@ -6,7 +6,10 @@ this puts each of those files, folded (``<details>``), between the README's mark
 beside the paper's numbers. Between ``<!-- runs:begin -->`` and ``<!-- runs:end -->`` (when the
 README has them) it writes the grid's progress, drawn from the records
 (``results/<experiment>_<task>.json``): which rows are measured at which training seeds, and
-which of the grid's seeds (:data:`GRID_SEEDS`) each row still lacks. ``--check`` only reports
+which of the grid's seeds (:data:`GRID_SEEDS`) each row still lacks; between
+``<!-- claims:begin -->`` and ``<!-- claims:end -->`` the paper's claims judged on all the
+records (:data:`mmil.evaluation.claims.PAPER_CLAIMS`, training seeds pooled) and, per task, the
+proposal against every other row of each experiment on every variant. ``--check`` only reports
 whether the README is up to date (exit 1 when it is not).
 
 Usage::
@@ -23,12 +26,23 @@ from pathlib import Path
 from mmil.envs import TASKS
 
 from mmil.atomic import atomic_write_text
+from mmil.evaluation.claims import (
+    ABOVE,
+    BELOW,
+    NOT_RUN,
+    PAPER_CLAIMS,
+    PROPOSAL_ROWS,
+    Verdict,
+    judge,
+    proposal_differences,
+)
 from mmil.evaluation.comparison import ExperimentRecords
-from mmil.evaluation.paper import ROW_TITLES
+from mmil.evaluation.paper import ROW_TITLES, VARIANT_TITLES
 from mmil.experiment_plan import EXPERIMENTS, ROWS
 
 BEGIN, END = "<!-- results:begin -->", "<!-- results:end -->"
 RUNS_BEGIN, RUNS_END = "<!-- runs:begin -->", "<!-- runs:end -->"
+CLAIMS_BEGIN, CLAIMS_END = "<!-- claims:begin -->", "<!-- claims:end -->"
 
 #: The training seeds of the full grid (the README's loop runs ``--seeds 0,1``).
 GRID_SEEDS: tuple[int, ...] = (0, 1)
@@ -98,6 +112,73 @@ def render_progress(results: Path) -> str:
     return "\n".join([RUNS_BEGIN, "", *lines, "", RUNS_END])
 
 
+def _load(results: Path, experiment: str, task: str) -> ExperimentRecords | None:
+    path = ExperimentRecords.path(results, experiment, task)
+    return ExperimentRecords.load(path) if path.is_file() else None
+
+
+def _difference(v: Verdict) -> str:
+    if v.difference is None or v.interval is None:
+        return "-"
+    lo, hi = v.interval
+    return f"{100 * v.difference:+.1f} [{100 * lo:+.1f}, {100 * hi:+.1f}]"
+
+
+def _shared_seeds(results, a: str, b: str) -> str:
+    seeds = sorted(results.get(a, {}).keys() & results.get(b, {}).keys())
+    return ", ".join(map(str, seeds)) or "-"
+
+
+def render_claims(results: Path) -> str:
+    """The README's claims region: the paper's claims, then the proposal against every row."""
+    lines = [
+        "| claim (paper) | task | paper | ours [95 % paired interval] | pairs | seeds | verdict |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for claim in PAPER_CLAIMS:
+        records = _load(results, claim.experiment, claim.task)
+        planned = records.planned() if records else {}
+        v = judge(claim, planned)
+        paper = "-" if v.paper_difference is None else f"{v.paper_difference:+.1f}"
+        verdict = v.verdict if v.verdict == NOT_RUN else f"**{v.verdict}**"
+        seeds = _shared_seeds(planned, claim.better, claim.worse) if v.pairs else "-"
+        lines.append(
+            f"| {claim.text} | {claim.task} | {paper} | {_difference(v)} | {v.pairs or '-'} "
+            f"| {seeds} | {verdict} |"
+        )
+    parts = ["\n".join(lines)]
+    for task in TASKS:
+        variants: list[str] = []
+        rows = []
+        for experiment in EXPERIMENTS:
+            records = _load(results, experiment, task)
+            if records is None:
+                continue
+            variants = variants or list(records.variants)
+            planned = records.planned()
+            proposal = PROPOSAL_ROWS[experiment]
+            for rival, verdicts in proposal_differences(experiment, variants, planned).items():
+                cells = [
+                    f"**{_difference(v)}**" if v.verdict in (ABOVE, BELOW) else _difference(v)
+                    for v in verdicts
+                ]
+                title = f"{ROW_TITLES.get(proposal, proposal)} - {ROW_TITLES.get(rival, rival)}"
+                seeds = _shared_seeds(planned, proposal, rival)
+                rows.append(f"| {experiment} | {title} | {seeds} | " + " | ".join(cells) + " |")
+        if rows:
+            header = " | ".join(VARIANT_TITLES.get(v, v) for v in variants)
+            parts.append(
+                f"{task}: the proposal minus each other row, per variant (points; bold: the "
+                "paired 95 % interval excludes 0):\n\n"
+                f"| experiment | difference | seeds | {header} |\n"
+                + "|---|---|---|"
+                + "---|" * len(variants)
+                + "\n"
+                + "\n".join(rows)
+            )
+    return "\n\n".join([CLAIMS_BEGIN, *parts, CLAIMS_END])
+
+
 def update(readme: str, region: str, begin: str = BEGIN, end_marker: str = END) -> str:
     """``readme`` with the text between its markers replaced by ``region``."""
     start, end = readme.find(begin), readme.find(end_marker)
@@ -116,6 +197,8 @@ def main(argv: list[str] | None = None) -> int:
     new = update(old, render(args.results))
     if RUNS_BEGIN in new:
         new = update(new, render_progress(args.results), RUNS_BEGIN, RUNS_END)
+    if CLAIMS_BEGIN in new:
+        new = update(new, render_claims(args.results), CLAIMS_BEGIN, CLAIMS_END)
     if args.check:
         print("README tables are up to date" if new == old else "README tables are stale")
         return int(new != old)

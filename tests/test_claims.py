@@ -4,8 +4,12 @@ from __future__ import annotations
 
 import pytest
 
+from mmil.errors import ConfigError
 from mmil.evaluation.claims import (
+    ABOVE,
+    BELOW,
     INCONCLUSIVE,
+    LEVEL,
     MET,
     NOT_MET,
     NOT_REPRODUCED,
@@ -17,6 +21,7 @@ from mmil.evaluation.claims import (
     goal_verdicts,
     judge,
     paired_counts,
+    proposal_differences,
 )
 from mmil.evaluation.paper import PAPER_RESULTS, PICK, PLACE
 from mmil.evaluation.results import EpisodeRecord, EvalResult, VariantResult
@@ -92,3 +97,22 @@ def test_goal_checks_every_ood_variant_and_the_id_tolerance():
     assert [v.verdict for v in verdicts] == [NOT_MET, MET, NOT_MET]  # ID: 90 vs 100 = -10 points
     assert verdicts[0].difference == pytest.approx(-0.1)
     assert goal_verdicts("viewpoints", PICK, ["id"], results) == []
+
+
+def test_the_proposal_is_set_against_every_other_row_on_every_variant():
+    gains = [True] * 30
+    results = {
+        "am+aug": {
+            0: result({"id": gains, SHELF: gains, "ood_light": [i < 15 for i in range(30)]})
+        },
+        "am": {0: result({"id": gains, SHELF: [False] * 30, "ood_light": [True] * 30})},
+        "aug": {1: result({"id": gains})},  # another seed: nothing pairs
+    }
+    out = proposal_differences("regions", ("id", SHELF, "ood_light"), results)
+    assert list(out) == ["am", "aug"]  # the proposal is not set against itself
+    id_, shelf, light = out["am"]
+    assert (id_.verdict, shelf.verdict, light.verdict) == (LEVEL, ABOVE, BELOW)
+    assert shelf.difference == 1.0 and shelf.pairs == 30 and light.difference == -0.5
+    assert [v.verdict for v in out["aug"]] == [NOT_RUN] * 3
+    with pytest.raises(ConfigError, match="'table'.*overall"):
+        proposal_differences("table", ("id",), results)

@@ -110,3 +110,25 @@ def test_a_readme_without_the_progress_markers_keeps_only_the_tables(tmp_path):
 def test_the_committed_readme_has_the_progress_region():
     text = (ROOT / "README.md").read_text()
     assert text.count(readme_results.RUNS_BEGIN) == 1 and text.count(readme_results.RUNS_END) == 1
+
+
+def test_the_claims_are_judged_on_the_records(tmp_path):
+    readme, results = _setup(tmp_path)
+    _regions_records(results)
+    readme.write_text(readme.read_text() + "<!-- claims:begin -->\nold\n<!-- claims:end -->\n")
+    assert readme_results.main(["--readme", str(readme), "--results", str(results)]) == 0
+    text = readme.read_text()
+    rows = {ln.split(" | ")[0][2:]: ln for ln in text.splitlines() if ln.startswith("| ")}
+    both_needed = rows["AM and Aug are both needed: AM + Aug beats AM on OOD-shelf"]
+    assert "| - | - | - | not run |" in both_needed  # the records hold no OOD-shelf trial
+    regions = [
+        ln.rstrip(" |").split(" | ")[1:4]
+        for ln in text.splitlines()
+        if ln.startswith("| regions |")
+    ]
+    assert regions == [
+        # At seed 0 both win trials 0 and 1 of 4: level; seed 1 of AM has no partner.
+        ["AM + Aug (proposal) - AM", "0", "+0.0 [-46.2, +46.2]"],
+        ["AM + Aug (proposal) - Aug", "-", "-"],  # Aug has no record
+    ]
+    assert "\nold\n" not in text

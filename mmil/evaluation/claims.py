@@ -25,7 +25,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
-from mmil.errors import ConfigError
+from mmil.errors import ConfigError, check_choice
 from mmil.evaluation.paper import PAPER_RESULTS, PICK, PLACE, ROW_TITLES, VARIANT_TITLES
 from mmil.evaluation.results import EvalResult, VariantResult
 from mmil.evaluation.stats import paired_difference_interval
@@ -305,6 +305,44 @@ def goal_verdicts(
             continue
         diff, lo, hi = paired_difference_interval(*counts)
         out.append(Verdict(text, MET if lo > 0 else NOT_MET, sum(counts), diff, (lo, hi)))
+    return out
+
+
+#: Each experiment's proposal: the row the others are baselines or ablations of.
+PROPOSAL_ROWS: dict[str, str] = {"overall": "am+aug", "viewpoints": "both", "regions": "am+aug"}
+
+ABOVE, BELOW, LEVEL = "above", "below", "level"
+
+
+def proposal_differences(
+    experiment: str,
+    variants: Sequence[str],
+    results: Mapping[str, Mapping[int, EvalResult]],
+) -> dict[str, list[Verdict]]:
+    """The proposal against every other row of ``experiment``, one variant at a time: rival row
+    label -> one :class:`Verdict` per variant, ``above`` / ``below`` when the paired interval
+    lies above / below 0, else ``level`` (``not run`` where a side has no trial of it).
+
+    Raises:
+        ConfigError: ``experiment`` is not one of :data:`PROPOSAL_ROWS`.
+    """
+    check_choice("experiment", experiment, PROPOSAL_ROWS)
+    proposal = PROPOSAL_ROWS[experiment]
+    out: dict[str, list[Verdict]] = {}
+    for rival, runs in results.items():
+        if rival == proposal:
+            continue
+        verdicts = []
+        for name in variants:
+            text = f"{ROW_TITLES.get(proposal, proposal)} - {ROW_TITLES.get(rival, rival)}"
+            counts = paired_counts(results.get(proposal, {}), runs, (name,))
+            if not sum(counts):
+                verdicts.append(Verdict(text, NOT_RUN))
+                continue
+            diff, lo, hi = paired_difference_interval(*counts)
+            verdict = ABOVE if lo > 0 else BELOW if hi < 0 else LEVEL
+            verdicts.append(Verdict(text, verdict, sum(counts), diff, (lo, hi)))
+        out[rival] = verdicts
     return out
 
 
