@@ -76,8 +76,8 @@ def _steps(steps) -> str:
 
 def progress_row(records: ExperimentRecords) -> tuple[str, str]:
     """(rows measured, rows missing) of one experiment's records: each row with the training
-    seeds of its final-policy records and, when it has one, its step curve; missing: the grid's
-    seeds a row of the experiment has no record at."""
+    seeds of its final-policy records and, when it has one, its step curve with the seeds scored
+    at every step of it; missing: the grid's seeds a row of the experiment has no record at."""
     planned, curve = records.planned(), records.curve()
     measured, missing = [], []
     for row in ROWS[records.experiment]:
@@ -87,7 +87,8 @@ def progress_row(records: ExperimentRecords) -> tuple[str, str]:
             text = f"{title} ({_seeds(seeds)})"
             steps = curve.get(row.label, {})
             if len(steps) > 1:
-                curve_seeds = {s for by_seed in steps.values() for s in by_seed}
+                # The seeds scored at every step (the final step has every seed's run).
+                curve_seeds = set.intersection(*(set(by_seed) for by_seed in steps.values()))
                 text += f", its step curve at {_steps(steps)} ({_seeds(curve_seeds)})"
             measured.append(text)
         lacking = [s for s in GRID_SEEDS if s not in seeds]

@@ -52,8 +52,8 @@ def test_the_committed_readme_has_the_region():
 
 
 def _regions_records(results: Path) -> None:
-    """Regions records on pick: AM at seeds 0 and 1, AM + Aug at seed 0 with a step curve, Aug
-    planned but never measured."""
+    """Regions records on pick: AM at seeds 0 and 1 with a step curve at seed 0, AM + Aug at
+    seed 0 with a step curve, Aug planned but never measured."""
     from mmil.evaluation.comparison import ExperimentRecords, RunRecord
     from mmil.evaluation.results import EpisodeRecord, EvalResult, VariantResult
 
@@ -67,6 +67,7 @@ def _regions_records(results: Path) -> None:
     for r in (
         record("am", 0, None, 3000),
         record("am", 1, None, 3000),
+        record("am", 0, 1000, 1000),  # a curve at seed 0 only
         record("am+aug", 0, None, 3000),
         record("am+aug", 0, 1000, 1000),
     ):
@@ -85,7 +86,8 @@ def test_the_grid_progress_is_drawn_from_the_records(tmp_path):
     line = next(ln for ln in text.splitlines() if ln.startswith("| regions |"))
     measured, missing = line.split(" | ")[2:4]
     assert measured == (
-        "AM (seeds 0, 1); AM + Aug (proposal) (seed 0), its step curve at 1k/3k (seed 0)"
+        "AM (seeds 0, 1), its step curve at 1k/3k (seed 0); "
+        "AM + Aug (proposal) (seed 0), its step curve at 1k/3k (seed 0)"
     )
     assert missing == "Aug (seeds 0, 1); AM + Aug (proposal) (seed 1) |"
     assert "old" not in text and text.endswith("end\n")
