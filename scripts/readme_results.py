@@ -32,7 +32,7 @@ from mmil.evaluation.claims import (
     NOT_RUN,
     PAPER_CLAIMS,
     PROPOSAL_ROWS,
-    Verdict,
+    difference_cell,
     judge,
     proposal_differences,
 )
@@ -97,32 +97,31 @@ def progress_row(records: ExperimentRecords) -> tuple[str, str]:
     return "; ".join(measured) or "none", "; ".join(missing) or "none"
 
 
-def render_progress(results: Path) -> str:
+Records = dict[tuple[str, str], ExperimentRecords]
+
+
+def load_records(results: Path) -> Records:
+    """Every experiment's records found in ``results``, by (experiment, task), read once."""
+    out = {}
+    for experiment in EXPERIMENTS:
+        for task in TASKS:
+            path = ExperimentRecords.path(results, experiment, task)
+            if path.is_file():
+                out[experiment, task] = ExperimentRecords.load(path)
+    return out
+
+
+def render_progress(records: Records) -> str:
     """The README's grid-progress region: one line per experiment and task with records."""
     lines = [
         "| experiment | task | rows measured (30 paired trials per variant and seed) "
         "| rows missing |",
         "|---|---|---|---|",
     ]
-    for experiment in EXPERIMENTS:
-        for task in TASKS:
-            path = ExperimentRecords.path(results, experiment, task)
-            if path.is_file():
-                measured, missing = progress_row(ExperimentRecords.load(path))
-                lines.append(f"| {experiment} | {task} | {measured} | {missing} |")
+    for (experiment, task), rec in records.items():
+        measured, missing = progress_row(rec)
+        lines.append(f"| {experiment} | {task} | {measured} | {missing} |")
     return "\n".join([RUNS_BEGIN, "", *lines, "", RUNS_END])
-
-
-def _load(results: Path, experiment: str, task: str) -> ExperimentRecords | None:
-    path = ExperimentRecords.path(results, experiment, task)
-    return ExperimentRecords.load(path) if path.is_file() else None
-
-
-def _difference(v: Verdict) -> str:
-    if v.difference is None or v.interval is None:
-        return "-"
-    lo, hi = v.interval
-    return f"{100 * v.difference:+.1f} [{100 * lo:+.1f}, {100 * hi:+.1f}]"
 
 
 def _shared_seeds(results, a: str, b: str) -> str:
@@ -130,21 +129,21 @@ def _shared_seeds(results, a: str, b: str) -> str:
     return ", ".join(map(str, seeds)) or "-"
 
 
-def render_claims(results: Path) -> str:
+def render_claims(records: Records) -> str:
     """The README's claims region: the paper's claims, then the proposal against every row."""
     lines = [
         "| claim (paper) | task | paper | ours [95 % paired interval] | pairs | seeds | verdict |",
         "|---|---|---|---|---|---|---|",
     ]
+    planned = {key: rec.planned() for key, rec in records.items()}
     for claim in PAPER_CLAIMS:
-        records = _load(results, claim.experiment, claim.task)
-        planned = records.planned() if records else {}
-        v = judge(claim, planned)
+        results = planned.get((claim.experiment, claim.task), {})
+        v = judge(claim, results)
         paper = "-" if v.paper_difference is None else f"{v.paper_difference:+.1f}"
         verdict = v.verdict if v.verdict == NOT_RUN else f"**{v.verdict}**"
-        seeds = _shared_seeds(planned, claim.better, claim.worse) if v.pairs else "-"
+        seeds = _shared_seeds(results, claim.better, claim.worse) if v.pairs else "-"
         lines.append(
-            f"| {claim.text} | {claim.task} | {paper} | {_difference(v)} | {v.pairs or '-'} "
+            f"| {claim.text} | {claim.task} | {paper} | {difference_cell(v)} | {v.pairs or '-'} "
             f"| {seeds} | {verdict} |"
         )
     parts = ["\n".join(lines)]
@@ -152,20 +151,22 @@ def render_claims(results: Path) -> str:
         variants: list[str] = []
         rows = []
         for experiment in EXPERIMENTS:
-            records = _load(results, experiment, task)
-            if records is None:
+            if (experiment, task) not in records:
                 continue
-            variants = variants or list(records.variants)
-            planned = records.planned()
+            variants = variants or list(records[experiment, task].variants)
+            results = planned[experiment, task]
             proposal = PROPOSAL_ROWS[experiment]
-            for rival, verdicts in proposal_differences(experiment, variants, planned).items():
+            for rival, verdicts in proposal_differences(experiment, variants, results).items():
                 cells = [
-                    f"**{_difference(v)}**" if v.verdict in (ABOVE, BELOW) else _difference(v)
+                    f"**{difference_cell(v)}**"
+                    if v.verdict in (ABOVE, BELOW)
+                    else difference_cell(v)
                     for v in verdicts
                 ]
-                title = f"{ROW_TITLES.get(proposal, proposal)} - {ROW_TITLES.get(rival, rival)}"
-                seeds = _shared_seeds(planned, proposal, rival)
-                rows.append(f"| {experiment} | {title} | {seeds} | " + " | ".join(cells) + " |")
+                seeds = _shared_seeds(results, proposal, rival)
+                rows.append(
+                    f"| {experiment} | {verdicts[0].text} | {seeds} | " + " | ".join(cells) + " |"
+                )
         if rows:
             header = " | ".join(VARIANT_TITLES.get(v, v) for v in variants)
             parts.append(
@@ -196,10 +197,12 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     old = args.readme.read_text()
     new = update(old, render(args.results))
-    if RUNS_BEGIN in new:
-        new = update(new, render_progress(args.results), RUNS_BEGIN, RUNS_END)
-    if CLAIMS_BEGIN in new:
-        new = update(new, render_claims(args.results), CLAIMS_BEGIN, CLAIMS_END)
+    if RUNS_BEGIN in new or CLAIMS_BEGIN in new:
+        records = load_records(args.results)
+        if RUNS_BEGIN in new:
+            new = update(new, render_progress(records), RUNS_BEGIN, RUNS_END)
+        if CLAIMS_BEGIN in new:
+            new = update(new, render_claims(records), CLAIMS_BEGIN, CLAIMS_END)
     if args.check:
         print("README tables are up to date" if new == old else "README tables are stale")
         return int(new != old)

@@ -332,9 +332,9 @@ def proposal_differences(
     for rival, runs in results.items():
         if rival == proposal:
             continue
+        text = f"{ROW_TITLES.get(proposal, proposal)} - {ROW_TITLES.get(rival, rival)}"
         verdicts = []
         for name in variants:
-            text = f"{ROW_TITLES.get(proposal, proposal)} - {ROW_TITLES.get(rival, rival)}"
             counts = paired_counts(results.get(proposal, {}), runs, (name,))
             if not sum(counts):
                 verdicts.append(Verdict(text, NOT_RUN))
@@ -346,6 +346,17 @@ def proposal_differences(
     return out
 
 
+def difference_cell(v: Verdict) -> str:
+    """``v``'s difference in points with its paired interval (``+81.7 [+68.0, +90.1]``); the
+    difference alone where it has no interval, ``-`` where it has none."""
+    if v.difference is None:
+        return "-"
+    if v.interval is None:
+        return f"{100 * v.difference:+.1f}"
+    lo, hi = v.interval
+    return f"{100 * v.difference:+.1f} [{100 * lo:+.1f}, {100 * hi:+.1f}]"
+
+
 def claims_table(verdicts: Sequence[Verdict]) -> str:
     """Markdown table of verdicts: paper's difference, ours with its paired interval, verdict."""
     lines = [
@@ -355,12 +366,7 @@ def claims_table(verdicts: Sequence[Verdict]) -> str:
     for v in verdicts:
         paper = v.paper_difference
         paper_cell = "-" if paper is None else f"{paper:+.1f}"
-        if v.difference is None:
-            ours = "-"
-        elif v.interval is None:
-            ours = f"{100 * v.difference:+.1f}"
-        else:
-            ours = f"{100 * v.difference:+.1f} [{100 * v.interval[0]:+.1f}, {100 * v.interval[1]:+.1f}]"
+        ours = difference_cell(v)
         pairs = str(v.pairs) if v.pairs else "-"
         lines.append(f"| {v.text} | {paper_cell} | {ours} | {pairs} | {v.verdict} |")
     return "\n".join(lines) + "\n"
