@@ -41,6 +41,7 @@ from mmil.evaluation.external import (
     parse_key_map,
     variants_from,
 )
+from mmil.evaluation.input_masks import INPUT_MASKS
 from mmil.evaluation.rollout import BACKENDS
 from mmil.evaluation.scoring import evaluate
 from mmil.flags import add_dataclass_flags, collect_overrides
@@ -157,6 +158,15 @@ def build_parser() -> argparse.ArgumentParser:
         "that the records do not depend on --num-envs and mmil.attribution replays a trial "
         "exactly) or shared (one generator for all envs, as evaluations before this flag)",
     )
+    parser.add_argument(
+        "--input-masks",
+        choices=INPUT_MASKS,
+        default="auto",
+        help="test-time background masks: every pixel outside the task objects and the robot "
+        "becomes black before the policy sees it. auto (tracked for a run trained with --aug "
+        "mask, else none), none, tracked (the run's t=0 detector and tracker online, as on a "
+        "robot) or gt (the simulator's masks, to measure what tracking errors cost)",
+    )
     # The flags that name a field of the training or policy config take its type and docs.
     add_trial_flags(parser)
     add_dataclass_flags(
@@ -220,6 +230,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             precision=args.precision,
             step=args.step,
             noise=args.noise,
+            input_masks=args.input_masks,
             **collect_overrides(args, {flag: name for name, flag in ROLLOUT_FLAGS.items()}),
         )
         from mmil.evaluation.report import markdown_report

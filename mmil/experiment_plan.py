@@ -26,18 +26,30 @@ from mmil.run_identity import RESUMABLE_FIELDS, run_identity
 
 log = logging.getLogger(__name__)
 
-#: The paper's experiments, by name.
-EXPERIMENTS: tuple[str, ...] = ("overall", "viewpoints", "regions")
+#: The paper's experiments, by name, and (beyond the paper) ``masking``: backgrounds masked at
+#: test time (:mod:`mmil.evaluation.input_masks`).
+EXPERIMENTS: tuple[str, ...] = ("overall", "viewpoints", "regions", "masking")
 
 
 @dataclass(frozen=True)
 class Row:
-    """One row of an experiment table: a label and the training fields that make it."""
+    """One row of an experiment table: a label, the training fields that make it, and the
+    test-time masks of its rollouts (``auto``: what the run was trained with).
+
+    A label ``RUN@MASKS`` is the run of row ``RUN`` evaluated with other test-time masks: the
+    same training (one run serves both rows), other rollouts.
+    """
 
     label: str
     method: str
     aug: str
     views: tuple[str, ...] = CAMERAS
+    input_masks: str = "auto"
+
+    @property
+    def run_label(self) -> str:
+        """The label that names the row's run directory (the part before ``@``)."""
+        return self.label.partition("@")[0]
 
 
 ROWS: dict[str, tuple[Row, ...]] = {
@@ -57,6 +69,12 @@ ROWS: dict[str, tuple[Row, ...]] = {
         Row("am", "am", "none"),
         Row("aug", "original", "fractal"),
         Row("am+aug", "am", "fractal"),
+    ),
+    "masking": (
+        Row("am+aug", "am", "fractal"),
+        Row("am+aug@tracked", "am", "fractal", input_masks="tracked"),
+        Row("am+mask", "am", "mask"),
+        Row("am+mask@gt", "am", "mask", input_masks="gt"),
     ),
 }
 
@@ -135,7 +153,7 @@ def plan_runs(
             }
             cfg = TrainConfig.preset(preset, **fields)
             identity = run_identity(cfg)
-            name = f"{task}-{row.label.replace('+', '_')}-s{seed}-{identity}"
+            name = f"{task}-{row.run_label.replace('+', '_')}-s{seed}-{identity}"
             run_dir = _twin(runs_dir, task, seed, identity, cfg.steps) or runs_dir / name
             cfg = TrainConfig.preset(preset, **fields, run_dir=str(run_dir), final_eval=False)
             plan.append((row, seed, cfg))

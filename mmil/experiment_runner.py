@@ -116,15 +116,24 @@ def run_experiment(
             continue
         if not done:
             run_dir = Path(train_fn(cfg))
-        own = _own_evaluation(run_dir, missing, episodes, eval_seed, cfg.steps, max_steps)
+        # The trainer's own evaluation used the run's own masks; a row of other test-time masks
+        # is scored into a folder of its own.
+        own_masks = row.input_masks == "auto"
+        own = (
+            _own_evaluation(run_dir, missing, episodes, eval_seed, cfg.steps, max_steps)
+            if own_masks
+            else None
+        )
         measured = list(own.variants) if own is not None else []
         todo = [n for n in missing if n not in {v.name for v in measured}]
         if todo:
+            masks = {} if own_masks else {"input_masks": row.input_masks}
             res = eval_fn(
                 run_dir,
                 variants=todo,
-                out=layout.eval_dir(run_dir),
+                out=layout.eval_dir(run_dir) / ("" if own_masks else f"masks-{row.input_masks}"),
                 **_protocol(episodes, eval_seed, num_envs, max_steps),
+                **masks,
             )
             measured += [v for v in res.variants if v.name in todo]
         else:

@@ -28,7 +28,7 @@ from mmil.policies.config import PolicyConfig, vib_cameras
 from mmil.precision import PRECISIONS
 from mmil.presets import PRESET_VALUES, PRESETS
 
-AUGMENTATIONS: tuple[str, ...] = ("none", "fractal")
+AUGMENTATIONS: tuple[str, ...] = ("none", "fractal", "mask")
 AUG_MODES: tuple[str, ...] = ("offline", "online")
 LOGGERS: tuple[str, ...] = ("csv", "tensorboard")
 DEFAULT_TASK = "pick_bottle_from_shelf"
@@ -47,6 +47,10 @@ AUG_FIELDS: tuple[str, ...] = (
     "tracker",
 )
 
+#: Of :data:`AUG_FIELDS`, those only fractal PixMix reads: a run trained with ``aug mask`` reads
+#: the masks' ``detector`` and ``tracker`` alone.
+PIXMIX_FIELDS: tuple[str, ...] = tuple(f for f in AUG_FIELDS if f not in ("detector", "tracker"))
+
 #: Fields only a run with a VIB reads (the KL's annealing): ``mmil.experiment`` leaves them out
 #: of its rows whose method has none.
 VIB_FIELDS: tuple[str, ...] = ("vib_warmup",)
@@ -61,7 +65,8 @@ def unread_fields(method: str, aug: str) -> set[str]:
         >>> sorted(unread_fields("vib_f", "fractal")), "vib_warmup" in unread_fields("am", "fractal")
         ([], True)
     """
-    return {*(AUG_FIELDS if aug == "none" else ()), *(() if vib_cameras(method) else VIB_FIELDS)}
+    aug_unread = {"none": AUG_FIELDS, "mask": PIXMIX_FIELDS}.get(aug, ())
+    return {*aug_unread, *(() if vib_cameras(method) else VIB_FIELDS)}
 
 
 _TUPLE_FIELDS = ("image_size", "betas", "eval_variants")
@@ -103,7 +108,10 @@ class TrainConfig:
     and the policy evaluated in the simulator) or the task named by a dataset of your own
     (``--data``: nothing collected or evaluated)."""
     aug: str = "fractal"
-    """Image augmentation of non-task regions: none or fractal (masked fractal PixMix)."""
+    """Image augmentation of non-task regions: none, fractal (masked fractal PixMix) or mask
+    (beyond the paper: every pixel outside the task masks and the robot's own pixels becomes
+    black, in training and, from masks tracked online, in the rollouts; mmil.eval
+    --input-masks)."""
     aug_mode: str = "online"
     """Where fractal PixMix runs: online (fresh PixMix on every sampled batch, fused C kernel on
     CPU) or offline (K augmented copies written once beside the demos and one picked per sample;

@@ -81,7 +81,7 @@ class RunConfig:
             proprio_dim=proprio_dim,
             action_dim=action_dim,
             # Notes that make an exported policy file self-describing for mmil.eval.
-            extra={"task": train.task, "image_size": list(train.image_size), "aug": train.aug},
+            extra=_policy_notes(train),
             **overrides,
         )
         return cls(dataclasses.replace(train, policy=policy))
@@ -95,6 +95,16 @@ class RunConfig:
         """Inverse of :meth:`to_dict`; also reads the ``{"train": ..., "policy": ...}`` layout
         of runs written before the policy was nested (:func:`upgrade_run_dict`)."""
         return cls(TrainConfig.from_dict(upgrade_run_dict(data)))
+
+
+def _policy_notes(train: TrainConfig) -> dict[str, Any]:
+    """What a policy file records of its training: task, frame size and augmentation; for a run
+    masked at test time (``--aug mask``) also the detector and tracker its rollouts must use
+    (only there, so the policy config of every other run stays what it was)."""
+    notes = {"task": train.task, "image_size": list(train.image_size), "aug": train.aug}
+    if train.aug == "mask":
+        notes.update(detector=train.detector, tracker=train.tracker)
+    return notes
 
 
 def upgrade_run_dict(data: dict[str, Any]) -> dict[str, Any]:

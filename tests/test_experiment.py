@@ -519,3 +519,36 @@ def test_two_experiments_writing_the_same_records_keep_each_others_rows(tmp_path
     # The first process loaded the records before the second wrote row am; it keeps that row.
     assert rows == ["am", "am+aug"]
     assert (tmp_path / "results" / ".lock").read_text().strip().isdigit()  # names its holder
+
+
+def test_masking_rows_evaluate_one_run_with_other_test_time_masks_apart(tmp_path):
+    from mmil.run_config import TrainConfig
+
+    plan = plan_runs("masking", PICK, "smoke", [0], tmp_path / "runs", {})
+    dirs = {row.label: cfg.run_dir for row, _, cfg in plan}
+    assert dirs["am+aug"] == dirs["am+aug@tracked"] and dirs["am+mask"] == dirs["am+mask@gt"]
+    assert dirs["am+aug"] != dirs["am+mask"] and "@" not in dirs["am+mask@gt"]
+    # The trainer's own (unmasked) evaluation of am+aug must not stand in for its masked row.
+    trainer, evaluator = FakeTrainer(), FakeEvaluator()
+    steps = TrainConfig.preset("smoke").steps
+    for _, _, cfg in plan[:1]:
+        trainer(cfg)
+        records = [EpisodeRecord(i, i, True, 5) for i in range(4)]
+        EvalResult(PICK, "am+aug", [VariantResult("id", records)], seed=0, step=steps).save_json(
+            Path(cfg.run_dir) / "eval" / "results.json"
+        )
+    results = run_experiment(
+        "masking", PICK, **_kwargs(tmp_path, trainer, evaluator, variants=["id"])
+    )
+    calls = {
+        (Path(c).name, kw.get("input_masks"), Path(kw["out"]).name) for c, kw in evaluator.calls
+    }
+    aug_run, mask_run = Path(dirs["am+aug"]).name, Path(dirs["am+mask"]).name
+    assert calls == {
+        (aug_run, "tracked", "masks-tracked"),
+        (mask_run, None, "eval"),  # the run's own masks: auto
+        (mask_run, "gt", "masks-gt"),
+    }
+    assert set(results) == {"am+aug", "am+aug@tracked", "am+mask", "am+mask@gt"}
+    assert results["am+aug"][0].variant("id").successes == 4  # the trainer's own, reused
+    assert len(trainer.configs) == 2  # one run per training, not per row

@@ -49,7 +49,7 @@ ALLOWED = {
     "data": {"core", "envs"},
     "run": {"core", "policies"},
     "transforms": {"core", "data"},
-    "evaluation": {"core", "envs", "policies", "run"},
+    "evaluation": {"core", "envs", "policies", "run", "transforms"},
     "trainers": {"core", "policies", "data", "run", "transforms", "evaluation"},
     "experiments": {"core", "run", "evaluation", "trainers"},
 }

@@ -131,3 +131,18 @@ def test_colour_shift_off_leaves_the_run_identity_unchanged():
     base = TrainConfig.preset("cpu")
     assert run_identity(TrainConfig.preset("cpu", aug_colour_p=0.0)) == run_identity(base)
     assert run_identity(TrainConfig.preset("cpu", aug_colour_p=0.5)) != run_identity(base)
+
+
+def test_mask_training_blacks_out_the_background_and_keeps_task_and_robot_pixels(demos):
+    cfg = TrainConfig.preset("smoke", crop_size=SIZE, aug="mask", progress=False)
+    _, extra_keys, transforms = prepare_augmentation(load_demos(demos), cfg, build=True)
+    assert all(keys.robot_mask_key(cam) in extra_keys for cam in cfg.views)
+    frames = _frames(demos)
+    out = Compose(*transforms)(frames.clone())
+    for cam in cfg.views:
+        image, orig = out.get(keys.rgb_key(cam)), frames.get(keys.rgb_key(cam))
+        kept = (frames.get(keys.mask_key(cam)) | frames.get(keys.robot_mask_key(cam))).expand_as(
+            orig
+        )
+        assert torch.equal(image[kept], orig[kept])
+        assert (~kept).any() and int(image[~kept].max()) == 0

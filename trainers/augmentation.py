@@ -12,6 +12,11 @@ PixMix, either
   choosing the original or one of the copies per sample at sample time (the paper's
   "augmented dataset").
 
+For ``--aug mask`` (beyond the paper) every pixel outside the task masks and the robot's own
+pixels is set to one fixed colour (:class:`mmil.transforms.MaskedFill`) after the crop; the
+rollouts of such a run are masked the same way, from masks tracked online
+(:mod:`mmil.evaluation.input_masks`), so the policy never sees a background.
+
 With ``aug_colour_p > 0`` (online only, beyond the paper) a
 :class:`mmil.transforms.MaskedColourShift` follows PixMix on the same masks.
 
@@ -81,6 +86,21 @@ def prepare_augmentation(
     mask_keys = [keys.mask_key(cam) for cam in cfg.views]
     # The robot masks are recorded with the demos (gathered from them like the images).
     robot_keys = [keys.robot_mask_key(cam) for cam in cfg.views] if cfg.aug_keep_robot else []
+    if cfg.aug == "mask":
+        from mmil.transforms.masked_fill import MaskedFill
+
+        # The policy must still see its own arm and gripper: their pixels are kept wherever the
+        # dataset records them (a recording of another robot may not; its masks then keep the
+        # task objects only, as its rollouts' will).
+        stored = set(demos.buffer.storage.get(0).keys(True, True))
+        robot_keys = [k for k in map(keys.robot_mask_key, cfg.views) if k in stored]
+        if len(robot_keys) < len(cfg.views):
+            _log.warning("--aug mask: the dataset records no robot mask for some camera; only "
+                         "the task masks are kept there")  # fmt: skip
+            robot_keys = []
+        crop = RandomCrop(h, w, in_keys=image_keys + mask_keys + robot_keys, seed=seed)
+        fill = MaskedFill(in_keys=image_keys, mask_keys=mask_keys, keep_keys=robot_keys or None)
+        return Augmentation([masks], mask_keys + robot_keys, [crop, fill])
     if cfg.aug_mode == "online":
         # Crop first (images and masks at one offset): PixMix then works on fewer pixels.
         crop = RandomCrop(h, w, in_keys=image_keys + mask_keys + robot_keys, seed=seed)

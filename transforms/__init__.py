@@ -11,7 +11,9 @@ Two concepts, one module each:
   :class:`FractalPixMix` transform (PixMix of non-task pixels only), :func:`augment_dataset` +
   :class:`SampleAugmentedCopy` (the offline "augmented dataset" mode), :class:`RandomCrop` and
   :func:`make_center_crop`, and (beyond the paper) :class:`MaskedColourShift`, a random hue,
-  saturation and brightness map of the non-task pixels after PixMix.
+  saturation and brightness map of the non-task pixels after PixMix, and
+  :class:`MaskedFill`, which blacks out every pixel outside the task and robot masks (background
+  masking in training and at test time, ``--aug mask``).
 
 Examples:
     >>> from mmil.keys import rgb_key
@@ -41,4 +43,5 @@ from .augmented_dataset import SampleAugmentedCopy, augment_dataset, load_augmen
 from .colour_shift import MaskedColourShift, apply_colour_matrices, colour_matrices  # noqa: F401
 from .crop import RandomCrop, make_center_crop  # noqa: F401
 from .fractals import FractalBank, generate_fractals  # noqa: F401
+from .masked_fill import MaskedFill  # noqa: F401
 from .pixmix import FractalPixMix, fractal_pixmix  # noqa: F401

@@ -309,7 +309,13 @@ def goal_verdicts(
 
 
 #: Each experiment's proposal: the row the others are baselines or ablations of.
-PROPOSAL_ROWS: dict[str, str] = {"overall": "am+aug", "viewpoints": "both", "regions": "am+aug"}
+PROPOSAL_ROWS: dict[str, str] = {
+    "overall": "am+aug",
+    "viewpoints": "both",
+    "regions": "am+aug",
+    # Beyond the paper: the candidate recipe, trained and evaluated on masked backgrounds.
+    "masking": "am+mask",
+}
 
 ABOVE, BELOW, LEVEL = "above", "below", "level"
 

@@ -47,6 +47,9 @@ class LoadedCheckpoint:
         run_dir: directory the evaluation output goes under by default.
         step: gradient steps of the checkpoint (-1 if unknown).
         weights: the file the weights were read from.
+        aug: the augmentation it was trained with (``mask``: its rollouts are masked too).
+        detector: the t=0 detector spec of its training masks (for test-time masks).
+        tracker: the tracker spec of its training masks.
     """
 
     policy: DiffusionPolicy
@@ -56,6 +59,9 @@ class LoadedCheckpoint:
     run_dir: Path
     step: int = -1
     weights: Path | None = None
+    aug: str = "none"
+    detector: str = "color"
+    tracker: str = "flow"
 
     @property
     def crop(self) -> tuple[int, int]:
@@ -69,17 +75,21 @@ class LoadedCheckpoint:
 
 def method_label(method: str, aug: str, views: tuple[str, ...] | None = None) -> str:
     """Row label of a run: the policy method plus ``+aug`` when trained with fractal PixMix
-    (``"aug"`` alone for an original policy with augmentation, as in the paper's ablation), plus
+    (``"aug"`` alone for an original policy with augmentation, as in the paper's ablation; ``+mask``
+    and ``"mask"`` for a run trained on masked backgrounds, ``--aug mask``), plus
     the cameras in brackets when the policy sees only some of the robot's, so that a head-only
     and a two-camera run of the same method do not share a row.
 
     Examples:
         >>> method_label("am", "fractal"), method_label("original", "fractal")
         ('am+aug', 'aug')
+        >>> method_label("am", "mask"), method_label("original", "mask")
+        ('am+mask', 'mask')
         >>> method_label("am", "fractal", ("head",)), method_label("am", "none", CAMERAS)
         ('am+aug [head]', 'am')
     """
-    label = method if aug == "none" else ("aug" if method == "original" else f"{method}+aug")
+    word = "mask" if aug == "mask" else "aug"
+    label = method if aug == "none" else (word if method == "original" else f"{method}+{word}")
     if views is not None and set(views) != set(CAMERAS):
         label += f" [{','.join(views)}]"
     return label
@@ -175,6 +185,8 @@ def load_for_evaluation(
                 "aug": policy.config.extra.get("aug", "none"),
                 "task": policy.config.extra.get("task"),
                 "image_size": policy.config.extra.get("image_size"),
+                "detector": policy.config.extra.get("detector", "color"),
+                "tracker": policy.config.extra.get("tracker", "flow"),
             }
             run_dir = path.parent
     task = task or train.get("task")
@@ -198,6 +210,9 @@ def load_for_evaluation(
         run_dir=run_dir,
         step=step,
         weights=weights,
+        aug=train.get("aug", "none"),
+        detector=train.get("detector", "color"),
+        tracker=train.get("tracker", "flow"),
     )
 
 

@@ -162,6 +162,9 @@ class EvalResult:
     noise: str = "episode"
     """Where the rollouts' sampling noise came from (``ChunkedActor``'s ``noise``); results
     written before the field existed drew it ``shared`` (what :meth:`from_dict` reads for them)."""
+    input_masks: str = "none"
+    """The rollouts' test-time background masks (:mod:`mmil.evaluation.input_masks`): none,
+    tracked or gt. Written only when not none, so earlier records read as they were."""
 
     def variant(self, name: str) -> VariantResult:
         """The result of variant ``name`` (KeyError-compatible ``CheckpointError`` if absent)."""
@@ -182,6 +185,7 @@ class EvalResult:
             "step": self.step,
             "seed": self.seed,
             "noise": self.noise,
+            **({"input_masks": self.input_masks} if self.input_masks != "none" else {}),
             "variants": [v.to_dict() for v in self.variants],
         }
 
@@ -196,6 +200,7 @@ class EvalResult:
             weights=data.get("weights", ""),
             step=data.get("step"),
             noise=data.get("noise", "shared"),
+            input_masks=data.get("input_masks", "none"),
         )
 
     def save_json(self, path: Path) -> Path:

@@ -1,6 +1,7 @@
 """Collector-driven evaluation rollouts of one variant, robust to diverging or dying workers.
 
-Each worker env is ``TransformedEnv(base_env, Compose(TrialSeeds(its trials), CenterCrop))``;
+Each worker env is ``TransformedEnv(base_env, Compose(TrialSeeds(its trials), [test-time
+masks,] CenterCrop))`` (the masks: :mod:`mmil.evaluation.input_masks`);
 ``K`` of them run in a ``SerialEnv`` or a ``ParallelEnv`` (spawn start method, metadata from the
 workers, so the parent never creates an EGL context that a child could inherit), and an
 ``InitTracker`` on top gives the policy its ``is_init`` flag. A ``torchrl.collectors.Collector``
@@ -39,6 +40,7 @@ from mmil.errors import ConfigError, IKError, MmilError, SimulationError, check_
 from mmil.keys import rgb_key
 
 from .episodes import EpisodeTrace, EpisodeTracker
+from .input_masks import InputMasking, masking_transforms
 from .results import DIVERGED, ENV_ERROR, IK, WORKER_DIED, EpisodeRecord
 from .trial_seeds import TrialSeeds, trial_seed
 
@@ -97,17 +99,22 @@ def worker_env(
     spare_tag: str,
     crop: tuple[int, int] | None,
     cameras: Sequence[str],
+    masking: InputMasking | None = None,
 ) -> EnvBase:
-    """One worker's env: ``base_fn(**base_kwargs)`` + trial seeds + centre crop to ``(h, w)``.
+    """One worker's env: ``base_fn(**base_kwargs)`` + trial seeds + (``masking``: the test-time
+    masks of ``cameras``, on the full frames) + centre crop to ``(h, w)``.
 
     A module-level function so that ``ParallelEnv`` can pickle it under the spawn start method.
     """
+    base = base_fn(**base_kwargs)
     transforms = [TrialSeeds(seeds, spare_tag)]
+    if masking is not None:
+        transforms += masking_transforms(masking, base, cameras)
     if crop is not None:
         # torchrl 0.14's CenterCrop hands [w, h] to torchvision, which reads it as [h, w]: pass
         # the height as ``w`` so that the output really is (h, w) (specs follow the same path).
         transforms.append(CenterCrop(crop[0], crop[1], in_keys=[rgb_key(c) for c in cameras]))
-    return TransformedEnv(base_fn(**base_kwargs), Compose(*transforms))
+    return TransformedEnv(base, Compose(*transforms))
 
 
 def _batched_env(cfg: RolloutConfig, worker_kwargs: list[dict[str, Any]]) -> EnvBase:
@@ -169,6 +176,7 @@ def run_variant(
     crop: tuple[int, int] | None = None,
     cameras: Sequence[str] = (),
     on_record: Callable[[EpisodeRecord, EpisodeTrace | None], None] | None = None,
+    masking: InputMasking | None = None,
 ) -> tuple[list[EpisodeRecord], dict[int, EpisodeTrace]]:
     """Run ``cfg.episodes`` trials of ``variant`` and return their records (by trial) and traces.
 
@@ -181,6 +189,7 @@ def run_variant(
         crop: ``(h, w)`` centre crop of every camera in ``cameras``; ``None`` keeps full frames.
         cameras: cameras to crop and to record for videos.
         on_record: progress callback, called once per finished trial.
+        masking: test-time masks of ``cameras`` (None: the images as rendered).
 
     Returns:
         ``(records sorted by trial, {trial: EpisodeTrace} for the recorded trials)``.
@@ -210,6 +219,7 @@ def run_variant(
                 "spare_tag": f"{variant}/{round_}/{w}",
                 "crop": crop,
                 "cameras": tuple(cameras),
+                "masking": masking,
             }
             for w, q in enumerate(queues)
         ]

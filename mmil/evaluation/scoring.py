@@ -29,6 +29,7 @@ from mmil.devices import resolve_device
 from mmil.errors import ConfigError, UnknownTaskError, UnknownVariantError, check_choice
 from mmil.evaluation.episodes import EpisodeTrace
 from mmil.evaluation.external import ExternalEnv, check_external_env
+from mmil.evaluation.input_masks import InputMasking, resolve_input_masks
 from mmil.evaluation.loading import LoadedCheckpoint, load_for_evaluation
 from mmil.evaluation.report import write_report
 from mmil.evaluation.results import EpisodeRecord, EvalResult, VariantResult
@@ -133,6 +134,7 @@ def evaluate(
     sampler: str | None = None,
     step: int | None = None,
     noise: str = "episode",
+    input_masks: str = "auto",
 ) -> EvalResult:
     """Roll a checkpoint's policy out over variants and write the report.
 
@@ -166,6 +168,10 @@ def evaluate(
             the trial's seed: the records do not depend on ``num_envs``, up to floating-point
             differences between batch sizes) or ``shared`` (one generator for the batch, as
             evaluations before this option; see :class:`~mmil.policies.ChunkedActor`).
+        input_masks: test-time background masks of the rollouts
+            (:mod:`mmil.evaluation.input_masks`): ``auto`` (``tracked`` for a run trained with
+            ``--aug mask``, else ``none``), ``none``, ``tracked`` (the run's detector and tracker
+            online on the env) or ``gt`` (the simulator's masks).
 
     Returns:
         The :class:`EvalResult` (also written to ``out/results.json``).
@@ -197,14 +203,20 @@ def evaluate(
         if isinstance(checkpoint, LoadedCheckpoint)
         else load_for_evaluation(checkpoint, device, step=step)
     )
+    masks_mode = resolve_input_masks(input_masks, loaded.aug)
+    masking = (
+        None
+        if masks_mode == "none"
+        else InputMasking(masks_mode, loaded.task, loaded.detector, loaded.tracker)
+    )
     chosen = _variant_args(loaded, variants, env_fn)
     out_dir = ensure_writable_dir(
         Path(out) if out is not None else layout.eval_dir(loaded.run_dir), "evaluation output --out"
     )
     if env_fn is None:
         env_fn = _default_env_fn()
-        # Rollouts never read the masks: rendering only RGB halves the render time per step.
-        env_kwargs = {"masks": False, **(env_kwargs or {})}
+        # Unmasked rollouts never read the masks: rendering only RGB halves the render time.
+        env_kwargs = {"masks": masking is not None, **(env_kwargs or {})}
     elif isinstance(env_fn, ExternalEnv):
         config = loaded.policy.config
         probe = env_fn(variant=chosen[0][1], image_size=loaded.image_size, seed=seed)
@@ -233,6 +245,7 @@ def evaluate(
         weights=str(loaded.weights.resolve()) if loaded.weights is not None else "",
         step=loaded.step if loaded.step >= 0 else None,
         noise=noise,
+        input_masks=masks_mode,
     )
     # The simulator renders both of its cameras (videos show both); your env, the policy's views.
     cameras = tuple(loaded.views) if isinstance(env_fn, ExternalEnv) else CAMERAS
@@ -266,6 +279,7 @@ def evaluate(
                 crop=loaded.crop,
                 cameras=cameras,
                 on_record=on_record,
+                masking=masking,
             )
             result.variants.append(VariantResult(name, records))
             for trial, trace in sorted(traces.items()):

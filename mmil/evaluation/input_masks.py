@@ -1,0 +1,107 @@
+"""Test-time background masking of the rollouts: which masks, and the env transforms that apply them.
+
+A policy trained with ``--aug mask`` (:class:`mmil.transforms.MaskedFill` on its training
+batches) has never seen a background, so its rollouts must mask theirs the same way; a policy
+trained otherwise (e.g. with fractal PixMix) may be masked at test time too. The masks of a
+rollout come from one of two places:
+
+- ``tracked``: what a real robot would have. A :class:`mmil.transforms.MaskTracker` runs online
+  on the evaluation env: the run's t=0 detector at reset, its tracker at every step, exactly the
+  detection and tracking that made the training masks (``TrainConfig.detector``/``tracker``);
+- ``gt``: the simulator's ground-truth masks of the task objects, to measure what tracking
+  errors cost the same checkpoint.
+
+Both keep the robot's own pixels where the env renders them (``robot_mask``), as in training.
+``auto`` is ``tracked`` for a run trained with ``--aug mask`` and ``none`` otherwise.
+
+The transforms are built inside each worker (:func:`masking_transforms`, called by
+:func:`mmil.evaluation.rollout.worker_env`) from the picklable :class:`InputMasking`, so the
+parallel backend's spawned workers build their own trackers.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from torchrl.envs import EnvBase, Transform
+
+from mmil.errors import ConfigError, check_choice
+from mmil.keys import gt_mask_key, mask_key, rgb_key, robot_mask_key
+
+#: ``--input-masks`` choices of :func:`mmil.evaluation.evaluate`.
+INPUT_MASKS: tuple[str, ...] = ("auto", "none", "tracked", "gt")
+#: The augmentation whose runs are masked at test time by default (``auto``).
+MASK_AUG = "mask"
+
+
+def resolve_input_masks(mode: str, aug: str) -> str:
+    """The masks a rollout uses: ``mode`` itself, or for ``auto`` what the run was trained with.
+
+    Examples:
+        >>> resolve_input_masks("auto", "mask"), resolve_input_masks("auto", "fractal")
+        ('tracked', 'none')
+        >>> resolve_input_masks("gt", "fractal")
+        'gt'
+    """
+    check_choice("input masks", mode, INPUT_MASKS)
+    if mode != "auto":
+        return mode
+    return "tracked" if aug == MASK_AUG else "none"
+
+
+@dataclass(frozen=True)
+class InputMasking:
+    """What each rollout worker builds to mask its env's camera images.
+
+    Attributes:
+        mode: ``tracked`` or ``gt`` (see the module docstring).
+        task: the task whose t=0 detector prompts ``color`` uses.
+        detector: the run's detector spec (``mmil.transforms.selection``).
+        tracker: the run's tracker spec.
+    """
+
+    mode: str
+    task: str
+    detector: str = "color"
+    tracker: str = "flow"
+
+    def __post_init__(self) -> None:
+        check_choice("input masks", self.mode, ("tracked", "gt"))
+
+
+def masking_transforms(
+    masking: InputMasking, base_env: EnvBase, cameras: Sequence[str]
+) -> list[Transform]:
+    """The transforms that mask ``cameras`` of ``base_env`` (to run before any crop).
+
+    Raises:
+        ConfigError: the env lacks a key the masks need (the ground-truth masks for ``gt``).
+    """
+    from mmil.transforms import MaskedFill, MaskTracker
+    from mmil.transforms.selection import make_detector, make_tracker
+
+    spec = base_env.observation_spec
+    present = set(spec.keys(True, True))
+    robot = [robot_mask_key(c) for c in cameras]
+    keep = robot if all(k in present for k in robot) else None
+    images = [rgb_key(c) for c in cameras]
+    if masking.mode == "gt":
+        gt = [gt_mask_key(c) for c in cameras]
+        missing = [k for k in gt if k not in present]
+        if missing:
+            raise ConfigError(
+                f"input masks 'gt' need the env's ground-truth masks {missing}, which it does not "
+                "render; valid input masks for it: tracked, none"
+            )
+        return [MaskedFill(in_keys=images, mask_keys=gt, keep_keys=keep)]
+    tracker = MaskTracker(
+        cameras=list(cameras),
+        detector=make_detector(masking.detector, masking.task),
+        tracker=make_tracker(masking.tracker),
+        # An empty t=0 detection leaves the policy only its own arm to see: the trial is run
+        # and scored (it will likely fail), not counted as an env error.
+        allow_empty=True,
+    )
+    masks = [mask_key(c) for c in cameras]
+    return [tracker, MaskedFill(in_keys=images, mask_keys=masks, keep_keys=keep)]
