@@ -36,7 +36,7 @@ class Row:
     """One row of an experiment table: a label, the training fields that make it, and the
     test-time masks of its rollouts (``auto``: what the run was trained with).
 
-    A label ``RUN@MASKS`` is the run of row ``RUN`` evaluated with other test-time masks: the
+    A row with ``run`` set is the run of row ``run`` evaluated with other test-time masks: the
     same training (one run serves both rows), other rollouts.
     """
 
@@ -45,11 +45,12 @@ class Row:
     aug: str
     views: tuple[str, ...] = CAMERAS
     input_masks: str = "auto"
+    run: str | None = None
 
     @property
     def run_label(self) -> str:
-        """The label that names the row's run directory (the part before ``@``)."""
-        return self.label.partition("@")[0]
+        """The label that names the row's run directory: ``run`` where set, else ``label``."""
+        return self.run or self.label
 
 
 ROWS: dict[str, tuple[Row, ...]] = {
@@ -72,9 +73,9 @@ ROWS: dict[str, tuple[Row, ...]] = {
     ),
     "masking": (
         Row("am+aug", "am", "fractal"),
-        Row("am+aug@tracked", "am", "fractal", input_masks="tracked"),
+        Row("am+aug-masked", "am", "fractal", input_masks="tracked", run="am+aug"),
         Row("am+mask", "am", "mask"),
-        Row("am+mask@gt", "am", "mask", input_masks="gt"),
+        Row("am+mask-gt", "am", "mask", input_masks="gt", run="am+mask"),
     ),
 }
 

@@ -526,8 +526,9 @@ def test_masking_rows_evaluate_one_run_with_other_test_time_masks_apart(tmp_path
 
     plan = plan_runs("masking", PICK, "smoke", [0], tmp_path / "runs", {})
     dirs = {row.label: cfg.run_dir for row, _, cfg in plan}
-    assert dirs["am+aug"] == dirs["am+aug@tracked"] and dirs["am+mask"] == dirs["am+mask@gt"]
-    assert dirs["am+aug"] != dirs["am+mask"] and "@" not in dirs["am+mask@gt"]
+    assert dirs["am+aug"] == dirs["am+aug-masked"] and dirs["am+mask"] == dirs["am+mask-gt"]
+    assert dirs["am+aug"] != dirs["am+mask"]
+    assert Path(dirs["am+mask-gt"]).name.startswith(f"{PICK}-am_mask-s0-")
     # The trainer's own (unmasked) evaluation of am+aug must not stand in for its masked row.
     trainer, evaluator = FakeTrainer(), FakeEvaluator()
     steps = TrainConfig.preset("smoke").steps
@@ -549,6 +550,6 @@ def test_masking_rows_evaluate_one_run_with_other_test_time_masks_apart(tmp_path
         (mask_run, None, "eval"),  # the run's own masks: auto
         (mask_run, "gt", "masks-gt"),
     }
-    assert set(results) == {"am+aug", "am+aug@tracked", "am+mask", "am+mask@gt"}
+    assert set(results) == {"am+aug", "am+aug-masked", "am+mask", "am+mask-gt"}
     assert results["am+aug"][0].variant("id").successes == 4  # the trainer's own, reused
     assert len(trainer.configs) == 2  # one run per training, not per row

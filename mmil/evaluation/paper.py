@@ -32,9 +32,9 @@ ROW_TITLES: dict[str, str] = {
     "head": "o_f, o_p",
     "both": "o_h, o_f, o_p (proposal)",
     # Beyond the paper (the masking experiment): backgrounds masked at test time.
-    "am+aug@tracked": "AM + Aug, masked at test (tracked masks)",
+    "am+aug-masked": "AM + Aug, masked at test (tracked masks)",
     "am+mask": "AM + Mask (masked in training and test, tracked masks)",
-    "am+mask@gt": "AM + Mask, simulator masks at test",
+    "am+mask-gt": "AM + Mask, simulator masks at test",
 }
 
 PAPER_RESULTS: dict[str, dict[str, dict[str, dict[str, float]]]] = {
