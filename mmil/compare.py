@@ -17,7 +17,10 @@ seed: evaluations made with the same ``--seed`` meet the same initial states, ot
 The difference carries the Bonett-Price interval of paired proportions
 (:func:`mmil.evaluation.stats.paired_difference_interval`), which uses the discordant trials only
 and is narrower than comparing the two Wilson intervals when the two policies agree on most
-trials.
+trials. Pooled over two training seeds or more it also carries the seed-level interval
+(:func:`mmil.evaluation.stats.seed_bootstrap_interval`, a bootstrap over the shared seeds and
+their paired trials), and the verdict then reads that one: a training seed can move a row by 30
+points, which the trials' interval does not see.
 """
 
 from __future__ import annotations
@@ -31,18 +34,19 @@ from pathlib import Path
 from mmil import run_dir as layout
 from mmil.atomic import atomic_write_text, ensure_writable_file
 from mmil.errors import ConfigError, run_cli
-from mmil.evaluation.claims import paired_counts
+from mmil.evaluation.claims import compare_rows
 from mmil.evaluation.comparison import ExperimentRecords
 from mmil.evaluation.report import RESULTS_FILE
 from mmil.evaluation.results import EvalResult, VariantResult
-from mmil.evaluation.stats import paired_difference_interval
 
 POOLED = "all"  # ROW@all: every training seed of the row
 
 
 @dataclass(frozen=True)
 class Row:
-    """One variant's comparison: rates of A and B, A minus B with its interval, pair count."""
+    """One variant's comparison: rates of A and B, A minus B with its trial-paired interval
+    (``low``, ``high``) and, over two training seeds or more, its seed-level interval
+    (``seed_low``, ``seed_high``), pair and seed counts."""
 
     variant: str
     a: VariantResult
@@ -51,11 +55,19 @@ class Row:
     low: float
     high: float
     pairs: int
+    seeds: int = 1
+    seed_low: float | None = None
+    seed_high: float | None = None
 
     @property
     def verdict(self) -> str:
-        """``A above`` / ``B above`` when the interval excludes 0, else ``level``."""
-        return "A above" if self.low > 0 else "B above" if self.high < 0 else "level"
+        """``A above`` / ``B above`` when the interval excludes 0, else ``level``: the
+        seed-level interval where there is one, else the trial-paired one (one training seed
+        or two single evaluations: a comparison of these checkpoints, not of two recipes)."""
+        low, high = (
+            (self.low, self.high) if self.seed_low is None else (self.seed_low, self.seed_high)
+        )
+        return "A above" if low > 0 else "B above" if high < 0 else "level"
 
 
 def load_side(spec: str) -> EvalResult:
@@ -204,29 +216,36 @@ def _has(result: EvalResult, name: str) -> bool:
 
 
 def _row(name: str, a: Mapping[int, EvalResult], b: Mapping[int, EvalResult]) -> Row:
-    counts = paired_counts(a, b, [name])
-    if not sum(counts):
+    v = compare_rows(name, a, b, [name])
+    if not v.pairs:
         raise ConfigError(f"variant {name!r}: the two sides share no trial index")
-    difference, low, high = paired_difference_interval(*counts)
     pooled_a, pooled_b = (
         VariantResult.pooled(name, a.values()),
         VariantResult.pooled(name, b.values()),
     )
-    return Row(name, pooled_a, pooled_b, difference, low, high, sum(counts))
+    seed_low, seed_high = v.seed_interval or (None, None)
+    low, high = v.interval
+    return Row(
+        name, pooled_a, pooled_b, v.difference, low, high, v.pairs, v.seeds, seed_low, seed_high
+    )
 
 
 def markdown(rows: Sequence[Row], names: tuple[str, str]) -> str:
     """The comparison as a Markdown table (rates with Wilson 95 % intervals, in %)."""
     a, b = names
     lines = [
-        f"| variant | {a} | {b} | {a} minus {b} [95 % paired] | pairs | verdict |",
-        "|---|---|---|---|---|---|",
+        f"| variant | {a} | {b} | {a} minus {b} [95 % trial-paired] {{95 % seed-level}} "
+        "| pairs | seeds | verdict |",
+        "|---|---|---|---|---|---|---|",
     ]
     for row in rows:
         cells = [row.variant, _rate(row.a), _rate(row.b)]
-        cells.append(f"{100 * row.difference:+.1f} [{100 * row.low:+.1f}, {100 * row.high:+.1f}]")
+        cell = f"{100 * row.difference:+.1f} [{100 * row.low:+.1f}, {100 * row.high:+.1f}]"
+        if row.seed_low is not None:
+            cell += f" {{{100 * row.seed_low:+.1f}, {100 * row.seed_high:+.1f}}}"
+        cells.append(cell)
         verdict = {"A above": f"{a} above", "B above": f"{b} above"}.get(row.verdict, "level")
-        cells += [str(row.pairs), verdict]
+        cells += [str(row.pairs), str(row.seeds), verdict]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 

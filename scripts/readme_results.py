@@ -29,6 +29,7 @@ from mmil.atomic import atomic_write_text
 from mmil.evaluation.claims import (
     ABOVE,
     BELOW,
+    INTERVALS_HEADER,
     NOT_RUN,
     PAPER_CLAIMS,
     PROPOSAL_ROWS,
@@ -132,7 +133,7 @@ def _shared_seeds(results, a: str, b: str) -> str:
 def render_claims(records: Records) -> str:
     """The README's claims region: the paper's claims, then the proposal against every row."""
     lines = [
-        "| claim (paper) | task | paper | ours [95 % paired interval] | pairs | seeds | verdict |",
+        f"| claim (paper) | task | paper | ours {INTERVALS_HEADER} | pairs | seeds | verdict |",
         "|---|---|---|---|---|---|---|",
     ]
     planned = {key: rec.planned() for key, rec in records.items()}
@@ -170,8 +171,8 @@ def render_claims(records: Records) -> str:
         if rows:
             header = " | ".join(VARIANT_TITLES.get(v, v) for v in variants)
             parts.append(
-                f"{task}: the proposal minus each other row, per variant (points; bold: the "
-                "paired 95 % interval excludes 0):\n\n"
+                f"{task}: the proposal minus each other row, per variant (points, "
+                f"{INTERVALS_HEADER}; bold: the seed-level interval excludes 0):\n\n"
                 f"| experiment | difference | seeds | {header} |\n"
                 + "|---|---|---|"
                 + "---|" * len(variants)

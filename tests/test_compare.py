@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from mmil.compare import compare, load_seeds, load_side, main
+from mmil.compare import compare, load_seeds, load_side, main, markdown
 from mmil.errors import ConfigError
 from mmil.evaluation.comparison import ExperimentRecords, RunRecord
 from mmil.evaluation.results import EpisodeRecord, EvalResult, VariantResult
@@ -85,7 +85,7 @@ def test_cli_prints_and_writes_the_table_and_exits_2_on_bad_input(tmp_path, caps
     printed = capsys.readouterr().out
     assert printed == out.read_text()
     assert "| ood_shelf | 90.0 [59.6, 98.2] (9/10) | 0.0 [0.0, 27.8] (0/10) | +90.0" in printed
-    assert printed.rstrip().endswith("| 10 | new above |")
+    assert printed.rstrip().endswith("| 10 | 1 | new above |")
     assert main([str(tmp_path / "a.json"), str(tmp_path / "nope.json")]) == 2
     assert "names no results" in capsys.readouterr().err
     json.loads((tmp_path / "a.json").read_text())  # inputs untouched
@@ -142,3 +142,17 @@ def test_cli_names_the_training_seeds_it_paired(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert printed.startswith("Training seeds paired: 0 (left out: A 1).")
     assert "| ood_shelf | 90.0 [59.6, 98.2] (9/10) | 0.0 [0.0, 27.8] (0/10) | +90.0" in printed
+
+
+def test_a_difference_one_training_seed_carries_is_level_at_the_seed_level(tmp_path):
+    # Seed 0: A +90 points on the shelf; seed 1: the two are the same. Over the 20 pooled pairs
+    # the trial-paired interval excludes 0, the spread between the two seeds does not.
+    path = _records(
+        tmp_path / "r.json",
+        {"a": {0: _result(GOOD), 1: _result(BAD)}, "b": {0: _result(BAD), 1: _result(BAD)}},
+    )
+    shelf = compare(load_seeds(f"{path}:a@all"), load_seeds(f"{path}:b@all"), ["ood_shelf"])[0]
+    assert shelf.seeds == 2 and shelf.low > 0
+    assert shelf.seed_low <= 0 < shelf.seed_high and shelf.verdict == "level"
+    text = markdown([shelf], ("a", "b"))
+    assert "+45.0 [+" in text and "{" in text and "| 20 | 2 | level |" in text

@@ -3,37 +3,43 @@
 A claim says "row A beats row B" on some variants of a task (e.g. AM + Aug beats the original
 diffusion policy on OOD-shelf by 100 points). Every run of an experiment is evaluated on the same
 trial seeds, so trial ``i`` of A and of B start from the same state: the comparison pairs them
-(per training seed, variant and trial) and reports the paired difference with its 95 % interval
-(:func:`~mmil.evaluation.stats.paired_difference_interval`). The verdict:
+(per training seed, variant and trial) and reports the paired difference with two 95 %
+intervals: the trial-paired one (:func:`~mmil.evaluation.stats.paired_difference_interval`, the
+trials' noise only) and the seed-level one (:func:`~mmil.evaluation.stats.seed_bootstrap_interval`,
+a bootstrap over the training seeds both rows share and their paired trials). A training seed
+moves a row by up to 33 points here, so the verdicts read the seed-level interval:
 
-- ``reproduced``: the interval lies above 0 (A is better, outside the noise);
-- ``not reproduced``: the interval lies below half the paper's difference, i.e. at 95 % the
-  effect is less than half as large as published (for a claim without a published number: the
-  interval lies below 0);
-- ``inconclusive``: neither (too few trials to tell);
+- ``reproduced``: the seed-level interval lies above 0 (A is better, outside the spread
+  between training runs);
+- ``not reproduced``: it lies below half the paper's difference, i.e. at 95 % the effect is less
+  than half as large as published (for a claim without a published number: below 0);
+- ``inconclusive``: neither (too few seeds or trials to tell);
+- ``one seed``: the rows share a single training seed, which measures nothing of the spread
+  between runs (its trial-paired interval is still shown);
 - ``not run``: a row or variant of the claim has no results yet.
 
 Besides the paper's claims (:data:`PAPER_CLAIMS`), :func:`goal_verdicts` checks the project's
 goal on every variant the task has, the visual-shift suite included: out of distribution the
-proposal beats the original policy (``overall``) or AM alone (``regions``) by a paired margin
-outside the interval (``met``: the interval lies above 0), and in distribution it is within 5
-points of the best row.
+proposal beats the original policy (``overall``) or AM alone (``regions``) by a margin outside
+the seed-level interval (``met``: it lies above 0), and in distribution it is within 5 points of
+the best row.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from mmil.errors import ConfigError, check_choice
 from mmil.evaluation.paper import PAPER_RESULTS, PICK, PLACE, ROW_TITLES, VARIANT_TITLES
 from mmil.evaluation.results import EvalResult, VariantResult
-from mmil.evaluation.stats import paired_difference_interval
+from mmil.evaluation.stats import paired_difference_interval, seed_bootstrap_interval
 
 REPRODUCED = "reproduced"
 NOT_REPRODUCED = "not reproduced"
 INCONCLUSIVE = "inconclusive"
 NOT_RUN = "not run"
+ONE_SEED = "one seed"
 MET = "met"
 NOT_MET = "not met"
 
@@ -199,8 +205,10 @@ class Verdict:
             ``not met``, ``not run``.
         pairs: paired trials behind the difference (0 where it is not a paired comparison).
         difference: measured difference of the two rates.
-        interval: its paired 95 % interval.
+        interval: its trial-paired 95 % interval.
         paper_difference: the paper's difference in points, where it has one.
+        seeds: training seeds the two rows share (behind the pairs).
+        seed_interval: the seed-level 95 % interval (two seeds or more), which the verdict reads.
     """
 
     text: str
@@ -209,6 +217,29 @@ class Verdict:
     difference: float | None = None
     interval: tuple[float, float] | None = None
     paper_difference: float | None = None
+    seeds: int = 0
+    seed_interval: tuple[float, float] | None = None
+
+
+def paired_outcomes(
+    better: Mapping[int, EvalResult], worse: Mapping[int, EvalResult], variants: Sequence[str]
+) -> dict[int, list[tuple[bool, bool]]]:
+    """Training seed -> ``(better succeeded, worse succeeded)`` of every trial paired by
+    (training seed, variant, trial index); seeds, variants or trials one side lacks are left
+    out, and so is a seed with no paired trial."""
+    out: dict[int, list[tuple[bool, bool]]] = {}
+    for seed, a in sorted(better.items()):
+        b = worse.get(seed)
+        if b is None:
+            continue
+        pairs = []
+        for name in variants:
+            va, vb = _variant(a, name), _variant(b, name)
+            if va is not None and vb is not None:
+                pairs += variant_pairs(va, vb)
+        if pairs:
+            out[seed] = pairs
+    return out
 
 
 def paired_counts(
@@ -216,28 +247,26 @@ def paired_counts(
 ) -> tuple[int, int, int, int]:
     """(both, only better, only worse, neither) over trials paired by (training seed, variant,
     trial index); seeds, variants or trials one side lacks are left out."""
+    pairs = [p for seed in paired_outcomes(better, worse, variants).values() for p in seed]
+    return _counts(pairs)
+
+
+def _counts(pairs: Sequence[tuple[bool, bool]]) -> tuple[int, int, int, int]:
     counts = [0, 0, 0, 0]
-    for seed, a in better.items():
-        b = worse.get(seed)
-        if b is None:
-            continue
-        for name in variants:
-            va, vb = _variant(a, name), _variant(b, name)
-            if va is None or vb is None:
-                continue
-            counts = [c + d for c, d in zip(counts, variant_pair_counts(va, vb))]
+    for a, b in pairs:
+        counts[2 * (not a) + (not b)] += 1
     return counts[0], counts[1], counts[2], counts[3]
 
 
-def variant_pair_counts(a: VariantResult, b: VariantResult) -> tuple[int, int, int, int]:
-    """(both, only a, only b, neither) over the trial indices both results hold.
+def variant_pairs(a: VariantResult, b: VariantResult) -> list[tuple[bool, bool]]:
+    """``(a succeeded, b succeeded)`` of every trial index both results hold.
 
     Raises:
         ConfigError: a trial index started from another seed on the two sides (the results
             were not evaluated with the same trial seed, so they do not pair).
     """
     other = {r.trial: r for r in b.records}
-    counts = [0, 0, 0, 0]
+    pairs = []
     for record in a.records:
         twin = other.get(record.trial)
         if twin is None:
@@ -247,18 +276,60 @@ def variant_pair_counts(a: VariantResult, b: VariantResult) -> tuple[int, int, i
                 f"trial {record.trial} of variant {a.name!r} started from seed {record.seed} in "
                 f"A and {twin.seed} in B: not the same trials (evaluate both with the same --seed)"
             )
-        counts[2 * (not record.success) + (not twin.success)] += 1
-    return counts[0], counts[1], counts[2], counts[3]
+        pairs.append((bool(record.success), bool(twin.success)))
+    return pairs
+
+
+def variant_pair_counts(a: VariantResult, b: VariantResult) -> tuple[int, int, int, int]:
+    """(both, only a, only b, neither) over the trial indices both results hold (raises as
+    :func:`variant_pairs`)."""
+    return _counts(variant_pairs(a, b))
+
+
+def compare_rows(
+    text: str,
+    better: Mapping[int, EvalResult],
+    worse: Mapping[int, EvalResult],
+    variants: Sequence[str],
+    paper_difference: float | None = None,
+) -> Verdict:
+    """Both intervals of ``better`` minus ``worse`` on ``variants``, as an unjudged
+    :class:`Verdict` (verdict ``not run`` when nothing pairs, else ``one seed`` or empty: the
+    caller judges the seed-level interval)."""
+    by_seed = paired_outcomes(better, worse, variants)
+    pairs = [p for seed in by_seed.values() for p in seed]
+    if not pairs:
+        return Verdict(text, NOT_RUN, paper_difference=paper_difference)
+    diff, lo, hi = paired_difference_interval(*_counts(pairs))
+    seed_interval = None
+    if len(by_seed) >= 2:
+        _, s_lo, s_hi = seed_bootstrap_interval(list(by_seed.values()))
+        seed_interval = (s_lo, s_hi)
+    return Verdict(
+        text,
+        ONE_SEED if seed_interval is None else "",
+        len(pairs),
+        diff,
+        (lo, hi),
+        paper_difference,
+        len(by_seed),
+        seed_interval,
+    )
 
 
 def judge(claim: Claim, results: Mapping[str, Mapping[int, EvalResult]]) -> Verdict:
-    """Judge ``claim`` on ``results`` (row label -> training seed -> evaluation result)."""
-    counts = paired_counts(
-        results.get(claim.better, {}), results.get(claim.worse, {}), claim.variants
+    """Judge ``claim`` on ``results`` (row label -> training seed -> evaluation result) by the
+    seed-level interval (module doc)."""
+    v = compare_rows(
+        claim.text,
+        results.get(claim.better, {}),
+        results.get(claim.worse, {}),
+        claim.variants,
+        claim.paper_difference,
     )
-    if not sum(counts):
-        return Verdict(claim.text, NOT_RUN, paper_difference=claim.paper_difference)
-    diff, lo, hi = paired_difference_interval(*counts)
+    if v.seed_interval is None:
+        return v
+    lo, hi = v.seed_interval
     paper = claim.paper_difference
     bar = 0.0 if paper is None else max(0.0, paper / 200)
     if lo > 0:
@@ -267,7 +338,7 @@ def judge(claim: Claim, results: Mapping[str, Mapping[int, EvalResult]]) -> Verd
         verdict = NOT_REPRODUCED
     else:
         verdict = INCONCLUSIVE
-    return Verdict(claim.text, verdict, sum(counts), diff, (lo, hi), paper)
+    return replace(v, verdict=verdict)
 
 
 def goal_verdicts(
@@ -298,13 +369,11 @@ def goal_verdicts(
             verdict = MET if 100 * gap >= -ID_TOLERANCE else NOT_MET
             out.append(Verdict(text, verdict, difference=gap))
             continue
-        text = f"AM + Aug above {ROW_TITLES[rival]} on {title}, outside the interval"
-        counts = paired_counts(proposal, results.get(rival, {}), (name,))
-        if not sum(counts):
-            out.append(Verdict(text, NOT_RUN))
-            continue
-        diff, lo, hi = paired_difference_interval(*counts)
-        out.append(Verdict(text, MET if lo > 0 else NOT_MET, sum(counts), diff, (lo, hi)))
+        text = f"AM + Aug above {ROW_TITLES[rival]} on {title}, outside the seed-level interval"
+        v = compare_rows(text, proposal, results.get(rival, {}), (name,))
+        if v.seed_interval is not None:
+            v = replace(v, verdict=MET if v.seed_interval[0] > 0 else NOT_MET)
+        out.append(v)
     return out
 
 
@@ -326,8 +395,9 @@ def proposal_differences(
     results: Mapping[str, Mapping[int, EvalResult]],
 ) -> dict[str, list[Verdict]]:
     """The proposal against every other row of ``experiment``, one variant at a time: rival row
-    label -> one :class:`Verdict` per variant, ``above`` / ``below`` when the paired interval
-    lies above / below 0, else ``level`` (``not run`` where a side has no trial of it).
+    label -> one :class:`Verdict` per variant, ``above`` / ``below`` when the seed-level interval
+    lies above / below 0, else ``level`` (``one seed`` where the rows share a single training
+    seed, ``not run`` where a side has no trial of it).
 
     Raises:
         ConfigError: ``experiment`` is not one of :data:`PROPOSAL_ROWS`.
@@ -341,40 +411,49 @@ def proposal_differences(
         text = f"{ROW_TITLES.get(proposal, proposal)} - {ROW_TITLES.get(rival, rival)}"
         verdicts = []
         for name in variants:
-            counts = paired_counts(results.get(proposal, {}), runs, (name,))
-            if not sum(counts):
-                verdicts.append(Verdict(text, NOT_RUN))
-                continue
-            diff, lo, hi = paired_difference_interval(*counts)
-            verdict = ABOVE if lo > 0 else BELOW if hi < 0 else LEVEL
-            verdicts.append(Verdict(text, verdict, sum(counts), diff, (lo, hi)))
+            v = compare_rows(text, results.get(proposal, {}), runs, (name,))
+            if v.seed_interval is not None:
+                lo, hi = v.seed_interval
+                v = replace(v, verdict=ABOVE if lo > 0 else BELOW if hi < 0 else LEVEL)
+            verdicts.append(v)
         out[rival] = verdicts
     return out
 
 
+#: How a table names the two intervals of :func:`difference_cell`.
+INTERVALS_HEADER = "[95 % trial-paired interval] {95 % seed-level interval}"
+
+
 def difference_cell(v: Verdict) -> str:
-    """``v``'s difference in points with its paired interval (``+81.7 [+68.0, +90.1]``); the
+    """``v``'s difference in points with its trial-paired interval (``+81.7 [+68.0, +90.1]``)
+    and, where it has one, its seed-level interval (``+81.7 [+68.0, +90.1] {+65.0, +96.7}``); the
     difference alone where it has no interval, ``-`` where it has none."""
     if v.difference is None:
         return "-"
     if v.interval is None:
         return f"{100 * v.difference:+.1f}"
     lo, hi = v.interval
-    return f"{100 * v.difference:+.1f} [{100 * lo:+.1f}, {100 * hi:+.1f}]"
+    cell = f"{100 * v.difference:+.1f} [{100 * lo:+.1f}, {100 * hi:+.1f}]"
+    if v.seed_interval is not None:
+        s_lo, s_hi = v.seed_interval
+        cell += f" {{{100 * s_lo:+.1f}, {100 * s_hi:+.1f}}}"
+    return cell
 
 
 def claims_table(verdicts: Sequence[Verdict]) -> str:
-    """Markdown table of verdicts: paper's difference, ours with its paired interval, verdict."""
+    """Markdown table of verdicts: paper's difference, ours with its trial-paired and
+    seed-level intervals, the pairs and seeds behind them, verdict."""
     lines = [
-        "| claim | paper (points) | ours (points) [95 % paired interval] | pairs | verdict |",
-        "|---|---|---|---|---|",
+        f"| claim | paper (points) | ours (points) {INTERVALS_HEADER} | pairs | seeds | verdict |",
+        "|---|---|---|---|---|---|",
     ]
     for v in verdicts:
         paper = v.paper_difference
         paper_cell = "-" if paper is None else f"{paper:+.1f}"
         ours = difference_cell(v)
         pairs = str(v.pairs) if v.pairs else "-"
-        lines.append(f"| {v.text} | {paper_cell} | {ours} | {pairs} | {v.verdict} |")
+        seeds = str(v.seeds) if v.seeds else "-"
+        lines.append(f"| {v.text} | {paper_cell} | {ours} | {pairs} | {seeds} | {v.verdict} |")
     return "\n".join(lines) + "\n"
 
 

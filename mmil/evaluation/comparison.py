@@ -27,7 +27,17 @@ from typing import Any
 
 from mmil.atomic import atomic_write, atomic_write_text
 from mmil.errors import CheckpointError
-from mmil.evaluation.claims import claims_for, claims_table, goal_verdicts, judge
+from mmil.evaluation.claims import (
+    ABOVE,
+    BELOW,
+    PROPOSAL_ROWS,
+    claims_for,
+    claims_table,
+    difference_cell,
+    goal_verdicts,
+    judge,
+    proposal_differences,
+)
 from mmil.evaluation.paper import (
     PAPER_DISTANCE_STRATA,
     PAPER_RESULTS,
@@ -372,6 +382,39 @@ def curve_chart(
     return atomic_write(path, lambda handle: handle.write(buffer.getvalue()))
 
 
+#: How a generated table explains its two intervals.
+INTERVALS_TEXT = (
+    "with its 95 % trial-paired interval in brackets (Bonett-Price: the trials' noise only) "
+    "and, over two training seeds or more, its 95 % seed-level interval in braces (a bootstrap "
+    "over the shared training seeds and their paired trials: the spread between training "
+    "runs too)."
+)
+
+
+def proposal_table(
+    experiment: str, variants: Sequence[str], results: Mapping[str, Mapping[int, EvalResult]]
+) -> str:
+    """Markdown: the proposal minus every other row of ``experiment`` on each variant (empty
+    when the experiment has no proposal row or nothing to compare)."""
+    if experiment not in PROPOSAL_ROWS or PROPOSAL_ROWS[experiment] not in results:
+        return ""
+    rows = []
+    for rival, verdicts in proposal_differences(experiment, variants, results).items():
+        cells = [
+            f"**{difference_cell(v)}**" if v.verdict in (ABOVE, BELOW) else difference_cell(v)
+            for v in verdicts
+        ]
+        seeds = max((v.seeds for v in verdicts), default=0)
+        rows.append(f"| {ROW_TITLES.get(rival, rival)} | {seeds or '-'} | " + " | ".join(cells))
+    if not rows:
+        return ""
+    header = " | ".join(VARIANT_TITLES.get(v, v) for v in variants)
+    return (
+        f"| minus | seeds | {header} |\n|---|---|" + "---|" * len(variants) + "\n"
+        + "\n".join(r + " |" for r in rows) + "\n"
+    )  # fmt: skip
+
+
 def render(records: ExperimentRecords, out: Path) -> dict[str, Path]:
     """Write ``<experiment>_<task>.md`` (table, strata, claims) and ``.png`` into ``out``."""
     experiment, task, variants = records.experiment, records.task, records.variants
@@ -389,16 +432,24 @@ def render(records: ExperimentRecords, out: Path) -> dict[str, Path]:
     )
     if verdicts:
         text += (
-            "\n## Claims\n\nPaired difference (better minus worse row) over the same trials, "
-            "with its 95 % interval (Bonett-Price). Reproduced: the interval is above 0; not "
-            "reproduced: it is below half the paper's difference; else inconclusive.\n\n"
-            + claims_table(verdicts)
+            "\n## Claims\n\nPaired difference (better minus worse row) over the same trials "
+            f"and training seeds, {INTERVALS_TEXT} The verdict reads the seed-level interval. "
+            "Reproduced: it is above 0; not reproduced: it is below half the paper's "
+            "difference; else inconclusive; one seed: the rows share one training seed, which "
+            "says nothing of the spread between runs.\n\n" + claims_table(verdicts)
         )
     if goals:
         text += (
-            "\n## Goal\n\nOut of distribution AM + Aug above the rival row with the paired "
+            "\n## Goal\n\nOut of distribution AM + Aug above the rival row with the seed-level "
             "interval above 0; in distribution within 5 points of the best row (rates pooled "
             "over seeds).\n\n" + claims_table(goals)
+        )
+    differences = proposal_table(experiment, variants, results)
+    if differences:
+        text += (
+            f"\n## {ROW_TITLES.get(PROPOSAL_ROWS[experiment], PROPOSAL_ROWS[experiment])} "
+            f"against every row\n\nThe proposal minus each other row, per variant (points), "
+            f"{INTERVALS_TEXT} Bold: the seed-level interval excludes 0.\n\n" + differences
         )
     curve = records.curve()
     if any(len(steps) > 1 for steps in curve.values()):

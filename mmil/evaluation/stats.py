@@ -121,3 +121,73 @@ def paired_difference_interval(
     centre = p_a_only - p_b_only
     half = z * math.sqrt((p_a_only + p_b_only - centre**2) / (n + 2))
     return (only_a - only_b) / n, max(-1.0, centre - half), min(1.0, centre + half)
+
+
+#: Resamples of :func:`seed_bootstrap_interval` (fixed, with a fixed generator seed, so that a
+#: table regenerated from the same records reads the same).
+BOOTSTRAP_RESAMPLES = 4000
+
+
+def seed_bootstrap_interval(
+    pairs_by_seed: Sequence[Sequence[tuple[bool, bool]]],
+    resamples: int = BOOTSTRAP_RESAMPLES,
+    level: float = 0.95,
+    seed: int = 0,
+) -> tuple[float, float, float]:
+    """Difference of two success rates over training seeds and paired trials, with an interval
+    that counts the spread between training runs, not only the trials' noise.
+
+    Each element of ``pairs_by_seed`` is one training seed: its paired trial outcomes
+    ``(a succeeded, b succeeded)``. A two-stage (hierarchical) bootstrap resamples the seeds
+    with replacement, then the paired trials within each drawn seed, and takes the percentile
+    interval of the pooled difference (the "cases bootstrap" of clustered data: A. C. Davison
+    and D. V. Hinkley, *Bootstrap Methods and their Application*, 1997, sec. 3.8; R. Agarwal
+    et al., "Deep Reinforcement Learning at the Edge of the Statistical Precipice", NeurIPS 2021,
+    bootstrap over runs). Where one training seed moves a row by 30 points, the interval is
+    that wide; :func:`paired_difference_interval` over the pooled trials would not be.
+
+    With two seeds the outer stage has three distinct draws, so the interval is rough (and, as
+    any bootstrap over few clusters, somewhat too narrow); one seed measures no spread between
+    runs at all, and the function refuses it.
+
+    Returns:
+        ``(difference, lo, hi)``: pooled rate of A minus rate of B (as measured) and the interval.
+
+    Raises:
+        ConfigError: fewer than two seeds, a seed without trials, or a bad ``level``/``resamples``.
+
+    Examples:
+        >>> same = [[(True, False)] * 9 + [(True, True)]] * 2
+        >>> d, lo, hi = seed_bootstrap_interval(same)
+        >>> round(d, 2), lo <= 0.9 <= hi
+        (0.9, True)
+        >>> d, lo, hi = seed_bootstrap_interval([[(True, False)] * 10, [(False, False)] * 10])
+        >>> round(d, 2), lo <= 0.0
+        (0.5, True)
+    """
+    import numpy as np
+
+    if len(pairs_by_seed) < 2:
+        raise ConfigError(
+            f"a seed-level interval needs at least two training seeds, got {len(pairs_by_seed)}"
+        )
+    if any(len(p) == 0 for p in pairs_by_seed):
+        raise ConfigError("every training seed needs at least one paired trial")
+    if not 0 < level < 1 or resamples < 100:
+        raise ConfigError(f"need 0 < level < 1 and resamples >= 100, got {level}, {resamples}")
+    rng = np.random.default_rng(seed)
+    diffs = [np.asarray(p, dtype=np.float64) @ np.array([1.0, -1.0]) for p in pairs_by_seed]
+    sizes = np.array([len(d) for d in diffs], dtype=np.float64)
+    # Inner stage: per seed, `resamples` bootstrap sums of its paired differences.
+    sums = np.stack(
+        [rng.multinomial(len(d), np.full(len(d), 1 / len(d)), size=resamples) @ d for d in diffs]
+    )  # [seeds, resamples]
+    k = len(diffs)
+    drawn = rng.integers(0, k, size=(resamples, k))  # outer stage: seeds with replacement
+    # A seed drawn twice gets two independent inner replicates, not one counted twice.
+    inner = rng.integers(0, resamples, size=(resamples, k))
+    pooled = sums[drawn, inner].sum(1) / sizes[drawn].sum(1)
+    alpha = (1 - level) / 2
+    lo, hi = np.quantile(pooled, [alpha, 1 - alpha])
+    total = float(sum(d.sum() for d in diffs) / sizes.sum())
+    return total, float(lo), float(hi)
