@@ -44,6 +44,7 @@ from mmil.evaluation.external import (
 from mmil.evaluation.input_masks import INPUT_MASKS
 from mmil.evaluation.rollout import BACKENDS
 from mmil.evaluation.scoring import evaluate
+from mmil.evaluation.trial_seeds import TRIAL_SETS
 from mmil.flags import add_dataclass_flags, collect_overrides
 from mmil.policies.actor import NOISE_MODES
 from mmil.policies.config import ROLLOUT_SAMPLERS, PolicyConfig
@@ -159,6 +160,13 @@ def build_parser() -> argparse.ArgumentParser:
         "exactly) or shared (one generator for all envs, as evaluations before this flag)",
     )
     parser.add_argument(
+        "--trials",
+        choices=tuple(TRIAL_SETS),
+        default=None,
+        help="named trials: test (--seed 0, the reported tables' initial states) or dev "
+        "(--seed 1000, where settings are chosen); default: --seed as given",
+    )
+    parser.add_argument(
         "--input-masks",
         choices=INPUT_MASKS,
         default="auto",
@@ -213,6 +221,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise ConfigError(f"--threads must be >= 0 (0: torch's default), got {args.threads}")
         if args.threads > 0:
             torch.set_num_threads(args.threads)
+        if args.trials is not None:
+            if args.seed not in (0, TRIAL_SETS[args.trials]):
+                raise ConfigError(
+                    f"--trials {args.trials} is --seed {TRIAL_SETS[args.trials]}, and --seed is "
+                    f"{args.seed}: give one of them"
+                )
+            args.seed = TRIAL_SETS[args.trials]
         env_fn, chosen = _environment(args, variants)
         result = evaluate(
             args.checkpoint,

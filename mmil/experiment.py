@@ -11,7 +11,8 @@ Rows per experiment (the paper's tables):
 
 - ``overall``: original, vib_h+aug, vib_f+aug, vib_hf+aug, am+aug;
 - ``viewpoints``: am+aug seeing in_hand (o_h, o_p), head (o_f, o_p) or both;
-- ``regions``: am only, aug only (original + fractal PixMix), am+aug.
+- ``regions``: am only, aug only (original + fractal PixMix), am+aug;
+- ``masking`` (beyond the paper): below.
 
 Each (row, training seed) is one training run in ``--runs-dir``, named after a hash of its
 resolved training config: the same config always maps to the same directory, and a run whose
@@ -24,6 +25,14 @@ intervals, and the paper's claims judged on paired trials, :mod:`mmil.evaluation
 ``.png``. A (row, seed) found in the ``.json`` is not trained or evaluated again, so a grid can
 be completed over several sittings; ``--render`` redraws the ``.md`` and ``.png`` from the
 ``.json`` alone.
+
+``--trials dev`` scores the same runs on the development trials instead (eval seed 1000,
+records under ``results/dev``): settings and recipes are chosen there, and the reported tables
+(``--trials test``, the default seed 0) are left untouched by the choices.
+
+Beyond the paper, ``masking`` (rows am+aug, am+aug-masked, am+mask, am+mask-gt) scores
+backgrounds masked at test time: the am+aug run with tracked masks in its rollouts, a run
+trained on masked backgrounds (``--aug mask``) with its tracked masks and with the simulator's.
 """
 
 from __future__ import annotations
@@ -39,6 +48,7 @@ from typing import Any
 from mmil.errors import ConfigError, run_cli
 from mmil.evaluation.comparison import comparison_table
 from mmil.evaluation.scoring import resolve_variants
+from mmil.evaluation.trial_seeds import TRIAL_SETS
 from mmil.experiment_plan import (  # noqa: F401  (the names users import from here)
     EXPERIMENTS,
     ROWS,
@@ -134,10 +144,18 @@ def build_parser() -> argparse.ArgumentParser:
         "--runs-dir", default="runs/experiments", help="where runs live (and are reused)"
     )
     parser.add_argument(
+        "--trials",
+        choices=tuple(TRIAL_SETS),
+        default=None,
+        help="named evaluation trials: test (eval seed 0, the reported tables; --out results) "
+        "or dev (eval seed 1000, where settings and recipes are chosen; --out results/dev). "
+        "Default: --eval-seed and --out as given",
+    )
+    parser.add_argument(
         "--out",
-        default="results",
+        default=None,
         help="folder of the records <experiment>_<task>.json, the .md table and the .png chart; "
-        "records found there are reused (default: results)",
+        "records found there are reused (default: results, results/dev for --trials dev)",
     )
     parser.add_argument(
         "--dry-run",
@@ -173,6 +191,16 @@ def main(argv: Sequence[str] | None = None, train_fn: Callable[[Any], Path] | No
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
 
     def body() -> int:
+        if args.trials is not None:
+            chosen = TRIAL_SETS[args.trials]
+            if args.eval_seed not in (0, chosen):
+                raise ConfigError(
+                    f"--trials {args.trials} is eval seed {chosen}, and --eval-seed is "
+                    f"{args.eval_seed}: give one of them"
+                )
+            args.eval_seed = chosen
+        if args.out is None:
+            args.out = "results/dev" if args.trials == "dev" else "results"
         if args.render:
             paths = render_experiment(args.experiment, args.task, Path(args.out))
             print(Path(paths["markdown"]).read_text())

@@ -131,7 +131,7 @@ def run_experiment(
             res = eval_fn(
                 run_dir,
                 variants=todo,
-                out=layout.eval_dir(run_dir) / ("" if own_masks else f"masks-{row.input_masks}"),
+                out=_eval_out(layout.eval_dir(run_dir), eval_seed, row.input_masks),
                 **_protocol(episodes, eval_seed, num_envs, max_steps),
                 **masks,
             )
@@ -168,6 +168,14 @@ def run_experiment(
         records = _save_record(records_path, records)
         render(records, out)
     return {} if dry_run else records.planned()
+
+
+def _eval_out(base: Path, eval_seed: int, input_masks: str) -> Path:
+    """Where one evaluation of a run writes its report: the run's eval folder for its own
+    masks on the test trials (seed 0, what the trainer's final evaluation writes), a subfolder
+    per other trial seed and per other test-time masks, so no evaluation overwrites another."""
+    out = base if eval_seed == 0 else base / f"trials-{eval_seed}"
+    return out if input_masks == "auto" else out / f"masks-{input_masks}"
 
 
 def _protocol(episodes: int, eval_seed: int, num_envs: int, max_steps: int | None) -> dict:
@@ -226,7 +234,7 @@ def _score_step(
     res = eval_fn(
         run_dir,
         variants=todo,
-        out=layout.curve_eval_dir(run_dir, step),
+        out=_eval_out(layout.curve_eval_dir(run_dir, step), eval_seed, "auto"),
         step=step,
         **_protocol(episodes, eval_seed, num_envs, max_steps),
     )

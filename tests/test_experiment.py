@@ -553,3 +553,25 @@ def test_masking_rows_evaluate_one_run_with_other_test_time_masks_apart(tmp_path
     assert set(results) == {"am+aug", "am+aug-masked", "am+mask", "am+mask-gt"}
     assert results["am+aug"][0].variant("id").successes == 4  # the trainer's own, reused
     assert len(trainer.configs) == 2  # one run per training, not per row
+
+
+def test_dev_trials_are_another_seed_with_records_and_reports_of_their_own(tmp_path):
+    trainer, evaluator = FakeTrainer(), FakeEvaluator()
+    argv = ["regions", "--task", PICK, "--preset", "smoke", "--rows", "am", "--trials", "dev"]
+    argv += ["--runs-dir", str(tmp_path / "runs"), "--variants", "id"]
+    import os
+
+    cwd = os.getcwd()
+    os.chdir(tmp_path)
+    try:
+        from unittest import mock
+
+        with mock.patch("mmil.experiment_runner.evaluate", evaluator):
+            assert main(argv, train_fn=trainer) == 0
+        assert (tmp_path / "results" / "dev" / f"regions_{PICK}.json").is_file()
+        assert not (tmp_path / "results" / f"regions_{PICK}.json").exists()
+        ((_, kwargs),) = evaluator.calls
+        assert kwargs["seed"] == 1000 and Path(kwargs["out"]).name == "trials-1000"
+        assert main([*argv, "--eval-seed", "7"], train_fn=trainer) == 2  # two trial sets named
+    finally:
+        os.chdir(cwd)

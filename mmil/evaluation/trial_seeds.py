@@ -22,6 +22,12 @@ from torchrl.envs import Transform
 
 from mmil.keys import EPISODE_SEED
 
+#: Named sets of initial states (base seeds of :func:`trial_seed`). ``test``: the trials of every
+#: reported table (``results/``); ``dev``: the development trials on which settings, betas and
+#: recipes are chosen (``results/dev/``), so that the reported trials stay untouched by the
+#: choices. The two share no initial state (the seed enters a hash).
+TRIAL_SETS: dict[str, int] = {"test": 0, "dev": 1000}
+
 
 def trial_seed(seed: int, variant: str, trial: int) -> int:
     """Deterministic 31-bit seed of trial ``trial`` of ``variant`` under base seed ``seed``.
