@@ -21,6 +21,7 @@ from mmil import run_dir as layout
 from mmil.atomic import ensure_writable_dir
 from mmil.errors import CheckpointError, ConfigError, check_choice
 from mmil.evaluation.comparison import ExperimentRecords, RunRecord, render
+from mmil.evaluation.input_masks import resolve_input_masks
 from mmil.evaluation.report import RESULTS_FILE
 from mmil.evaluation.results import EvalResult
 from mmil.evaluation.scoring import evaluate, resolve_variants
@@ -28,6 +29,7 @@ from mmil.experiment_plan import (
     EXPERIMENTS,
     ROWS,
     EvalFn,
+    Row,
     TrainFn,
     default_train,
     is_finished,
@@ -101,6 +103,10 @@ def run_experiment(
         run_dir = Path(cfg.run_dir)
         key = (row.label, seed, run_identity(cfg), episodes, eval_seed, None)
         record = records.find(key)
+        if record is None:
+            record = _twin_record(out, experiment, task, row, cfg, key)
+            if record is not None and not dry_run:
+                records = _save_record(records_path, records, record)
         have = {v.name for v in record.result.variants} if record is not None else set()
         missing = [n for n in names if n not in have]
         done = is_finished(run_dir, cfg.steps)
@@ -168,6 +174,33 @@ def run_experiment(
         records = _save_record(records_path, records)
         render(records, out)
     return {} if dry_run else records.planned()
+
+
+def _twin_record(
+    out: Path, experiment: str, task: str, row: Row, cfg: Any, key: tuple
+) -> RunRecord | None:
+    """The record of the same run under the same protocol in another experiment's records in
+    ``out`` (the ``am+aug`` of ``regions`` is the ``am+aug`` of ``overall`` and ``masking``),
+    relabelled for ``row``: one run is evaluated once, also after its run directory is gone.
+    Only for a row scored with the run's own test-time masks, and only a record scored with
+    the same masks."""
+    if row.input_masks != "auto":
+        return None
+    label, seed, identity, episodes, eval_seed, step = key
+    masks = resolve_input_masks("auto", cfg.aug)
+    for other in EXPERIMENTS:
+        path = ExperimentRecords.path(out, other, task)
+        if other == experiment or not path.is_file():
+            continue
+        for found in ExperimentRecords.load(path).runs:
+            if (
+                found.key()[1:] == (seed, identity, episodes, eval_seed, step)
+                and found.result.input_masks == masks
+            ):
+                log.info("%s seed %d: the record of %s's %s", label, seed, other, found.row)
+                found.result.method = label
+                return replace(found, row=label)
+    return None
 
 
 def _eval_out(base: Path, eval_seed: int, input_masks: str) -> Path:

@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from mmil.errors import ConfigError, UnknownVariantError
+from mmil.evaluation.comparison import ExperimentRecords
 from mmil.evaluation.results import EpisodeRecord, EvalResult, VariantResult
 from mmil.experiment import (
     ROWS,
@@ -575,3 +576,24 @@ def test_dev_trials_are_another_seed_with_records_and_reports_of_their_own(tmp_p
         assert main([*argv, "--eval-seed", "7"], train_fn=trainer) == 2  # two trial sets named
     finally:
         os.chdir(cwd)
+
+
+def test_a_run_measured_by_another_experiment_is_not_evaluated_again(tmp_path):
+    trainer, evaluator = FakeTrainer(), FakeEvaluator()
+    run_experiment("regions", PICK, **_kwargs(tmp_path, trainer, evaluator, variants=["id"]))
+    evaluator.calls.clear()
+    results = run_experiment(
+        "masking", PICK, **_kwargs(tmp_path, trainer, evaluator, variants=["id"])
+    )
+    scored = {(Path(c).name.split("-s0-")[0], kw.get("input_masks")) for c, kw in evaluator.calls}
+    # regions' am+aug stands in for masking's am+aug; its masked rollouts are new, and so is
+    # the am+mask run with both of its masks.
+    assert scored == {
+        (f"{PICK}-am_aug", "tracked"),
+        (f"{PICK}-am_mask", None),
+        (f"{PICK}-am_mask", "gt"),
+    }
+    twin = results["am+aug"][0]
+    assert twin.method == "am+aug" and twin.variant("id").episodes == 4
+    saved = ExperimentRecords.load(tmp_path / "results" / f"masking_{PICK}.json")
+    assert {r.row for r in saved.runs} == {"am+aug", "am+aug-masked", "am+mask", "am+mask-gt"}
