@@ -9,8 +9,15 @@ README has them) it writes the grid's progress, drawn from the records
 which of the grid's seeds (:data:`GRID_SEEDS`) each row still lacks; between
 ``<!-- claims:begin -->`` and ``<!-- claims:end -->`` the paper's claims judged on all the
 records (:data:`mmil.evaluation.claims.PAPER_CLAIMS`, training seeds pooled) and, per task, the
-proposal against every other row of each experiment on every variant. ``--check`` only reports
-whether the README is up to date (exit 1 when it is not).
+proposal against every other row of each experiment on every variant. A number in the prose is
+written as a fact, ``<!-- fact:NAME -->VALUE<!-- /fact -->``, and VALUE is recomputed from the
+records (:func:`fact`): ``rate:EXPERIMENT:TASK:ROW:VARIANT`` (the row's rate pooled over its
+training seeds, %), ``diff:EXPERIMENT:TASK:ROW_A:ROW_B:VARIANT`` (A minus B with both intervals,
+:func:`mmil.evaluation.claims.difference_cell`), ``seeds:EXPERIMENT:TASK:ROW`` and
+``file:RESULTS.json:VARIANT`` (one evaluation's rate, %) and ``spread`` (the largest
+difference between two training seeds of one row on one variant).
+``--check`` only reports whether the README is up to date (exit 1 when it is not, also when a
+fact names a row, variant or seed the records lack).
 
 Usage::
 
@@ -20,12 +27,14 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 from pathlib import Path
 
 from mmil.envs import TASKS
 
 from mmil.atomic import atomic_write_text
+from mmil.errors import MmilError
 from mmil.evaluation.claims import (
     ABOVE,
     BELOW,
@@ -33,12 +42,14 @@ from mmil.evaluation.claims import (
     NOT_RUN,
     PAPER_CLAIMS,
     PROPOSAL_ROWS,
+    compare_rows,
     difference_cell,
     judge,
     proposal_differences,
 )
 from mmil.evaluation.comparison import ExperimentRecords
 from mmil.evaluation.paper import ROW_TITLES, VARIANT_TITLES
+from mmil.evaluation.results import EvalResult, VariantResult
 from mmil.experiment_plan import EXPERIMENTS, ROWS
 
 BEGIN, END = "<!-- results:begin -->", "<!-- results:end -->"
@@ -46,7 +57,7 @@ RUNS_BEGIN, RUNS_END = "<!-- runs:begin -->", "<!-- runs:end -->"
 CLAIMS_BEGIN, CLAIMS_END = "<!-- claims:begin -->", "<!-- claims:end -->"
 
 #: The training seeds of the full grid (the README's loop runs ``--seeds 0,1``).
-GRID_SEEDS: tuple[int, ...] = (0, 1)
+GRID_SEEDS: tuple[int, ...] = (0, 1, 2, 3)
 
 
 def section(path: Path) -> str:
@@ -182,6 +193,76 @@ def render_claims(records: Records) -> str:
     return "\n\n".join([CLAIMS_BEGIN, *parts, CLAIMS_END])
 
 
+FACT = re.compile(r"<!-- fact:([^ ]+) -->(.*?)<!-- /fact -->", re.S)
+
+
+def _pooled(records: Records, experiment: str, task: str, row: str) -> dict[int, EvalResult]:
+    rec = records.get((experiment, task))
+    by_seed = rec.planned().get(row, {}) if rec is not None else {}
+    if not by_seed:
+        raise SystemExit(f"fact: the records have no row {row!r} of {experiment} on {task}")
+    return by_seed
+
+
+def seed_spread(records: Records) -> tuple[float, str]:
+    """The largest difference in points between two training seeds of one row on one variant,
+    and where: ``(33.3, "viewpoints pick_bottle_from_shelf in_hand on ood_shelf")``."""
+    best, where = 0.0, "-"
+    for (experiment, task), rec in records.items():
+        for row, by_seed in rec.planned().items():
+            for name in rec.variants:
+                rates = [v.rate for res in by_seed.values() for v in res.variants if v.name == name]
+                if len(rates) > 1 and 100 * (max(rates) - min(rates)) > best:
+                    best = 100 * (max(rates) - min(rates))
+                    where = f"{experiment} {task} {row} on {name}"
+    return best, where
+
+
+def fact(name: str, records: Records) -> str:
+    """The value of fact ``name`` (module doc) drawn from ``records``.
+
+    Raises:
+        SystemExit: an unknown fact, or one that names what the records lack.
+    """
+    kind, *args = name.split(":")
+    if kind == "rate" and len(args) == 4:
+        experiment, task, row, variant = args
+        pooled = VariantResult.pooled(variant, _pooled(records, *args[:3]).values())
+        if not pooled.episodes:
+            raise SystemExit(f"fact {name!r}: row {row!r} has no trial of {variant!r}")
+        return f"{100 * pooled.rate:.1f}"
+    if kind == "diff" and len(args) == 5:
+        experiment, task, a, b, variant = args
+        v = compare_rows(
+            "", _pooled(records, experiment, task, a), _pooled(records, experiment, task, b),
+            (variant,),
+        )  # fmt: skip
+        if v.difference is None:
+            raise SystemExit(f"fact {name!r}: {a!r} and {b!r} share no trial of {variant!r}")
+        return difference_cell(v)
+    if kind == "seeds" and len(args) == 3:
+        return ", ".join(map(str, sorted(_pooled(records, *args))))
+    if kind == "file" and len(args) == 2:
+        path, variant = args
+        try:
+            return f"{100 * EvalResult.load_json(Path(path)).variant(variant).rate:.1f}"
+        except MmilError as exc:
+            raise SystemExit(f"fact {name!r}: {exc}") from exc
+    if kind == "spread" and not args:
+        return f"{seed_spread(records)[0]:.1f}"
+    raise SystemExit(
+        f"unknown fact {name!r}; valid: rate:E:T:ROW:VARIANT, diff:E:T:A:B:VARIANT, "
+        "seeds:E:T:ROW, file:RESULTS.json:VARIANT, spread"
+    )
+
+
+def fill_facts(readme: str, records: Records) -> str:
+    """``readme`` with every fact's value recomputed from ``records``."""
+    return FACT.sub(
+        lambda m: f"<!-- fact:{m.group(1)} -->{fact(m.group(1), records)}<!-- /fact -->", readme
+    )
+
+
 def update(readme: str, region: str, begin: str = BEGIN, end_marker: str = END) -> str:
     """``readme`` with the text between its markers replaced by ``region``."""
     start, end = readme.find(begin), readme.find(end_marker)
@@ -198,12 +279,13 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     old = args.readme.read_text()
     new = update(old, render(args.results))
-    if RUNS_BEGIN in new or CLAIMS_BEGIN in new:
+    if RUNS_BEGIN in new or CLAIMS_BEGIN in new or FACT.search(new):
         records = load_records(args.results)
         if RUNS_BEGIN in new:
             new = update(new, render_progress(records), RUNS_BEGIN, RUNS_END)
         if CLAIMS_BEGIN in new:
             new = update(new, render_claims(records), CLAIMS_BEGIN, CLAIMS_END)
+        new = fill_facts(new, records)
     if args.check:
         print("README tables are up to date" if new == old else "README tables are stale")
         return int(new != old)

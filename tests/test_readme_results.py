@@ -89,7 +89,9 @@ def test_the_grid_progress_is_drawn_from_the_records(tmp_path):
         "AM (seeds 0, 1), its step curve at 1k/3k (seed 0); "
         "AM + Aug (proposal) (seed 0), its step curve at 1k/3k (seed 0)"
     )
-    assert missing == "Aug (seeds 0, 1); AM + Aug (proposal) (seed 1) |"
+    assert missing == (
+        "AM (seeds 2, 3); Aug (seeds 0, 1, 2, 3); AM + Aug (proposal) (seeds 1, 2, 3) |"
+    )
     assert "old" not in text and text.endswith("end\n")
     assert readme_results.main([*args, "--check"]) == 0
     # A new record lands: the README is stale until it is rendered again.
@@ -134,3 +136,25 @@ def test_the_claims_are_judged_on_the_records(tmp_path):
         ["AM + Aug (proposal) - Aug", "-", "-"],  # Aug has no record
     ]
     assert "\nold\n" not in text
+
+
+def test_facts_in_the_prose_are_recomputed_from_the_records_and_checked(tmp_path):
+    readme, results = _setup(tmp_path)
+    _regions_records(results)
+    text = readme.read_text()
+    readme.write_text(
+        text + "AM scores <!-- fact:rate:regions:pick_bottle_from_shelf:am:id -->99<!-- /fact --> %"
+        " at seeds <!-- fact:seeds:regions:pick_bottle_from_shelf:am --><!-- /fact -->.\n"
+    )
+    args = ["--readme", str(readme), "--results", str(results)]
+    assert readme_results.main([*args, "--check"]) == 1  # 99 is not what the records say
+    assert readme_results.main(args) == 0
+    filled = readme.read_text()
+    records = readme_results.load_records(results)
+    rate = readme_results.fact("rate:regions:pick_bottle_from_shelf:am:id", records)
+    assert f"-->{rate}<!--" in filled and "-->0, 1<!--" in filled
+    assert readme_results.main([*args, "--check"]) == 0
+    with pytest.raises(SystemExit, match="unknown fact"):
+        readme_results.fact("rates:x", records)
+    with pytest.raises(SystemExit, match="no row 'vib_h'"):
+        readme_results.fact("rate:regions:pick_bottle_from_shelf:vib_h:id", records)
