@@ -40,6 +40,7 @@ from mmil.errors import ConfigError, run_cli
 from mmil.eval import add_trial_flags
 from mmil.evaluation.gradcam import gradcam
 from mmil.evaluation.loading import load_for_evaluation
+from mmil.evaluation.input_masks import InputMasking, resolve_input_masks
 from mmil.evaluation.rollout import worker_env
 from mmil.evaluation.scoring import resolve_variants
 from mmil.evaluation.trial_seeds import trial_seed
@@ -146,6 +147,12 @@ def _strip(
     }
     if max_steps is not None:
         kwargs["max_steps"] = max_steps
+    # A run trained on masked backgrounds is replayed as it was evaluated: masked, tracked.
+    masks = resolve_input_masks("auto", loaded.aug)
+    masking = None
+    if masks != "none":
+        masking = InputMasking(masks, loaded.task, loaded.detector, loaded.tracker)
+        kwargs["masks"] = True
     env = worker_env(
         make_env,
         kwargs,
@@ -153,6 +160,7 @@ def _strip(
         f"attribution/{variant}",
         loaded.crop,
         CAMERAS,
+        masking,
     )
     actor = ChunkedActor(loaded.policy, seed=seed)
     generator = torch.Generator().manual_seed(seed)
