@@ -39,8 +39,8 @@ from mmil.devices import resolve_device
 from mmil.errors import ConfigError, run_cli
 from mmil.eval import add_trial_flags
 from mmil.evaluation.gradcam import gradcam
-from mmil.evaluation.loading import load_for_evaluation
 from mmil.evaluation.input_masks import InputMasking, resolve_input_masks
+from mmil.evaluation.loading import load_for_evaluation
 from mmil.evaluation.rollout import worker_env
 from mmil.evaluation.scoring import resolve_variants
 from mmil.evaluation.trial_seeds import trial_seed
