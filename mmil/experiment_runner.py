@@ -317,7 +317,8 @@ def _save_record(
             if path.is_file()
             else ExperimentRecords(records.experiment, records.task)
         )
-        current.variants, current.plan = records.variants, records.plan
+        current.variants = records.variants
+        current.merge_plan(records.plan)
         if record is not None:
             current.put(record)
         current.save(path)

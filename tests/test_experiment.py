@@ -213,16 +213,16 @@ def test_default_train_resumes_a_run_that_was_stopped(tmp_path, monkeypatch):
 
 
 def _kwargs(tmp_path, trainer, evaluator, **extra):
-    return dict(
-        preset="smoke",
-        seeds=[0],
-        episodes=4,
-        runs_dir=tmp_path / "runs",
-        out=tmp_path / "results",
-        train_fn=trainer,
-        eval_fn=evaluator,
+    return {
+        "preset": "smoke",
+        "seeds": [0],
+        "episodes": 4,
+        "runs_dir": tmp_path / "runs",
+        "out": tmp_path / "results",
+        "train_fn": trainer,
+        "eval_fn": evaluator,
         **extra,
-    )
+    }
 
 
 def test_records_in_out_are_reused_even_without_the_run_dirs(tmp_path):
@@ -597,3 +597,20 @@ def test_a_run_measured_by_another_experiment_is_not_evaluated_again(tmp_path):
     assert twin.method == "am+aug" and twin.variant("id").episodes == 4
     saved = ExperimentRecords.load(tmp_path / "results" / f"masking_{PICK}.json")
     assert {r.row for r in saved.runs} == {"am+aug", "am+aug-masked", "am+mask", "am+mask-gt"}
+
+
+def test_running_another_seed_keeps_the_seeds_already_planned(tmp_path):
+    trainer, evaluator = FakeTrainer(), FakeEvaluator()
+    run_experiment("regions", PICK, **_kwargs(tmp_path, trainer, evaluator, seeds=[0, 1]))
+    results = run_experiment("regions", PICK, **_kwargs(tmp_path, trainer, evaluator, seeds=[2]))
+    assert all(sorted(by_seed) == [0, 1, 2] for by_seed in results.values())
+    saved = ExperimentRecords.load(tmp_path / "results" / f"regions_{PICK}.json")
+    assert [(row, seed) for row, seed, _ in saved.plan] == [
+        (row, seed) for row in ("am", "aug", "am+aug") for seed in (0, 1, 2)
+    ]
+    # A changed config names another run for the same row and seed: it replaces that entry.
+    run_experiment(
+        "regions", PICK, **_kwargs(tmp_path, trainer, evaluator, seeds=[2], overrides={"lr": 1e-3})
+    )
+    saved = ExperimentRecords.load(tmp_path / "results" / f"regions_{PICK}.json")
+    assert len(saved.plan) == 9 and len({i for _, _, i in saved.plan}) == 9

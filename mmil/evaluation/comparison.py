@@ -127,6 +127,20 @@ class ExperimentRecords:
         """Add ``record``, replacing one with the same key."""
         self.runs = [r for r in self.runs if r.key() != record.key()] + [record]
 
+    def merge_plan(self, plan: Sequence[tuple[str, int, str]]) -> None:
+        """Take ``plan`` (one invocation's (row, seed, identity) entries) into the plan: an entry
+        replaces the one of the same row and seed (a changed config names another run), the
+        rows and seeds it does not name stay planned, so an experiment run for seed 2 alone
+        keeps seeds 0 and 1 in the table. Rows keep the order of their first appearance, seeds
+        within a row ascend."""
+        entries = {(row, seed): identity for row, seed, identity in self.plan}
+        entries.update({(row, seed): identity for row, seed, identity in plan})
+        order = list(dict.fromkeys([row for row, _, _ in self.plan] + [row for row, _, _ in plan]))
+        self.plan = sorted(
+            ((row, seed, identity) for (row, seed), identity in entries.items()),
+            key=lambda e: (order.index(e[0]), e[1]),
+        )
+
     def planned(self) -> dict[str, dict[int, EvalResult]]:
         """Row label -> training seed -> result, for the planned rows that have a record, in
         plan order (rows without any record are present and empty)."""
