@@ -83,7 +83,9 @@ def _geom(
     bits: tuple[int, int],
     **kw: object,
 ) -> mujoco.MjsGeom:
-    geom = body.add_geom(name=name, type=kind, size=list(size), rgba=list(rgba), **kw)
+    # Padded to three values: MjSpec before mujoco 3.3.1 refuses a shorter size.
+    size3 = [*size, *[0.0] * (3 - len(size))]
+    geom = body.add_geom(name=name, type=kind, size=size3, rgba=list(rgba), **kw)
     geom.contype, geom.conaffinity = bits
     geom.group = ROBOT_GEOM_GROUP
     return geom
@@ -184,6 +186,22 @@ def _add_hand(wrist: mujoco.MjsBody) -> None:
         )  # fmt: skip
 
 
+def _position_servo(act: mujoco.MjsActuator, kp: float, dampratio: float = 1.0) -> None:
+    """A position servo of gain ``kp`` and damping ratio ``dampratio``.
+
+    ``MjsActuator.set_to_position`` does this since mujoco 3.3.1; before it (mujoco 3.3.0, which
+    the metaworld extra installs) the same parameters are written by hand: affine bias
+    ``-kp * q``, and a positive ``biasprm[2]``, which the compiler reads as a damping ratio.
+    """
+    if hasattr(act, "set_to_position"):
+        act.set_to_position(kp=kp, dampratio=dampratio)
+        return
+    act.gaintype = mujoco.mjtGain.mjGAIN_FIXED
+    act.biastype = mujoco.mjtBias.mjBIAS_AFFINE
+    act.gainprm[0] = kp
+    act.biasprm[0], act.biasprm[1], act.biasprm[2] = 0.0, -kp, dampratio
+
+
 def _add_actuators(spec: mujoco.MjSpec) -> None:
     # (target, kp, force limit): stiff enough for ~2 mm tracking with gravcomp on the arm.
     gains = {
@@ -201,26 +219,28 @@ def _add_actuators(spec: mujoco.MjSpec) -> None:
     }
     for joint, (kp, force) in gains.items():
         act = spec.add_actuator(name=joint, target=joint, trntype=mujoco.mjtTrn.mjTRN_JOINT)
-        act.set_to_position(kp=kp, dampratio=1.0)
+        _position_servo(act, kp)
         act.forcelimited, act.forcerange = True, [-force, force]
     # One actuator closes both fingers through their mean (a tendon) while an equality keeps them
     # symmetric: ~25 N of grip, enough for the pads' friction to hold the bottle.
     split = spec.add_tendon(name="hand_split")
     for joint in FINGER_JOINTS:
         split.wrap_joint(joint, 0.5)
-    spec.add_equality(
+    couple = spec.add_equality(
         name="finger_couple",
         type=mujoco.mjtEq.mjEQ_JOINT,
         objtype=mujoco.mjtObj.mjOBJ_JOINT,
         name1=FINGER_JOINTS[0],
         name2=FINGER_JOINTS[1],
-        data=[0, 1, 0, 0, 0] + [0] * 7,
         solref=[0.005, 1.0],
     )
+    # q1 = q2: the polynomial's linear coefficient. Set in place, as the length of ``data`` is
+    # mujoco's (11 values in 3.3.0, 12 later).
+    couple.data[:5] = [0, 1, 0, 0, 0]
     grip = spec.add_actuator(
         name="gripper", target="hand_split", trntype=mujoco.mjtTrn.mjTRN_TENDON
     )
-    grip.set_to_position(kp=1500.0, dampratio=1.0)
+    _position_servo(grip, 1500.0)
     grip.ctrllimited, grip.ctrlrange = True, list(FINGER_RANGE)
     grip.forcelimited, grip.forcerange = True, [-25.0, 25.0]
 

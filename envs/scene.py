@@ -68,6 +68,15 @@ def _add_material(spec: mujoco.MjSpec, name: str, tex: Texture, repeat: tuple[fl
     return material
 
 
+# A directional light: ``type`` since mujoco 3.3.1, the ``directional`` flag before (mujoco 3.3.0
+# is what the metaworld extra installs).
+_DIRECTIONAL: dict[str, object] = (
+    {"type": mujoco.mjtLightType.mjLIGHT_DIRECTIONAL}
+    if hasattr(mujoco, "mjtLightType")
+    else {"directional": True}
+)
+
+
 def _add_settings(spec: mujoco.MjSpec, light: float, light_rgb=(1.0, 1.0, 1.0)) -> None:
     spec.option.timestep = TIMESTEP
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
@@ -85,7 +94,7 @@ def _add_settings(spec: mujoco.MjSpec, light: float, light_rgb=(1.0, 1.0, 1.0)) 
     world = spec.worldbody
     world.add_light(
         name="sun", pos=[0, 0, 3], dir=[0, 0, -1], diffuse=[light * c for c in light_rgb],
-        type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL, castshadow=False,
+        castshadow=False, **_DIRECTIONAL,
     )  # fmt: skip
     world.add_light(
         name="fill", pos=[1, 1, 2.5], dir=[-0.3, -0.3, -1], diffuse=[0.3] * 3, castshadow=False
@@ -162,7 +171,8 @@ def _free_body(spec: mujoco.MjSpec, name: str, index: int) -> mujoco.MjsBody:
 
 def _object_geom(body: mujoco.MjsBody, name: str, shape: str, size, rgba, mass: float, **kw):
     geom = body.add_geom(
-        name=name, type=_SHAPES[shape], size=list(size), rgba=list(rgba), mass=mass, condim=4,
+        name=name, type=_SHAPES[shape], size=[*size, *[0.0] * (3 - len(size))], rgba=list(rgba),
+        mass=mass, condim=4,
         friction=[1.0, 0.01, 0.001], **kw,
     )  # fmt: skip
     _set_world_contact(geom)
