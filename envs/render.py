@@ -29,6 +29,7 @@ from mmil.errors import SimulationError
 
 # Comparing the type channel with this int, not the enum, is ~500x faster.
 _GEOM = int(mujoco.mjtObj.mjOBJ_GEOM)
+_SITE = int(mujoco.mjtObj.mjOBJ_SITE)
 _TASK, _ROBOT = 1, 2
 
 
@@ -44,6 +45,8 @@ class CameraRig:
         robot_geoms: geom ids of the robot.
         masks: also render the segment pass the masks come from (else the masks are None, which
             saved about 35 % of the rendering time at 128x96 in ``benchmarks/env_step.py``).
+        task_sites: site ids drawn as task objects too (a goal marker that is a site, not a geom,
+            as Meta-World's).
 
     Examples:
         >>> from mmil.envs.scene import build_scene
@@ -64,6 +67,7 @@ class CameraRig:
         task_geoms: np.ndarray,
         robot_geoms: np.ndarray,
         masks: bool = True,
+        task_sites: np.ndarray | None = None,
     ) -> None:
         self.model, self.cameras = model, cameras
         self.height, self.width, self.masks = height, width, masks
@@ -71,6 +75,9 @@ class CameraRig:
         self._labels = np.zeros(model.ngeom + 1, dtype=np.uint8)
         self._labels[np.asarray(task_geoms) + 1] = _TASK
         self._labels[np.asarray(robot_geoms) + 1] = _ROBOT
+        self._site_labels = np.zeros(model.nsite + 1, dtype=np.uint8)
+        if task_sites is not None:
+            self._site_labels[np.asarray(task_sites, dtype=int) + 1] = _TASK
         self._gl: mujoco.GLContext | None = None
         self._context: mujoco.MjrContext | None = None
         self._scene = mujoco.MjvScene(model, maxgeom=10_000)
@@ -124,6 +131,8 @@ class CameraRig:
         for geom in scene.geoms[: scene.ngeom]:
             if geom.segid >= 0 and geom.objtype == _GEOM:
                 by_colour[geom.segid + 1] = self._labels[geom.objid + 1]
+            elif geom.segid >= 0 and geom.objtype == _SITE:
+                by_colour[geom.segid + 1] = self._site_labels[geom.objid + 1]
         if scene.ngeom < 255:
             colour = pixels[..., 0]
         else:

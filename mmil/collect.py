@@ -3,6 +3,7 @@
 Usage::
 
     python -m mmil.collect --task pick_bottle_from_shelf --variant id --episodes 50 --seed 0
+    python -m mmil.collect --env mmil.envs.metaworld:make_env --task pick-place-v3 --episodes 50
 
 Episode ``i`` is the env episode of seed :func:`mmil.data.collection.episode_seed` ``(seed, i, attempt)``; a
 failed expert episode is tried again with the next attempt's seed, and running the same command
@@ -56,6 +57,13 @@ def _parser() -> argparse.ArgumentParser:
         default=DEFAULT_MAX_ATTEMPTS,
         help="seeds tried per episode before giving up",
     )
+    p.add_argument(
+        "--env",
+        default=None,
+        metavar="PKG.MODULE:FACTORY",
+        help="collect from another environment with a scripted expert instead of the built-in "
+        "simulator, e.g. mmil.envs.metaworld:make_env (with a Meta-World --task)",
+    )
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     return p  # fmt: skip
 
@@ -71,7 +79,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         dataset = collect(
             args.task, args.variant, episodes=args.episodes, seed=args.seed, out=args.out,
             image_size=args.image_size, max_attempts=args.max_attempts,
-            progress=not args.no_progress,
+            progress=not args.no_progress, env=args.env,
         )  # fmt: skip
         print(f"{dataset} in {time.perf_counter() - start:.1f} s")
         return 0

@@ -8,13 +8,22 @@ expert fails, the episode is discarded and tried again with the next attempt's s
 already stored are kept, and collection continues with the next episode index, so an interrupted
 run followed by a resume yields exactly the dataset of an uninterrupted run. The command line is
 ``python -m mmil.collect``.
+
+``env=`` (``--env package.module:FACTORY``) collects from another environment instead of the
+built-in simulator, e.g. ``mmil.envs.metaworld:make_env`` (Meta-World). The factory is called with
+those of ``task``, ``variant`` and ``image_size`` it accepts and returns a TorchRL env with mmil's
+keys that also has ``scripted_expert()`` (an object with ``reset(env)`` and ``act(env, td)``, as
+:class:`~mmil.envs.experts.Expert`), ``max_steps`` and ``control_hz``. It checks the task and
+variant names itself.
 """
 
 from __future__ import annotations
 
+import inspect
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -30,6 +39,10 @@ from mmil.envs import make_env
 from mmil.envs.experts import Expert, ExpertPolicy, make_expert
 from mmil.envs.variants import get_variant
 from mmil.errors import ConfigError, DatasetError, ExpertError
+from mmil.specs import import_object
+
+#: Keywords an ``env=`` factory may accept; it gets those its signature names (all with ``**kw``).
+ENV_FACTORY_KEYWORDS: tuple[str, ...] = ("task", "variant", "image_size")
 
 DEFAULT_TASK = "pick_bottle_from_shelf"
 DEFAULT_VARIANT = "id"
@@ -92,20 +105,23 @@ def collect(
     image_size: Sequence[int] = DEFAULT_IMAGE_SIZE,
     max_attempts: int = DEFAULT_MAX_ATTEMPTS,
     progress: bool = True,
+    env: str | None = None,
 ) -> DemoDataset:
     """Collect (or finish collecting) ``episodes`` expert demonstrations and return the dataset.
 
     If ``out`` already holds at least ``episodes`` episodes of this task, variant and image size,
     nothing is simulated (the training CLI relies on this to collect only when data is missing).
+    ``env``: a ``package.module:FACTORY`` of another environment (module docstring).
 
     Raises:
         UnknownTaskError, UnknownVariantError: listing the valid names.
-        ConfigError: a negative seed.
+        ConfigError: a negative seed; an ``env`` that does not import or has no scripted expert.
         OutputPathError: ``out`` is a file or cannot be created or written.
         DatasetError: ``out`` holds a dataset of another task, variant or image size.
         ExpertError: an episode failed on all ``max_attempts`` seeds (stored episodes are kept).
     """
-    variant_name = get_variant(task, variant).name  # validates both names
+    # The built-in simulator's names are checked here, an outside env's by its factory (below).
+    variant_name = get_variant(task, variant).name if env is None else str(variant)
     image_size = (int(image_size[0]), int(image_size[1]))
     if episodes < 1 or max_attempts < 1:
         raise DatasetError(f"episodes ({episodes}) and max_attempts ({max_attempts}) must be >= 1")
@@ -121,13 +137,17 @@ def collect(
             return load_demos(out)
         check_same_dataset(out, found, wanted)  # appending: the seed must match as well
     ensure_writable_dir(out, "dataset folder --out")
-    env = make_env(task, variant, image_size=image_size)
-    expert = make_expert(task)
+    spec = env
+    if spec is None:
+        env = make_env(task, variant, image_size=image_size)
+        expert = make_expert(task)
+    else:
+        env, expert = _external_env(spec, task, variant, image_size)
     max_steps = int(env.max_steps)
-    header = DemoMeta(
-        task, variant_name, image_size, float(env.control_hz), int(seed),
-        extra={"expert": type(expert).__name__, "max_steps": max_steps, "failed_attempts": []},
-    )  # fmt: skip
+    extra = {"expert": type(expert).__name__, "max_steps": max_steps, "failed_attempts": []}
+    if spec is not None:
+        extra["env"] = spec
+    header = DemoMeta(task, variant_name, image_size, float(env.control_hz), int(seed), extra=extra)
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # rendering and IK are single-threaded; torch threads only contend
     writer = None
@@ -154,6 +174,32 @@ def collect(
         env.close()
         torch.set_num_threads(threads)
     return load_demos(out)
+
+
+def _external_env(spec: str, task: str, variant: str, image_size: tuple[int, int]) -> tuple:
+    """The env ``spec``'s factory builds and its scripted expert."""
+    factory = import_object(spec, "--env")
+    if not callable(factory):
+        raise ConfigError(f"--env {spec!r} is a {type(factory).__name__}, not a factory")
+    offered: dict[str, Any] = {"task": task, "variant": variant, "image_size": image_size}
+    try:
+        params = inspect.signature(factory).parameters.values()
+    except (TypeError, ValueError):
+        params = []
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params):
+        accepted = set(ENV_FACTORY_KEYWORDS)
+    else:
+        accepted = {p.name for p in params if p.name in ENV_FACTORY_KEYWORDS}
+    env = factory(**{k: v for k, v in offered.items() if k in accepted})
+    missing = [a for a in ("scripted_expert", "max_steps", "control_hz") if not hasattr(env, a)]
+    if missing:
+        env.close()
+        raise ConfigError(
+            f"--env {spec!r} built a {type(env).__name__} without {', '.join(missing)}: "
+            "collection needs an env with scripted_expert(), max_steps and control_hz "
+            "(e.g. mmil.envs.metaworld:make_env)"
+        )
+    return env, env.scripted_expert()
 
 
 def _collect_one(
