@@ -75,6 +75,9 @@ CAMERAS: dict[str, str] = {"scene": "mmil_scene", "gripper": "gripperPOV"}
 SCENE_CAMERA_POS = np.array([0.7, 0.35, 0.45])
 SCENE_CAMERA_TARGET = np.array([0.0, 0.7, 0.05])
 SCENE_CAMERA_FOVY = 45.0
+#: Shadow map size (pixels): Meta-World's 4096 is made for 480x480 frames; at 96x128 the cameras
+#: rendered in 147 ms with it and in 91 ms with 1024 on the 2-core CPU (llvmpipe), shadows kept.
+SHADOW_SIZE = 1024
 #: Steps before truncation: the expert needs at most about 100 (docs/METAWORLD.md).
 DEFAULT_MAX_STEPS = 150
 PROPRIO_NAMES: tuple[str, ...] = ("hand_x", "hand_y", "hand_z", "gripper_opening")
@@ -305,6 +308,7 @@ def _make_task_env(task: str, variant: FactorVariant, image_size: tuple[int, int
         spec = mujoco.MjSpec.from_file(self.fullpath)
         variant.edit(spec, task)
         model = spec.compile()
+        model.vis.quality.shadowsize = min(model.vis.quality.shadowsize, SHADOW_SIZE)
         model.vis.global_.offwidth = max(model.vis.global_.offwidth, self.width)
         model.vis.global_.offheight = max(model.vis.global_.offheight, self.height)
         return model, mujoco.MjData(model)

@@ -124,5 +124,6 @@ def test_the_split_leaves_a_body_that_does_not_bulge_alone():
 
 def test_task_prompts_cover_every_task_of_the_envs():
     from mmil.envs import TASKS
+    from mmil.envs.metaworld import TASKS as METAWORLD_TASKS
 
-    assert set(TASK_PROMPTS) == set(TASKS)
+    assert set(TASK_PROMPTS) == set(TASKS) | set(METAWORLD_TASKS)

@@ -113,6 +113,10 @@ COLOR_PRIORS: dict[str, tuple[int, int, int, int, int, int]] = {
 TASK_PROMPTS: dict[str, tuple[str, ...]] = {
     "pick_bottle_from_shelf": ("blue bottle with grey cap",),
     "place_banana_on_plate": ("yellow banana with brown tips", "white plate"),
+    # Meta-World v3 (mmil.envs.metaworld): the arm is red too, but the robot mask keeps it out.
+    "pick-place-v3": ("red puck", "blue goal marker"),
+    "drawer-open-v3": ("green drawer",),
+    "button-press-v3": ("yellow box with red button",),
 }
 
 
