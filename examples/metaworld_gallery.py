@@ -44,7 +44,7 @@ def draw(task: str, seed: int, size: tuple[int, int], out: Path) -> None:
             if row == 0:
                 ax.set_title(cam, fontsize=9)
     fig.suptitle(f"{task}: visual factors, episode seed {seed}", fontsize=9)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 0.985))  # room for the title above the column names
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=100)
     plt.close(fig)
