@@ -149,6 +149,19 @@ def test_distractors_leave_the_expert_trajectory_unchanged():
     np.testing.assert_allclose(runs[0], runs[1], atol=1e-9)
 
 
+@pytest.mark.parametrize("strength", mw.STRENGTHS)
+def test_distractors_are_on_the_table_and_take_part_in_no_contact(strength):
+    env = mw.make_env("button-press-v3", f"distractors_{strength}", image_size=SIZE, masks=False)
+    model = env.model
+    ids = [g for g in range(model.ngeom) if model.geom(g).name.startswith("mmil_distractor")]
+    assert len(ids) == {1: 2, 2: 5}[strength]
+    assert not model.geom_contype[ids].any() and not model.geom_conaffinity[ids].any()
+    _reset(env)
+    bottoms = env.data.geom_xpos[ids, 2] - model.geom_rbound[ids]
+    assert (bottoms > -0.05).all()  # above the table top (z = 0), not under it
+    env.close()
+
+
 def test_unknown_names_raise_listing_the_valid_ones():
     with pytest.raises(UnknownVariantError, match="table_texture_1"):
         mw.FactorVariant.parse("table_texture_3")
