@@ -58,7 +58,7 @@ from mmil.errors import (
 )
 
 from .render import CameraRig
-from .textures import Texture, texture_image
+from .textures import Texture, add_material
 
 #: The supported tasks -> (bodies whose subtrees are the task objects, task sites, expert class).
 TASK_OBJECTS: dict[str, tuple[tuple[str, ...], tuple[str, ...], str]] = {
@@ -246,17 +246,7 @@ def _retexture(
     repeat: tuple[float, float],
     geoms: list[mujoco.MjsGeom],
 ) -> None:
-    image = texture_image(texture)
-    tex = spec.add_texture(
-        name=name,
-        type=mujoco.mjtTexture.mjTEXTURE_2D,
-        width=image.shape[1],
-        height=image.shape[0],
-        nchannel=3,
-    )
-    tex.data = np.ascontiguousarray(image[::-1]).tobytes()
-    material = spec.add_material(name=name, texrepeat=list(repeat), texuniform=True)
-    material.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = name
+    add_material(spec, name, texture, repeat)
     for geom in geoms:
         geom.material = name
         # White: the texture's colours as they are (a geom colour would tint them).

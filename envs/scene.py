@@ -24,7 +24,7 @@ import mujoco
 import numpy as np
 
 from .robot import add_robot
-from .textures import Texture, texture_image
+from .textures import Texture, add_material
 from .variants import PICK, Distractor, Room, ShelfStructure, Variant
 
 TIMESTEP = 0.002
@@ -51,21 +51,6 @@ def _set_world_contact(geom: mujoco.MjsGeom) -> None:
     geom.contype, geom.conaffinity = 1, 7
     geom.solref = [0.01, 1.0]
     geom.solimp = [0.95, 0.99, 0.001, 0.5, 2.0]
-
-
-def _add_material(spec: mujoco.MjSpec, name: str, tex: Texture, repeat: tuple[float, float]):
-    image = texture_image(tex)
-    texture = spec.add_texture(
-        name=name,
-        type=mujoco.mjtTexture.mjTEXTURE_2D,
-        width=image.shape[1],
-        height=image.shape[0],
-        nchannel=3,
-    )
-    texture.data = np.ascontiguousarray(image[::-1]).tobytes()
-    material = spec.add_material(name=name, texrepeat=list(repeat), texuniform=True)
-    material.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = name
-    return material
 
 
 # A directional light: ``type`` since mujoco 3.3.1, the ``directional`` flag before (mujoco 3.3.0
@@ -103,7 +88,7 @@ def _add_settings(spec: mujoco.MjSpec, light: float, light_rgb=(1.0, 1.0, 1.0)) 
 
 def _add_floor(spec: mujoco.MjSpec, variant: Variant) -> None:
     look = variant.appearance
-    _add_material(spec, "floor", look.floor, (look.floor_repeat, look.floor_repeat))
+    add_material(spec, "floor", look.floor, (look.floor_repeat, look.floor_repeat))
     floor = spec.worldbody.add_geom(
         name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[5, 5, 0.05], material="floor"
     )
@@ -111,7 +96,7 @@ def _add_floor(spec: mujoco.MjSpec, variant: Variant) -> None:
 
 
 def _add_shelf(spec: mujoco.MjSpec, shelf: ShelfStructure, texture: Texture) -> None:
-    _add_material(spec, "shelf", texture, (2.0, 2.0))
+    add_material(spec, "shelf", texture, (2.0, 2.0))
     box = mujoco.mjtGeom.mjGEOM_BOX
     hx, hy, t = shelf.depth / 2, shelf.width / 2, shelf.board_thickness
     top = max(shelf.board_heights) + t
@@ -138,7 +123,7 @@ def _add_shelf(spec: mujoco.MjSpec, shelf: ShelfStructure, texture: Texture) -> 
 
 def _add_room(spec: mujoco.MjSpec, room: Room, wall: Texture) -> None:
     """Four walls, a ceiling and the room's furniture (static geoms of the world body)."""
-    _add_material(spec, "wall", wall, (1.0, 1.0))
+    add_material(spec, "wall", wall, (1.0, 1.0))
     box = mujoco.mjtGeom.mjGEOM_BOX
     (x0, x1), (y0, y1), h, t = room.x_range, room.y_range, room.height, 0.05
     cx, cy, hx, hy = (x0 + x1) / 2, (y0 + y1) / 2, (x1 - x0) / 2 + t, (y1 - y0) / 2 + t
@@ -154,7 +139,7 @@ def _add_room(spec: mujoco.MjSpec, room: Room, wall: Texture) -> None:
         _set_world_contact(geom)
     for item in room.furniture:
         material = f"furniture_{item.name}"
-        _add_material(spec, material, item.texture, (2.0, 2.0))
+        add_material(spec, material, item.texture, (2.0, 2.0))
         geom = spec.worldbody.add_geom(
             name=material, type=box, size=list(item.size), material=material,
             pos=[*item.xy, item.size[2]], quat=[np.cos(item.yaw / 2), 0, 0, np.sin(item.yaw / 2)],

@@ -14,10 +14,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from mmil.errors import ConfigError, check_choice
+
+if TYPE_CHECKING:
+    import mujoco
 
 TEXTURE_KINDS = ("flat", "checker", "wood", "tiles", "noise", "image")
 _SIZE = 256
@@ -126,3 +130,24 @@ def texture_image(tex: Texture) -> np.ndarray:
     if tex.kind == "image":
         return np.ascontiguousarray(_load_image(tex.image))
     return (np.clip(_procedural(tex), 0, 1) * 255).astype(np.uint8)
+
+
+def add_material(
+    spec: mujoco.MjSpec, name: str, tex: Texture, repeat: tuple[float, float]
+) -> mujoco.MjsMaterial:
+    """Add ``tex`` to the ``mujoco.MjSpec`` ``spec`` as a 2-D texture and a material of the same
+    ``name`` tiled ``repeat`` times (uniformly in world units); returns the ``MjsMaterial``."""
+    import mujoco
+
+    image = texture_image(tex)
+    texture = spec.add_texture(
+        name=name,
+        type=mujoco.mjtTexture.mjTEXTURE_2D,
+        width=image.shape[1],
+        height=image.shape[0],
+        nchannel=3,
+    )
+    texture.data = np.ascontiguousarray(image[::-1]).tobytes()
+    material = spec.add_material(name=name, texrepeat=list(repeat), texuniform=True)
+    material.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = name
+    return material
