@@ -15,7 +15,8 @@ records (:func:`fact`): ``rate:EXPERIMENT:TASK:ROW:VARIANT`` (the row's rate poo
 training seeds, %), ``diff:EXPERIMENT:TASK:ROW_A:ROW_B:VARIANT`` (A minus B with both intervals,
 :func:`mmil.evaluation.claims.difference_cell`), ``seeds:EXPERIMENT:TASK:ROW`` and
 ``file:RESULTS.json:VARIANT`` (one evaluation's rate, %) and ``spread`` (the largest
-difference between two training seeds of one row on one variant).
+difference between two training seeds of one row on one variant); an EXPERIMENT ``dev/NAME``
+reads the development trials' records (``results/dev``).
 ``--check`` only reports whether the README is up to date (exit 1 when it is not, also when a
 fact names a row, variant or seed the records lack).
 
@@ -285,7 +286,12 @@ def main(argv: list[str] | None = None) -> int:
             new = update(new, render_progress(records), RUNS_BEGIN, RUNS_END)
         if CLAIMS_BEGIN in new:
             new = update(new, render_claims(records), CLAIMS_BEGIN, CLAIMS_END)
-        new = fill_facts(new, records)
+        # Facts may also name the development trials' records: experiment "dev/NAME".
+        dev = {
+            (f"dev/{experiment}", task): rec
+            for (experiment, task), rec in load_records(args.results / "dev").items()
+        }
+        new = fill_facts(new, {**records, **dev})
     if args.check:
         print("README tables are up to date" if new == old else "README tables are stale")
         return int(new != old)
