@@ -5,9 +5,12 @@ uses) with an untrained policy of the chosen preset on the real env (its chunks 
 by default the robot holds still so that every episode lasts ``--max-steps``), the same trials
 for every setting, and prints episodes/minute, env steps/second and the ratio against one serial env
 measured in the same run. docs/CALIBRATION.md found SerialEnv as fast as ParallelEnv on 2 cores.
+A setting ``backend:num_envs:MASKS`` also masks the rollouts' backgrounds (``tracked``: the mask
+tracker online, ``gt``: the simulator's masks; :mod:`mmil.evaluation.input_masks`), which measures
+what test-time masking costs per step.
 
     python benchmarks/eval.py [--task place_banana_on_plate] [--preset cpu] [--episodes 6]
-        [--max-steps 30] [--settings serial:1,serial:2,parallel:2]
+        [--max-steps 30] [--settings serial:1,serial:2,parallel:2,serial:1:tracked]
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ import torch
 from mmil.envs import make_env
 from tensordict.nn import TensorDictModuleBase
 
+from mmil.evaluation.input_masks import InputMasking
 from mmil.evaluation.rollout import RolloutConfig, run_variant
 from mmil.keys import ACTION, CAMERAS
 from mmil.policies import ChunkedActor, DiffusionPolicy, PolicyConfig
@@ -48,7 +52,14 @@ class HoldStill(TensorDictModuleBase):
 
 
 def measure(
-    task: str, preset: str, backend: str, num_envs: int, episodes: int, max_steps: int, still: bool
+    task: str,
+    preset: str,
+    backend: str,
+    num_envs: int,
+    episodes: int,
+    max_steps: int,
+    still: bool,
+    masks: str = "none",
 ) -> tuple[float, float, int]:
     """(episodes per minute, env steps per second, steps) of one setting."""
     train = TrainConfig.preset(preset, task=task)
@@ -60,9 +71,11 @@ def measure(
     actor = HoldStill(actor) if still else actor
     cfg = RolloutConfig(episodes=episodes, num_envs=num_envs, backend=backend)
     kwargs = {"task": task, "variant": "id", "image_size": train.image_size, "max_steps": max_steps}
+    masking = None if masks == "none" else InputMasking(masks, task)
+    kwargs["masks"] = masking is not None  # as mmil.eval: segmentation only for masked rollouts
     start = time.perf_counter()
     records, _ = run_variant(
-        "id", make_env, kwargs, actor, cfg, crop=train.crop_size, cameras=CAMERAS
+        "id", make_env, kwargs, actor, cfg, crop=train.crop_size, cameras=CAMERAS, masking=masking
     )
     elapsed = time.perf_counter() - start
     steps = sum(r.length for r in records)
@@ -88,15 +101,18 @@ def main() -> None:
     )
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    settings = [(b, int(n)) for b, n in (s.split(":") for s in args.settings.split(","))]
+    settings = []
+    for item in args.settings.split(","):
+        backend, n, *masks = item.split(":")
+        settings.append((backend, int(n), masks[0] if masks else "none"))
     print(
         f"task {args.task}, preset {args.preset}, {args.episodes} episodes of <= {args.max_steps} steps, {torch.get_num_threads()} torch threads"
     )
     print(
-        f"{'setting':12s} {'episodes/min':>12s} {'steps/s':>8s} {'steps':>6s} {'vs serial:1':>11s}"
+        f"{'setting':18s} {'episodes/min':>12s} {'steps/s':>8s} {'steps':>6s} {'vs serial:1':>11s}"
     )
     base = None
-    for backend, n in settings:
+    for backend, n, masks in settings:
         epm, sps, steps = measure(
             args.task,
             args.preset,
@@ -105,9 +121,11 @@ def main() -> None:
             args.episodes,
             args.max_steps,
             not args.policy_actions,
+            masks,
         )
         base = base or sps
-        print(f"{backend}:{n:<5d} {epm:12.1f} {sps:8.1f} {steps:6d} {sps / base:10.2f}x")
+        name = f"{backend}:{n}" + ("" if masks == "none" else f":{masks}")
+        print(f"{name:18s} {epm:12.1f} {sps:8.1f} {steps:6d} {sps / base:10.2f}x")
 
 
 if __name__ == "__main__":
