@@ -574,17 +574,9 @@ def make_env(
 
 
 def _task_factory(task: str) -> Callable[..., MetaWorldEnv]:
-    def factory(
-        variant: str = ID_VARIANT,
-        *,
-        image_size: tuple[int, int] = (96, 128),
-        seed: int | None = None,
-        max_steps: int | None = None,
-        masks: bool = True,
-    ) -> MetaWorldEnv:
-        return make_env(
-            task, variant, image_size=image_size, seed=seed, max_steps=max_steps, masks=masks
-        )
+    def factory(variant: str = ID_VARIANT, **kwargs: Any) -> MetaWorldEnv:
+        # ExternalEnv hands a **kwargs factory every keyword it has (variant, seed, image_size).
+        return make_env(task, variant, **kwargs)
 
     factory.__name__ = factory.__qualname__ = task.removesuffix("-v3").replace("-", "_")
     factory.__doc__ = (

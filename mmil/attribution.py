@@ -39,7 +39,7 @@ from mmil.devices import resolve_device
 from mmil.errors import ConfigError, run_cli
 from mmil.eval import add_trial_flags
 from mmil.evaluation.gradcam import gradcam
-from mmil.evaluation.input_masks import InputMasking, resolve_input_masks
+from mmil.evaluation.input_masks import run_masking
 from mmil.evaluation.loading import load_for_evaluation
 from mmil.evaluation.rollout import worker_env
 from mmil.evaluation.scoring import resolve_variants
@@ -148,10 +148,8 @@ def _strip(
     if max_steps is not None:
         kwargs["max_steps"] = max_steps
     # A run trained on masked backgrounds is replayed as it was evaluated: masked, tracked.
-    masks = resolve_input_masks("auto", loaded.aug)
-    masking = None
-    if masks != "none":
-        masking = InputMasking(masks, loaded.task, loaded.detector, loaded.tracker)
+    masking = run_masking("auto", loaded)
+    if masking is not None:
         kwargs["masks"] = True
     env = worker_env(
         make_env,

@@ -99,12 +99,21 @@ def run_experiment(
     records.plan = [(row.label, seed, run_identity(cfg)) for row, seed, cfg in plan]
     train_fn = train_fn or default_train
     eval_fn = eval_fn or evaluate
+    others: list[ExperimentRecords] | None = None
+
+    def _others() -> list[ExperimentRecords]:
+        # The other experiments' records, read once and only when a row lacks a record.
+        nonlocal others
+        if others is None:
+            others = _other_records(out, experiment, task)
+        return others
+
     for row, seed, cfg in plan:
         run_dir = Path(cfg.run_dir)
         key = (row.label, seed, run_identity(cfg), episodes, eval_seed, None)
         record = records.find(key)
         if record is None:
-            record = _twin_record(out, experiment, task, row, cfg, key)
+            record = _twin_record(_others(), row, cfg, key)
             if record is not None and not dry_run:
                 records = _save_record(records_path, records, record)
         have = {v.name for v in record.result.variants} if record is not None else set()
@@ -176,11 +185,19 @@ def run_experiment(
     return {} if dry_run else records.planned()
 
 
+def _other_records(out: Path, experiment: str, task: str) -> list[ExperimentRecords]:
+    """The records of ``task``'s other experiments found in ``out``."""
+    paths = [
+        ExperimentRecords.path(out, other, task) for other in EXPERIMENTS if other != experiment
+    ]
+    return [ExperimentRecords.load(path) for path in paths if path.is_file()]
+
+
 def _twin_record(
-    out: Path, experiment: str, task: str, row: Row, cfg: Any, key: tuple
+    others: Sequence[ExperimentRecords], row: Row, cfg: Any, key: tuple
 ) -> RunRecord | None:
-    """The record of the same run under the same protocol in another experiment's records in
-    ``out`` (the ``am+aug`` of ``regions`` is the ``am+aug`` of ``overall`` and ``masking``),
+    """The record of the same run under the same protocol in another experiment's records
+    (the ``am+aug`` of ``regions`` is the ``am+aug`` of ``overall`` and ``masking``),
     relabelled for ``row``: one run is evaluated once, also after its run directory is gone.
     Only for a row scored with the run's own test-time masks, and only a record scored with
     the same masks."""
@@ -188,18 +205,17 @@ def _twin_record(
         return None
     label, seed, identity, episodes, eval_seed, step = key
     masks = resolve_input_masks("auto", cfg.aug)
-    for other in EXPERIMENTS:
-        path = ExperimentRecords.path(out, other, task)
-        if other == experiment or not path.is_file():
-            continue
-        for found in ExperimentRecords.load(path).runs:
+    for records in others:
+        for found in records.runs:
             if (
                 found.key()[1:] == (seed, identity, episodes, eval_seed, step)
                 and found.result.input_masks == masks
             ):
-                log.info("%s seed %d: the record of %s's %s", label, seed, other, found.row)
-                found.result.method = label
-                return replace(found, row=label)
+                log.info(
+                    "%s seed %d: the record of %s's %s", label, seed, records.experiment, found.row
+                )
+                result = replace(found.result, method=label)
+                return replace(found, row=label, result=result)
     return None
 
 

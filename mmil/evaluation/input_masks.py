@@ -23,6 +23,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 from torchrl.envs import EnvBase, Transform
 
@@ -68,6 +69,15 @@ class InputMasking:
 
     def __post_init__(self) -> None:
         check_choice("input masks", self.mode, ("tracked", "gt"))
+
+
+def run_masking(mode: str, loaded: Any) -> InputMasking | None:
+    """The test-time masking of a loaded checkpoint's rollouts (``mode`` as in
+    :func:`resolve_input_masks`, against the run's training augmentation), None for none."""
+    resolved = resolve_input_masks(mode, loaded.aug)
+    if resolved == "none":
+        return None
+    return InputMasking(resolved, loaded.task, loaded.detector, loaded.tracker)
 
 
 def masking_transforms(

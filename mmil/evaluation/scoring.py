@@ -29,7 +29,7 @@ from mmil.devices import resolve_device
 from mmil.errors import ConfigError, UnknownTaskError, UnknownVariantError, check_choice
 from mmil.evaluation.episodes import EpisodeTrace
 from mmil.evaluation.external import ExternalEnv, check_external_env
-from mmil.evaluation.input_masks import InputMasking, resolve_input_masks
+from mmil.evaluation.input_masks import run_masking
 from mmil.evaluation.loading import LoadedCheckpoint, load_for_evaluation
 from mmil.evaluation.report import write_report
 from mmil.evaluation.results import EpisodeRecord, EvalResult, VariantResult
@@ -203,12 +203,7 @@ def evaluate(
         if isinstance(checkpoint, LoadedCheckpoint)
         else load_for_evaluation(checkpoint, device, step=step)
     )
-    masks_mode = resolve_input_masks(input_masks, loaded.aug)
-    masking = (
-        None
-        if masks_mode == "none"
-        else InputMasking(masks_mode, loaded.task, loaded.detector, loaded.tracker)
-    )
+    masking = run_masking(input_masks, loaded)
     chosen = _variant_args(loaded, variants, env_fn)
     out_dir = ensure_writable_dir(
         Path(out) if out is not None else layout.eval_dir(loaded.run_dir), "evaluation output --out"
@@ -245,7 +240,7 @@ def evaluate(
         weights=str(loaded.weights.resolve()) if loaded.weights is not None else "",
         step=loaded.step if loaded.step >= 0 else None,
         noise=noise,
-        input_masks=masks_mode,
+        input_masks="none" if masking is None else masking.mode,
     )
     # The simulator renders both of its cameras (videos show both); your env, the policy's views.
     cameras = tuple(loaded.views) if isinstance(env_fn, ExternalEnv) else CAMERAS
