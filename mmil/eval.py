@@ -104,7 +104,8 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         metavar="PKG.MODULE:FACTORY",
         help="your own environment: a factory (called with those of variant=, seed=, "
-        "image_size= it accepts) returning a TorchRL env, a gymnasium.Env or a gymnasium id",
+        "image_size= it accepts) returning a TorchRL env, a gymnasium.Env or a gymnasium id "
+        "(default: the env the run was trained with, if any, else the built-in simulator)",
     )
     parser.add_argument(
         "--key-map",

@@ -33,6 +33,12 @@ records under ``results/dev``): settings and recipes are chosen there, and the r
 Beyond the paper, ``masking`` (rows am+aug, am+aug-masked, am+mask, am+mask-gt) scores
 backgrounds masked at test time: the am+aug run with tracked masks in its rollouts, a run
 trained on masked backgrounds (``--aug mask``) with its tracked masks and with the simulator's.
+``recipes`` (rows original, aug, am+aug, am+mask) compares the four recipes on any task,
+also in another simulator: ``--env FACTORY`` collects the demos with that env's scripted expert
+and scores every run in it (``TrainConfig.env``), e.g.::
+
+    python -m mmil.experiment recipes --env mmil.envs.metaworld:make_env --task pick-place-v3 \
+        --set detector=gt --variants id,light_2,table_texture_2 --out results/metaworld
 """
 
 from __future__ import annotations
@@ -64,7 +70,7 @@ from mmil.run_config import TrainConfig
 log = logging.getLogger(__name__)
 
 #: Training fields with a flag of their own (the others through ``--set``).
-_TRAINING_FLAGS: tuple[str, ...] = ("steps", "device")
+_TRAINING_FLAGS: tuple[str, ...] = ("steps", "device", "env")
 
 
 def _parse_seeds(text: str, flag: str = "--seeds") -> list[int]:
@@ -103,11 +109,14 @@ def _parse_set(items: Sequence[str]) -> dict[str, Any]:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m mmil.experiment",
-        description="Run one of the paper's experiments: train (reusing finished runs), evaluate with identical trial seeds, compare with the paper.",
+        description="Run one of the paper's experiments (or the recipes grid, also on another simulator with --env): train (reusing finished runs), evaluate with identical trial seeds, compare with the paper.",
     )
     parser.add_argument("experiment", choices=EXPERIMENTS)
     parser.add_argument(
-        "--task", required=True, help="pick_bottle_from_shelf or place_banana_on_plate"
+        "--task",
+        required=True,
+        help="pick_bottle_from_shelf or place_banana_on_plate, or a task of --env's simulator "
+        "(e.g. pick-place-v3)",
     )
     parser.add_argument("--seeds", default="0", help="comma-separated training seeds (default 0)")
     parser.add_argument(
@@ -228,7 +237,7 @@ def main(argv: Sequence[str] | None = None, train_fn: Callable[[Any], Path] | No
             curve_steps=_parse_seeds(args.curve_steps, "--curve-steps"),
         )
         if not args.dry_run:
-            names = resolve_variants(args.task, variants or None)
+            names = resolve_variants(args.task, variants or None, overrides.get("env", ""))
             print(comparison_table(args.experiment, args.task, names, results))
             print(f"records, table and chart in {args.out}")
         return 0

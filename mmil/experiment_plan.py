@@ -27,14 +27,16 @@ from mmil.run_identity import RESUMABLE_FIELDS, run_identity
 log = logging.getLogger(__name__)
 
 #: The paper's experiments, by name, and (beyond the paper) ``masking``: backgrounds masked at
-#: test time (:mod:`mmil.evaluation.input_masks`).
-EXPERIMENTS: tuple[str, ...] = ("overall", "viewpoints", "regions", "masking")
+#: test time (:mod:`mmil.evaluation.input_masks`), and ``recipes``: the four recipes a user
+#: compares on any task, also of another simulator (``--env``).
+EXPERIMENTS: tuple[str, ...] = ("overall", "viewpoints", "regions", "masking", "recipes")
 
 
 @dataclass(frozen=True)
 class Row:
     """One row of an experiment table: a label, the training fields that make it, and the
-    test-time masks of its rollouts (``auto``: what the run was trained with).
+    test-time masks of its rollouts (``auto``: what the run was trained with). ``views`` None:
+    every camera of the demos (the built-in robot's two, or those of the env's dataset).
 
     A row with ``run`` set is the run of row ``run`` evaluated with other test-time masks: the
     same training (one run serves both rows), other rollouts.
@@ -43,7 +45,7 @@ class Row:
     label: str
     method: str
     aug: str
-    views: tuple[str, ...] = CAMERAS
+    views: tuple[str, ...] | None = None
     input_masks: str = "auto"
     run: str | None = None
 
@@ -76,6 +78,14 @@ ROWS: dict[str, tuple[Row, ...]] = {
         Row("am+aug-masked", "am", "fractal", input_masks="tracked", run="am+aug"),
         Row("am+mask", "am", "mask"),
         Row("am+mask-gt", "am", "mask", input_masks="gt", run="am+mask"),
+    ),
+    # The rows a user compares on a benchmark of their own (``--env``, e.g. Meta-World): the
+    # original DP, augmentation only, the paper's proposal and the masked candidate recipe.
+    "recipes": (
+        Row("original", "original", "none"),
+        Row("aug", "original", "fractal"),
+        Row("am+aug", "am", "fractal"),
+        Row("am+mask", "am", "mask"),
     ),
 }
 
@@ -144,14 +154,9 @@ def plan_runs(
         if own != overrides:
             log.info("%s: %s do not apply to it", row.label, sorted(overrides.keys() - own.keys()))
         for seed in seeds:
-            fields = {
-                **own,
-                "task": task,
-                "method": row.method,
-                "aug": row.aug,
-                "views": row.views,
-                "seed": seed,
-            }
+            fields = {**own, "task": task, "method": row.method, "aug": row.aug, "seed": seed}
+            if row.views is not None:
+                fields["views"] = row.views
             cfg = TrainConfig.preset(preset, **fields)
             identity = run_identity(cfg)
             name = f"{task}-{row.run_label.replace('+', '_')}-s{seed}-{identity}"

@@ -76,7 +76,7 @@ def run_experiment(
     Returns:
         row label -> training seed -> :class:`EvalResult` (empty for a dry run).
     """
-    names = resolve_variants(task, variants)
+    names = resolve_variants(task, variants, (overrides or {}).get("env", ""))
     if not seeds:
         raise ConfigError("seeds must name at least one training seed, e.g. --seeds 0,1,2")
     plan = plan_runs(experiment, task, preset, seeds, Path(runs_dir), dict(overrides or {}))

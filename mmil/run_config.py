@@ -105,8 +105,9 @@ class TrainConfig:
 
     task: str = DEFAULT_TASK
     """Task to learn: a built-in one (``mmil.envs.TASKS``, demos collected in its ``id`` variant
-    and the policy evaluated in the simulator) or the task named by a dataset of your own
-    (``--data``: nothing collected or evaluated)."""
+    and the policy evaluated in the simulator), a task of another simulator's ``env`` (e.g.
+    pick-place-v3) or the task named by a dataset of your own (``--data``: nothing collected or
+    evaluated)."""
     aug: str = "fractal"
     """Image augmentation of non-task regions: none, fractal (masked fractal PixMix) or mask
     (beyond the paper: every pixel outside the task masks and the robot's own pixels becomes
@@ -149,6 +150,10 @@ class TrainConfig:
     mmil.presets)."""
     dataset_dir: str = ""
     """Demonstration directory; empty means data/<task>-id-<H>x<W>, collected if missing."""
+    env: str = ""
+    """Environment factory (package.module:NAME) of another simulator instead of the built-in one,
+    e.g. mmil.envs.metaworld:make_env with a Meta-World task: its scripted expert collects the
+    missing default demos and the policy is evaluated in it (mmil.evaluation.external)."""
     n_demos: int = 50
     """Demonstrations to train on (collected if the default dataset has fewer)."""
     image_size: tuple[int, int] = (96, 128)
@@ -234,11 +239,12 @@ class TrainConfig:
         check_choice("preset", self.preset_name, PRESETS)
         check_choice("logger", self.logger, LOGGERS)
         check_choice("precision", self.precision, PRECISIONS)
-        if self.policy.views is None and not self.dataset_dir:
+        builtin = not (self.dataset_dir or self.env)
+        if self.policy.views is None and builtin:
             # The simulator's demos, collected with both cameras.
             self.policy = dataclasses.replace(self.policy, views=CAMERAS)
         for cam in self.views:
-            if not self.dataset_dir:  # a dataset's cameras are checked when it opens
+            if builtin:  # a dataset's (or an env's) cameras are checked when it opens
                 check_choice("view", cam, CAMERAS)
         for name in ("image_size", "betas"):
             if len(getattr(self, name)) != 2:

@@ -60,6 +60,7 @@ NEUTRAL_VALUES: dict[str, Any] = {
     "tracker": "flow",
     "aug_colour_p": 0.0,
     "vib_warmup": 0,
+    "env": "",
 }
 
 

@@ -100,10 +100,13 @@ class RunConfig:
 def _policy_notes(train: TrainConfig) -> dict[str, Any]:
     """What a policy file records of its training: task, frame size and augmentation; for a run
     masked at test time (``--aug mask``) also the detector and tracker its rollouts must use
-    (only there, so the policy config of every other run stays what it was)."""
+    (only there, so the policy config of every other run stays what it was), and for a run of
+    another simulator its env factory (``TrainConfig.env``), where it is evaluated."""
     notes = {"task": train.task, "image_size": list(train.image_size), "aug": train.aug}
     if train.aug == "mask":
         notes.update(detector=train.detector, tracker=train.tracker)
+    if train.env:
+        notes["env"] = train.env
     return notes
 
 

@@ -8,7 +8,9 @@ errors are the same everywhere.
 from __future__ import annotations
 
 import importlib
+import inspect
 import re
+from collections.abc import Sequence
 from typing import Any
 
 from mmil.errors import ConfigError
@@ -59,3 +61,24 @@ def import_object(spec: str, what: str, forms: str = "package.module:NAME") -> A
             f"{what} {spec!r}: module {module_name!r} has no {name!r} (it has: "
             f"{', '.join(public[:20])}{', ...' if len(public) > 20 else ''})"
         ) from None
+
+
+def accepted_keywords(factory: Any, offered: Sequence[str]) -> set[str]:
+    """Those of the keyword names ``offered`` that ``factory`` accepts: the ones its signature
+    names, all of them if it takes ``**kwargs``, none if it has no readable signature. A user's
+    factory is then called with what it can take and nothing else.
+
+    Examples:
+        >>> def make_env(variant="id", *, seed=None): ...
+        >>> sorted(accepted_keywords(make_env, ("task", "variant", "seed")))
+        ['seed', 'variant']
+        >>> sorted(accepted_keywords(lambda **kw: None, ("task", "seed")))
+        ['seed', 'task']
+    """
+    try:
+        params = inspect.signature(factory).parameters.values()
+    except (TypeError, ValueError):
+        return set()
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params):
+        return set(offered)
+    return {p.name for p in params if p.name in offered}

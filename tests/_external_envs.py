@@ -74,6 +74,13 @@ def make_fake_task_env(image_size):
     return FakeTaskEnv(image_size=image_size, proprio_dim=9)
 
 
+def make_fake_env_of_task(task, image_size):
+    """:func:`make_fake_task_env` of a factory that needs its task."""
+    if task != "reach":
+        raise ValueError(f"no task {task!r}; this factory has one task, 'reach'")
+    return make_fake_task_env(image_size)
+
+
 def make_fake_env_without_success(image_size):
     env = FakeTaskEnv(image_size=image_size, proprio_dim=9)
     done = env.full_done_spec.clone()
@@ -91,3 +98,21 @@ KEY_MAP = (
     ("wrist", "observation.in_hand.rgb"),
     ("agent_pos", "observation.proprio"),
 )
+
+
+def make_reach_for_task(task, variant="default", image_size=None):
+    """A factory that needs its task (as ``mmil.envs.metaworld:make_env`` does)."""
+    if task != "reach":
+        raise ValueError(f"no task {task!r}; this factory has one task, 'reach'")
+    return Reach(variant)
+
+
+def make_sim_with_expert(task, variant="id", image_size=(96, 128)):
+    """The built-in simulator behind the ``--env`` door: a factory with a task, variants and a
+    scripted expert, as another simulator's adapter has (``TrainConfig.env``)."""
+    from mmil.envs import make_env
+    from mmil.envs.experts import make_expert
+
+    env = make_env(task, variant, image_size=image_size)
+    env.scripted_expert = lambda: make_expert(task)
+    return env

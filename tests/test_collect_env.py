@@ -21,3 +21,25 @@ def test_a_factory_that_does_not_import_is_a_user_error(tmp_path, capsys):
                  "--out", str(tmp_path / "d"), "--no-progress"])  # fmt: skip
     assert code == 2
     assert "no_such_module" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_train_with_an_env_collects_its_demos_and_evaluates_the_policy_in_it(tmp_path, monkeypatch):
+    import json
+
+    from mmil import train
+    from mmil.data import load_demos
+
+    monkeypatch.chdir(tmp_path)  # the default dataset folder data/<task>-id-HxW is relative
+    env = "_external_envs:make_sim_with_expert"
+    assert train.main([
+        "--preset", "smoke", "--env", env, "--task", "pick_bottle_from_shelf",
+        "--run-dir", "run", "--eval-variants", "id,ood_light", "--eval-episodes", "1",
+        "--no-progress",
+    ]) == 0  # fmt: skip
+    demos = load_demos(tmp_path / "data" / "pick_bottle_from_shelf-id-28x36")
+    assert demos.meta.extra["env"] == env and demos.meta.num_episodes == 2
+    results = json.loads((tmp_path / "run" / "eval" / "results.json").read_text())
+    assert [v["name"] for v in results["variants"]] == ["id", "ood_light"]
+    config = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert config["env"] == env and config["policy"]["extra"]["env"] == env

@@ -255,3 +255,31 @@ def test_a_policy_of_other_cameras_is_scored_in_an_env_that_has_them(tmp_path):
     )
     assert len(result.variants[0].records) == 2
     assert len(list((tmp_path / "e" / "videos").glob("*.mp4"))) == 1
+
+
+def test_a_factory_gets_the_task_only_when_one_is_named():
+    made = ExternalEnv("_external_envs:make_reach_for_task", KEY_MAP, task="reach")(
+        variant="easy", image_size=IMAGE_SIZE
+    )
+    assert made.base_env is not None
+    made.close()
+    with pytest.raises(TypeError, match="task"):  # without a task the factory is called bare
+        ExternalEnv("_external_envs:make_reach_for_task", KEY_MAP)(image_size=IMAGE_SIZE)
+
+
+def test_a_policy_trained_in_another_env_is_scored_there_on_its_own_task(tmp_path):
+    torch.manual_seed(0)
+    extra = {"task": "reach", "image_size": list(IMAGE_SIZE), "aug": "none",
+             "env": "_external_envs:make_fake_env_of_task"}  # fmt: skip
+    cfg = PolicyConfig.preset("smoke", method="am", proprio_dim=9, extra=extra)
+    policy = save_policy(
+        tmp_path / "p.pt", DiffusionPolicy(replace(cfg, views=("head", "in_hand")))
+    )
+    result = evaluate(policy, episodes=3, out=tmp_path / "e", progress=False)
+    assert result.task == "reach"
+    assert [v.name for v in result.variants] == ["default"]  # the env's one variant
+    assert [r.seed for r in result.variants[0].records] == [
+        trial_seed(0, "default", i) for i in range(3)
+    ]
+    with pytest.raises(ConfigError, match="--variants-from"):
+        evaluate(policy, [DIM], episodes=1, out=tmp_path / "e", progress=False)

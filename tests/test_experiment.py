@@ -614,3 +614,40 @@ def test_running_another_seed_keeps_the_seeds_already_planned(tmp_path):
     )
     saved = ExperimentRecords.load(tmp_path / "results" / f"regions_{PICK}.json")
     assert len(saved.plan) == 9 and len({i for _, _, i in saved.plan}) == 9
+
+
+def test_recipes_on_another_env_train_its_task_there_and_score_its_variants(tmp_path):
+    trainer, evaluator = FakeTrainer(), FakeEvaluator()
+    env = "_external_envs:make_reach_for_task"
+    results = run_experiment(
+        "recipes", "reach",
+        **_kwargs(tmp_path, trainer, evaluator, overrides={"env": env}, variants=["easy"]),
+    )  # fmt: skip
+    assert [c.env for c in trainer.configs] == [env] * 4
+    assert {c.task for c in trainer.configs} == {"reach"}
+    assert all(c.views == () for c in trainer.configs)  # the dataset's cameras, whatever they are
+    assert [kw["variants"] for _, kw in evaluator.calls] == [["easy"]] * 4
+    assert set(results) == {"original", "aug", "am+aug", "am+mask"}
+    assert (tmp_path / "results" / "recipes_reach.md").is_file()
+    # The env names the runs: the built-in task's runs of the same rows are other runs.
+    builtin = plan_runs("recipes", PICK, "smoke", [0], tmp_path / "runs", {})
+    theirs = plan_runs("recipes", PICK, "smoke", [0], tmp_path / "runs", {"env": env})
+    assert {run_identity(c) for *_, c in builtin}.isdisjoint(run_identity(c) for *_, c in theirs)
+    with pytest.raises(ConfigError, match="'variant' keyword"):
+        run_experiment(
+            "recipes", "reach", **_kwargs(
+                tmp_path, trainer, evaluator, variants=["easy"],
+                overrides={"env": "_external_envs:make_reach_without_variants"},
+            ),
+        )  # fmt: skip
+
+
+def test_recipes_on_a_builtin_task_reuse_the_runs_the_paper_experiments_measured(tmp_path):
+    trainer, evaluator = FakeTrainer(), FakeEvaluator()
+    run_experiment("regions", PICK, **_kwargs(tmp_path, trainer, evaluator, variants=["id"]))
+    trained = len(trainer.configs)
+    run_experiment("recipes", PICK, **_kwargs(tmp_path, trainer, evaluator, variants=["id"]))
+    # aug and am+aug are regions' runs: only original and am+mask are new.
+    assert [c.method + "/" + c.aug for c in trainer.configs[trained:]] == [
+        "original/none", "am/mask",
+    ]  # fmt: skip

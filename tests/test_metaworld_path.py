@@ -38,3 +38,23 @@ def test_collect_train_and_evaluate_pick_place(tmp_path):
     ]) == 0  # fmt: skip
     results = json.loads((out / "results.json").read_text())
     assert "distractors_1" in json.dumps(results)
+
+
+@pytest.mark.slow
+def test_a_run_trained_with_the_env_collects_there_and_evaluates_there(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # the default dataset folder data/<task>-id-HxW is relative
+    assert train.main([
+        "--preset", "smoke", "--env", "mmil.envs.metaworld:make_env", "--task", "pick-place-v3",
+        "--detector", "gt", "--aug", "mask", "--run-dir", "run", "--eval-variants", "id",
+        "--eval-episodes", "1", "--no-progress",
+    ]) == 0  # fmt: skip
+    assert load_demos(tmp_path / "data" / "pick-place-v3-id-28x36").meta.num_episodes == 2
+    final = json.loads((tmp_path / "run" / "eval" / "results.json").read_text())
+    assert final["task"] == "pick-place-v3" and final["input_masks"] == "tracked"
+    # No --env: the run's own env, on its own task, with its test-time masks.
+    assert eval.main([
+        "--checkpoint", "run", "--variants", "light_2", "--episodes", "1", "--max-steps", "3",
+        "--out", "again",
+    ]) == 0  # fmt: skip
+    again = json.loads((tmp_path / "again" / "results.json").read_text())
+    assert [v["name"] for v in again["variants"]] == ["light_2"]

@@ -310,7 +310,7 @@ def test_the_flat_layout_is_the_one_before_the_nesting():
     flat = run.train.flat_dict()
     # Fields added since load at their neutral value (how that run was trained).
     added = {k for k in flat.keys() - legacy.keys() if flat[k] == NEUTRAL_VALUES.get(k, object())}
-    assert added == {"aug_colour_p", "vib_warmup"}
+    assert added == {"aug_colour_p", "vib_warmup", "env"}
     assert {k: v for k, v in flat.items() if k not in added} == legacy
 
 

@@ -68,6 +68,10 @@ def in_memory_policy(trainer: Any) -> LoadedCheckpoint:
         image_size=(int(cfg.image_size[0]), int(cfg.image_size[1])),
         run_dir=Path(trainer.run_dir),
         step=trainer.step,
+        aug=cfg.aug,
+        detector=cfg.detector,
+        tracker=cfg.tracker,
+        env=cfg.env,
     )
 
 
@@ -95,7 +99,8 @@ class PeriodicEvaluation:
             result = evaluate_run(
                 loaded,
                 trainer.cfg,
-                variants=("id",),
+                # An env of the user's own: its default variant (``id`` may not be one of them).
+                variants=None if trainer.cfg.env else ("id",),
                 episodes=trainer.cfg.eval_episodes,
                 out=layout.eval_dir(trainer.run_dir, trainer.step),
             )

@@ -36,7 +36,8 @@ _log = logging.getLogger(__name__)
 
 
 def prepare_demos(cfg: TrainConfig, *, collect: bool = True) -> Path:
-    """The dataset directory, collected first when it is the (missing) default one.
+    """The dataset directory, collected first when it is the (missing) default one: in the
+    built-in simulator, or by the scripted expert of ``cfg.env`` when set.
 
     Args:
         cfg: the training config.
@@ -60,6 +61,7 @@ def prepare_demos(cfg: TrainConfig, *, collect: bool = True) -> Path:
             out=directory,
             image_size=cfg.image_size,
             progress=cfg.progress,
+            env=cfg.env or None,
         )
         return directory
     if have == 0:
@@ -70,9 +72,10 @@ def prepare_demos(cfg: TrainConfig, *, collect: bool = True) -> Path:
             if not collect and not directory.is_absolute()
             else ""
         )
+        env = f" --env {cfg.env}" if cfg.env else ""
         raise DatasetError(
             f"dataset directory {where!r} is missing or holds no demonstrations{hint}; "
-            f"collect some with: python -m mmil.collect --task {cfg.task} --out {directory}"
+            f"collect some with: python -m mmil.collect{env} --task {cfg.task} --out {directory}"
         )
     return directory
 

@@ -214,7 +214,10 @@ def _train(
 
 
 def _can_evaluate_in_simulator(run: RunConfig, info: DistInfo) -> bool:
-    """Whether the simulator can roll the policy out; if not, rank 0 logs why it is skipped."""
+    """Whether the simulator (the built-in one, or the run's ``env``) can roll the policy out;
+    if not, rank 0 logs why it is skipped."""
+    if run.train.env:
+        return True  # its factory's env; evaluate() checks it fits the policy before a rollout
     reason = simulator_mismatch(run.train.task, run.policy.views, run.policy.action_dim)
     if reason is not None and info.is_main:
         _log.info(

@@ -19,7 +19,6 @@ variant names itself.
 
 from __future__ import annotations
 
-import inspect
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -39,7 +38,7 @@ from mmil.envs import make_env
 from mmil.envs.experts import Expert, ExpertPolicy, make_expert
 from mmil.envs.variants import get_variant
 from mmil.errors import ConfigError, DatasetError, ExpertError
-from mmil.specs import import_object
+from mmil.specs import accepted_keywords, import_object
 
 #: Keywords an ``env=`` factory may accept; it gets those its signature names (all with ``**kw``).
 ENV_FACTORY_KEYWORDS: tuple[str, ...] = ("task", "variant", "image_size")
@@ -182,14 +181,7 @@ def _external_env(spec: str, task: str, variant: str, image_size: tuple[int, int
     if not callable(factory):
         raise ConfigError(f"--env {spec!r} is a {type(factory).__name__}, not a factory")
     offered: dict[str, Any] = {"task": task, "variant": variant, "image_size": image_size}
-    try:
-        params = inspect.signature(factory).parameters.values()
-    except (TypeError, ValueError):
-        params = []
-    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params):
-        accepted = set(ENV_FACTORY_KEYWORDS)
-    else:
-        accepted = {p.name for p in params if p.name in ENV_FACTORY_KEYWORDS}
+    accepted = accepted_keywords(factory, ENV_FACTORY_KEYWORDS)
     env = factory(**{k: v for k, v in offered.items() if k in accepted})
     missing = [a for a in ("scripted_expert", "max_steps", "control_hz") if not hasattr(env, a)]
     if missing:

@@ -384,6 +384,7 @@ PROPOSAL_ROWS: dict[str, str] = {
     "regions": "am+aug",
     # Beyond the paper: the candidate recipe, trained and evaluated on masked backgrounds.
     "masking": "am+mask",
+    "recipes": "am+mask",
 }
 
 ABOVE, BELOW, LEVEL = "above", "below", "level"

@@ -5,8 +5,10 @@ Two ways in, both named by a ``package.module:NAME`` spec (:mod:`mmil.specs`):
 - :func:`variants_from`: ``NAME`` is a :class:`~mmil.envs.variants.Variant` of the checkpoint's
   task, or a list, tuple or dict of them (``python -m mmil.eval --variants-from``). They run in
   the built-in simulator like the task's own variants.
-- :class:`ExternalEnv`: ``NAME`` is a factory of your environment (``python -m mmil.eval --env``).
-  It is called with those of the keywords ``variant``, ``seed`` and ``image_size`` it accepts and
+- :class:`ExternalEnv`: ``NAME`` is a factory of your environment (``python -m mmil.eval --env``,
+  or the ``env`` a run was trained with, ``TrainConfig.env``). It is called with those of the
+  keywords ``variant``, ``seed`` and ``image_size`` (and, for a run's own env, ``task``) it
+  accepts and
   returns a TorchRL ``EnvBase``, a ``gymnasium.Env`` (wrapped by TorchRL's ``GymWrapper``) or a
   registered gymnasium id (``GymEnv``). A key map renames its keys to mmil's
   (``pixels=observation.head.rgb``, ``agent_pos=observation.proprio``, ``is_success=success``),
@@ -22,7 +24,6 @@ videos are the same as for the built-in variants.
 
 from __future__ import annotations
 
-import inspect
 import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -45,7 +46,7 @@ from torchvision.transforms.v2 import functional as tvf
 
 from mmil.errors import ConfigError
 from mmil.keys import ACTION, EPISODE_SEED, OBSERVATION, PROPRIO, SUCCESS, rgb_key
-from mmil.specs import import_object
+from mmil.specs import accepted_keywords, import_object
 
 log = logging.getLogger(__name__)
 
@@ -241,9 +242,14 @@ class ExternalEnv:
             (read into the step's output, mapped to ``success`` unless the
             key map maps it).
 
-    Called as ``env_fn(task=, variant=, image_size=, seed=, max_steps=None)``; ``task`` is not
-    passed on (the checkpoint's task names the data it was trained on, not your env) and
-    ``max_steps`` adds a TorchRL ``StepCounter`` that truncates the episode.
+        task: the task passed on to a factory that takes a ``task`` keyword (a run trained with
+            ``TrainConfig.env`` evaluates in it with its own task, e.g. ``pick-place-v3`` of
+            ``mmil.envs.metaworld:make_env``); None: no task is passed.
+
+    Called as ``env_fn(task=, variant=, image_size=, seed=, max_steps=None)``; the ``task``
+    keyword is not passed on (the checkpoint's task names the data it was trained on, not your
+    env: the attribute ``task`` is what the env gets) and ``max_steps`` adds a TorchRL
+    ``StepCounter`` that truncates the episode.
 
     Examples:
         >>> env_fn = ExternalEnv("my_robot.envs:make_env",
@@ -253,6 +259,7 @@ class ExternalEnv:
     factory: str
     key_map: tuple[tuple[str, str], ...] = ()
     success_info_key: str = DEFAULT_SUCCESS_INFO_KEY
+    task: str | None = None
 
     def variant_names(self, requested: Sequence[str] | None) -> list[str]:
         """The variants to evaluate: ``requested``, else the one :data:`DEFAULT_VARIANT`; a
@@ -272,13 +279,8 @@ class ExternalEnv:
         return obj
 
     def _accepted(self) -> set[str]:
-        try:
-            params = inspect.signature(self._callable()).parameters.values()
-        except (TypeError, ValueError):
-            return set()
-        if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params):
-            return set(FACTORY_KEYWORDS)
-        return {p.name for p in params if p.name in FACTORY_KEYWORDS}
+        offered = FACTORY_KEYWORDS + (("task",) if self.task is not None else ())
+        return accepted_keywords(self._callable(), offered)
 
     def __call__(
         self,
@@ -290,6 +292,8 @@ class ExternalEnv:
         max_steps: int | None = None,
     ) -> EnvBase:
         offered = {"variant": variant, "seed": seed, "image_size": tuple(image_size)}
+        if self.task is not None:
+            offered["task"] = self.task
         accepted = self._accepted()
         made = self._callable()(**{k: v for k, v in offered.items() if k in accepted})
         env = self._as_torchrl(made)

@@ -50,6 +50,8 @@ class LoadedCheckpoint:
         aug: the augmentation it was trained with (``mask``: its rollouts are masked too).
         detector: the t=0 detector spec of its training masks (for test-time masks).
         tracker: the tracker spec of its training masks.
+        env: the environment factory it was trained with (``TrainConfig.env``; empty: the
+            built-in simulator): evaluation rolls it out there by default.
     """
 
     policy: DiffusionPolicy
@@ -62,6 +64,7 @@ class LoadedCheckpoint:
     aug: str = "none"
     detector: str = "color"
     tracker: str = "flow"
+    env: str = ""
 
     @property
     def crop(self) -> tuple[int, int]:
@@ -187,6 +190,7 @@ def load_for_evaluation(
                 "image_size": policy.config.extra.get("image_size"),
                 "detector": policy.config.extra.get("detector", "color"),
                 "tracker": policy.config.extra.get("tracker", "flow"),
+                "env": policy.config.extra.get("env", ""),
             }
             run_dir = path.parent
     task = task or train.get("task")
@@ -213,6 +217,7 @@ def load_for_evaluation(
         aug=train.get("aug", "none"),
         detector=train.get("detector", "color"),
         tracker=train.get("tracker", "flow"),
+        env=train.get("env", ""),
     )
 
 

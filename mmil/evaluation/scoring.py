@@ -40,14 +40,20 @@ from mmil.keys import ACTION_DIM, CAMERAS
 log = logging.getLogger(__name__)
 
 
-def resolve_variants(task: str, variants: Sequence[str] | None) -> list[str]:
-    """The requested variants of ``task`` (all of them when ``None`` or empty), validated.
+def resolve_variants(task: str, variants: Sequence[str] | None, env: str = "") -> list[str]:
+    """The requested variants of ``task`` (all of them when ``None`` or empty), validated; of the
+    env factory ``env`` when given (``TrainConfig.env``): the requested names, else its one
+    default (:meth:`~mmil.evaluation.external.ExternalEnv.variant_names`; the env checks the
+    names when it builds them).
 
     Raises:
-        UnknownTaskError: ``task`` is not in ``mmil.envs.TASKS``.
+        UnknownTaskError: ``task`` is not in ``mmil.envs.TASKS`` (and no ``env`` is given).
         UnknownVariantError: a variant is not one of the task's (the message lists them).
     """
     from mmil.envs import TASKS
+
+    if env:
+        return ExternalEnv(env, task=task).variant_names(variants)
 
     check_choice("task", task, TASKS, UnknownTaskError)
     if not variants:
@@ -68,6 +74,11 @@ def _variant_args(
     from mmil.envs.variants import Variant
 
     if isinstance(env_fn, ExternalEnv):
+        if any(isinstance(v, Variant) for v in variants or ()):
+            raise ConfigError(
+                f"--variants-from names variants of the built-in simulator; this policy is "
+                f"scored in env {env_fn.factory!r}: name its variants with --variants"
+            )
         return [(name, name) for name in env_fn.variant_names(variants)]
     if not any(isinstance(v, Variant) for v in variants or ()):
         return [(name, name) for name in resolve_variants(loaded.task, variants)]
@@ -155,7 +166,8 @@ def evaluate(
         env_fn: factory of the batch-less env, called as ``env_fn(task=, variant=, image_size=,
             seed=, **env_kwargs)`` (default ``mmil.envs.make_env``); must be picklable for the
             parallel backend. An :class:`~mmil.evaluation.external.ExternalEnv` evaluates on your
-            own env (checked against the policy's cameras, proprio and action first).
+            own env (checked against the policy's cameras, proprio and action first); a run
+            trained with ``TrainConfig.env`` defaults to that env, with its task.
         env_kwargs: extra keyword arguments of ``env_fn``.
         worker_timeout_s: a parallel worker silent for longer counts as dead.
         n_action_steps: actions executed per predicted chunk (default: the policy's Ta).
@@ -204,6 +216,9 @@ def evaluate(
         else load_for_evaluation(checkpoint, device, step=step)
     )
     masking = run_masking(input_masks, loaded)
+    if env_fn is None and loaded.env:
+        # A run trained in another simulator is scored there, on its own task.
+        env_fn = ExternalEnv(loaded.env, task=loaded.task)
     chosen = _variant_args(loaded, variants, env_fn)
     out_dir = ensure_writable_dir(
         Path(out) if out is not None else layout.eval_dir(loaded.run_dir), "evaluation output --out"
