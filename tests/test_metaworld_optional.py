@@ -23,3 +23,10 @@ def test_variant_names_parse_without_metaworld():
     assert len(mw.VARIANTS) == 1 + len(mw.FACTORS) * len(mw.STRENGTHS)
     with pytest.raises(UnknownVariantError, match="Valid choices: id, floor_texture_1"):
         mw.FactorVariant.parse("fog_1")
+
+
+def test_a_task_factory_refuses_another_task_naming_the_factory_of_every_task():
+    from mmil.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="builds task 'pick-place-v3', not 'drawer-open-v3'"):
+        mw.pick_place(task="drawer-open-v3", image_size=(24, 32))
