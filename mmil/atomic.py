@@ -19,6 +19,7 @@ Examples:
 
 from __future__ import annotations
 
+import glob
 import json
 import os
 import shutil
@@ -29,6 +30,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from mmil.errors import OutputPathError
+from mmil.locks import output_lock
 
 
 def fsync_dir(directory: str | os.PathLike) -> None:
@@ -105,26 +107,52 @@ def atomic_path(path: str | os.PathLike, mode: int = 0o644) -> Iterator[Path]:
 
 
 @contextmanager
-def atomic_directory(path: str | os.PathLike) -> Iterator[Path]:
+def atomic_directory(path: str | os.PathLike, *, new_folder: str | None = None) -> Iterator[Path]:
     """A hidden temp folder beside ``path`` that becomes ``path`` when the block ends.
 
     The block fills the folder; if it exits without an exception, a folder already at ``path``
     is removed and the temp folder renamed to ``path`` (readers see the old folder or the
     complete new one, or, only between those two steps, none); otherwise the temp folder is
     deleted.
+
+    ``new_folder`` (what ``path`` is, e.g. ``"--out"``): ``path`` must be new, i.e. missing or
+    empty, and is written by one process at a time. The block then holds a lock beside it
+    (``PARENT/.NAME.lock``, :func:`~mmil.locks.output_lock`): a second writer of the same
+    folder is refused while the first writes, the folder is checked to be still new under the
+    lock (a writer that finished meanwhile keeps its folder), and temp folders a killed writer
+    left behind (``.tmp-NAME-*``) are removed first.
+
+    Raises:
+        LockedError: (``new_folder``) another process is writing ``path``.
+        OutputPathError: (``new_folder``) ``path`` is no longer new.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=path.parent, prefix=f".tmp-{path.name}-"))
+    lock = None
+    if new_folder is not None:
+        lock = output_lock(path, new_folder)
     try:
-        yield tmp
-        if path.exists():
-            shutil.rmtree(path)
-        os.replace(tmp, path)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    fsync_dir(path.parent)
+        if lock is not None:
+            if path.exists() and (not path.is_dir() or any(path.iterdir())):
+                raise OutputPathError(
+                    f"{new_folder} '{path}' was written by another process meanwhile; choose a "
+                    "new folder"
+                )
+            for stale in path.parent.glob(f".tmp-{glob.escape(path.name)}-*"):
+                shutil.rmtree(stale, ignore_errors=True)  # under the lock: no writer owns it
+        tmp = Path(tempfile.mkdtemp(dir=path.parent, prefix=f".tmp-{path.name}-"))
+        try:
+            yield tmp
+            if path.exists():
+                shutil.rmtree(path)
+            os.replace(tmp, path)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        fsync_dir(path.parent)
+    finally:
+        if lock is not None:
+            lock.release()
 
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> Path:

@@ -46,6 +46,7 @@ from mmil.evaluation.scoring import resolve_variants
 from mmil.evaluation.trial_seeds import trial_seed
 from mmil.evaluation.video import overlay_attention
 from mmil.keys import CAMERAS, observation_keys, rgb_key
+from mmil.locks import output_lock
 
 
 def attribution_strip(
@@ -103,23 +104,24 @@ def attribution_strip(
         else layout.eval_dir(loaded[0].run_dir) / f"gradcam_{variant}_trial{trial:02d}.png"
     )
     ensure_writable_file(path, "--out")
-    blocks = [
-        _strip(
-            ck,
-            variant,
-            trial,
-            seed,
-            every,
-            max_columns,
-            max_steps,
-            scale,
-            labels[i] if labels is not None else ck.method,
-        )
-        for i, ck in enumerate(loaded)
-    ]
-    width = max(b.shape[1] for b in blocks)
-    padded = [np.pad(b, ((0, 4), (0, width - b.shape[1]), (0, 0))) for b in blocks]
-    atomic_write_png(path, np.concatenate(padded, axis=0)[:-4])
+    with output_lock(path, "attribution --out"):
+        blocks = [
+            _strip(
+                ck,
+                variant,
+                trial,
+                seed,
+                every,
+                max_columns,
+                max_steps,
+                scale,
+                labels[i] if labels is not None else ck.method,
+            )
+            for i, ck in enumerate(loaded)
+        ]
+        width = max(b.shape[1] for b in blocks)
+        padded = [np.pad(b, ((0, 4), (0, width - b.shape[1]), (0, 0))) for b in blocks]
+        atomic_write_png(path, np.concatenate(padded, axis=0)[:-4])
     return path
 
 

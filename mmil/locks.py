@@ -35,6 +35,10 @@ class DirectoryLock:
         advice: appended to the refusal's message (what to do instead).
         wait: block until the holder releases the lock instead of refusing (for short critical
             sections, such as merging a record into a shared file).
+        lock_file: the lock's file name in ``directory`` (default ``.lock``); another name locks
+            something else kept there, e.g. a folder not created yet beside it
+            (:func:`mmil.atomic.atomic_directory`).
+        name: the path the refusal names (default ``directory``).
 
     Raises:
         LockedError: (or ``error``) another process holds the lock; the message names the
@@ -49,11 +53,13 @@ class DirectoryLock:
         error: type[MmilError] = LockedError,
         advice: str = "wait for it to finish or choose another folder",
         wait: bool = False,
+        lock_file: str = LOCK_FILE,
+        name: str | os.PathLike | None = None,
     ) -> None:
         self.directory = Path(directory)
         self.directory.mkdir(parents=True, exist_ok=True)
         # "a+" does not truncate: the holder's pid stays readable for the refusal below.
-        self._handle = open(self.directory / LOCK_FILE, "a+")  # noqa: SIM115 (held until release)
+        self._handle = open(self.directory / lock_file, "a+")  # noqa: SIM115 (held until release)
         try:
             fcntl.flock(self._handle, fcntl.LOCK_EX if wait else fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError as err:
@@ -61,7 +67,8 @@ class DirectoryLock:
             holder = self._handle.read().strip() or "unknown"
             self._handle.close()
             raise error(
-                f"{what} '{directory}' is being written by another process (pid {holder}); {advice}"
+                f"{what} '{name or directory}' is being written by another process (pid "
+                f"{holder}); {advice}"
             ) from err
         self._handle.seek(0)
         self._handle.truncate()
@@ -85,3 +92,21 @@ class DirectoryLock:
 
     def __exit__(self, *exc: object) -> None:
         self.release()
+
+
+def output_lock(path: str | os.PathLike, what: str) -> DirectoryLock:
+    """The lock of one output ``path`` (a file or a folder, possibly not there yet): the lock
+    file ``PARENT/.NAME.lock`` beside it, so that two commands writing the same output are one
+    writer and one clear refusal rather than two exits 0 and one result.
+
+    Raises:
+        LockedError: another process is writing ``path``.
+    """
+    path = Path(path)
+    return DirectoryLock(
+        path.parent,
+        what,
+        lock_file=f".{path.name}.lock",
+        name=path,
+        advice="wait for it to finish or choose another --out",
+    )

@@ -37,6 +37,7 @@ from mmil.keys import (
     rgb_key,
     stored_cameras,
 )
+from mmil.locks import output_lock
 
 COLUMNS = ("image", "mask (green) / gt outline", "FractalPixMix")
 
@@ -191,27 +192,28 @@ def preview(
         in_keys=augmented, mask_keys=[mask_key(c) for c in CAMERAS], p=colour_p, seed=seed
     )
     ensure_writable_file(out, "--out")
-    episode = expert_episode(task, variant, seed, image_size)
-    # OOD variants may hide the objects from the colour prompts: show that, do not refuse it.
-    episode = MaskTracker(
-        detector=chosen_detector, tracker=chosen_tracker, task=task, allow_empty=True
-    )(episode)
-    pixmix = FractalPixMix(
-        in_keys=[rgb_key(c) for c in CAMERAS],
-        out_keys=augmented,
-        num_fractals=32,
-        fractal_size=128,
-        seed=seed,
-    )
-    episode = shift(pixmix(episode))
-    length = episode.batch_size[0]
-    chosen = list(steps) if steps else np.linspace(0, length - 1, 5).astype(int).tolist()
-    outside = [t for t in chosen if t >= length]
-    if outside:
-        raise ConfigError(
-            f"--steps {outside} lie outside the {length}-step episode; valid steps: 0..{length - 1}"
+    with output_lock(out, "preview --out"):
+        episode = expert_episode(task, variant, seed, image_size)
+        # OOD variants may hide the objects from the colour prompts: show that, do not refuse it.
+        episode = MaskTracker(
+            detector=chosen_detector, tracker=chosen_tracker, task=task, allow_empty=True
+        )(episode)
+        pixmix = FractalPixMix(
+            in_keys=[rgb_key(c) for c in CAMERAS],
+            out_keys=augmented,
+            num_fractals=32,
+            fractal_size=128,
+            seed=seed,
         )
-    atomic_write_png(out, preview_grid(episode, chosen, scale))
+        episode = shift(pixmix(episode))
+        length = episode.batch_size[0]
+        chosen = list(steps) if steps else np.linspace(0, length - 1, 5).astype(int).tolist()
+        outside = [t for t in chosen if t >= length]
+        if outside:
+            raise ConfigError(
+                f"--steps {outside} lie outside the {length}-step episode; valid steps: 0..{length - 1}"
+            )
+        atomic_write_png(out, preview_grid(episode, chosen, scale))
     return Path(out), chosen, length
 
 

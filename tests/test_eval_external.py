@@ -283,3 +283,18 @@ def test_a_policy_trained_in_another_env_is_scored_there_on_its_own_task(tmp_pat
     ]
     with pytest.raises(ConfigError, match="--variants-from"):
         evaluate(policy, [DIM], episodes=1, out=tmp_path / "e", progress=False)
+
+
+def test_two_evaluations_into_one_output_folder_are_one_writer_and_one_refusal(tmp_path):
+    from mmil.errors import LockedError
+    from mmil.locks import DirectoryLock
+
+    policy = _policy_file(tmp_path / "p.pt")
+    out = tmp_path / "eval"
+    with (
+        DirectoryLock(out, "evaluation output folder"),  # another evaluation writing it
+        pytest.raises(LockedError, match="evaluation output folder"),
+    ):
+        evaluate(policy, ["default"], episodes=1, out=out, progress=False,
+                 env_fn=ExternalEnv(REACH, KEY_MAP))  # fmt: skip
+    assert not (out / "results.json").exists()

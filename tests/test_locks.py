@@ -65,3 +65,51 @@ def test_wait_blocks_until_the_holder_releases(tmp_path):
     held.release()
     assert got.wait(5)
     thread.join()
+
+
+def test_a_new_folder_has_one_writer_and_a_finished_one_is_never_replaced(tmp_path):
+    from mmil.atomic import atomic_directory
+    from mmil.errors import OutputPathError
+
+    out = tmp_path / "out"
+    with atomic_directory(out, new_folder="--out") as first:
+        (first / "a.txt").write_text("first")
+        # A second import or export into the same new folder while the first writes it.
+        with (
+            pytest.raises(LockedError, match=f"--out '{out}' is being written"),
+            atomic_directory(out, new_folder="--out"),
+        ):
+            pass
+    assert (out / "a.txt").read_text() == "first"
+    # One that checked the folder was new before the first finished: refused under the lock.
+    with (
+        pytest.raises(OutputPathError, match="written by another process meanwhile"),
+        atomic_directory(out, new_folder="--out") as second,
+    ):
+        (second / "b.txt").write_text("second")
+    assert sorted(p.name for p in out.iterdir()) == ["a.txt"]
+    assert not list(tmp_path.glob(".tmp-*"))
+
+
+def test_a_killed_writers_temp_folder_is_removed_by_the_next_writer(tmp_path):
+    from mmil.atomic import atomic_directory
+
+    stale = tmp_path / ".tmp-out-abc123"  # what kill -9 of an import leaves behind
+    (stale / "storage").mkdir(parents=True)
+    other = tmp_path / ".tmp-outer-xyz"  # another folder's, not touched
+    other.mkdir()
+    with atomic_directory(tmp_path / "out", new_folder="--out") as tmp:
+        (tmp / "meta.json").write_text("{}")
+    assert not stale.exists() and other.is_dir()
+
+
+def test_one_output_file_has_one_writer(tmp_path):
+    from mmil.locks import output_lock
+
+    path = tmp_path / "strip.png"
+    with (
+        output_lock(path, "attribution --out"),
+        pytest.raises(LockedError, match=f"attribution --out '{path}'"),
+    ):
+        output_lock(path, "attribution --out")
+    output_lock(path, "attribution --out").release()

@@ -212,7 +212,7 @@ def write_imported(out: str | Path, plan: ImportPlan, episodes: Iterable[SourceE
     out = check_new_folder(out)
     header = DemoMeta(plan.task, IMPORTED_VARIANT, plan.image_size, plan.control_hz, seed=0,
                       extra={"source": plan.source})  # fmt: skip
-    with atomic_directory(out) as tmp:
+    with atomic_directory(out, new_folder="--out") as tmp:
         with DemoWriter(tmp, header, capacity=max(plan.total_steps, 1)) as writer:
             for episode in episodes:
                 writer.add_episode(episode_steps(episode, plan.image_size), seed=episode.index)

@@ -79,7 +79,7 @@ def export_lerobot(directory: str | Path, out: str | Path) -> dict[str, Any]:
         raise DatasetError(f"the dataset '{directory}' has no ('observation', 'proprio') entry")
     fps = int(meta.control_hz) if float(meta.control_hz).is_integer() else meta.control_hz
     video_keys = {cam: CAMERA_PREFIX + cam for cam in cameras}
-    with atomic_directory(out) as root:
+    with atomic_directory(out, new_folder="--out") as root:
         with ExitStack() as open_videos:
             videos = {}
             for cam, key in video_keys.items():

@@ -36,6 +36,7 @@ from mmil.evaluation.results import EpisodeRecord, EvalResult, VariantResult
 from mmil.evaluation.rollout import RolloutConfig, run_variant
 from mmil.evaluation.video import write_episode_video
 from mmil.keys import ACTION_DIM, CAMERAS
+from mmil.locks import DirectoryLock
 
 log = logging.getLogger(__name__)
 
@@ -223,84 +224,90 @@ def evaluate(
     out_dir = ensure_writable_dir(
         Path(out) if out is not None else layout.eval_dir(loaded.run_dir), "evaluation output --out"
     )
-    if env_fn is None:
-        env_fn = _default_env_fn()
-        # Unmasked rollouts never read the masks: rendering only RGB halves the render time.
-        env_kwargs = {"masks": masking is not None, **(env_kwargs or {})}
-    elif isinstance(env_fn, ExternalEnv):
-        config = loaded.policy.config
-        probe = env_fn(variant=chosen[0][1], image_size=loaded.image_size, seed=seed)
-        try:
-            check_external_env(
-                probe, env_fn.factory, loaded.views, config.proprio_dim, config.action_dim
-            )
-        finally:
-            probe.close()
-    attention = videos > 0 and bool(loaded.policy.config.attention_views)
-    actor = ChunkedActor(
-        loaded.policy,
-        seed=seed,
-        n_action_steps=n_action_steps,
-        write_attention=attention,
-        num_inference_steps=num_inference_steps,
-        precision=precision,
-        sampler=sampler,
-        noise=noise,
-    )
-    result = EvalResult(
-        loaded.task,
-        loaded.method,
-        checkpoint=str(getattr(checkpoint, "run_dir", checkpoint)),
-        seed=seed,
-        weights=str(loaded.weights.resolve()) if loaded.weights is not None else "",
-        step=loaded.step if loaded.step >= 0 else None,
-        noise=noise,
-        input_masks="none" if masking is None else masking.mode,
-    )
-    # The simulator renders both of its cameras (videos show both); your env, the policy's views.
-    cameras = tuple(loaded.views) if isinstance(env_fn, ExternalEnv) else CAMERAS
-    bar = tqdm(total=episodes * len(chosen), desc="eval", unit="ep", disable=not progress)
-    try:
-        for name, variant in chosen:
-            actor.reset()
-            wins = [0, 0]
-
-            def on_record(
-                record: EpisodeRecord, _trace: EpisodeTrace | None, name=name, wins=wins
-            ) -> None:
-                wins[0] += record.success
-                wins[1] += 1
-                bar.set_postfix_str(f"{name} {wins[0]}/{wins[1]}")
-                bar.update()
-
-            kwargs = {
-                "task": loaded.task,
-                "variant": variant,
-                "image_size": loaded.image_size,
-                "seed": seed,
-                **(env_kwargs or {}),
-            }
-            records, traces = run_variant(
-                name,
-                env_fn,
-                kwargs,
-                actor,
-                cfg,
-                crop=loaded.crop,
-                cameras=cameras,
-                on_record=on_record,
-                masking=masking,
-            )
-            result.variants.append(VariantResult(name, records))
-            for trial, trace in sorted(traces.items()):
-                tag = "success" if trace.record.success else "failure"
-                write_episode_video(
-                    trace,
-                    out_dir / "videos" / f"{name}_trial{trial:02d}_{tag}.mp4",
-                    loaded.views,
-                    title=name,
+    # One evaluation per output folder: a second one writing the same report would replace it.
+    with DirectoryLock(
+        out_dir,
+        "evaluation output folder",
+        advice="wait for that evaluation to finish or choose another --out",
+    ):
+        if env_fn is None:
+            env_fn = _default_env_fn()
+            # Unmasked rollouts never read the masks: rendering only RGB halves the render time.
+            env_kwargs = {"masks": masking is not None, **(env_kwargs or {})}
+        elif isinstance(env_fn, ExternalEnv):
+            config = loaded.policy.config
+            probe = env_fn(variant=chosen[0][1], image_size=loaded.image_size, seed=seed)
+            try:
+                check_external_env(
+                    probe, env_fn.factory, loaded.views, config.proprio_dim, config.action_dim
                 )
-    finally:
-        bar.close()
-    write_report(result, out_dir)
-    return result
+            finally:
+                probe.close()
+        attention = videos > 0 and bool(loaded.policy.config.attention_views)
+        actor = ChunkedActor(
+            loaded.policy,
+            seed=seed,
+            n_action_steps=n_action_steps,
+            write_attention=attention,
+            num_inference_steps=num_inference_steps,
+            precision=precision,
+            sampler=sampler,
+            noise=noise,
+        )
+        result = EvalResult(
+            loaded.task,
+            loaded.method,
+            checkpoint=str(getattr(checkpoint, "run_dir", checkpoint)),
+            seed=seed,
+            weights=str(loaded.weights.resolve()) if loaded.weights is not None else "",
+            step=loaded.step if loaded.step >= 0 else None,
+            noise=noise,
+            input_masks="none" if masking is None else masking.mode,
+        )
+        # The simulator renders both of its cameras (videos show both); your env, the policy's views.
+        cameras = tuple(loaded.views) if isinstance(env_fn, ExternalEnv) else CAMERAS
+        bar = tqdm(total=episodes * len(chosen), desc="eval", unit="ep", disable=not progress)
+        try:
+            for name, variant in chosen:
+                actor.reset()
+                wins = [0, 0]
+
+                def on_record(
+                    record: EpisodeRecord, _trace: EpisodeTrace | None, name=name, wins=wins
+                ) -> None:
+                    wins[0] += record.success
+                    wins[1] += 1
+                    bar.set_postfix_str(f"{name} {wins[0]}/{wins[1]}")
+                    bar.update()
+
+                kwargs = {
+                    "task": loaded.task,
+                    "variant": variant,
+                    "image_size": loaded.image_size,
+                    "seed": seed,
+                    **(env_kwargs or {}),
+                }
+                records, traces = run_variant(
+                    name,
+                    env_fn,
+                    kwargs,
+                    actor,
+                    cfg,
+                    crop=loaded.crop,
+                    cameras=cameras,
+                    on_record=on_record,
+                    masking=masking,
+                )
+                result.variants.append(VariantResult(name, records))
+                for trial, trace in sorted(traces.items()):
+                    tag = "success" if trace.record.success else "failure"
+                    write_episode_video(
+                        trace,
+                        out_dir / "videos" / f"{name}_trial{trial:02d}_{tag}.mp4",
+                        loaded.views,
+                        title=name,
+                    )
+        finally:
+            bar.close()
+        write_report(result, out_dir)
+        return result
