@@ -116,3 +116,26 @@ def make_sim_with_expert(task, variant="id", image_size=(96, 128)):
     env = make_env(task, variant, image_size=image_size)
     env.scripted_expert = lambda: make_expert(task)
     return env
+
+
+class BlockingReach(Reach):
+    """``Reach`` whose ``step`` blocks from step ``block_at`` of an episode on (a hung simulator)."""
+
+    def __init__(self, block_at: int) -> None:
+        super().__init__()
+        self.block_at = block_at
+
+    def step(self, action):
+        if self._t + 1 >= self.block_at:
+            import time
+
+            time.sleep(3600)
+        return super().step(action)
+
+
+def make_reach_blocking_at_once():
+    return BlockingReach(block_at=1)
+
+
+def make_reach_blocking_later():
+    return BlockingReach(block_at=3)

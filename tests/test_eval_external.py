@@ -298,3 +298,22 @@ def test_two_evaluations_into_one_output_folder_are_one_writer_and_one_refusal(t
         evaluate(policy, ["default"], episodes=1, out=out, progress=False,
                  env_fn=ExternalEnv(REACH, KEY_MAP))  # fmt: skip
     assert not (out / "results.json").exists()
+
+
+def test_an_env_whose_step_blocks_is_refused_or_failed_within_the_worker_timeout(tmp_path):
+    import time
+
+    policy = _policy_file(tmp_path / "p.pt")
+    start = time.monotonic()
+    # Its first step (the check before the rollouts) blocks: a clear refusal, no hang.
+    with pytest.raises(ConfigError, match=r"first reset and step took longer than 0.5 s"):
+        evaluate(policy, episodes=1, out=tmp_path / "a", progress=False, backend="serial",
+                 env_fn=ExternalEnv("_external_envs:make_reach_blocking_at_once", KEY_MAP),
+                 worker_timeout_s=0.5)  # fmt: skip
+    # A later step blocks, in a serial rollout: the trial fails like a dead worker, and ends.
+    result = evaluate(policy, episodes=1, out=tmp_path / "b", progress=False, backend="serial",
+                      env_fn=ExternalEnv("_external_envs:make_reach_blocking_later", KEY_MAP),
+                      worker_timeout_s=0.2)  # fmt: skip
+    (record,) = result.variants[0].records
+    assert not record.success and record.reason == "worker_died"
+    assert time.monotonic() - start < 30

@@ -17,7 +17,10 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Callable, Sequence
+import signal
+import threading
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
@@ -61,7 +64,9 @@ class RolloutConfig:
         seed: base seed; trial i of variant v starts from ``trial_seed(seed, v, i)``.
         steps_per_batch: collector frames per env per batch.
         videos: record frames of trials ``0 .. videos - 1``.
-        worker_timeout_s: a parallel step that takes longer than this counts as a dead worker.
+        worker_timeout_s: a parallel step that takes longer than this counts as a dead worker (a
+            serial batch: ``steps_per_batch`` times it; the first reset and step of an outside
+            env: once it).
         max_attempts: crashes a trial may be in flight for before it is recorded as failed.
         device: device of the policy.
     """
@@ -115,6 +120,42 @@ def worker_env(
         # the height as ``w`` so that the output really is (h, w) (specs follow the same path).
         transforms.append(CenterCrop(crop[0], crop[1], in_keys=[rgb_key(c) for c in cameras]))
     return TransformedEnv(base, Compose(*transforms))
+
+
+@contextmanager
+def time_limit(seconds: float, what: str) -> Iterator[None]:
+    """Raise :class:`TimeoutError` naming ``what`` if the block runs longer than ``seconds``.
+
+    Written here because neither TorchRL's ``SerialEnv`` nor a user's env has a step timeout
+    (``ParallelEnv`` has its pipe timeout): an env whose ``step`` blocks would hang the
+    evaluation. It is ``SIGALRM``, so only the main thread of a Unix process is limited (anywhere
+    else the block runs without a limit), and a call stuck inside C code that never returns to
+    Python is interrupted only when it does.
+
+    Examples:
+        >>> import time
+        >>> with time_limit(0.05, "a nap"):
+        ...     time.sleep(1)
+        Traceback (most recent call last):
+        ...
+        TimeoutError: a nap took longer than 0.05 s
+    """
+    if threading.current_thread() is not threading.main_thread() or not hasattr(
+        signal, "setitimer"
+    ):
+        yield
+        return
+
+    def on_alarm(signum: int, frame: Any) -> None:
+        raise TimeoutError(f"{what} took longer than {seconds:g} s")
+
+    previous = signal.signal(signal.SIGALRM, on_alarm)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
 
 
 def _batched_env(cfg: RolloutConfig, worker_kwargs: list[dict[str, Any]]) -> EnvBase:
@@ -279,7 +320,16 @@ def _collect(
             device=cfg.device,
             trust_policy=True,
         )
-        for batch in collector:
+        batches = iter(collector)
+        # In-process envs (serial) have no step timeout of their own: a batch of
+        # ``steps_per_batch`` steps gets that many times the worker timeout, and a hung env then
+        # fails like a dead worker (retried, then recorded).
+        limit = cfg.worker_timeout_s * cfg.steps_per_batch
+        while True:
+            with time_limit(limit, f"a batch of {cfg.steps_per_batch} env steps"):
+                batch = next(batches, None)
+            if batch is None:
+                break
             tracker.update(batch)
             # Every env is now past its queue (or its trials ended): nothing left to collect.
             if tracker.all_spare() or len(tracker.finished) == len(tracker.seed_to_trial):

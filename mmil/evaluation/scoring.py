@@ -33,7 +33,7 @@ from mmil.evaluation.input_masks import run_masking
 from mmil.evaluation.loading import LoadedCheckpoint, load_for_evaluation
 from mmil.evaluation.report import write_report
 from mmil.evaluation.results import EpisodeRecord, EvalResult, VariantResult
-from mmil.evaluation.rollout import RolloutConfig, run_variant
+from mmil.evaluation.rollout import RolloutConfig, run_variant, time_limit
 from mmil.evaluation.video import write_episode_video
 from mmil.keys import ACTION_DIM, CAMERAS
 from mmil.locks import DirectoryLock
@@ -236,13 +236,21 @@ def evaluate(
             env_kwargs = {"masks": masking is not None, **(env_kwargs or {})}
         elif isinstance(env_fn, ExternalEnv):
             config = loaded.policy.config
-            probe = env_fn(variant=chosen[0][1], image_size=loaded.image_size, seed=seed)
             try:
-                check_external_env(
-                    probe, env_fn.factory, loaded.views, config.proprio_dim, config.action_dim
-                )
-            finally:
-                probe.close()
+                # The check resets and steps the env in this process: under the worker timeout.
+                with time_limit(worker_timeout_s, f"env {env_fn.factory!r}'s first reset and step"):
+                    probe = env_fn(variant=chosen[0][1], image_size=loaded.image_size, seed=seed)
+                    try:
+                        check_external_env(
+                            probe, env_fn.factory, loaded.views, config.proprio_dim,
+                            config.action_dim,
+                        )  # fmt: skip
+                    finally:
+                        probe.close()
+            except TimeoutError as exc:
+                raise ConfigError(
+                    f"{exc} (--worker-timeout): does its reset or step block?"
+                ) from None
         attention = videos > 0 and bool(loaded.policy.config.attention_views)
         actor = ChunkedActor(
             loaded.policy,
