@@ -10,10 +10,10 @@ from __future__ import annotations
 import importlib
 import inspect
 import re
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
-from mmil.errors import ConfigError
+from mmil.errors import ConfigError, MmilError
 
 #: ``package.module:NAME``: an importable module, a colon, an attribute name.
 OBJECT_SPEC = re.compile(r"^[A-Za-z_][\w.]*:[A-Za-z_]\w*$")
@@ -53,6 +53,10 @@ def import_object(spec: str, what: str, forms: str = "package.module:NAME") -> A
         raise ConfigError(
             f"{what} {spec!r}: module {module_name!r} cannot be imported: {exc}"
         ) from exc
+    except Exception as exc:  # the user's module raised (or does not parse) while importing
+        raise ConfigError(
+            f"{what} {spec!r}: importing module {module_name!r} raised {type(exc).__name__}: {exc}"
+        ) from exc
     try:
         return getattr(module, name)
     except AttributeError:
@@ -82,3 +86,23 @@ def accepted_keywords(factory: Any, offered: Sequence[str]) -> set[str]:
     if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params):
         return set(offered)
     return {p.name for p in params if p.name in offered}
+
+
+def call_user(what: str, spec: str, fn: Callable[..., Any], /, *args: Any, **kwargs: Any) -> Any:
+    """``fn(*args, **kwargs)``, where ``fn`` is the user's code that ``spec`` named: an exception
+    it raises becomes a :class:`ConfigError` naming ``what``, ``spec`` and the cause (the CLIs
+    print it as ``error: ...`` and exit 2) instead of a traceback through mmil; mmil's own
+    errors pass as they are.
+
+    Examples:
+        >>> call_user("--env", "my.envs:make_env", int, "x")
+        Traceback (most recent call last):
+        ...
+        mmil.errors.ConfigError: --env 'my.envs:make_env' raised ValueError: invalid literal for int() with base 10: 'x'
+    """
+    try:
+        return fn(*args, **kwargs)
+    except MmilError:
+        raise
+    except Exception as exc:
+        raise ConfigError(f"{what} {spec!r} raised {type(exc).__name__}: {exc}") from exc

@@ -139,3 +139,15 @@ def make_reach_blocking_at_once():
 
 def make_reach_blocking_later():
     return BlockingReach(block_at=3)
+
+
+def make_raising(variant="default"):
+    raise RuntimeError("simulator licence expired")
+
+
+def make_needing_a_path(path):
+    return Reach()
+
+
+def make_unknown_gym_id():
+    return "NoSuchEnv-v9"

@@ -31,7 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from mmil.errors import ConfigError
-from mmil.specs import import_object, is_object_spec
+from mmil.specs import call_user, import_object, is_object_spec
 
 from .detectors import TASK_PROMPTS, ColorPromptDetector, Detector, GroundTruthDetector
 from .trackers import FlowColorTracker, Tracker
@@ -126,4 +126,4 @@ def _user_object(spec: str, base: type, kind: str, forms: str) -> Any:
     cls = import_object(spec, kind, forms)
     if not (isinstance(cls, type) and issubclass(cls, base)):
         raise ConfigError(f"{kind} {spec!r} is not a subclass of {base.__module__}.{base.__name__}")
-    return cls()
+    return call_user(kind, spec, cls)

@@ -38,7 +38,7 @@ from mmil.envs import make_env
 from mmil.envs.experts import Expert, ExpertPolicy, make_expert
 from mmil.envs.variants import get_variant
 from mmil.errors import ConfigError, DatasetError, ExpertError
-from mmil.specs import accepted_keywords, import_object
+from mmil.specs import accepted_keywords, call_user, import_object
 
 #: Keywords an ``env=`` factory may accept; it gets those its signature names (all with ``**kw``).
 ENV_FACTORY_KEYWORDS: tuple[str, ...] = ("task", "variant", "image_size")
@@ -182,7 +182,7 @@ def _external_env(spec: str, task: str, variant: str, image_size: tuple[int, int
         raise ConfigError(f"--env {spec!r} is a {type(factory).__name__}, not a factory")
     offered: dict[str, Any] = {"task": task, "variant": variant, "image_size": image_size}
     accepted = accepted_keywords(factory, ENV_FACTORY_KEYWORDS)
-    env = factory(**{k: v for k, v in offered.items() if k in accepted})
+    env = call_user("--env", spec, factory, **{k: v for k, v in offered.items() if k in accepted})
     missing = [a for a in ("scripted_expert", "max_steps", "control_hz") if not hasattr(env, a)]
     if missing:
         env.close()
@@ -191,7 +191,7 @@ def _external_env(spec: str, task: str, variant: str, image_size: tuple[int, int
             "collection needs an env with scripted_expert(), max_steps and control_hz "
             "(e.g. mmil.envs.metaworld:make_env)"
         )
-    return env, env.scripted_expert()
+    return env, call_user("--env", spec, env.scripted_expert)
 
 
 def _collect_one(

@@ -46,7 +46,7 @@ from torchvision.transforms.v2 import functional as tvf
 
 from mmil.errors import ConfigError
 from mmil.keys import ACTION, EPISODE_SEED, OBSERVATION, PROPRIO, SUCCESS, rgb_key
-from mmil.specs import accepted_keywords, import_object
+from mmil.specs import accepted_keywords, call_user, import_object
 
 log = logging.getLogger(__name__)
 
@@ -295,8 +295,9 @@ class ExternalEnv:
         if self.task is not None:
             offered["task"] = self.task
         accepted = self._accepted()
-        made = self._callable()(**{k: v for k, v in offered.items() if k in accepted})
-        env = self._as_torchrl(made)
+        called = {k: v for k, v in offered.items() if k in accepted}
+        made = call_user("--env", self.factory, self._callable(), **called)
+        env = call_user("--env", self.factory, self._as_torchrl, made)
         key_map = list(self.key_map)
         if self._is_gym(made) and SUCCESS not in {d for _, d in key_map}:
             key_map.append((self.success_info_key, SUCCESS))
