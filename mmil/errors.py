@@ -40,6 +40,10 @@ class SimulationError(MmilError, RuntimeError):
     """The physics diverged or the simulator reached an invalid state."""
 
 
+class NonFiniteObservationError(SimulationError):
+    """An environment returned a NaN or infinite observation (the trial ends as a failure)."""
+
+
 class IKError(MmilError, RuntimeError):
     """The inverse-kinematics controller could not produce joint targets."""
 

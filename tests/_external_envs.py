@@ -151,3 +151,25 @@ def make_needing_a_path(path):
 
 def make_unknown_gym_id():
     return "NoSuchEnv-v9"
+
+
+class NanReach(Reach):
+    """``Reach`` whose ``agent_pos`` turns NaN from step ``nan_at`` of an episode on."""
+
+    def __init__(self, nan_at: int) -> None:
+        super().__init__()
+        self.nan_at = nan_at
+
+    def _obs(self) -> dict:
+        obs = super()._obs()
+        if self._t >= self.nan_at:
+            obs["agent_pos"] = np.full_like(obs["agent_pos"], np.nan)
+        return obs
+
+
+def make_reach_nan_at_reset():
+    return NanReach(nan_at=0)
+
+
+def make_reach_nan_later():
+    return NanReach(nan_at=2)

@@ -263,7 +263,8 @@ def test_a_factory_gets_the_task_only_when_one_is_named():
     )
     assert made.base_env is not None
     made.close()
-    with pytest.raises(TypeError, match="task"):  # without a task the factory is called bare
+    with pytest.raises(ConfigError, match="missing 1 required positional argument: 'task'"):
+        # Without a task the factory is called without one.
         ExternalEnv("_external_envs:make_reach_for_task", KEY_MAP)(image_size=IMAGE_SIZE)
 
 
@@ -317,3 +318,18 @@ def test_an_env_whose_step_blocks_is_refused_or_failed_within_the_worker_timeout
     (record,) = result.variants[0].records
     assert not record.success and record.reason == "worker_died"
     assert time.monotonic() - start < 30
+
+
+def test_nan_observations_end_the_trial_as_a_named_failure_not_a_score(tmp_path):
+    from mmil.errors import SimulationError
+
+    policy = _policy_file(tmp_path / "p.pt")
+    with pytest.raises(SimulationError, match=r"non-finite observation.proprio"):
+        evaluate(policy, episodes=1, out=tmp_path / "a", progress=False,
+                 env_fn=ExternalEnv("_external_envs:make_reach_nan_at_reset", KEY_MAP))  # fmt: skip
+    result = evaluate(policy, episodes=4, out=tmp_path / "b", progress=False,
+                      env_fn=ExternalEnv("_external_envs:make_reach_nan_later", KEY_MAP))  # fmt: skip
+    records = result.variants[0].records
+    # Reach succeeds at step 2 at the earliest, when its observation is already NaN: no trial
+    # is scored a success, each is a failure that says why.
+    assert [r.reason for r in records] == ["non_finite_observation"] * 4

@@ -44,7 +44,7 @@ from torchrl.envs import (
 from torchrl.envs.gym_like import BaseInfoDictReader
 from torchvision.transforms.v2 import functional as tvf
 
-from mmil.errors import ConfigError
+from mmil.errors import ConfigError, NonFiniteObservationError
 from mmil.keys import ACTION, EPISODE_SEED, OBSERVATION, PROPRIO, SUCCESS, rgb_key
 from mmil.specs import accepted_keywords, call_user, import_object
 
@@ -184,8 +184,20 @@ class ExternalContract(Transform):
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
         for key in list(next_tensordict.keys(True, True)):
+            value = next_tensordict.get(key)
+            if (
+                isinstance(key, tuple)
+                and key[0] == OBSERVATION
+                and value.dtype.is_floating_point
+                and not bool(torch.isfinite(value).all())
+            ):
+                # The policy would act on garbage and the trial be scored as if nothing happened.
+                raise NonFiniteObservationError(
+                    f"env returned a non-finite {'.'.join(key)} (NaN or inf) in the episode of "
+                    f"seed {self._seed}"
+                )
             if _is_rgb_key(key):
-                next_tensordict.set(key, self._image(next_tensordict.get(key)))
+                next_tensordict.set(key, self._image(value))
         proprio = next_tensordict.get(PROPRIO, None)
         if proprio is not None:
             next_tensordict.set(PROPRIO, proprio.to(torch.float32))

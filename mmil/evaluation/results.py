@@ -32,7 +32,10 @@ TIMEOUT = "timeout"
 TERMINATED = "terminated"
 WORKER_DIED = "worker_died"
 ENV_ERROR = "env_error"
-FAILURE_REASONS: tuple[str, ...] = (DIVERGED, IK, TIMEOUT, TERMINATED, WORKER_DIED, ENV_ERROR)
+NON_FINITE = "non_finite_observation"
+FAILURE_REASONS: tuple[str, ...] = (
+    DIVERGED, IK, TIMEOUT, TERMINATED, WORKER_DIED, ENV_ERROR, NON_FINITE,
+)  # fmt: skip
 
 #: The paper stratifies place-banana-on-plate results at this robot-plate distance (m).
 DISTANCE_THRESHOLD = 0.7
@@ -51,7 +54,8 @@ class EpisodeRecord:
         initial_distance: robot-target distance at reset (m), ``None`` if the env did not say.
         reason: ``None`` on success, else one of :data:`FAILURE_REASONS`: ``diverged`` (the
             physics blew up), ``ik`` (the IK controller raised an ``IKError``), ``timeout`` (step limit), ``terminated`` (the task's own failure
-            condition, e.g. the object fell), ``worker_died``, ``env_error``.
+            condition, e.g. the object fell), ``worker_died``, ``env_error``,
+            ``non_finite_observation`` (the env returned NaN or inf in an observation).
         ik_clipped_steps: steps on which the IK controller clipped or held the command.
     """
 

@@ -9,8 +9,9 @@ drives the policy (RANDOM exploration: diffusion sampling is the policy) until e
 
 If a worker dies, hangs past ``worker_timeout_s`` or raises, the trials then in flight are retried
 on fresh workers; a trial in flight at ``max_attempts`` crashes is recorded as a failure (reason
-``worker_died``, ``diverged`` for a ``SimulationError``, ``ik`` for an ``IKError``, else
-``env_error``) and the evaluation goes on.
+``worker_died``, ``diverged`` for a ``SimulationError``, ``ik`` for an ``IKError``,
+``non_finite_observation`` for a NaN or inf observation, else ``env_error``) and the evaluation
+goes on.
 """
 
 from __future__ import annotations
@@ -39,12 +40,19 @@ from torchrl.envs import (
 )
 from torchrl.envs.utils import ExplorationType
 
-from mmil.errors import ConfigError, IKError, MmilError, SimulationError, check_choice
+from mmil.errors import (
+    ConfigError,
+    IKError,
+    MmilError,
+    NonFiniteObservationError,
+    SimulationError,
+    check_choice,
+)
 from mmil.keys import rgb_key
 
 from .episodes import EpisodeTrace, EpisodeTracker
 from .input_masks import InputMasking, masking_transforms
-from .results import DIVERGED, ENV_ERROR, IK, WORKER_DIED, EpisodeRecord
+from .results import DIVERGED, ENV_ERROR, IK, NON_FINITE, WORKER_DIED, EpisodeRecord
 from .trial_seeds import TrialSeeds, trial_seed
 
 log = logging.getLogger(__name__)
@@ -198,6 +206,9 @@ class _GuardedPolicy(TensorDictModuleBase):
 
 
 def _crash_reason(exc: BaseException) -> str:
+    # A parallel worker's error reaches this process as a RuntimeError carrying its text.
+    if isinstance(exc, NonFiniteObservationError) or NonFiniteObservationError.__name__ in str(exc):
+        return NON_FINITE
     if isinstance(exc, SimulationError):
         return DIVERGED
     if isinstance(exc, IKError):
