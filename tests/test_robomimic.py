@@ -142,3 +142,73 @@ def test_action_flag_is_refused_for_robomimic(tmp_path, capsys):
                       str(tmp_path / "out"), "--action", "actions"])  # fmt: skip
     assert code == 2 and "--action is for LeRobot" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+def _edit(path: Path, edit) -> Path:
+    with h5py.File(path, "a") as f:
+        edit(f["data"])
+    return path
+
+
+def _env_kwargs(value):
+    def edit(data):
+        data.attrs["env_args"] = json.dumps({"env_name": "Lift", "env_kwargs": value})
+
+    return edit
+
+
+def _drop(key):
+    def edit(data):
+        del data[key]
+
+    return edit
+
+
+def _replace(key, value):
+    def edit(data):
+        del data[key]
+        data.create_dataset(key, data=value)
+
+    return edit
+
+
+@pytest.mark.parametrize(
+    ("edit", "message", "when"),
+    [
+        (_env_kwargs({"control_freq": -5}), r"control_freq must be a positive number of Hz, got -5", "open"),
+        (_env_kwargs({"control_freq": "fast"}), r"control_freq must be a positive number of Hz, got 'fast'", "open"),
+        (_env_kwargs([20]), r"env_kwargs must be a JSON object, got list", "open"),
+        (_drop("demo_1/actions"), r"data/demo_1 has no 'actions'", "open"),
+        (_drop("demo_1/obs/robot0_eef_pos"), r"data/demo_1/obs lacks robot0_eef_pos", "open"),
+        (_replace("demo_0/obs/robot0_eef_pos", np.zeros((2, 3))),
+         r"data/demo_0/obs/robot0_eef_pos has 2 steps and data/demo_0/actions 6", "import"),
+        (_replace("demo_1/actions", np.zeros((0, 7), np.float32)), r"data/demo_1 has no steps", "import"),
+        (_drop("demo_0/obs/agentview_image"), None, "ok"),
+    ],
+)  # fmt: skip
+def test_a_damaged_or_odd_file_is_refused_naming_what(tmp_path, edit, message, when):
+    write_robomimic(tmp_path / "lift.hdf5")
+    path = _edit(tmp_path / "lift.hdf5", edit)
+    if when == "open":
+        with pytest.raises(DatasetError, match=message):
+            RobomimicSource(path)
+        return
+    with RobomimicSource(path) as source:
+        if when == "ok":  # one camera less is still a dataset
+            assert list(source.cameras) == ["robot0_eye_in_hand"]
+            return
+        with pytest.raises(DatasetError, match=message):
+            write_imported(tmp_path / "out", source.plan, source.episodes())
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_file_without_images_is_refused_instead_of_a_1x1_dataset(tmp_path):
+    write_robomimic(tmp_path / "lift.hdf5")
+
+    def no_images(data):
+        for demo in ("demo_0", "demo_1"):
+            del data[f"{demo}/obs/agentview_image"], data[f"{demo}/obs/robot0_eye_in_hand_image"]
+
+    path = _edit(tmp_path / "lift.hdf5", no_images)
+    with pytest.raises(DatasetError, match="no image obs key .* Its obs keys: object"):
+        RobomimicSource(path)

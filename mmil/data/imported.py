@@ -156,8 +156,16 @@ def resize_rgb(frames: np.ndarray, image_size: tuple[int, int]) -> np.ndarray:
 
 
 def episode_steps(episode: SourceEpisode, image_size: tuple[int, int]) -> TensorDict:
-    """The steps of one source episode under mmil's keys (see the module docstring)."""
+    """The steps of one source episode under mmil's keys (see the module docstring).
+
+    Raises:
+        DatasetError: the episode has no steps, entries of different lengths, images that are
+            not uint8 RGB, or a proprio or action that is not numeric or holds NaN or inf
+            (naming the episode, the step and the value).
+    """
     length = episode.length
+    if length == 0:
+        raise DatasetError(f"episode {episode.index} has no steps (an empty action)")
     for what, array in (("proprio", episode.proprio), *episode.images.items()):
         if array.shape[0] != length:
             raise DatasetError(
@@ -173,10 +181,12 @@ def episode_steps(episode: SourceEpisode, image_size: tuple[int, int]) -> Tensor
             )
         rgb = resize_rgb(frames, image_size)
         steps[keys.rgb_key(name)] = torch.from_numpy(np.ascontiguousarray(rgb)).permute(0, 3, 1, 2)
-    steps[keys.PROPRIO] = torch.from_numpy(np.array(episode.proprio, np.float32).reshape(length, -1))
-    steps[keys.ACTION] = torch.from_numpy(np.array(episode.action, np.float32).reshape(length, -1))
+    steps[keys.PROPRIO] = torch.from_numpy(_numeric(episode.index, "proprio", episode.proprio, length))
+    steps[keys.ACTION] = torch.from_numpy(_numeric(episode.index, "action", episode.action, length))
     reward = np.zeros(length) if episode.reward is None else episode.reward
-    steps[(keys.NEXT, "reward")] = torch.from_numpy(np.array(reward, np.float32).reshape(length, 1))
+    steps[(keys.NEXT, "reward")] = torch.from_numpy(
+        _numeric(episode.index, "reward", reward, length).reshape(length, 1)
+    )
     last = torch.zeros(length, 1, dtype=torch.bool)
     last[-1] = True
     steps[(keys.NEXT, "done")] = last
@@ -184,6 +194,26 @@ def episode_steps(episode: SourceEpisode, image_size: tuple[int, int]) -> Tensor
     steps[(keys.NEXT, "truncated")] = torch.zeros(length, 1, dtype=torch.bool)
     steps[(keys.NEXT, keys.SUCCESS)] = last.clone()
     return steps
+
+
+def _numeric(index: int, what: str, values: Any, length: int) -> np.ndarray:
+    """``values`` as float32 ``[length, D]``, finite, or a :class:`DatasetError` that says why."""
+    try:
+        array = np.asarray(values, dtype=np.float32).reshape(length, -1)
+    except (TypeError, ValueError) as exc:
+        raise DatasetError(
+            f"episode {index}: {what} is not a numeric [steps, values] array ({exc}); it must "
+            "hold one list of numbers of the same size per step"
+        ) from None
+    bad = np.argwhere(~np.isfinite(array))
+    if len(bad):
+        step, column = (int(i) for i in bad[0])
+        raise DatasetError(
+            f"episode {index}: {what} holds {len(bad)} NaN or inf values (the first at step "
+            f"{step}, value {column}: {array[step, column]}); a policy cannot learn from them: "
+            "fix or drop the episode in the source"
+        )
+    return array
 
 
 def check_new_folder(out: str | Path) -> Path:

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import re
 from collections.abc import Iterator, Sequence
 from pathlib import Path
@@ -90,6 +91,13 @@ class RobomimicSource:
                             key=lambda k: int(k.split("_")[1]))  # fmt: skip
         if not self.demos:
             raise DatasetError(f"'{self.path}' holds no data/demo_<i> groups")
+        for name in self.demos:
+            for part in ("actions", "obs"):
+                if part not in data[name]:
+                    raise DatasetError(
+                        f"'{self.path}': data/{name} has no '{part}' (a robomimic demo holds "
+                        f"actions and obs; it has: {format_choices(sorted(data[name]))})"
+                    )
         obs = data[self.demos[0]]["obs"]
         shapes = {key: obs[key].shape[1:] for key in obs}
         self.cameras = cameras or {
@@ -109,9 +117,23 @@ class RobomimicSource:
                     f"--proprio key '{key}' is not a low-dimensional obs key of {self.path}. "
                     f"Valid keys: {format_choices(low_dim)}"
                 )
+        if not self.cameras:
+            raise DatasetError(
+                f"'{self.path}' has no image obs key (<name>{_IMAGE_SUFFIX}) and no --camera names "
+                f"one: an mmil policy needs at least one camera. Its obs keys: "
+                f"{format_choices(sorted(shapes))}"
+            )
+        used = [*self.cameras.values(), *self.proprio]
+        for name in self.demos[1:]:
+            lacking = [k for k in used if k not in data[name]["obs"]]
+            if lacking:
+                raise DatasetError(
+                    f"'{self.path}': data/{name}/obs lacks {format_choices(lacking)}, which "
+                    f"data/{self.demos[0]} has: every demo must hold the same obs keys"
+                )
         skipped = sorted(set(shapes) - set(self.cameras.values()) - set(self.proprio))
         env_args = _env_args(data)
-        control_hz = env_args.get("env_kwargs", {}).get("control_freq")
+        control_hz = _control_hz(env_args)
         _log.info("robomimic %s: cameras %s, proprio = concatenation of %s; not imported: %s; "
                   "%s Hz (%s)", self.path, self.cameras, self.proprio, skipped or "nothing",
                   control_hz or DEFAULT_CONTROL_HZ,
@@ -136,6 +158,14 @@ class RobomimicSource:
             demo = data[name]
             obs = demo["obs"]
             length = int(demo["actions"].shape[0])
+            if length == 0:
+                raise DatasetError(f"'{self.path}': data/{name} has no steps (empty actions)")
+            for key in [*self.cameras.values(), *self.proprio]:
+                if obs[key].shape[0] != length:
+                    raise DatasetError(
+                        f"'{self.path}': data/{name}/obs/{key} has {obs[key].shape[0]} steps and "
+                        f"data/{name}/actions {length}: every obs key needs one entry per action"
+                    )
             proprio = [np.asarray(obs[k], dtype=np.float32).reshape(length, -1) for k in self.proprio]
             yield SourceEpisode(
                 index=int(name.split("_")[1]),
@@ -164,3 +194,28 @@ def _env_args(data: Any) -> dict[str, Any]:
         return dict(json.loads(raw))
     except (TypeError, ValueError) as err:
         raise DatasetError(f"data.attrs['env_args'] is not a JSON object: {err}") from err
+
+
+def _control_hz(env_args: dict[str, Any]) -> float | None:
+    """robosuite's ``env_kwargs.control_freq`` (Hz), None when absent; a value that is no
+    positive finite number is refused."""
+    kwargs = env_args.get("env_kwargs", {})
+    if not isinstance(kwargs, dict):
+        raise DatasetError(
+            f"data.attrs['env_args'].env_kwargs must be a JSON object, got "
+            f"{type(kwargs).__name__} {kwargs!r}"
+        )
+    value = kwargs.get("control_freq")
+    if value is None:
+        return None
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, (int, float))
+        or not math.isfinite(value)
+        or value <= 0
+    ):
+        raise DatasetError(
+            f"data.attrs['env_args'].env_kwargs.control_freq must be a positive number of Hz, "
+            f"got {value!r}"
+        )
+    return float(value)
