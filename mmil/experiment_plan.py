@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from mmil import run_dir as layout
-from mmil.errors import check_choice
+from mmil.errors import ConfigError, check_choice
 from mmil.evaluation.results import EvalResult
 from mmil.keys import CAMERAS, HEAD, IN_HAND
 from mmil.run_config import TrainConfig, unread_fields
@@ -90,6 +90,19 @@ ROWS: dict[str, tuple[Row, ...]] = {
 }
 
 
+#: Training fields an experiment sets itself, and where each comes from.
+PLANNED_FIELDS: dict[str, str] = {
+    "task": "is --task",
+    "method": "is each row's (--rows chooses rows)",
+    "aug": "is each row's (--rows chooses rows)",
+    "views": "are each row's (--rows chooses rows)",
+    "seed": "is each run's training seed (--seeds)",
+    "run_dir": "is named after the run's config under --runs-dir",
+    "final_eval": "is the experiment's own evaluation (--episodes, --variants)",
+    "preset_name": "is --preset",
+}
+
+
 class TrainFn(Protocol):
     """Trains one run from a ``TrainConfig`` (whose ``run_dir`` is set) and returns its dir."""
 
@@ -147,6 +160,14 @@ def plan_runs(
     ``--set vib_warmup=1000``) to the VIB rows only: another row learns the same whatever they
     are, so it keeps its run (and its records)."""
     check_choice("experiment", experiment, EXPERIMENTS)
+    # The method and views are policy fields too (--set policy.method=...).
+    policy = overrides.get("policy") if isinstance(overrides.get("policy"), dict) else {}
+    owned = sorted({*overrides, *policy} & PLANNED_FIELDS.keys())
+    if owned:
+        raise ConfigError(
+            f"{', '.join(owned)} cannot be overridden in an experiment: "
+            + "; ".join(f"{name} {PLANNED_FIELDS[name]}" for name in owned)
+        )
     plan = []
     for row in ROWS[experiment]:
         ignored = unread_fields(row.method, row.aug)

@@ -651,3 +651,18 @@ def test_recipes_on_a_builtin_task_reuse_the_runs_the_paper_experiments_measured
     assert [c.method + "/" + c.aug for c in trainer.configs[trained:]] == [
         "original/none", "am/mask",
     ]  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("item", "match"),
+    [
+        ("method=original", r"method cannot be overridden in an experiment: method is each row's"),
+        ('policy.views=["head"]', r"views cannot be overridden .* are each row's"),
+        ("run_dir=/tmp/x", r"run_dir cannot be overridden .* under --runs-dir"),
+        ("seed=3", r"seed is each run's training seed \(--seeds\)"),
+    ],
+)
+def test_set_refuses_what_the_experiment_sets_itself(tmp_path, capsys, item, match):
+    code = main(["regions", "--task", PICK, "--set", item, "--runs-dir", str(tmp_path / "r"),
+                 "--out", str(tmp_path / "o"), "--dry-run"])  # fmt: skip
+    assert code == 2 and re.search(match, capsys.readouterr().err)
