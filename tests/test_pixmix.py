@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 from mmil.transforms import FractalBank, FractalPixMix, generate_fractals
@@ -270,3 +271,20 @@ def test_one_group_per_image_draws_what_no_groups_draws():
         make_transform(sample_dims=-1)
     with pytest.raises(TransformInputError, match="sample_dims=2"):
         make_transform(sample_dims=2)(make_batch((3,)))
+
+
+@pytest.mark.parametrize(
+    ("bank", "match"),
+    [
+        (torch.rand(4, 3, 8, 8), r"got dtype torch.float32 \(scale a \[0, 1\] float bank by 255"),
+        (torch.zeros(4, 1, 8, 8, dtype=torch.uint8), r"got shape \[4, 1, 8, 8\]"),
+        (torch.zeros(0, 3, 8, 8, dtype=torch.uint8), r"got an empty bank of shape \[0, 3, 8, 8\]"),
+        (torch.zeros(2, 3, 0, 0, dtype=torch.uint8), r"got an empty bank"),
+        (np.zeros((2, 3, 8, 8), np.uint8), r"got a ndarray"),
+    ],
+)
+def test_a_users_mixing_pictures_are_checked_instead_of_mixing_black_or_reading_past_them(
+    bank, match
+):
+    with pytest.raises(TransformInputError, match=match):
+        FractalPixMix(in_keys=[("observation", "head", "rgb")], fractals=bank)

@@ -22,7 +22,7 @@ from pathlib import Path
 import torch
 
 from mmil.atomic import atomic_write
-from mmil.errors import ConfigError
+from mmil.errors import ConfigError, TransformInputError
 
 #: Bumped whenever the generator's output for a given seed changes (it is part of the cache key).
 FRACTAL_VERSION = 1
@@ -209,7 +209,26 @@ class FractalBank:
 
     @classmethod
     def from_images(cls, images: torch.Tensor) -> FractalBank:
-        """Wrap existing uint8 pictures [N, 3, S, S] (e.g. a user's own mixing set) as a bank."""
+        """Wrap existing uint8 pictures [N, 3, H, W] (e.g. a user's own mixing set) as a bank.
+
+        Raises:
+            TransformInputError: ``images`` is not a non-empty uint8 ``[N, 3, H, W]`` tensor with
+                H, W >= 1 (a float bank in [0, 1] would mix in black, a 1-channel one be read
+                past its end by the C kernel).
+        """
+        problem = None
+        if not isinstance(images, torch.Tensor):
+            problem = f"a {type(images).__name__}"
+        elif images.dtype != torch.uint8:
+            problem = f"dtype {images.dtype} (scale a [0, 1] float bank by 255 and round first)"
+        elif images.ndim != 4 or images.shape[1] != 3:
+            problem = f"shape {list(images.shape)}"
+        elif images.shape[0] == 0 or images.shape[2] == 0 or images.shape[3] == 0:
+            problem = f"an empty bank of shape {list(images.shape)}"
+        if problem is not None:
+            raise TransformInputError(
+                f"fractals must be uint8 RGB pictures [N, 3, H, W] with N, H, W >= 1, got {problem}"
+            )
         bank = cls.__new__(cls)
         bank.n, bank.size, bank.seed = images.shape[0], images.shape[-1], -1
         bank.device = images.device

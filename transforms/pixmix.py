@@ -344,8 +344,8 @@ class FractalPixMix(MaskedImageTransform):
         self.k, self.beta, self.severity, self.p = k, beta, severity, p
         self.start_augment_p, self.mix_augment_p = start_augment_p, mix_augment_p
         self.backend = backend
-        if isinstance(fractals, torch.Tensor):
-            fractals = FractalBank.from_images(fractals)
+        if fractals is not None and not isinstance(fractals, FractalBank):
+            fractals = FractalBank.from_images(fractals)  # checks the user's pictures
         self._bank = fractals
         self._bank_args = (num_fractals, fractal_size, fractal_seed, cache_dir)
 
