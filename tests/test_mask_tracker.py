@@ -309,3 +309,21 @@ def test_empty_detection_in_one_camera_warns_naming_it():
     with pytest.warns(UserWarning, match="nothing in camera 'in_hand' with prompts 'blue bottle"):
         out = MaskTracker(task=PICK)(td)
     assert out[mask_key("head")][0].any() and not out[mask_key("in_hand")][0].any()
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"cameras": ["a b"]}, r"MaskTracker camera 'a b' is not a valid camera name"),
+        ({"cameras": []}, r"needs at least one camera"),
+        ({"detector": "color"}, r"detector must be a Detector instance, got str 'color': build "
+                                r"one from a spec with mmil.transforms.selection.make_detector"),
+        ({"tracker": "flow"}, r"tracker must be a Tracker instance, got str 'flow'"),
+        ({"detector": 42}, r"detector must be a Detector instance, got int 42$"),
+    ],
+)  # fmt: skip
+def test_bad_arguments_are_refused_when_the_transform_is_built(kwargs, match):
+    from mmil.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=match):
+        MaskTracker(**kwargs)

@@ -12,8 +12,8 @@ from tensordict import TensorDictBase
 from torchrl.data import Binary, Composite
 from torchrl.envs.transforms import Transform
 
-from mmil.errors import TransformInputError
-from mmil.keys import CAMERAS, gt_mask_key, mask_key, rgb_key, robot_mask_key
+from mmil.errors import ConfigError, TransformInputError
+from mmil.keys import CAMERAS, check_camera_name, gt_mask_key, mask_key, rgb_key, robot_mask_key
 
 from .detectors import TASK_PROMPTS, CameraFrame, ColorPromptDetector, Detector
 from .trackers import FlowColorTracker, Tracker
@@ -114,7 +114,23 @@ class MaskTracker(Transform):
         task: str | None = None,
         allow_empty: bool = False,
     ) -> None:
-        cameras = list(cameras)
+        cameras = [cameras] if isinstance(cameras, str) else list(cameras)
+        if not cameras:
+            raise ConfigError("MaskTracker needs at least one camera, got none")
+        for cam in cameras:
+            check_camera_name("MaskTracker camera", cam)
+        for name, value, base in (("detector", detector, Detector), ("tracker", tracker, Tracker)):
+            if value is not None and not isinstance(value, base):
+                raise ConfigError(
+                    f"MaskTracker {name} must be a {base.__name__} instance, got "
+                    f"{type(value).__name__} {value!r}"
+                    + (
+                        f": build one from a spec with mmil.transforms.selection.make_{name}"
+                        f"({value!r}{', task' if name == 'detector' else ''})"
+                        if isinstance(value, str)
+                        else ""
+                    )
+                )
         super().__init__(
             in_keys=[rgb_key(c) for c in cameras], out_keys=[mask_key(c) for c in cameras]
         )
