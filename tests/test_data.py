@@ -381,7 +381,14 @@ def test_verify_cli_reports_damage_with_exit_1_and_repairs_with_exit_0(tmp_path,
         "damaged: storage/action.memmap is 84 bytes" in out and "1 of 2 episodes damaged: 1" in out
     )
     assert data_main(["verify", str(tmp_path), "--repair"]) == 0
-    assert "repaired: kept 1 episodes, 3 steps" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "repaired: kept 1 episodes, 3 steps" in out
+    # The way back: the collection of the same seeds (an imported dataset: its source instead).
+    assert (
+        "to collect the 1 dropped episodes again from their own seeds: python -m mmil.collect"
+        in out
+    )
+    assert "--episodes 2 --seed 0 --image-size" in out and f"--out {tmp_path}" in out
 
 
 def test_verify_cli_on_a_folder_without_dataset_exits_2_on_stderr(tmp_path, capsys):

@@ -16,7 +16,8 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from mmil.data.meta import read_meta
+from mmil.data.imported import IMPORTED_VARIANT
+from mmil.data.meta import DemoMeta, read_meta
 from mmil.data.verify import format_report, verify_demos
 from mmil.errors import ConfigError, run_cli
 
@@ -37,8 +38,8 @@ def _parser() -> argparse.ArgumentParser:
     verify.add_argument(
         "--repair",
         action="store_true",
-        help="drop the damaged episodes (python -m mmil.collect with the same arguments then "
-        "collects them again)",
+        help="drop the damaged episodes (and print how to get them back: the mmil.collect "
+        "command that collects them again, or, for an imported dataset, its source)",
     )
     _add_import(commands)
     export = commands.add_parser(
@@ -127,6 +128,39 @@ def _export(args: argparse.Namespace) -> int:
     return 0
 
 
+def refill_advice(directory: Path, before: DemoMeta, after: DemoMeta) -> str:
+    """How to get the episodes a repair dropped back: collect them again (the same seeds) for a
+    dataset mmil collected, import the source again for an imported one.
+
+    Examples:
+        >>> from mmil.data.meta import DemoMeta
+        >>> meta = DemoMeta("lift", "imported", (84, 84), 20.0, 0,
+        ...                 extra={"source": {"format": "robomimic", "path": "/d/lift.hdf5"}})
+        >>> print(refill_advice(Path("data/lift"), meta, meta))
+        data/lift was imported from robomimic /d/lift.hdf5: import it again into a new folder to get the dropped episodes back (mmil.collect cannot: it collects from a simulator)
+    """
+    source = before.extra.get("source")
+    if before.variant == IMPORTED_VARIANT or source is not None:
+        where = (
+            f"{source.get('format', 'another format')} {source.get('path', '')}".rstrip()
+            if isinstance(source, dict)
+            else "another format"
+        )
+        return (
+            f"{directory} was imported from {where}: import it again into a new folder to get the "
+            "dropped episodes back (mmil.collect cannot: it collects from a simulator)"
+        )
+    env = before.extra.get("env")
+    h, w = before.image_size
+    command = (
+        f"python -m mmil.collect{f' --env {env}' if env else ''} --task {before.task} "
+        f"--variant {before.variant} --episodes {before.num_episodes} --seed {before.seed} "
+        f"--image-size {h} {w} --out {directory}"
+    )
+    dropped = before.num_episodes - after.num_episodes
+    return f"to collect the {dropped} dropped episodes again from their own seeds: {command}"
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``python -m mmil.data``: 0 intact (or repaired), 1 damaged, 2 error."""
     args = _parser().parse_args(argv)
@@ -146,6 +180,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             report = verify_demos(args.directory)
             print(f"repaired: kept {after.num_episodes} episodes, {after.num_steps} steps")
             print(format_report(args.directory, after, report))
+            print(refill_advice(args.directory, before, after))
         return 1 if report.damages else 0
 
     return run_cli(body, "a repair in progress is finished or undone by the next writer")
