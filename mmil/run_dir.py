@@ -4,6 +4,8 @@ One run of ``python -m mmil.train`` owns one folder::
 
     RUN_DIR/config.json                 the resolved RunConfig (the training config, its policy
                                         nested under "policy"), written once
+    RUN_DIR/dataset.json                the identity of its demonstrations (episodes, steps,
+                                        digest): a resume on other data is refused
     RUN_DIR/checkpoints/step_000250.pt  {"format", "step", "config", policy/ema/optimizer/
                                         scheduler/normalizer state_dicts, "rng"}
     RUN_DIR/checkpoints/latest          name of the newest complete checkpoint
@@ -41,6 +43,8 @@ POLICY_FILE = "policy.pt"
 EVAL_DIR = "eval"
 LOG_DIR = "logs"
 LOSS_PLOT = "loss.png"
+#: The identity of the demonstrations the run trains on (:func:`mmil.data.meta.dataset_identity`).
+DATASET_FILE = "dataset.json"
 
 #: Format of the training checkpoint files; bumped whenever their layout changes incompatibly.
 CHECKPOINT_FORMAT = 1
@@ -111,6 +115,22 @@ def write_latest(run_dir: str | Path, step: int) -> None:
 def write_config(run_dir: str | Path, config: dict[str, Any]) -> None:
     """Write ``RUN_DIR/config.json`` atomically."""
     atomic_write_text(Path(run_dir) / CONFIG_FILE, json.dumps(config, indent=2, sort_keys=True))
+
+
+def write_dataset_identity(run_dir: str | Path, identity: dict[str, Any]) -> None:
+    """Write ``RUN_DIR/dataset.json`` atomically."""
+    atomic_write_text(Path(run_dir) / DATASET_FILE, json.dumps(identity, indent=2, sort_keys=True))
+
+
+def read_dataset_identity(run_dir: str | Path) -> dict[str, Any] | None:
+    """``RUN_DIR/dataset.json``, or None for a run written before mmil recorded it (or whose
+    file is unreadable: a resume then records the dataset it finds)."""
+    path = Path(run_dir) / DATASET_FILE
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError):
+        return None
+    return data if isinstance(data, dict) else None
 
 
 def read_config(run_dir: str | Path) -> dict[str, Any]:

@@ -73,6 +73,12 @@ def build_parser() -> tuple[argparse.ArgumentParser, dict[str, str], dict[str, s
         default=None,
         help="continue the run in RUN_DIR from its newest checkpoint (same step, optimiser, RNG)",
     )
+    parser.add_argument(
+        "--resume-on-changed-data",
+        action="store_true",
+        help="with --resume: continue also when the run's dataset changed since it started "
+        "(refused otherwise, naming what changed: RUN_DIR/dataset.json)",
+    )
     cpu = TrainConfig.preset("cpu")
     train_dests = add_dataclass_flags(
         parser, TrainConfig, renames={"preset_name": "preset"}, skip=("policy",), defaults=cpu
@@ -104,10 +110,21 @@ def build_parser() -> tuple[argparse.ArgumentParser, dict[str, str], dict[str, s
 
 def parse_args(argv: Sequence[str] | None = None):
     """Parse ``argv`` into (train config or None on resume, policy overrides, resume dir, overrides)."""
+    return _parse(argv)[1]
+
+
+def _parse(argv: Sequence[str] | None):
+    """The parsed flags and what :func:`parse_args` returns."""
     parser, train_dests, policy_dests = build_parser()
     ns = parser.parse_args(argv)
+    return ns, _configs(ns, train_dests, policy_dests)
+
+
+def _configs(ns: argparse.Namespace, train_dests: dict[str, str], policy_dests: dict[str, str]):
     overrides = collect_overrides(ns, train_dests)
     policy_overrides = collect_overrides(ns, policy_dests)
+    if ns.resume_on_changed_data and not ns.resume:
+        raise ConfigError("--resume-on-changed-data continues a run: give --resume RUN_DIR too")
     if ns.resume:
         if ns.config or ns.data:
             raise ConfigError(
@@ -145,12 +162,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     from mmil.trainers.run import train
 
     def body() -> int:
-        cfg, policy_overrides, resume, resume_overrides = parse_args(argv)
+        ns, (cfg, policy_overrides, resume, resume_overrides) = _parse(argv)
         outcome = train(
             cfg,
             policy_overrides=policy_overrides,
             resume=resume,
             resume_overrides=resume_overrides,
+            resume_on_changed_data=ns.resume_on_changed_data,
         )
         if outcome.policy_path is not None:
             print(f"run directory: {outcome.run_dir}  ({outcome.steps} steps)")

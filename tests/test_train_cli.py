@@ -312,3 +312,25 @@ def test_a_signal_from_outside_checkpoints_before_the_process_exits(tmp_path, de
     rows = [int(line.split(",")[0]) for line in loss.read_text().splitlines()]
     assert 3 <= state["step"] < 300  # the step it was stopped at, not a periodic checkpoint
     assert rows == list(range(1, state["step"] + 1))  # the checkpoint holds every logged step
+
+
+def test_resume_on_a_dataset_changed_since_the_run_started_is_refused_unless_asked(
+    tmp_path, demos, capsys
+):
+    import shutil
+
+    from mmil.data.collection import collect
+
+    data, run = tmp_path / "demos", tmp_path / "run"
+    shutil.copytree(demos, data)
+    assert main([*SMOKE, "--dataset-dir", str(data), "--aug", "none", "--run-dir", str(run)]) == 0
+    assert json.loads((run / layout.DATASET_FILE).read_text())["episodes"] == 2
+    collect("pick_bottle_from_shelf", episodes=3, out=data, image_size=(28, 36), progress=False)
+    assert main(["--resume", str(run), "--steps", "6"]) == 2
+    err = capsys.readouterr().err
+    assert "changed since the run started (episodes: 2 -> 3; steps:" in err
+    assert "--resume-on-changed-data" in err
+    assert main(["--resume", str(run), "--steps", "6", "--resume-on-changed-data"]) == 0
+    assert json.loads((run / layout.DATASET_FILE).read_text())["episodes"] == 3
+    assert main(["--resume-on-changed-data"]) == 2
+    assert "give --resume RUN_DIR too" in capsys.readouterr().err

@@ -39,6 +39,7 @@ from mmil.trainers.trainer import Trainer
 
 from mmil import run_dir as layout
 from mmil.atomic import ensure_writable_dir
+from mmil.data.meta import dataset_identity
 from mmil.devices import resolve_device
 from mmil.errors import CheckpointConfigError
 from mmil.evaluation import simulator_mismatch
@@ -137,10 +138,16 @@ def train(
     policy_overrides: dict[str, Any] | None = None,
     resume: str | Path | None = None,
     resume_overrides: dict[str, Any] | None = None,
+    resume_on_changed_data: bool = False,
 ) -> TrainOutcome:
     """Train (or resume) a run; see the module docstring.
 
+    A run records the identity of its demonstrations (``RUN_DIR/dataset.json``); a resume whose
+    dataset has changed since (episodes dropped by a repair, added by a collection) is refused,
+    unless ``resume_on_changed_data`` (then the new identity is recorded).
+
     Raises:
+        CheckpointConfigError: a resume on a dataset that changed, naming what changed.
         LockedError: another process is writing the run directory.
         TrainingInterrupted: SIGTERM or SIGINT stopped training (a checkpoint of the current
             step was written first).
@@ -160,7 +167,8 @@ def train(
     try:
         run_dir, lock = claim_run_dir(cfg, resume, info)
         try:
-            return _train(cfg, run, policy_overrides, run_dir, resume is not None, info, device)
+            return _train(cfg, run, policy_overrides, run_dir, resume is not None, info, device,
+                          resume_on_changed_data)  # fmt: skip
         finally:
             if lock is not None:
                 lock.release()
@@ -176,10 +184,12 @@ def _train(
     resuming: bool,
     info: DistInfo,
     device: torch.device,
+    resume_on_changed_data: bool = False,
 ) -> TrainOutcome:
     seed_everything(cfg.seed + info.rank)
     data = prepare_data(cfg, info, collect=not resuming)
     dataset, num_steps, augmentation = data.demos, data.num_steps, data.augmentation
+    check_dataset(run_dir, dataset, resuming, resume_on_changed_data, write=info.is_main)
     if run is None:
         # Absolute folders: --resume and mmil.eval then work from any working directory.
         cfg = replace(
@@ -211,6 +221,34 @@ def _train(
         layout.write_config(run_dir, run.to_dict())
     trainer.train()
     return finish(trainer, run_dir, info, evaluate=in_simulator)
+
+
+def check_dataset(
+    run_dir: Path, dataset: Any, resuming: bool, accept_changed: bool, *, write: bool = True
+) -> None:
+    """Record the identity of the run's demonstrations, or on resume check it is the recorded
+    one (a run written before mmil recorded it takes the one it finds).
+
+    Raises:
+        CheckpointConfigError: on resume, the dataset changed and ``accept_changed`` is False.
+    """
+    current = dataset_identity(dataset.meta)
+    recorded = layout.read_dataset_identity(run_dir) if resuming else None
+    if recorded is not None and recorded != current:
+        changed = "; ".join(
+            f"{key}: {recorded.get(key)!r} -> {current[key]!r}"
+            for key in current
+            if recorded.get(key) != current[key]
+        )
+        if not accept_changed:
+            raise CheckpointConfigError(
+                f"--resume {run_dir}: its dataset {str(dataset.directory)!r} changed since the "
+                f"run started ({changed}); resume on the demonstrations it started with, or pass "
+                "--resume-on-changed-data to continue on these"
+            )
+        _log.warning("resuming %s on a changed dataset (%s), as asked", run_dir, changed)
+    if write and recorded != current:
+        layout.write_dataset_identity(run_dir, current)
 
 
 def _can_evaluate_in_simulator(run: RunConfig, info: DistInfo) -> bool:

@@ -8,6 +8,7 @@ are valid. It is replaced atomically (:mod:`mmil.atomic`): readers see the old o
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 from dataclasses import asdict, dataclass, field
@@ -154,3 +155,23 @@ def read_meta(directory: str | Path) -> DemoMeta:
 def write_meta_atomic(directory: str | Path, meta: DemoMeta) -> None:
     """Replace ``DIR/meta.json`` so that readers see either the old or the new file, never half."""
     atomic_write_json(Path(directory) / META_FILE, meta.to_json(), indent=1)
+
+
+def dataset_identity(meta: DemoMeta) -> dict[str, Any]:
+    """What identifies the demonstrations of a dataset: its episode and step counts and a digest
+    of every episode's id, seed, attempt, length and row checksums. A training run records it
+    (``RUN_DIR/dataset.json``) so that a resume on a dataset changed meanwhile (a repair dropped
+    an episode, a collection added some) is caught.
+
+    Examples:
+        >>> meta = DemoMeta("t", "id", (8, 8), 10.0, 0, [StoredEpisode(0, 5, 0, 3, 0.5, True)])
+        >>> ident = dataset_identity(meta)
+        >>> ident["episodes"], ident["steps"], len(ident["digest"])
+        (1, 3, 16)
+    """
+    rows = [
+        [e.episode, e.seed, e.attempt, e.length, sorted((e.checksums or {}).items())]
+        for e in meta.episodes
+    ]
+    digest = hashlib.sha1(json.dumps(rows).encode()).hexdigest()[:16]
+    return {"episodes": meta.num_episodes, "steps": meta.num_steps, "digest": digest}
