@@ -19,9 +19,11 @@ Examples:
 
 from __future__ import annotations
 
+import errno
 import glob
 import json
 import os
+import resource
 import shutil
 import tempfile
 from collections.abc import Callable, Iterator
@@ -40,6 +42,35 @@ def fsync_dir(directory: str | os.PathLike) -> None:
         os.fsync(fd)
     finally:
         os.close(fd)
+
+
+#: errno values of a write that failed for want of room (disk full, quota, the file size limit).
+_NO_ROOM = {errno.ENOSPC, errno.EFBIG, errno.EDQUOT}
+
+
+def _no_room(exc: BaseException, tmp: str | os.PathLike, path: Path) -> OutputPathError | None:
+    """The clear error for a write of ``path`` that ``exc`` ended, if it ended for want of room.
+
+    Writers such as ``torch.save`` or PyAV wrap the ``OSError`` in their own exceptions, so besides
+    its errno the disk is asked: no free block left, or the temp file at the process's file size
+    limit (``ulimit -f``)."""
+    if not isinstance(exc, Exception):
+        return None
+    full = isinstance(exc, OSError) and exc.errno in _NO_ROOM
+    if not full:
+        try:
+            full = os.statvfs(path.parent).f_bavail == 0
+            limit = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
+            full = full or (limit != resource.RLIM_INFINITY and os.path.getsize(tmp) >= limit)
+        except OSError:
+            return None
+    if not full:
+        return None
+    kept = "keeps its previous content" if path.exists() else "was not written"
+    return OutputPathError(
+        f"no room to write {path} (disk full, quota or file size limit: {exc}); {path} {kept}, "
+        "nothing half-written is left: free some space and run the command again"
+    )
 
 
 def atomic_write(
@@ -65,8 +96,11 @@ def atomic_write(
             os.fsync(handle.fileno())
         os.chmod(tmp, mode)
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
+        error = _no_room(exc, tmp, path)
         Path(tmp).unlink(missing_ok=True)
+        if error is not None:
+            raise error from exc
         raise
     fsync_dir(path.parent)
     return path
@@ -100,8 +134,11 @@ def atomic_path(path: str | os.PathLike, mode: int = 0o644) -> Iterator[Path]:
             os.fsync(handle.fileno())
         os.chmod(tmp, mode)
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
+        error = _no_room(exc, tmp, path)
         tmp.unlink(missing_ok=True)
+        if error is not None:
+            raise error from exc
         raise
     fsync_dir(path.parent)
 
@@ -146,8 +183,11 @@ def atomic_directory(path: str | os.PathLike, *, new_folder: str | None = None) 
             if path.exists():
                 shutil.rmtree(path)
             os.replace(tmp, path)
-        except BaseException:
+        except BaseException as exc:
+            error = _no_room(exc, tmp, path)
             shutil.rmtree(tmp, ignore_errors=True)
+            if error is not None:
+                raise error from exc
             raise
         fsync_dir(path.parent)
     finally:

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from mmil.atomic import (
+    atomic_write,
     atomic_write_json,
     atomic_write_png,
     ensure_writable_dir,
@@ -67,3 +68,40 @@ def test_ensure_writable_file_refuses_a_folder_and_an_unwritable_parent(tmp_path
     with pytest.raises(OutputPathError, match="its folder cannot be created or written"):
         ensure_writable_file("/proc/x.png", "--out")
     assert ensure_writable_file(tmp_path / "new" / "x.png") == tmp_path / "new" / "x.png"
+
+
+@pytest.fixture
+def file_size_limit():
+    """The process's file size limit lowered to 64 KiB (``ulimit -f``), restored afterwards."""
+    import resource
+
+    before = resource.getrlimit(resource.RLIMIT_FSIZE)
+    resource.setrlimit(resource.RLIMIT_FSIZE, (64 * 1024, before[1]))
+    try:
+        yield
+    finally:
+        resource.setrlimit(resource.RLIMIT_FSIZE, before)
+
+
+@pytest.mark.parametrize("writer", ["bytes", "torch.save"])
+def test_a_write_with_no_room_left_is_a_clear_error_and_keeps_the_old_file(
+    tmp_path, file_size_limit, writer
+):
+    import torch
+
+    path = tmp_path / "checkpoint.pt"
+    path.write_bytes(b"the previous checkpoint")
+    big = torch.zeros(100_000)
+
+    def write(handle):
+        if writer == "bytes":
+            handle.write(b"x" * 200_000)
+        else:
+            torch.save(big, handle)  # torch wraps the OSError in a RuntimeError of its own
+
+    with pytest.raises(
+        OutputPathError, match=r"no room to write .*checkpoint.pt .* keeps its previous content"
+    ):
+        atomic_write(path, write)
+    assert path.read_bytes() == b"the previous checkpoint"
+    assert [p.name for p in tmp_path.iterdir()] == ["checkpoint.pt"]
