@@ -73,6 +73,19 @@ def _no_room(exc: BaseException, tmp: str | os.PathLike, path: Path) -> OutputPa
     )
 
 
+def _start(path: Path, make: Callable[[], Any]) -> Any:
+    """``make()`` (the temp file or folder beside ``path``, after creating its folder), with a
+    folder that cannot be written (read-only, no permission) an :class:`OutputPathError`."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        return make()
+    except OSError as exc:
+        raise OutputPathError(
+            f"cannot write {path}: {exc.strerror or exc} (its folder {path.parent} is read-only "
+            "or not ours); nothing was written"
+        ) from exc
+
+
 def atomic_write(
     path: str | os.PathLike, write: Callable[[IO[bytes]], Any], mode: int = 0o644
 ) -> Path:
@@ -87,8 +100,9 @@ def atomic_write(
         ``path`` as a :class:`~pathlib.Path`.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    fd, tmp = _start(
+        path, lambda: tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    )
     try:
         with os.fdopen(fd, "wb") as handle:
             write(handle)
@@ -122,9 +136,11 @@ def atomic_path(path: str | os.PathLike, mode: int = 0o644) -> Iterator[Path]:
         '0.1'
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, name = tempfile.mkstemp(
-        dir=path.parent, prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}"
+    fd, name = _start(
+        path,
+        lambda: tempfile.mkstemp(
+            dir=path.parent, prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}"
+        ),
     )
     os.close(fd)
     tmp = Path(name)
@@ -164,7 +180,7 @@ def atomic_directory(path: str | os.PathLike, *, new_folder: str | None = None) 
         OutputPathError: (``new_folder``) ``path`` is no longer new.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    _start(path, lambda: None)
     lock = None
     if new_folder is not None:
         lock = output_lock(path, new_folder)
@@ -177,7 +193,9 @@ def atomic_directory(path: str | os.PathLike, *, new_folder: str | None = None) 
                 )
             for stale in path.parent.glob(f".tmp-{glob.escape(path.name)}-*"):
                 shutil.rmtree(stale, ignore_errors=True)  # under the lock: no writer owns it
-        tmp = Path(tempfile.mkdtemp(dir=path.parent, prefix=f".tmp-{path.name}-"))
+        tmp = Path(
+            _start(path, lambda: tempfile.mkdtemp(dir=path.parent, prefix=f".tmp-{path.name}-"))
+        )
         try:
             yield tmp
             if path.exists():

@@ -20,7 +20,7 @@ import fcntl
 import os
 from pathlib import Path
 
-from mmil.errors import LockedError, MmilError
+from mmil.errors import LockedError, MmilError, OutputPathError
 
 LOCK_FILE = ".lock"
 
@@ -43,6 +43,7 @@ class DirectoryLock:
     Raises:
         LockedError: (or ``error``) another process holds the lock; the message names the
             folder and the holder's pid.
+        OutputPathError: the lock file cannot be created (a read-only or foreign folder).
     """
 
     def __init__(
@@ -57,9 +58,16 @@ class DirectoryLock:
         name: str | os.PathLike | None = None,
     ) -> None:
         self.directory = Path(directory)
-        self.directory.mkdir(parents=True, exist_ok=True)
-        # "a+" does not truncate: the holder's pid stays readable for the refusal below.
-        self._handle = open(self.directory / lock_file, "a+")  # noqa: SIM115 (held until release)
+        try:
+            self.directory.mkdir(parents=True, exist_ok=True)
+            # "a+" does not truncate: the holder's pid stays readable for the refusal below.
+            self._handle = open(self.directory / lock_file, "a+")  # noqa: SIM115 (held until release)
+        except OSError as exc:
+            # A writer that cannot even create its lock file cannot write there either.
+            raise OutputPathError(
+                f"{what} '{name or directory}' cannot be written: {exc.strerror or exc} "
+                f"({self.directory} is read-only, not a folder or not ours); nothing was changed"
+            ) from exc
         try:
             fcntl.flock(self._handle, fcntl.LOCK_EX if wait else fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError as err:

@@ -105,3 +105,20 @@ def test_a_write_with_no_room_left_is_a_clear_error_and_keeps_the_old_file(
         atomic_write(path, write)
     assert path.read_bytes() == b"the previous checkpoint"
     assert [p.name for p in tmp_path.iterdir()] == ["checkpoint.pt"]
+
+
+def test_a_folder_that_cannot_be_written_is_a_clear_error_before_anything_is_written(tmp_path):
+    from mmil.atomic import atomic_directory, atomic_path
+    from mmil.locks import DirectoryLock
+
+    blocker = tmp_path / "file"
+    blocker.write_text("a file where a folder should be")
+    # (As root a chmod'ed folder stays writable: a file in the way fails the same calls.)
+    with pytest.raises(OutputPathError, match=r"cannot write .*file/x.json: .*nothing was written"):
+        atomic_write_json(blocker / "x.json", {})
+    with pytest.raises(OutputPathError, match=r"cannot write"), atomic_path(blocker / "v.mp4"):
+        pass
+    with pytest.raises(OutputPathError, match=r"cannot write"), atomic_directory(blocker / "masks"):
+        pass
+    with pytest.raises(OutputPathError, match=r"demonstration dataset .* cannot be written"):
+        DirectoryLock(blocker / "data", "demonstration dataset")
