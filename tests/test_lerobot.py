@@ -155,6 +155,16 @@ def test_import_of_a_v21_dataset_reads_videos_images_and_rewards(tmp_path):
         assert steps[(keys.NEXT, "reward")][:, 0].tolist() == [0.0] * (length - 1) + [1.0]
 
 
+def test_export_names_what_lerobot_has_no_feature_for(tmp_path, caplog):
+    from test_data import write
+
+    write(tmp_path / "mmil", [3, 2])
+    with caplog.at_level("INFO", logger="mmil.data.lerobot_export"):
+        export_lerobot(tmp_path / "mmil", tmp_path / "lr")
+    left = [r.getMessage() for r in caplog.records if "leaves out" in r.getMessage()]
+    assert left and "episode" in left[0]
+
+
 def test_export_writes_the_v30_layout_and_imports_back(tmp_path):
     data_main(["import", "lerobot", str(FIXTURES / "v30"), "--out", str(tmp_path / "mmil")])
     assert (
@@ -272,3 +282,48 @@ def test_export_of_odd_sized_cameras_and_a_list_of_proprio_keys_imports_back(tmp
     steps = again.episode(1)
     np.testing.assert_array_equal(steps[keys.ACTION].numpy(), episodes[1].action.astype(np.float32))
     assert np.abs(rgb(steps, "front") - episodes[1].images["front"]).mean() < VIDEO_TOLERANCE
+
+
+def test_proprio_that_is_the_action_and_bad_camera_names_are_refused():
+    with pytest.raises(DatasetError, match="--action and --proprio both name feature 'action'"):
+        LeRobotSource(FIXTURES / "v30", proprio="action")
+    with pytest.raises(DatasetError, match="--camera 'my cam' is not a valid camera name"):
+        LeRobotSource(FIXTURES / "v30", cameras={"my cam": "observation.images.top"})
+
+
+def test_a_single_camera_key_becomes_a_valid_camera_name():
+    from mmil.data.lerobot import _camera_name
+    from mmil.keys import check_camera_name
+
+    for key in ("observation.image", "observation.images.top", "observation.images.wrist/left"):
+        check_camera_name("camera", _camera_name(key))  # pusht's observation.image -> image
+
+
+def test_an_incomplete_v30_folder_is_refused_naming_what_its_metadata_lacks(tmp_path):
+    import shutil
+
+    pq = pytest.importorskip("pyarrow.parquet")
+    root = tmp_path / "v30"
+    shutil.copytree(FIXTURES / "v30", root)
+    (path,) = (root / "meta" / "episodes").glob("chunk-*/file-*.parquet")
+    table = pq.read_table(path)
+    lacking = next(c for c in table.column_names if c.endswith("/chunk_index") and "videos" in c)
+    pq.write_table(table.drop_columns([lacking]), path)
+    with pytest.raises(DatasetError, match=rf"is incomplete: .* lacks '{lacking}'"):
+        LeRobotSource(root)
+
+
+def test_a_string_action_column_is_refused_naming_the_episode_and_feature(tmp_path):
+    import shutil
+
+    pa = pytest.importorskip("pyarrow")
+    pq = pytest.importorskip("pyarrow.parquet")
+    root = tmp_path / "v30"
+    shutil.copytree(FIXTURES / "v30", root)
+    (path,) = (root / "data").glob("chunk-*/file-*.parquet")
+    table = pq.read_table(path)
+    words = pa.array([["left"] * 2] * table.num_rows, type=pa.list_(pa.string()))
+    pq.write_table(table.set_column(table.column_names.index("action"), "action", words), path)
+    source = LeRobotSource(root)
+    with pytest.raises(DatasetError, match="episode 0: feature 'action' is not numeric"):
+        next(source.episodes())

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import json
 import logging
+import re
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,7 +36,8 @@ import numpy as np
 
 from mmil.data.imported import ImportPlan, SourceEpisode, require
 from mmil.data.video import read_frames
-from mmil.errors import DatasetError, format_choices
+from mmil.errors import ConfigError, DatasetError, format_choices
+from mmil.keys import check_camera_name
 
 INFO_PATH = "meta/info.json"
 EPISODES_DIR = "meta/episodes"
@@ -44,6 +46,8 @@ CAMERA_PREFIX = "observation.images."
 #: Codebase versions whose layout this module reads.
 VERSIONS = ("v2.0", "v2.1", "v3.0")
 _REWARD = "next.reward"
+#: The per-frame indices and flags every LeRobot dataset has (not data to import).
+_BOOKKEEPING = ("timestamp", "frame_index", "episode_index", "index", "task_index", "next.done")
 _log = logging.getLogger(__name__)
 
 
@@ -114,8 +118,23 @@ class LeRobotSource:
                     f"{what}: feature '{key}' is not in {info_path}. Valid choices: "
                     f"{format_choices(valid) or 'none'}"
                 )
+        if action == proprio:
+            raise DatasetError(
+                f"--action and --proprio both name feature '{action}': the policy would read "
+                f"its own actions as its state. Valid --proprio choices: "
+                f"{format_choices(k for k in _numeric(features) if k != action) or 'none'}"
+            )
+        for name in self.cameras:
+            try:
+                check_camera_name("--camera", name)
+            except ConfigError as err:
+                raise DatasetError(str(err)) from None
         self.features, self.action, self.proprio = features, action, proprio
         self._episodes = self._read_episodes()
+        used = {*self.cameras.values(), action, proprio, _REWARD, *_BOOKKEEPING}
+        skipped = sorted(k for k in features if k not in used)
+        if skipped:
+            _log.info("LeRobot %s: features not imported: %s", self.root, ", ".join(skipped))
         tasks = list(dict.fromkeys(t for e in self._episodes for t in e.tasks))
         task = tasks[0] if len(tasks) == 1 else self.root.name
         first = next(iter(self.cameras.values()), None)
@@ -139,31 +158,48 @@ class LeRobotSource:
         videos = [k for k in self.cameras.values() if self.features[k]["dtype"] == "video"]
         out = []
         for row in self._episode_rows():
-            index = int(row["episode_index"])
-            if self.version == "v3.0":
-                data = data_path.format(chunk_index=row["data/chunk_index"],
-                                        file_index=row["data/file_index"])  # fmt: skip
-                files = {
-                    key: (video_path.format(video_key=key,
-                                            chunk_index=row[f"videos/{key}/chunk_index"],
-                                            file_index=row[f"videos/{key}/file_index"]),
-                          float(row[f"videos/{key}/from_timestamp"]))
-                    for key in videos
-                }  # fmt: skip
-            else:
-                chunk = index // chunks_size
-                data = data_path.format(episode_chunk=chunk, episode_index=index)
-                files = {
-                    key: (video_path.format(episode_chunk=chunk, video_key=key,
-                                            episode_index=index), 0.0)
-                    for key in videos
-                }  # fmt: skip
-            out.append(_Episode(index, int(row["length"]), tuple(row.get("tasks") or ()),
-                                self.root / data,
-                                {k: (self.root / p, t) for k, (p, t) in files.items()}))  # fmt: skip
+            try:
+                out.append(self._episode(row, chunks_size, data_path, video_path, videos))
+            except (KeyError, TypeError, ValueError) as err:
+                raise DatasetError(
+                    f"the LeRobot dataset '{self.root}' is incomplete: an episode row of its "
+                    f"metadata lacks {err} (rewrite or re-download the dataset)"
+                ) from None
         if not out:
             raise DatasetError(f"the LeRobot dataset '{self.root}' lists no episodes")
         return sorted(out, key=lambda e: e.index)
+
+    def _episode(
+        self,
+        row: dict[str, Any],
+        chunks_size: int,
+        data_path: str,
+        video_path: str | None,
+        videos: list[str],
+    ) -> _Episode:
+        """One episode's metadata row as the files and frames to read."""
+        index = int(row["episode_index"])
+        if self.version == "v3.0":
+            data = data_path.format(chunk_index=row["data/chunk_index"],
+                                    file_index=row["data/file_index"])  # fmt: skip
+            files = {
+                key: (video_path.format(video_key=key,
+                                        chunk_index=row[f"videos/{key}/chunk_index"],
+                                        file_index=row[f"videos/{key}/file_index"]),
+                      float(row[f"videos/{key}/from_timestamp"]))
+                for key in videos
+            }  # fmt: skip
+        else:
+            chunk = index // chunks_size
+            data = data_path.format(episode_chunk=chunk, episode_index=index)
+            files = {
+                key: (video_path.format(episode_chunk=chunk, video_key=key,
+                                        episode_index=index), 0.0)
+                for key in videos
+            }  # fmt: skip
+        return _Episode(index, int(row["length"]), tuple(row.get("tasks") or ()),
+                        self.root / data,
+                        {k: (self.root / p, t) for k, (p, t) in files.items()})  # fmt: skip
 
     def _episode_rows(self) -> list[dict[str, Any]]:
         if self.version != "v3.0":
@@ -202,8 +238,8 @@ class LeRobotSource:
             yield SourceEpisode(
                 index=episode.index,
                 images=pictures,
-                proprio=_vectors(frames.column(self.proprio)),
-                action=_vectors(frames.column(self.action)),
+                proprio=_vectors(frames.column(self.proprio), self.proprio, episode.index),
+                action=_vectors(frames.column(self.action), self.action, episode.index),
                 reward=frames.column(_REWARD).to_numpy() if _REWARD in columns else None,
             )
 
@@ -229,13 +265,23 @@ def _episode_frames(table: Any, episode: _Episode) -> Any:
     return rows
 
 
-def _vectors(column: Any) -> np.ndarray:
-    """A (fixed-size) list column as ``[T, D]`` float32; a scalar column as ``[T, 1]``."""
+def _vectors(column: Any, key: str, index: int) -> np.ndarray:
+    """A (fixed-size) list column as ``[T, D]`` float32; a scalar column as ``[T, 1]``.
+
+    Raises:
+        DatasetError: the column holds strings or lists of different lengths.
+    """
     values = column.combine_chunks()
-    if hasattr(values, "flatten"):
-        flat = np.asarray(values.flatten().to_numpy(zero_copy_only=False), dtype=np.float32)
-        return flat.reshape(len(values), -1)
-    return np.asarray(values.to_numpy(zero_copy_only=False), dtype=np.float32).reshape(-1, 1)
+    try:
+        if hasattr(values, "flatten"):
+            flat = np.asarray(values.flatten().to_numpy(zero_copy_only=False), dtype=np.float32)
+            return flat.reshape(len(values), -1)
+        return np.asarray(values.to_numpy(zero_copy_only=False), dtype=np.float32).reshape(-1, 1)
+    except (TypeError, ValueError) as err:
+        raise DatasetError(
+            f"episode {index}: feature '{key}' is not numeric vectors of one size ({err}); "
+            "choose another with --action / --proprio"
+        ) from None
 
 
 def _decode_images(cells: list[Any], key: str) -> np.ndarray:
@@ -253,8 +299,16 @@ def _decode_images(cells: list[Any], key: str) -> np.ndarray:
 
 
 def _camera_name(key: str) -> str:
-    name = key.removeprefix(CAMERA_PREFIX)
-    return name.replace("/", "_")
+    """mmil's camera name of a visual feature: ``observation.images.front`` -> ``front``, a
+    single-camera ``observation.image`` (pusht) -> ``image``; other characters than letters,
+    digits, ``_`` and ``-`` become ``_``.
+
+    Examples:
+        >>> _camera_name("observation.images.front"), _camera_name("observation.image")
+        ('front', 'image')
+    """
+    name = key.removeprefix(CAMERA_PREFIX).removeprefix("observation.")
+    return re.sub(r"[^A-Za-z0-9_-]", "_", name)
 
 
 def _numeric(features: dict[str, dict[str, Any]]) -> list[str]:

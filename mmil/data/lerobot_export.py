@@ -28,6 +28,7 @@ have gaps in its ids after a repair). Per-episode ``stats/...`` columns are not 
 from __future__ import annotations
 
 import json
+import logging
 from collections.abc import Iterable
 from contextlib import ExitStack
 from pathlib import Path
@@ -44,6 +45,8 @@ from mmil.data.lerobot import CAMERA_PREFIX
 from mmil.data.meta import DemoMeta
 from mmil.data.video import Mp4Writer
 from mmil.errors import DatasetError
+
+_log = logging.getLogger(__name__)
 
 CODEBASE_VERSION = "v3.0"
 DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
@@ -79,6 +82,14 @@ def export_lerobot(directory: str | Path, out: str | Path) -> dict[str, Any]:
         raise DatasetError(f"the dataset '{directory}' has no ('observation', 'proprio') entry")
     fps = int(meta.control_hz) if float(meta.control_hz).is_integer() else meta.control_hz
     video_keys = {cam: CAMERA_PREFIX + cam for cam in cameras}
+    exported = {keys.PROPRIO, keys.ACTION, *(keys.rgb_key(c) for c in cameras),
+                *((keys.NEXT, flag) for flag, _ in _FLAGS.values())}  # fmt: skip
+    left = sorted(".".join(k) if isinstance(k, tuple) else k
+                  for k in first.keys(True, True) if k not in exported)  # fmt: skip
+    if left:
+        # Masks, info and the episode bookkeeping have no LeRobot feature: say so, not silently.
+        _log.info("export to %s leaves out what LeRobot has no feature for: %s", out,
+                  ", ".join(left))  # fmt: skip
     with atomic_directory(out, new_folder="--out") as root:
         with ExitStack() as open_videos:
             videos = {}
