@@ -401,6 +401,11 @@ class TrainConfig:
         values = {k: v for k, v in PRESET_VALUES[name].items() if k != "policy"}
         train = {**values, **overrides, "preset_name": name}
         task = train.get("task", DEFAULT_TASK)
+        size = tuple(train.get("image_size", _preset_image_size(name)))
+        if "image_shape" not in policy and size != _preset_image_size(name):
+            # The preset's crop is a fraction of its frames (~90 % for cpu): frames of another
+            # size (a dataset's, --image-size) get the same fraction, not the same pixels.
+            policy["image_shape"] = scaled_crop(name, size)
         policy = PolicyConfig.preset(
             name, **{"views": None, **task_policy_defaults(task, name), **policy}
         )
@@ -421,6 +426,25 @@ class TrainConfig:
         return dataclasses.replace(
             self, **changes, policy=dataclasses.replace(self.policy, **policy)
         )
+
+
+def _preset_image_size(preset: str) -> tuple[int, int]:
+    """The frame size of a preset (the field's default where the preset does not set it)."""
+    default = TrainConfig.__dataclass_fields__["image_size"].default
+    return tuple(PRESET_VALUES[preset].get("image_size", default))
+
+
+def scaled_crop(preset: str, image_size: tuple[int, int]) -> tuple[int, int]:
+    """The preset's random crop for frames of ``image_size``: the same fraction of each side as
+    the preset's crop of its own frames (at least 1 pixel).
+
+    Examples:
+        >>> scaled_crop("cpu", (96, 128)), scaled_crop("cpu", (64, 64)), scaled_crop("cpu", (120, 160))
+        ((88, 116), (59, 58), (110, 145))
+    """
+    own = _preset_image_size(preset)
+    crop = PolicyConfig.preset(preset).image_shape
+    return tuple(max(1, round(c * s / o)) for c, s, o in zip(crop, image_size, own))
 
 
 def _policy_dict(policy: Any) -> dict[str, Any]:

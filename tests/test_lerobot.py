@@ -327,3 +327,22 @@ def test_a_string_action_column_is_refused_naming_the_episode_and_feature(tmp_pa
     source = LeRobotSource(root)
     with pytest.raises(DatasetError, match="episode 0: feature 'action' is not numeric"):
         next(source.episodes())
+
+
+def test_every_exported_episode_carries_the_stats_lerobot_aggregates(tmp_path):
+    pq = pytest.importorskip("pyarrow.parquet")
+    data_main(["import", "lerobot", str(FIXTURES / "v30"), "--out", str(tmp_path / "mmil")])
+    export_lerobot(tmp_path / "mmil", tmp_path / "lr")
+    stats = json.loads((tmp_path / "lr" / "meta" / "stats.json").read_text())
+    (path,) = (tmp_path / "lr" / "meta" / "episodes").glob("chunk-*/file-*.parquet")
+    rows = pq.read_table(path).to_pylist()
+    for feature, whole in stats.items():
+        for name in whole:
+            assert all(f"stats/{feature}/{name}" in row for row in rows), (feature, name)
+        counts = np.array([row[f"stats/{feature}/count"][0] for row in rows])
+        assert counts.sum() == whole["count"][0]
+        # What lerobot's aggregate_stats computes from the rows: the count-weighted mean.
+        means = np.array([np.asarray(row[f"stats/{feature}/mean"], float) for row in rows])
+        pooled = (means * counts.reshape(-1, *[1] * (means.ndim - 1))).sum(0) / counts.sum()
+        np.testing.assert_allclose(pooled, np.asarray(whole["mean"]), rtol=1e-6, atol=1e-9)
+        assert np.allclose(np.min([row[f"stats/{feature}/min"] for row in rows], 0), whole["min"])

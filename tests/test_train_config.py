@@ -353,3 +353,12 @@ def test_one_list_of_fields_that_do_not_change_a_run_serves_resume_and_identity(
     older = {k: v for k, v in run.items() if k not in NEUTRAL_VALUES}
     assert config_identity(older) == config_identity(run)
     assert config_identity({**run, "detector": "gt"}) != config_identity(run)
+
+
+def test_the_presets_crop_follows_frames_of_another_size_unless_given():
+    # The cpu preset crops ~90 % of its 96x128 frames; a 64x64 dataset gets ~90 % of its own
+    # (the fixed 88x116 did not fit it), a 120x160 one too (88x116 kept only 53 % of it).
+    assert TrainConfig.preset("cpu").crop_size == (88, 116)
+    assert TrainConfig.preset("cpu", image_size=(64, 64)).crop_size == (59, 58)
+    assert TrainConfig.preset("cpu", image_size=(120, 160)).crop_size == (110, 145)
+    assert TrainConfig.preset("cpu", image_size=(64, 64), crop_size=(60, 60)).crop_size == (60, 60)

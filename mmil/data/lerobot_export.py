@@ -21,8 +21,9 @@ Writes the files, columns and fields lerobot's ``LeRobotDataset(repo_id, root=RO
 Every episode goes into one data file and one video per camera whatever their size (lerobot
 starts new files past ``data_files_size_in_mb``/``video_files_size_in_mb``; its reader takes
 files of any size). Episodes are numbered 0..N-1 in the dataset's order (an mmil dataset may
-have gaps in its ids after a repair). Per-episode ``stats/...`` columns are not written (lerobot's
-``load_episodes`` drops them). The folder is written beside ``ROOT`` and renamed when complete.
+have gaps in its ids after a repair). Each episode's row in ``meta/episodes`` carries its own
+``stats/<feature>/<stat>`` columns, which lerobot aggregates when it deletes, splits or merges
+episodes. The folder is written beside ``ROOT`` and renamed when complete.
 """
 
 from __future__ import annotations
@@ -100,15 +101,22 @@ def export_lerobot(directory: str | Path, out: str | Path) -> dict[str, Any]:
                 writer = Mp4Writer(path, fps=fps, height=height, width=width)
                 videos[cam] = open_videos.enter_context(writer)
             columns: dict[str, list[np.ndarray]] = {}
+            histograms = {cam: np.zeros((3, 256), dtype=np.int64) for cam in cameras}
             episodes, start = [], 0
             for number in range(demos.num_episodes):
                 steps = demos.episode(number)
+                length = steps.batch_size[0]
+                row = _episode_row(number, length, start, fps, meta.task, video_keys.values())
                 for cam, video in videos.items():
-                    video.add(steps[keys.rgb_key(cam)].permute(0, 2, 3, 1).numpy())
+                    rgb = steps[keys.rgb_key(cam)].numpy()
+                    video.add(rgb.transpose(0, 2, 3, 1))
+                    histogram = _histogram(rgb)
+                    histograms[cam] += histogram
+                    row.update(_stat_columns(video_keys[cam], _image_stats(histogram, length)))
                 for name, values in _frame_columns(steps, number, start, fps).items():
                     columns.setdefault(name, []).append(values)
-                length = steps.batch_size[0]
-                episodes.append(_episode_row(number, length, start, fps, meta.task, video_keys.values()))
+                    row.update(_stat_columns(name, _stats(values)))
+                episodes.append(row)
                 start += length
         table = pa.table({name: _arrow(pa, np.concatenate(parts)) for name, parts in columns.items()})
         _write(parquet, table, root / DATA_PATH.format(chunk_index=0, file_index=0))
@@ -116,7 +124,7 @@ def export_lerobot(directory: str | Path, out: str | Path) -> dict[str, Any]:
         _write(parquet, _tasks_table(pa, meta.task), root / "meta" / "tasks.parquet")
         stats = {name: _stats(np.concatenate(parts)) for name, parts in columns.items()}
         for cam in cameras:
-            stats[video_keys[cam]] = _image_stats(demos, cam)
+            stats[video_keys[cam]] = _image_stats(histograms[cam], start)
         info = _info(fps, meta, columns, videos, video_keys, start)
         (root / "meta" / "stats.json").write_text(json.dumps(stats, indent=2))
         (root / "meta" / "info.json").write_text(json.dumps(info, indent=4))
@@ -197,16 +205,23 @@ def _stats(values: np.ndarray) -> dict[str, list]:
     return {**{k: v.tolist() for k, v in out.items()}, "count": [len(values)]}
 
 
-def _image_stats(demos: DemoDataset, cam: str) -> dict[str, list]:
+def _stat_columns(feature: str, stats: dict[str, list]) -> dict[str, list]:
+    """One episode's statistics as the ``stats/<feature>/<stat>`` columns of its row in
+    ``meta/episodes`` (lerobot aggregates them when it deletes, splits or merges episodes)."""
+    return {f"stats/{feature}/{name}": value for name, value in stats.items()}
+
+
+def _histogram(rgb: np.ndarray) -> np.ndarray:
+    """The 256-bin histogram of each channel of uint8 frames ``[T, 3, H, W]``: ``[3, 256]``."""
+    return np.stack([np.bincount(rgb[:, c].reshape(-1), minlength=256) for c in range(3)])
+
+
+def _image_stats(histogram: np.ndarray, frames: int) -> dict[str, list]:
     """Per-channel statistics of a camera in [0, 1], shaped ``[3, 1, 1]`` as lerobot's are.
 
-    Exact, from a 256-bin histogram per channel (quantiles are the nearest bin at or above).
+    Exact, from the 256-bin histogram per channel of its ``frames`` frames (quantiles are the
+    nearest bin at or above).
     """
-    histogram = np.zeros((3, 256), dtype=np.int64)
-    for number in range(demos.num_episodes):
-        rgb = demos.episode(number)[keys.rgb_key(cam)].numpy()
-        for channel in range(3):
-            histogram[channel] += np.bincount(rgb[:, channel].reshape(-1), minlength=256)
     levels = np.arange(256) / 255.0
     total = histogram.sum(1)
     mean = (histogram * levels).sum(1) / total
@@ -218,7 +233,6 @@ def _image_stats(demos: DemoDataset, cam: str) -> dict[str, list]:
         "mean": mean, "std": std,
         **{f"q{round(q * 100):02d}": levels[(cdf >= q).argmax(1)] for q in _QUANTILES},
     }  # fmt: skip
-    frames = sum(r.length for r in demos.meta.episodes)
     return {**{k: v.reshape(3, 1, 1).tolist() for k, v in out.items()}, "count": [frames]}
 
 
