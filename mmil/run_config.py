@@ -401,11 +401,16 @@ class TrainConfig:
         values = {k: v for k, v in PRESET_VALUES[name].items() if k != "policy"}
         train = {**values, **overrides, "preset_name": name}
         task = train.get("task", DEFAULT_TASK)
-        size = tuple(train.get("image_size", _preset_image_size(name)))
-        if "image_shape" not in policy and size != _preset_image_size(name):
+        size = train.get("image_size", _preset_image_size(name))
+        valid = (
+            isinstance(size, (tuple, list))
+            and len(size) == 2
+            and all(type(v) is int and v > 0 for v in size)
+        )  # an ill-typed size is refused by the field checks, with its name
+        if "image_shape" not in policy and valid and tuple(size) != _preset_image_size(name):
             # The preset's crop is a fraction of its frames (~90 % for cpu): frames of another
             # size (a dataset's, --image-size) get the same fraction, not the same pixels.
-            policy["image_shape"] = scaled_crop(name, size)
+            policy["image_shape"] = scaled_crop(name, tuple(size))
         policy = PolicyConfig.preset(
             name, **{"views": None, **task_policy_defaults(task, name), **policy}
         )
