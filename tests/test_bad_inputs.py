@@ -25,7 +25,12 @@ from mmil.policies import DiffusionPolicy, PolicyConfig, save_policy
 from mmil.run_config import TrainConfig
 from mmil.run_resolved import RunConfig
 
-ENV = {**os.environ, "OMP_NUM_THREADS": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+_TESTS = os.path.dirname(os.path.abspath(__file__))
+# The subprocesses import the user-code stand-ins of tests/ (_external_envs) as a user's package.
+ENV = {**os.environ, "OMP_NUM_THREADS": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"),
+       "PYTHONPATH": os.pathsep.join(p for p in (_TESTS, os.environ.get("PYTHONPATH")) if p)}  # fmt: skip
+_REACH_KEYS = ("--key-map", "front=observation.head.rgb", "wrist=observation.in_hand.rgb",
+               "agent_pos=observation.proprio")  # fmt: skip
 SMOKE = ["--preset", "smoke", "--num-threads", "1", "--no-progress", "--no-final-eval"]
 NO_CUDA = pytest.mark.skipif(torch.cuda.is_available(), reason="needs a machine without CUDA")
 
@@ -151,6 +156,64 @@ CASES = {
         "is being written by another process",
         locked="demos",
     ),
+    # user code and user envs (issue 32's probes)
+    "eval-env-factory-raises": Case(
+        "mmil.eval",
+        (
+            "--checkpoint",
+            "{policy}",
+            "--env",
+            "_external_envs:make_raising",
+            "--out",
+            "{tmp}/eval-raises",
+        ),
+        "'_external_envs:make_raising' raised RuntimeError: simulator licence expired",
+    ),  # fmt: skip
+    "eval-env-blocks": Case(
+        "mmil.eval",
+        (
+            "--checkpoint",
+            "{policy}",
+            "--env",
+            "_external_envs:make_reach_blocking_at_once",
+            *_REACH_KEYS,
+            "--worker-timeout",
+            "1",
+            "--out",
+            "{tmp}/eval-blocks",
+        ),
+        "first reset and step took longer than 1 s (--worker-timeout)",
+    ),  # fmt: skip
+    "eval-out-locked": Case(
+        "mmil.eval",
+        (
+            "--checkpoint",
+            "{policy}",
+            "--env",
+            "_external_envs:make_reach",
+            *_REACH_KEYS,
+            "--out",
+            "{evalout}",
+        ),
+        "evaluation output folder '{evalout}' is being written by another process",
+        locked="evalout",
+    ),  # fmt: skip
+    "experiment-set-method": Case(
+        "mmil.experiment",
+        (
+            "regions",
+            "--task",
+            "pick_bottle_from_shelf",
+            "--set",
+            "method=original",
+            "--dry-run",
+            "--runs-dir",
+            "{tmp}/runs-m",
+            "--out",
+            "{tmp}/out-m",
+        ),
+        "method cannot be overridden in an experiment",
+    ),  # fmt: skip
     # mmil.attribution
     "attribution-missing": Case(
         "mmil.attribution", ("--checkpoint", "{tmp}/nowhere"), "does not exist"
@@ -183,7 +246,8 @@ def workspace(tmp_path_factory) -> dict[str, str]:
     extra = {"task": "pick_bottle_from_shelf", "image_size": [28, 36]}
     policy = DiffusionPolicy(PolicyConfig.preset("smoke", proprio_dim=9, extra=extra))
     save_policy(tmp_path / "policy.pt", policy)
-    names = ("file", "demos", "truncated", "run", "bad_run")
+    (tmp_path / "evalout").mkdir()
+    names = ("file", "demos", "truncated", "run", "bad_run", "evalout")
     return {"tmp": str(tmp_path), "policy": str(tmp_path / "policy.pt")} | {
         name: str(tmp_path / name) for name in names
     }
