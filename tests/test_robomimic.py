@@ -82,7 +82,7 @@ def test_import_takes_named_cameras_proprio_keys_and_image_size(tmp_path):
     assert data_main(["import", "robomimic", str(tmp_path / "lift.hdf5"), "--out",
                       str(tmp_path / "out"), "--camera", "front=agentview_image",
                       "--proprio", "robot0_gripper_qpos,robot0_eef_pos",
-                      "--image-size", "6x8"]) == 0  # fmt: skip
+                      "--image-size", "6", "8"]) == 0  # fmt: skip
     steps = load_demos(tmp_path / "out").episode(0)
     cameras = {k[1] for k in steps.keys(True) if k[0] == keys.OBSERVATION and k[-1] == "rgb"}
     assert cameras == {"front"}

@@ -1,10 +1,10 @@
 """``python -m mmil.data``: check, import and export demonstration datasets.
 
     python -m mmil.data verify DIR [--repair]
-    python -m mmil.data import lerobot ROOT --out DIR [--camera NAME=KEY ...] [--image-size HxW]
+    python -m mmil.data import lerobot ROOT --out DIR [--camera NAME=KEY ...] [--image-size H W]
                                                       [--action KEY] [--proprio KEY]
     python -m mmil.data import robomimic FILE.hdf5 --out DIR [--camera NAME=KEY ...]
-                                                             [--image-size HxW] [--proprio K,K]
+                                                             [--image-size H W] [--proprio K,K]
     python -m mmil.data export lerobot DIR --out ROOT
 """
 
@@ -77,8 +77,10 @@ def _add_import(commands: argparse._SubParsersAction) -> None:
     )
     command.add_argument(
         "--image-size",
-        metavar="HxW",
-        help="resize every camera to this size (default: the first camera's size)",
+        nargs="+",
+        metavar="H W",
+        help="resize every camera to this size, H W (as mmil.collect and mmil.train take it) or "
+        "HxW (default: the first camera's size)",
     )
     command.add_argument(
         "--action", metavar="KEY", help="LeRobot only: the action feature (default: action)"

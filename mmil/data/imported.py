@@ -125,21 +125,30 @@ def parse_camera_map(specs: Sequence[str] | None) -> dict[str, str] | None:
     return out
 
 
-def parse_image_size(spec: str | None) -> tuple[int, int] | None:
-    """``"96x128"`` -> ``(96, 128)`` (height x width).
+def parse_image_size(spec: str | Sequence[str] | None) -> tuple[int, int] | None:
+    """``"96x128"``, or ``["96", "128"]`` as ``mmil.collect`` and ``mmil.train`` take it, ->
+    ``(96, 128)`` (height x width).
 
     Raises:
-        ConfigError: not two positive integers joined by ``x``.
+        ConfigError: not two positive integers (as ``H W`` or ``HxW``).
+
+    Examples:
+        >>> parse_image_size("96x128"), parse_image_size(["96", "128"]), parse_image_size(["96x128"])
+        ((96, 128), (96, 128), (96, 128))
     """
     if spec is None:
         return None
+    if not isinstance(spec, str):
+        spec = "x".join(spec)
     parts = spec.lower().split("x")
     try:
         height, width = (int(p) for p in parts)
     except ValueError:
         height = width = 0
     if len(parts) != 2 or height < 1 or width < 1:
-        raise ConfigError(f"--image-size {spec!r} must be HxW with positive integers, e.g. 96x128")
+        raise ConfigError(
+            f"--image-size {spec!r} must be two positive integers, H W or HxW, e.g. 96 128"
+        )
     return height, width
 
 
