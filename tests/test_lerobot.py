@@ -346,3 +346,29 @@ def test_every_exported_episode_carries_the_stats_lerobot_aggregates(tmp_path):
         pooled = (means * counts.reshape(-1, *[1] * (means.ndim - 1))).sum(0) / counts.sum()
         np.testing.assert_allclose(pooled, np.asarray(whole["mean"]), rtol=1e-6, atol=1e-9)
         assert np.allclose(np.min([row[f"stats/{feature}/min"] for row in rows], 0), whole["min"])
+
+
+def test_a_round_trip_keeps_per_episode_tasks_and_the_robot_type(tmp_path):
+    import shutil
+
+    pa = pytest.importorskip("pyarrow")
+    pq = pytest.importorskip("pyarrow.parquet")
+    root = tmp_path / "v30"
+    shutil.copytree(FIXTURES / "v30", root)
+    (path,) = (root / "meta" / "episodes").glob("chunk-*/file-*.parquet")
+    table = pq.read_table(path)
+    tasks = [["open the drawer"] if i == 1 else [fixture.TASK] for i in range(table.num_rows)]
+    column = table.column_names.index("tasks")
+    pq.write_table(table.set_column(column, "tasks", pa.array(tasks)), path)
+    data_main(["import", "lerobot", str(root), "--out", str(tmp_path / "mmil")])
+    export_lerobot(tmp_path / "mmil", tmp_path / "lr")
+    info = json.loads((tmp_path / "lr" / "meta" / "info.json").read_text())
+    assert info["robot_type"] == "toy" and info["total_tasks"] == 2
+    (episodes,) = (tmp_path / "lr" / "meta" / "episodes").glob("chunk-*/file-*.parquet")
+    assert pq.read_table(episodes).column("tasks").to_pylist() == tasks
+    table = pq.read_table(tmp_path / "lr" / "meta" / "tasks.parquet")
+    assert table.column("__index_level_0__").to_pylist() == [fixture.TASK, "open the drawer"]
+    frames = pq.read_table(next((tmp_path / "lr" / "data").glob("chunk-*/file-*.parquet")))
+    by_episode = dict(zip(frames.column("episode_index").to_pylist(),
+                          frames.column("task_index").to_pylist()))  # fmt: skip
+    assert by_episode == {0: 0, 1: 1, 2: 0}

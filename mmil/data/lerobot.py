@@ -147,6 +147,8 @@ class LeRobotSource:
             source={"format": "lerobot", "codebase_version": self.version,
                     "path": str(self.root.resolve()), "cameras": self.cameras, "action": action,
                     "proprio": proprio, "names": names, "tasks": tasks,
+                    "episode_tasks": {str(e.index): list(e.tasks) for e in self._episodes},
+                    "robot_type": self.info.get("robot_type"),
                     "seed": "the source's episode_index"},
         )  # fmt: skip
         _log.info("LeRobot %s %s: cameras %s, action '%s', proprio '%s', %d episodes",

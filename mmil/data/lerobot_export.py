@@ -102,18 +102,21 @@ def export_lerobot(directory: str | Path, out: str | Path) -> dict[str, Any]:
                 videos[cam] = open_videos.enter_context(writer)
             columns: dict[str, list[np.ndarray]] = {}
             histograms = {cam: np.zeros((3, 256), dtype=np.int64) for cam in cameras}
+            tasks = [_episode_tasks(meta, number) for number in range(demos.num_episodes)]
+            all_tasks = list(dict.fromkeys(t for episode in tasks for t in episode))
             episodes, start = [], 0
             for number in range(demos.num_episodes):
                 steps = demos.episode(number)
                 length = steps.batch_size[0]
-                row = _episode_row(number, length, start, fps, meta.task, video_keys.values())
+                row = _episode_row(number, length, start, fps, tasks[number], video_keys.values())
                 for cam, video in videos.items():
                     rgb = steps[keys.rgb_key(cam)].numpy()
                     video.add(rgb.transpose(0, 2, 3, 1))
                     histogram = _histogram(rgb)
                     histograms[cam] += histogram
                     row.update(_stat_columns(video_keys[cam], _image_stats(histogram, length)))
-                for name, values in _frame_columns(steps, number, start, fps).items():
+                task_index = all_tasks.index(tasks[number][0])
+                for name, values in _frame_columns(steps, number, start, fps, task_index).items():
                     columns.setdefault(name, []).append(values)
                     row.update(_stat_columns(name, _stats(values)))
                 episodes.append(row)
@@ -121,17 +124,28 @@ def export_lerobot(directory: str | Path, out: str | Path) -> dict[str, Any]:
         table = pa.table({name: _arrow(pa, np.concatenate(parts)) for name, parts in columns.items()})
         _write(parquet, table, root / DATA_PATH.format(chunk_index=0, file_index=0))
         _write(parquet, pa.Table.from_pylist(episodes), root / EPISODES_PATH)
-        _write(parquet, _tasks_table(pa, meta.task), root / "meta" / "tasks.parquet")
+        _write(parquet, _tasks_table(pa, all_tasks), root / "meta" / "tasks.parquet")
         stats = {name: _stats(np.concatenate(parts)) for name, parts in columns.items()}
         for cam in cameras:
             stats[video_keys[cam]] = _image_stats(histograms[cam], start)
-        info = _info(fps, meta, columns, videos, video_keys, start)
+        info = _info(fps, meta, columns, videos, video_keys, start, len(all_tasks))
         (root / "meta" / "stats.json").write_text(json.dumps(stats, indent=2))
         (root / "meta" / "info.json").write_text(json.dumps(info, indent=4))
     return info
 
 
-def _frame_columns(steps: TensorDictBase, number: int, start: int, fps: float) -> dict[str, np.ndarray]:
+def _episode_tasks(meta: DemoMeta, number: int) -> list[str]:
+    """The task strings of the dataset's episode ``number``: those its LeRobot source gave it
+    (an import keeps them per source episode, whose index is the mmil episode's seed), else the
+    dataset's task."""
+    by_source = meta.extra.get("source", {}).get("episode_tasks") or {}
+    tasks = by_source.get(str(meta.episodes[number].seed))
+    return [str(t) for t in tasks] if tasks else [meta.task]
+
+
+def _frame_columns(
+    steps: TensorDictBase, number: int, start: int, fps: float, task_index: int = 0
+) -> dict[str, np.ndarray]:
     """The data-file columns of one episode (episode ``number``, first frame ``index`` start)."""
     length = steps.batch_size[0]
     frames = np.arange(length, dtype=np.int64)
@@ -145,7 +159,7 @@ def _frame_columns(steps: TensorDictBase, number: int, start: int, fps: float) -
     out.update({
         "timestamp": (frames / fps).astype(np.float32), "frame_index": frames,
         "episode_index": np.full(length, number, dtype=np.int64), "index": start + frames,
-        "task_index": np.zeros(length, dtype=np.int64),
+        "task_index": np.full(length, task_index, dtype=np.int64),
     })  # fmt: skip
     return out
 
@@ -164,10 +178,10 @@ def _write(parquet: Any, table: Any, path: Path) -> None:
 
 
 def _episode_row(
-    number: int, length: int, start: int, fps: float, task: str, video_keys: Iterable[str]
+    number: int, length: int, start: int, fps: float, tasks: list[str], video_keys: Iterable[str]
 ) -> dict[str, Any]:
     row: dict[str, Any] = {
-        "episode_index": number, "tasks": [task], "length": length,
+        "episode_index": number, "tasks": list(tasks), "length": length,
         "data/chunk_index": 0, "data/file_index": 0,
         "dataset_from_index": start, "dataset_to_index": start + length,
     }  # fmt: skip
@@ -179,9 +193,10 @@ def _episode_row(
     return row
 
 
-def _tasks_table(pa: Any, task: str) -> Any:
+def _tasks_table(pa: Any, tasks: list[str]) -> Any:
     """``meta/tasks.parquet``: lerobot reads it with pandas and takes the index as the task."""
-    table = pa.table({"task_index": pa.array([0], pa.int64()), "__index_level_0__": [task]})
+    table = pa.table({"task_index": pa.array(range(len(tasks)), pa.int64()),
+                      "__index_level_0__": list(tasks)})  # fmt: skip
     pandas = {
         "index_columns": ["__index_level_0__"],
         "column_indexes": [{"name": None, "field_name": None, "pandas_type": "unicode",
@@ -243,6 +258,7 @@ def _info(
     videos: dict[str, Mp4Writer],
     video_keys: dict[str, str],
     total_frames: int,
+    total_tasks: int = 1,
 ) -> dict[str, Any]:
     source = meta.extra.get("source", {})
     source_names = source.get("names") or {}
@@ -265,8 +281,8 @@ def _info(
         features[name] = {"dtype": dtype, "shape": [1], "names": None}
     episodes = meta.num_episodes
     return {
-        "codebase_version": CODEBASE_VERSION, "robot_type": None,
-        "total_episodes": episodes, "total_frames": int(total_frames), "total_tasks": 1,
+        "codebase_version": CODEBASE_VERSION, "robot_type": source.get("robot_type"),
+        "total_episodes": episodes, "total_frames": int(total_frames), "total_tasks": total_tasks,
         "chunks_size": CHUNKS_SIZE, "data_files_size_in_mb": 100, "video_files_size_in_mb": 200,
         "fps": fps, "splits": {"train": f"0:{episodes}"},
         "data_path": DATA_PATH, "video_path": VIDEO_PATH if video_keys else None,
