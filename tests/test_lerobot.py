@@ -372,3 +372,19 @@ def test_a_round_trip_keeps_per_episode_tasks_and_the_robot_type(tmp_path):
     by_episode = dict(zip(frames.column("episode_index").to_pylist(),
                           frames.column("task_index").to_pylist()))  # fmt: skip
     assert by_episode == {0: 0, 1: 1, 2: 0}
+
+
+def test_a_dataset_without_a_state_imports_with_proprio_none(tmp_path):
+    import shutil
+
+    root = tmp_path / "v30"
+    shutil.copytree(FIXTURES / "v30", root)
+    info = json.loads((root / "meta" / "info.json").read_text())
+    del info["features"]["observation.state"]
+    (root / "meta" / "info.json").write_text(json.dumps(info))
+    with pytest.raises(DatasetError, match=r"'observation.state' is not in .*\(or --proprio none"):
+        LeRobotSource(root)
+    assert data_main(["import", "lerobot", str(root), "--out", str(tmp_path / "mmil"),
+                      "--proprio", "none"]) == 0  # fmt: skip
+    steps = load_demos(tmp_path / "mmil").episode(0)
+    assert steps[keys.PROPRIO].shape == (fixture.LENGTHS[0], 1) and not steps[keys.PROPRIO].any()

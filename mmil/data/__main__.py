@@ -88,8 +88,9 @@ def _add_import(commands: argparse._SubParsersAction) -> None:
     command.add_argument(
         "--proprio",
         metavar="KEY[,KEY...]",
-        help="LeRobot: the state feature (default: observation.state); robomimic: obs keys "
-        "concatenated in this order (default: every low-dimensional obs key, sorted)",
+        help="LeRobot: the state feature (default: observation.state; none for a dataset "
+        "without one, the proprio then a constant 0); robomimic: obs keys concatenated in this "
+        "order (default: every low-dimensional obs key, sorted)",
     )
 
 

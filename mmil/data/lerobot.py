@@ -46,6 +46,8 @@ CAMERA_PREFIX = "observation.images."
 #: Codebase versions whose layout this module reads.
 VERSIONS = ("v2.0", "v2.1", "v3.0")
 _REWARD = "next.reward"
+#: ``--proprio`` of a dataset without a state feature.
+NO_PROPRIO = "none"
 #: The per-frame indices and flags every LeRobot dataset has (not data to import).
 _BOOKKEEPING = ("timestamp", "frame_index", "episode_index", "index", "task_index", "next.done")
 _log = logging.getLogger(__name__)
@@ -69,7 +71,8 @@ class LeRobotSource:
         cameras: mmil camera name -> feature key; None: every video/image feature.
         image_size: ``(H, W)`` to resize to; None: the first camera's size.
         action: the action feature.
-        proprio: the state feature stored as ``("observation", "proprio")``.
+        proprio: the state feature stored as ``("observation", "proprio")``; ``none`` for a
+            dataset without one (a constant 0 of one value: mmil's policies read a state).
 
     Raises:
         MissingDependencyError: pyarrow (or av, for videos) is not installed.
@@ -111,12 +114,18 @@ class LeRobotSource:
         for what, key, valid in [
             *((f"camera '{name}'", key, visual) for name, key in self.cameras.items()),
             ("--action", action, _numeric(features)),
-            ("--proprio", proprio, _numeric(features)),
+            *((("--proprio", proprio, _numeric(features)),) if proprio != NO_PROPRIO else ()),
         ]:
             if key not in valid:
+                hint = (
+                    f" (or --proprio {NO_PROPRIO}: a dataset without a state, the policy then "
+                    "sees a constant 0)"
+                    if what == "--proprio"
+                    else ""
+                )
                 raise DatasetError(
                     f"{what}: feature '{key}' is not in {info_path}. Valid choices: "
-                    f"{format_choices(valid) or 'none'}"
+                    f"{format_choices(valid) or 'none'}{hint}"
                 )
         if action == proprio:
             raise DatasetError(
@@ -138,7 +147,10 @@ class LeRobotSource:
         tasks = list(dict.fromkeys(t for e in self._episodes for t in e.tasks))
         task = tasks[0] if len(tasks) == 1 else self.root.name
         first = next(iter(self.cameras.values()), None)
-        names = {k: features[k].get("names") for k in (action, proprio)}
+        names = {k: features[k].get("names") for k in (action, proprio) if k in features}
+        if proprio == NO_PROPRIO:
+            _log.info("LeRobot %s: no state feature (--proprio %s): proprio is a constant 0",
+                      self.root, NO_PROPRIO)  # fmt: skip
         self.plan = ImportPlan(
             task=task,
             control_hz=float(self.info["fps"]),
@@ -222,7 +234,8 @@ class LeRobotSource:
     def episodes(self) -> Iterator[SourceEpisode]:
         """The episodes in ``episode_index`` order (one is decoded into memory at a time)."""
         images = [k for k in self.cameras.values() if self.features[k]["dtype"] == "image"]
-        columns = [self.action, self.proprio, "episode_index", "frame_index", "timestamp",
+        state = [self.proprio] if self.proprio != NO_PROPRIO else []
+        columns = [self.action, *state, "episode_index", "frame_index", "timestamp",
                    *images, *([_REWARD] if _REWARD in self.features else [])]  # fmt: skip
         cached: tuple[Path, Any] | None = None
         for episode in self._episodes:
@@ -240,7 +253,11 @@ class LeRobotSource:
             yield SourceEpisode(
                 index=episode.index,
                 images=pictures,
-                proprio=_vectors(frames.column(self.proprio), self.proprio, episode.index),
+                proprio=(
+                    _vectors(frames.column(self.proprio), self.proprio, episode.index)
+                    if state
+                    else np.zeros((frames.num_rows, 1), np.float32)
+                ),
                 action=_vectors(frames.column(self.action), self.action, episode.index),
                 reward=frames.column(_REWARD).to_numpy() if _REWARD in columns else None,
             )
