@@ -99,6 +99,14 @@ def main() -> int:
         for cam in dataset.meta.camera_keys:
             mine = arrays[f"observation/{cam.removeprefix('observation.images.')}/rgb"][i]
             theirs = np.round(item[cam].numpy() * 255)  # lerobot gives float [3, H, W] in [0, 1]
+            if theirs.shape != mine.shape:
+                # The export gave a camera its LeRobot source's size back: compare at the
+                # dataset's size (area filter, as the import resized it).
+                import cv2
+
+                size = (mine.shape[2], mine.shape[1])
+                theirs = cv2.resize(theirs.transpose(1, 2, 0), size, interpolation=cv2.INTER_AREA)
+                theirs = theirs.transpose(2, 0, 1)
             diff = np.abs(theirs - mine.astype(np.float64)).mean()
             print(f"frame {i} {cam}: mean |lerobot - mmil| = {diff:.2f} levels of 255")
             failures += diff > 6

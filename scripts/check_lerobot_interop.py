@@ -7,7 +7,7 @@ mmil's environment::
 
     python -m mmil.data import lerobot SRC --out DIR            # in mmil's environment
     python -m mmil.data export lerobot DIR --out ROOT
-    /work/lerobot-env/bin/python scripts/check_lerobot_interop.py SRC ROOT --work TMP
+    /work/lerobot-env/bin/python scripts/check_lerobot_interop.py SRC ROOT --work TMP [--train]
 
 ``--work`` is an empty folder for what the tools write. It prints one line per check and exits 1
 if any fails. Frames are decoded with PyAV (lerobot's default decoder, torchcodec, needs a
@@ -47,6 +47,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("source", type=Path, help="the LeRobot dataset that was imported")
     parser.add_argument("export", type=Path, help="mmil's LeRobot export of that import")
     parser.add_argument("--work", type=Path, required=True, help="an empty folder to write in")
+    parser.add_argument(
+        "--train",
+        action="store_true",
+        help="also run lerobot-train (ACT, 2 steps, CPU, no pretrained weights) on the split's "
+        "train part",
+    )
     args = parser.parse_args(argv)
 
     from lerobot.datasets.dataset_tools import delete_episodes, merge_datasets, split_dataset
@@ -115,6 +121,24 @@ def main(argv: list[str] | None = None) -> int:
     check("merge_datasets(source, export)", merged)
     check("split_dataset(export) keeps statistics", split)
     check("delete_episodes(export, [0]) keeps statistics", deleted)
+
+    def trained() -> list[str]:
+        import subprocess
+
+        command = [
+            str(Path(sys.executable).with_name("lerobot-train")),
+            "--dataset.repo_id=local/train", f"--dataset.root={args.work / 'split' / 'train'}",
+            "--dataset.video_backend=pyav", "--policy.type=act", "--policy.device=cpu",
+            "--policy.pretrained_backbone_weights=null", "--policy.push_to_hub=false",
+            "--steps=2", "--batch_size=2", "--num_workers=0", "--save_checkpoint=false",
+            "--wandb.enable=false", f"--output_dir={args.work / 'train'}",
+        ]  # fmt: skip
+        done = subprocess.run(command, capture_output=True, text=True, timeout=1800)
+        ended = "End of training" in done.stdout + done.stderr
+        return [] if done.returncode == 0 and ended else [done.stderr[-1500:]]
+
+    if args.train:
+        check("lerobot-train on the split's train part", trained)
     return 1 if failures else 0
 
 

@@ -388,3 +388,21 @@ def test_a_dataset_without_a_state_imports_with_proprio_none(tmp_path):
                       "--proprio", "none"]) == 0  # fmt: skip
     steps = load_demos(tmp_path / "mmil").episode(0)
     assert steps[keys.PROPRIO].shape == (fixture.LENGTHS[0], 1) and not steps[keys.PROPRIO].any()
+
+
+def test_the_export_of_an_import_has_its_sources_features_so_lerobot_merges_them(tmp_path):
+    # lerobot's merge_datasets (aggregate_datasets) accepts only datasets of equal fps,
+    # robot_type and features (video info included): scripts/check_lerobot_interop.py runs the
+    # real merge, split, delete and lerobot-train on such an export.
+    data_main(["import", "lerobot", str(FIXTURES / "v30"), "--out", str(tmp_path / "mmil")])
+    export_lerobot(tmp_path / "mmil", tmp_path / "lr")
+    source = json.loads((FIXTURES / "v30" / "meta" / "info.json").read_text())
+    ours = json.loads((tmp_path / "lr" / "meta" / "info.json").read_text())
+    assert ours["features"] == source["features"]
+    assert (ours["fps"], ours["robot_type"]) == (source["fps"], source["robot_type"])
+    # The import resized the wrist camera to the first camera's size; the export gives it back.
+    wrist = source["features"]["observation.images.wrist"]["shape"]
+    (video,) = (tmp_path / "lr" / "videos" / "observation.images.wrist").rglob("*.mp4")
+    from mmil.data.video import read_frames
+
+    assert read_frames(video, [0.0]).shape[1:] == tuple(wrist)

@@ -154,12 +154,14 @@ class LeRobotSource:
         self.plan = ImportPlan(
             task=task,
             control_hz=float(self.info["fps"]),
-            image_size=image_size or (_height_width(features[first]) if first else (1, 1)),
+            image_size=image_size or (feature_height_width(features[first]) if first else (1, 1)),
             total_steps=sum(e.length for e in self._episodes),
             source={"format": "lerobot", "codebase_version": self.version,
                     "path": str(self.root.resolve()), "cameras": self.cameras, "action": action,
                     "proprio": proprio, "names": names, "tasks": tasks,
                     "episode_tasks": {str(e.index): list(e.tasks) for e in self._episodes},
+                    # What an export back to LeRobot matches (lerobot merges equal features).
+                    "features": features,
                     "robot_type": self.info.get("robot_type"),
                     "seed": "the source's episode_index"},
         )  # fmt: skip
@@ -334,7 +336,7 @@ def _numeric(features: dict[str, dict[str, Any]]) -> list[str]:
     return [k for k, ft in features.items() if ft.get("dtype") not in ("video", "image", "string")]
 
 
-def _height_width(feature: dict[str, Any]) -> tuple[int, int]:
+def feature_height_width(feature: dict[str, Any]) -> tuple[int, int]:
     """(H, W) of a visual feature: ``names`` tell the axis order, else channels come last."""
     shape, names = list(feature["shape"]), feature.get("names") or []
     if len(names) == 3 and names[0] in ("channel", "channels"):

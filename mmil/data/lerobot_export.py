@@ -16,7 +16,8 @@ Writes the files, columns and fields lerobot's ``LeRobotDataset(repo_id, root=RO
     data/chunk-000/file-000.parquet     observation.state, action, next.reward, next.done,
                                         next.success, timestamp, frame_index, episode_index,
                                         index, task_index
-    videos/observation.images.<camera>/chunk-000/file-000.mp4   H.264, episodes one after another
+    videos/observation.images.<camera>/chunk-000/file-000.mp4   H.264 (AV1 for a LeRobot source
+                                        in AV1), episodes one after another
 
 Every episode goes into one data file and one video per camera whatever their size (lerobot
 starts new files past ``data_files_size_in_mb``/``video_files_size_in_mb``; its reader takes
@@ -24,6 +25,13 @@ files of any size). Episodes are numbered 0..N-1 in the dataset's order (an mmil
 have gaps in its ids after a repair). Each episode's row in ``meta/episodes`` carries its own
 ``stats/<feature>/<stat>`` columns, which lerobot aggregates when it deletes, splits or merges
 episodes. The folder is written beside ``ROOT`` and renamed when complete.
+
+A dataset imported from LeRobot goes back in its source's shape, because lerobot merges only
+datasets of equal features: each camera at its source's size (the import resized every camera
+to one size; the pixels are the import's, resized back) and codec (AV1 or H.264), the state and
+action under their source keys, the flags ``next.*`` only where the source had them, each
+episode's task strings and the ``robot_type``; ``scripts/check_lerobot_interop.py`` runs
+lerobot's own merge, split, delete and ``lerobot-train`` on such an export.
 """
 
 from __future__ import annotations
@@ -41,10 +49,10 @@ from tensordict import TensorDictBase
 from mmil import keys
 from mmil.atomic import atomic_directory
 from mmil.data.dataset import DemoDataset, load_demos
-from mmil.data.imported import check_new_folder, require
-from mmil.data.lerobot import CAMERA_PREFIX
+from mmil.data.imported import check_new_folder, require, resize_rgb
+from mmil.data.lerobot import CAMERA_PREFIX, feature_height_width
 from mmil.data.meta import DemoMeta
-from mmil.data.video import Mp4Writer
+from mmil.data.video import CODECS, Mp4Writer
 from mmil.errors import DatasetError
 
 _log = logging.getLogger(__name__)
@@ -82,9 +90,12 @@ def export_lerobot(directory: str | Path, out: str | Path) -> dict[str, Any]:
     if keys.PROPRIO not in first.keys(True):
         raise DatasetError(f"the dataset '{directory}' has no ('observation', 'proprio') entry")
     fps = int(meta.control_hz) if float(meta.control_hz).is_integer() else meta.control_hz
-    video_keys = {cam: CAMERA_PREFIX + cam for cam in cameras}
+    like = _source_features(meta)
+    source_cameras = meta.extra.get("source", {}).get("cameras") or {} if like else {}
+    video_keys = {cam: source_cameras.get(cam, CAMERA_PREFIX + cam) for cam in cameras}
+    flags = {k: v for k, v in _FLAGS.items() if like is None or k in like}
     exported = {keys.PROPRIO, keys.ACTION, *(keys.rgb_key(c) for c in cameras),
-                *((keys.NEXT, flag) for flag, _ in _FLAGS.values())}  # fmt: skip
+                *((keys.NEXT, flag) for flag, _ in flags.values())}  # fmt: skip
     left = sorted(".".join(k) if isinstance(k, tuple) else k
                   for k in first.keys(True, True) if k not in exported)  # fmt: skip
     if left:
@@ -94,11 +105,14 @@ def export_lerobot(directory: str | Path, out: str | Path) -> dict[str, Any]:
     with atomic_directory(out, new_folder="--out") as root:
         with ExitStack() as open_videos:
             videos = {}
+            sizes, codecs = {}, {}
             for cam, key in video_keys.items():
                 path = root / VIDEO_PATH.format(video_key=key, chunk_index=0, file_index=0)
                 path.parent.mkdir(parents=True)
-                height, width = (int(n) for n in first[keys.rgb_key(cam)].shape[-2:])
-                writer = Mp4Writer(path, fps=fps, height=height, width=width)
+                own = tuple(int(n) for n in first[keys.rgb_key(cam)].shape[-2:])
+                sizes[cam], codecs[cam] = _video_like(like, key, own)
+                writer = Mp4Writer(path, fps=fps, height=sizes[cam][0], width=sizes[cam][1],
+                                   codec=codecs[cam])  # fmt: skip
                 videos[cam] = open_videos.enter_context(writer)
             columns: dict[str, list[np.ndarray]] = {}
             histograms = {cam: np.zeros((3, 256), dtype=np.int64) for cam in cameras}
@@ -110,13 +124,16 @@ def export_lerobot(directory: str | Path, out: str | Path) -> dict[str, Any]:
                 length = steps.batch_size[0]
                 row = _episode_row(number, length, start, fps, tasks[number], video_keys.values())
                 for cam, video in videos.items():
-                    rgb = steps[keys.rgb_key(cam)].numpy()
-                    video.add(rgb.transpose(0, 2, 3, 1))
-                    histogram = _histogram(rgb)
+                    rgb = steps[keys.rgb_key(cam)].numpy().transpose(0, 2, 3, 1)
+                    if rgb.shape[1:3] != sizes[cam]:
+                        rgb = resize_rgb(rgb, sizes[cam])  # back to its source's size
+                    video.add(rgb)
+                    histogram = _histogram(rgb.transpose(0, 3, 1, 2))
                     histograms[cam] += histogram
                     row.update(_stat_columns(video_keys[cam], _image_stats(histogram, length)))
                 task_index = all_tasks.index(tasks[number][0])
-                for name, values in _frame_columns(steps, number, start, fps, task_index).items():
+                frame_columns = _frame_columns(steps, number, start, fps, task_index, flags)
+                for name, values in _renamed(frame_columns, meta, like).items():
                     columns.setdefault(name, []).append(values)
                     row.update(_stat_columns(name, _stats(values)))
                 episodes.append(row)
@@ -128,10 +145,42 @@ def export_lerobot(directory: str | Path, out: str | Path) -> dict[str, Any]:
         stats = {name: _stats(np.concatenate(parts)) for name, parts in columns.items()}
         for cam in cameras:
             stats[video_keys[cam]] = _image_stats(histograms[cam], start)
-        info = _info(fps, meta, columns, videos, video_keys, start, len(all_tasks))
+        info = _info(fps, meta, columns, videos, video_keys, start, len(all_tasks), like)
         (root / "meta" / "stats.json").write_text(json.dumps(stats, indent=2))
         (root / "meta" / "info.json").write_text(json.dumps(info, indent=4))
     return info
+
+
+def _source_features(meta: DemoMeta) -> dict[str, Any] | None:
+    """The features of the LeRobot dataset ``meta``'s dataset was imported from (None for a
+    dataset of another origin): the export matches them, so that lerobot, which merges only
+    datasets of equal features, merges it with its source."""
+    source = meta.extra.get("source", {})
+    features = source.get("features") if source.get("format") == "lerobot" else None
+    return features if isinstance(features, dict) else None
+
+
+def _video_like(
+    like: dict[str, Any] | None, key: str, own: tuple[int, int]
+) -> tuple[tuple[int, int], str]:
+    """(H, W) and codec of a camera's video: its LeRobot source's (the import resized every
+    camera to one size; the export gives each its own back) or, for any other dataset, the
+    dataset's size in H.264."""
+    feature = (like or {}).get(key)
+    if not feature or feature.get("dtype") != "video":
+        return own, "h264"
+    codec = (feature.get("info") or {}).get("video.codec", "h264")
+    return feature_height_width(feature), codec if codec in CODECS else "h264"
+
+
+def _renamed(
+    columns: dict[str, np.ndarray], meta: DemoMeta, like: dict[str, Any] | None
+) -> dict[str, np.ndarray]:
+    """The state and action columns under the keys of the LeRobot source they came from."""
+    source = meta.extra.get("source", {})
+    names = {STATE: source.get("proprio"), ACTION: source.get("action")} if like else {}
+    names = {k: v for k, v in names.items() if isinstance(v, str) and v in like}
+    return {names.get(k, k): v for k, v in columns.items()}
 
 
 def _episode_tasks(meta: DemoMeta, number: int) -> list[str]:
@@ -144,7 +193,12 @@ def _episode_tasks(meta: DemoMeta, number: int) -> list[str]:
 
 
 def _frame_columns(
-    steps: TensorDictBase, number: int, start: int, fps: float, task_index: int = 0
+    steps: TensorDictBase,
+    number: int,
+    start: int,
+    fps: float,
+    task_index: int = 0,
+    flags: dict[str, tuple[str, str]] = _FLAGS,
 ) -> dict[str, np.ndarray]:
     """The data-file columns of one episode (episode ``number``, first frame ``index`` start)."""
     length = steps.batch_size[0]
@@ -153,7 +207,7 @@ def _frame_columns(
         STATE: steps[keys.PROPRIO].numpy().reshape(length, -1),
         ACTION: steps[keys.ACTION].numpy().reshape(length, -1),
     }
-    for feature, (flag, dtype) in _FLAGS.items():
+    for feature, (flag, dtype) in flags.items():
         entry = steps.get((keys.NEXT, flag), None)
         out[feature] = (np.zeros(length) if entry is None else entry.numpy().reshape(length)).astype(dtype)
     out.update({
@@ -191,6 +245,17 @@ def _episode_row(
                     f"videos/{key}/to_timestamp": (start + length) / fps})  # fmt: skip
     row.update({"meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0})
     return row
+
+
+def _agrees(ours: dict[str, Any], theirs: dict[str, Any]) -> bool:
+    """Whether a LeRobot source's feature describes what the export wrote: the same dtype and
+    shape and, for a video, the same values of every info entry the export sets."""
+    if ours.get("dtype") != theirs.get("dtype") or list(ours.get("shape") or []) != list(
+        theirs.get("shape") or []
+    ):
+        return False
+    info = theirs.get("info") or {}
+    return all(info.get(k) == v for k, v in (ours.get("info") or {}).items())
 
 
 def _tasks_table(pa: Any, tasks: list[str]) -> Any:
@@ -259,6 +324,7 @@ def _info(
     video_keys: dict[str, str],
     total_frames: int,
     total_tasks: int = 1,
+    like: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     source = meta.extra.get("source", {})
     source_names = source.get("names") or {}
@@ -268,17 +334,27 @@ def _info(
         features[key] = {"dtype": "video",
                          "shape": [video.info["video.height"], video.info["video.width"], 3],
                          "names": ["height", "width", "channels"], "info": video.info}  # fmt: skip
-    for name, source_key in ((STATE, source.get("proprio")), (ACTION, source.get("action"))):
-        size = columns[name][0].shape[1]
+    renamed = _renamed({STATE: None, ACTION: None}, meta, like)
+    for (name, source_key), column in zip(
+        ((STATE, source.get("proprio")), (ACTION, source.get("action"))), renamed
+    ):
+        size = columns[column][0].shape[1]
         # Names of a LeRobot source's feature; robomimic's proprio is a list of obs keys.
         names = source_names.get(source_key) if isinstance(source_key, str) else None
         if not (isinstance(names, list) and len(names) == size):
             names = [f"{name.rpartition('.')[2]}_{i}" for i in range(size)]
-        features[name] = {"dtype": "float32", "shape": [size], "names": names}
+        features[column] = {"dtype": "float32", "shape": [size], "names": names}
     for name, (_, dtype) in _FLAGS.items():
-        features[name] = {"dtype": dtype, "shape": [1], "names": None}
+        if name in columns:
+            features[name] = {"dtype": dtype, "shape": [1], "names": None}
     for name, dtype in _INDEX_FEATURES.items():
         features[name] = {"dtype": dtype, "shape": [1], "names": None}
+    for key, feature in list(features.items()):
+        # A LeRobot source's own description of the same feature (its names, its video info)
+        # where what was written agrees with it: lerobot merges only equal features.
+        theirs = (like or {}).get(key)
+        if theirs and _agrees(feature, theirs):
+            features[key] = theirs
     episodes = meta.num_episodes
     return {
         "codebase_version": CODEBASE_VERSION, "robot_type": source.get("robot_type"),

@@ -15,13 +15,19 @@ from pathlib import Path
 import numpy as np
 
 from mmil.data.imported import require
-from mmil.errors import DatasetError
+from mmil.errors import DatasetError, check_choice
 
 #: How far a decoded frame's time may be from the one asked for (lerobot's ``tolerance_s``).
 TOLERANCE_S = 1e-4
 #: H.264 (libx264) as lerobot encodes it (``g=2``: a keyframe every second frame, cheap seeks).
 CODEC = "libx264"
 _OPTIONS = {"g": "2", "crf": "18", "preset": "medium"}
+#: The codecs an export may write, by lerobot's name (``video.codec``): encoder and options. AV1
+#: (SVT-AV1, lerobot's own default) for an export that must match a LeRobot source's videos.
+CODECS: dict[str, tuple[str, dict[str, str]]] = {
+    "h264": (CODEC, _OPTIONS),
+    "av1": ("libsvtav1", {"g": "2", "crf": "30", "preset": "8"}),
+}
 
 
 def read_frames(path: str | Path, timestamps: Sequence[float]) -> np.ndarray:
@@ -77,20 +83,24 @@ class Mp4Writer:
         ...     video.add(frames)
     """
 
-    def __init__(self, path: str | Path, *, fps: float, height: int, width: int) -> None:
+    def __init__(
+        self, path: str | Path, *, fps: float, height: int, width: int, codec: str = "h264"
+    ) -> None:
         av = require("av", "lerobot")
+        check_choice("video codec", codec, CODECS)
+        encoder, options = CODECS[codec]
         self._av = av
         # 4:2:0 halves the chroma planes, which needs even sides; odd ones keep full chroma.
         pix_fmt = "yuv420p" if height % 2 == 0 and width % 2 == 0 else "yuv444p"
         self._rate = Fraction(fps).limit_denominator(1001)
         self._container = av.open(str(path), "w", format="mp4")
-        self._stream = self._container.add_stream(CODEC, rate=self._rate, options=dict(_OPTIONS))
+        self._stream = self._container.add_stream(encoder, rate=self._rate, options=dict(options))
         self._stream.width, self._stream.height, self._stream.pix_fmt = width, height, pix_fmt
         self._stream.codec_context.time_base = 1 / self._rate
         self.frames = 0
         rate = int(self._rate) if self._rate.denominator == 1 else float(self._rate)
         self.info: dict[str, object] = {
-            "video.height": int(height), "video.width": int(width), "video.codec": "h264",
+            "video.height": int(height), "video.width": int(width), "video.codec": codec,
             "video.pix_fmt": pix_fmt, "video.is_depth_map": False, "video.fps": rate,
             "video.channels": 3, "has_audio": False,
         }  # fmt: skip
