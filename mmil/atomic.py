@@ -26,7 +26,7 @@ import os
 import resource
 import shutil
 import tempfile
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import IO, Any
@@ -48,23 +48,34 @@ def fsync_dir(directory: str | os.PathLike) -> None:
 _NO_ROOM = {errno.ENOSPC, errno.EFBIG, errno.EDQUOT}
 
 
-def _no_room(exc: BaseException, tmp: str | os.PathLike, path: Path) -> OutputPathError | None:
-    """The clear error for a write of ``path`` that ``exc`` ended, if it ended for want of room.
+def out_of_room(exc: BaseException, folder: str | os.PathLike, files: Iterable[Any] = ()) -> bool:
+    """Whether ``exc``, raised while writing into ``folder`` (``files``), came from a lack of
+    room: disk full, quota, or a file at the process's file size limit (``ulimit -f``).
 
-    Writers such as ``torch.save`` or PyAV wrap the ``OSError`` in their own exceptions, so besides
-    its errno the disk is asked: no free block left, or the temp file at the process's file size
-    limit (``ulimit -f``)."""
+    Writers such as ``torch.save``, PyAV or memory-mapped storages wrap the ``OSError`` in
+    exceptions of their own, so besides its errno the disk and the files are asked."""
     if not isinstance(exc, Exception):
-        return None
-    full = isinstance(exc, OSError) and exc.errno in _NO_ROOM
-    if not full:
-        try:
-            full = os.statvfs(path.parent).f_bavail == 0
-            limit = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
-            full = full or (limit != resource.RLIM_INFINITY and os.path.getsize(tmp) >= limit)
-        except OSError:
-            return None
-    if not full:
+        return False
+    if isinstance(exc, OSError) and exc.errno in _NO_ROOM:
+        return True
+    # torch's memory maps say it in their message only ("... File too large (27)").
+    if any(os.strerror(code) in str(exc) for code in _NO_ROOM):
+        return True
+    try:
+        if os.statvfs(folder).f_bavail == 0:
+            return True
+        limit = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
+        return limit != resource.RLIM_INFINITY and any(
+            os.path.isfile(f) and os.path.getsize(f) >= limit for f in files
+        )
+    except OSError:
+        return False
+
+
+def _no_room(exc: BaseException, tmp: str | os.PathLike, path: Path) -> OutputPathError | None:
+    """The clear error for a write of ``path`` (through ``tmp``) that ``exc`` ended, if it ended
+    for want of room (:func:`out_of_room`)."""
+    if not out_of_room(exc, path.parent, [tmp]):
         return None
     kept = "keeps its previous content" if path.exists() else "was not written"
     return OutputPathError(

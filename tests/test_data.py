@@ -395,3 +395,24 @@ def test_verify_cli_on_a_folder_without_dataset_exits_2_on_stderr(tmp_path, caps
     assert data_main(["verify", str(tmp_path / "nowhere")]) == 2
     out = capsys.readouterr()
     assert "meta.json is missing" in out.err and not out.out
+
+
+def test_no_room_for_an_episode_is_a_clear_error_that_keeps_the_stored_ones(tmp_path):
+    import resource
+
+    from mmil.errors import OutputPathError
+
+    writer = DemoWriter(tmp_path, header(), capacity=3)
+    writer.add_episode(make_episode(3), seed=10)
+    largest = max(p.stat().st_size for p in (tmp_path / STORAGE_DIR).rglob("*.memmap"))
+    before = resource.getrlimit(resource.RLIMIT_FSIZE)
+    # ulimit -f: the storage cannot grow past its files' present size (for 3 steps).
+    resource.setrlimit(resource.RLIMIT_FSIZE, (largest + 1, before[1]))
+    try:
+        with pytest.raises(OutputPathError, match=r"no room to store episode 1 .* the 1 episodes"):
+            writer.add_episode(make_episode(50, fill=1), seed=11)
+    finally:
+        resource.setrlimit(resource.RLIMIT_FSIZE, before)
+        writer.close()
+    demos = load_demos(tmp_path)
+    assert demos.num_episodes == 1 and len(demos) == 3

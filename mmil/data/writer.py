@@ -30,6 +30,7 @@ from tensordict import TensorDictBase
 from torchrl.data import LazyMemmapStorage
 
 from mmil import keys
+from mmil.atomic import out_of_room
 from mmil.data.integrity import episode_checksums, storage_files
 from mmil.data.meta import META_FILE, DemoMeta, StoredEpisode, read_meta, write_meta_atomic
 from mmil.data.storage import (
@@ -39,7 +40,7 @@ from mmil.data.storage import (
     rebuild_storage,
     recover_storage,
 )
-from mmil.errors import DatasetError
+from mmil.errors import DatasetError, OutputPathError
 
 #: ``("next", flag)`` entries kept per step; every other ``next`` entry (images...) is dropped.
 NEXT_FLAGS: tuple[str, ...] = ("reward", "done", "terminated", "truncated", keys.SUCCESS)
@@ -135,18 +136,28 @@ class DemoWriter:
         steps[keys.EPISODE] = torch.full((length,), index, dtype=torch.int64)
         steps[keys.STEP] = torch.arange(length, dtype=torch.int64)
         start = self.meta.num_steps
-        if self._storage is None:
-            self._storage = LazyMemmapStorage(
-                self._capacity_hint, scratch_dir=self.directory / STORAGE_DIR, existsok=True
-            )
-        else:
+        if self._storage is not None:
             _check_same_schema(self._storage.get(0), steps)
-            if start + length > self._storage.max_size:
+        storage_dir = self.directory / STORAGE_DIR
+        try:
+            if self._storage is None:
+                self._storage = LazyMemmapStorage(
+                    self._capacity_hint, scratch_dir=storage_dir, existsok=True
+                )
+            elif start + length > self._storage.max_size:
                 grown = max(2 * self._storage.max_size, start + length)
                 self._storage = rebuild_storage(self.directory, self._stored(), grown)
-        self._storage.set(range(start, start + length), steps)
-        storage_dir = self.directory / STORAGE_DIR
-        self._storage.dumps(storage_dir)
+            self._storage.set(range(start, start + length), steps)
+            self._storage.dumps(storage_dir)
+        except Exception as exc:
+            if out_of_room(exc, self.directory, self.directory.rglob("*.memmap")):
+                # meta.json commits an episode: the ones committed before are intact.
+                raise OutputPathError(
+                    f"no room to store episode {index} in {self.directory} (disk full, quota or "
+                    f"file size limit: {exc}); the {self.meta.num_episodes} episodes stored "
+                    "before are kept: free some space and run the same command again to go on"
+                ) from exc
+            raise
         # Read back from the files, the bytes every later check reads.
         checksums = episode_checksums(storage_dir, storage_files(storage_dir), start, length)
         record = StoredEpisode(index, int(seed), int(attempt), length, float(initial_distance),
