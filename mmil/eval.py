@@ -176,6 +176,13 @@ def build_parser() -> argparse.ArgumentParser:
         "mask, else none), none, tracked (the run's t=0 detector and tracker online, as on a "
         "robot) or gt (the simulator's masks, to measure what tracking errors cost)",
     )
+    parser.add_argument(
+        "--input-tracker",
+        default=None,
+        metavar="SPEC",
+        help="tracker of tracked test-time masks instead of the run's own (flow, flow:rigid, "
+        "...; see mmil.train --tracker); recorded in results.json",
+    )
     # The flags that name a field of the training or policy config take its type and docs.
     add_trial_flags(parser)
     add_dataclass_flags(
@@ -247,6 +254,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             step=args.step,
             noise=args.noise,
             input_masks=args.input_masks,
+            input_tracker=args.input_tracker,
             **collect_overrides(args, {flag: name for name, flag in ROLLOUT_FLAGS.items()}),
         )
         from mmil.evaluation.report import markdown_report

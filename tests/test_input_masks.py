@@ -81,3 +81,22 @@ def test_a_record_says_its_masks_and_older_records_read_as_unmasked():
     plain = EvalResult(PICK, "am", [VariantResult("id")]).to_dict()
     assert "input_masks" not in plain  # the committed records keep their layout
     assert EvalResult.from_dict(plain).input_masks == "none"
+
+
+def test_another_tracker_for_the_test_time_masks_is_checked_and_recorded():
+    from types import SimpleNamespace
+
+    from mmil.evaluation.input_masks import run_masking
+
+    masked = SimpleNamespace(aug="mask", task=PICK, detector="color", tracker="flow")
+    assert run_masking("auto", masked, "flow:rigid") == InputMasking("tracked", PICK, "color",
+                                                                     "flow:rigid")  # fmt: skip
+    assert run_masking("auto", masked).tracker == "flow"
+    with pytest.raises(ConfigError, match="input masks 'gt'; valid with --input-masks tracked"):
+        run_masking("gt", masked, "flow:rigid")
+    with pytest.raises(ConfigError, match="tracker 'flow:fast'"):
+        run_masking("tracked", masked, "flow:fast")
+    res = EvalResult(PICK, "am+mask", [VariantResult("id")], input_masks="tracked",
+                     input_tracker="flow:rigid")  # fmt: skip
+    assert EvalResult.from_dict(res.to_dict()).input_tracker == "flow:rigid"
+    assert "input_tracker" not in EvalResult(PICK, "am", [VariantResult("id")]).to_dict()

@@ -71,13 +71,28 @@ class InputMasking:
         check_choice("input masks", self.mode, ("tracked", "gt"))
 
 
-def run_masking(mode: str, loaded: Any) -> InputMasking | None:
+def run_masking(mode: str, loaded: Any, tracker: str | None = None) -> InputMasking | None:
     """The test-time masking of a loaded checkpoint's rollouts (``mode`` as in
-    :func:`resolve_input_masks`, against the run's training augmentation), None for none."""
+    :func:`resolve_input_masks`, against the run's training augmentation), None for none.
+    ``tracker``: another tracker spec than the run's for tracked masks (checked here).
+
+    Raises:
+        ConfigError: ``tracker`` is given for rollouts that track nothing, or is no valid spec.
+    """
     resolved = resolve_input_masks(mode, loaded.aug)
+    if tracker is not None:
+        from mmil.transforms.selection import check_spec
+
+        if resolved != "tracked":
+            raise ConfigError(
+                f"--input-tracker {tracker!r} tracks test-time masks, and these rollouts use "
+                f"input masks {resolved!r}; valid with --input-masks tracked (or auto for a run "
+                "trained with --aug mask)"
+            )
+        check_spec("tracker", tracker)
     if resolved == "none":
         return None
-    return InputMasking(resolved, loaded.task, loaded.detector, loaded.tracker)
+    return InputMasking(resolved, loaded.task, loaded.detector, tracker or loaded.tracker)
 
 
 def masking_transforms(

@@ -169,6 +169,9 @@ class EvalResult:
     input_masks: str = "none"
     """The rollouts' test-time background masks (:mod:`mmil.evaluation.input_masks`): none,
     tracked or gt. Written only when not none, so earlier records read as they were."""
+    input_tracker: str = ""
+    """The tracker of tracked test-time masks when it is not the run's own (``--input-tracker``);
+    empty: the run's. Written only when set."""
 
     def variant(self, name: str) -> VariantResult:
         """The result of variant ``name`` (KeyError-compatible ``CheckpointError`` if absent)."""
@@ -190,6 +193,7 @@ class EvalResult:
             "seed": self.seed,
             "noise": self.noise,
             **({"input_masks": self.input_masks} if self.input_masks != "none" else {}),
+            **({"input_tracker": self.input_tracker} if self.input_tracker else {}),
             "variants": [v.to_dict() for v in self.variants],
         }
 
@@ -205,6 +209,7 @@ class EvalResult:
             step=data.get("step"),
             noise=data.get("noise", "shared"),
             input_masks=data.get("input_masks", "none"),
+            input_tracker=data.get("input_tracker", ""),
         )
 
     def save_json(self, path: Path) -> Path:

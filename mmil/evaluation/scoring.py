@@ -147,6 +147,7 @@ def evaluate(
     step: int | None = None,
     noise: str = "episode",
     input_masks: str = "auto",
+    input_tracker: str | None = None,
 ) -> EvalResult:
     """Roll a checkpoint's policy out over variants and write the report.
 
@@ -185,6 +186,8 @@ def evaluate(
             (:mod:`mmil.evaluation.input_masks`): ``auto`` (``tracked`` for a run trained with
             ``--aug mask``, else ``none``), ``none``, ``tracked`` (the run's detector and tracker
             online on the env) or ``gt`` (the simulator's masks).
+        input_tracker: the tracker spec of ``tracked`` masks instead of the run's own (e.g.
+            ``flow:rigid``; recorded in the result).
 
     Returns:
         The :class:`EvalResult` (also written to ``out/results.json``).
@@ -216,7 +219,7 @@ def evaluate(
         if isinstance(checkpoint, LoadedCheckpoint)
         else load_for_evaluation(checkpoint, device, step=step)
     )
-    masking = run_masking(input_masks, loaded)
+    masking = run_masking(input_masks, loaded, input_tracker)
     if env_fn is None and loaded.env:
         # A run trained in another simulator is scored there, on its own task.
         env_fn = ExternalEnv(loaded.env, task=loaded.task)
@@ -271,6 +274,7 @@ def evaluate(
             step=loaded.step if loaded.step >= 0 else None,
             noise=noise,
             input_masks="none" if masking is None else masking.mode,
+            input_tracker=input_tracker or "",
         )
         # The simulator renders both of its cameras (videos show both); your env, the policy's views.
         cameras = tuple(loaded.views) if isinstance(env_fn, ExternalEnv) else CAMERAS
