@@ -38,8 +38,9 @@ class Row:
     test-time masks of its rollouts (``auto``: what the run was trained with). ``views`` None:
     every camera of the demos (the built-in robot's two, or those of the env's dataset).
 
-    A row with ``run`` set is the run of row ``run`` evaluated with other test-time masks: the
-    same training (one run serves both rows), other rollouts.
+    A row with ``run`` set is the run of row ``run`` evaluated with other test-time masks (or
+    ``input_tracker``, another tracker of them): the same training (one run serves both rows),
+    other rollouts.
     """
 
     label: str
@@ -48,6 +49,7 @@ class Row:
     views: tuple[str, ...] | None = None
     input_masks: str = "auto"
     run: str | None = None
+    input_tracker: str | None = None
 
     @property
     def run_label(self) -> str:
@@ -78,6 +80,14 @@ ROWS: dict[str, tuple[Row, ...]] = {
         Row("am+aug-masked", "am", "fractal", input_masks="tracked", run="am+aug"),
         Row("am+mask", "am", "mask"),
         Row("am+mask-gt", "am", "mask", input_masks="gt", run="am+mask"),
+        Row(
+            "am+mask-rigid",
+            "am",
+            "mask",
+            input_masks="tracked",
+            run="am+mask",
+            input_tracker="flow:rigid",
+        ),  # fmt: skip
     ),
     # The rows a user compares on a benchmark of their own (``--env``, e.g. Meta-World): the
     # original DP, augmentation only, the paper's proposal and the masked candidate recipe.

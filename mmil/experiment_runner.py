@@ -12,6 +12,7 @@ can be completed over several sittings; :func:`render_experiment` redraws the ``
 from __future__ import annotations
 
 import logging
+import re
 from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
@@ -132,21 +133,20 @@ def run_experiment(
         if not done:
             run_dir = Path(train_fn(cfg))
         # The trainer's own evaluation used the run's own masks; a row of other test-time masks
-        # is scored into a folder of its own.
-        own_masks = row.input_masks == "auto"
-        own = (
-            _own_evaluation(run_dir, missing, episodes, eval_seed, cfg.steps, max_steps)
-            if own_masks
-            else None
-        )
+        # is scored into a folder of its own. An evaluation found there with this protocol (the
+        # trainer's, or one whose record was not written: a crash in between) is reused.
+        out_dir = _eval_out(layout.eval_dir(run_dir), eval_seed, row.input_masks, row.input_tracker)
+        own = _own_evaluation(out_dir, missing, episodes, eval_seed, cfg.steps, max_steps, row, cfg)
         measured = list(own.variants) if own is not None else []
         todo = [n for n in missing if n not in {v.name for v in measured}]
         if todo:
-            masks = {} if own_masks else {"input_masks": row.input_masks}
+            masks = {} if row.input_masks == "auto" else {"input_masks": row.input_masks}
+            if row.input_tracker is not None:
+                masks["input_tracker"] = row.input_tracker
             res = eval_fn(
                 run_dir,
                 variants=todo,
-                out=_eval_out(layout.eval_dir(run_dir), eval_seed, row.input_masks),
+                out=out_dir,
                 **_protocol(episodes, eval_seed, num_envs, max_steps),
                 **masks,
             )
@@ -210,6 +210,7 @@ def _twin_record(
             if (
                 found.key()[1:] == (seed, identity, episodes, eval_seed, step)
                 and found.result.input_masks == masks
+                and not found.result.input_tracker
             ):
                 log.info(
                     "%s seed %d: the record of %s's %s", label, seed, records.experiment, found.row
@@ -219,12 +220,18 @@ def _twin_record(
     return None
 
 
-def _eval_out(base: Path, eval_seed: int, input_masks: str) -> Path:
+def _eval_out(
+    base: Path, eval_seed: int, input_masks: str, input_tracker: str | None = None
+) -> Path:
     """Where one evaluation of a run writes its report: the run's eval folder for its own
     masks on the test trials (seed 0, what the trainer's final evaluation writes), a subfolder
-    per other trial seed and per other test-time masks, so no evaluation overwrites another."""
+    per other trial seed, per other test-time masks and per other tracker of them, so no
+    evaluation overwrites another."""
     out = base if eval_seed == 0 else base / f"trials-{eval_seed}"
-    return out if input_masks == "auto" else out / f"masks-{input_masks}"
+    out = out if input_masks == "auto" else out / f"masks-{input_masks}"
+    if input_tracker is None:
+        return out
+    return out / ("tracker-" + re.sub(r"[^\w.-]+", "_", input_tracker))
 
 
 def _protocol(episodes: int, eval_seed: int, num_envs: int, max_steps: int | None) -> dict:
@@ -295,23 +302,32 @@ def _score_step(
 
 
 def _own_evaluation(
-    run_dir: Path,
+    out_dir: Path,
     variants: Sequence[str],
     episodes: int,
     eval_seed: int,
     steps: int,
     max_steps: int | None,
+    row: Row,
+    cfg: Any,
 ) -> EvalResult | None:
-    """``run_dir/eval/results.json`` (the trainer's final evaluation writes it) reduced to the
-    ``variants`` measured with this protocol on the final weights, else None."""
-    path = layout.eval_dir(run_dir) / RESULTS_FILE
+    """``out_dir/results.json`` (the trainer's final evaluation writes the run's own) reduced to
+    the ``variants`` measured with this protocol on the final weights with the row's test-time
+    masks and tracker, else None."""
+    path = out_dir / RESULTS_FILE
     if max_steps is not None or not path.is_file():
         return None
     try:
         res = EvalResult.load_json(path)
     except CheckpointError:
         return None
-    if res.seed != eval_seed or res.step != steps:
+    masks = resolve_input_masks(row.input_masks, cfg.aug)
+    if (res.seed, res.step, res.input_masks, res.input_tracker) != (
+        eval_seed,
+        steps,
+        masks,
+        row.input_tracker or "",
+    ):
         return None
     res.variants = [v for v in res.variants if v.name in variants and v.episodes == episodes]
     return res

@@ -550,8 +550,11 @@ def test_masking_rows_evaluate_one_run_with_other_test_time_masks_apart(tmp_path
         (aug_run, "tracked", "masks-tracked"),
         (mask_run, None, "eval"),  # the run's own masks: auto
         (mask_run, "gt", "masks-gt"),
+        (mask_run, "tracked", "tracker-flow_rigid"),  # the same masks, another tracker
     }
-    assert set(results) == {"am+aug", "am+aug-masked", "am+mask", "am+mask-gt"}
+    tracker = {kw.get("input_tracker") for _, kw in evaluator.calls}
+    assert tracker == {None, "flow:rigid"}
+    assert set(results) == {"am+aug", "am+aug-masked", "am+mask", "am+mask-gt", "am+mask-rigid"}
     assert results["am+aug"][0].variant("id").successes == 4  # the trainer's own, reused
     assert len(trainer.configs) == 2  # one run per training, not per row
 
@@ -592,11 +595,14 @@ def test_a_run_measured_by_another_experiment_is_not_evaluated_again(tmp_path):
         (f"{PICK}-am_aug", "tracked"),
         (f"{PICK}-am_mask", None),
         (f"{PICK}-am_mask", "gt"),
+        (f"{PICK}-am_mask", "tracked"),  # with the rigid-part tracker
     }
     twin = results["am+aug"][0]
     assert twin.method == "am+aug" and twin.variant("id").episodes == 4
     saved = ExperimentRecords.load(tmp_path / "results" / f"masking_{PICK}.json")
-    assert {r.row for r in saved.runs} == {"am+aug", "am+aug-masked", "am+mask", "am+mask-gt"}
+    assert {r.row for r in saved.runs} == {
+        "am+aug", "am+aug-masked", "am+mask", "am+mask-gt", "am+mask-rigid",
+    }  # fmt: skip
 
 
 def test_running_another_seed_keeps_the_seeds_already_planned(tmp_path):
@@ -666,3 +672,22 @@ def test_set_refuses_what_the_experiment_sets_itself(tmp_path, capsys, item, mat
     code = main(["regions", "--task", PICK, "--set", item, "--runs-dir", str(tmp_path / "r"),
                  "--out", str(tmp_path / "o"), "--dry-run"])  # fmt: skip
     assert code == 2 and re.search(match, capsys.readouterr().err)
+
+
+def test_an_evaluation_left_in_its_folder_is_reused_when_its_masks_and_tracker_match(tmp_path):
+    trainer, evaluator = FakeTrainer(), FakeEvaluator()
+    plan = plan_runs("masking", PICK, "smoke", [0], tmp_path / "runs", {})
+    cfg = next(cfg for row, _, cfg in plan if row.label == "am+mask")
+    trainer(cfg)
+    steps = cfg.steps
+    records = [EpisodeRecord(i, i, True, 5) for i in range(4)]
+    folder = Path(cfg.run_dir) / "eval" / "masks-tracked" / "tracker-flow_rigid"
+    # A crash between the evaluation and its record: the report is there, the record is not.
+    EvalResult(PICK, "am+mask", [VariantResult("id", records)], seed=0, step=steps,
+               input_masks="tracked", input_tracker="flow:rigid").save_json(folder / "results.json")  # fmt: skip
+    run_experiment("masking", PICK, **_kwargs(tmp_path, trainer, evaluator, variants=["id"],
+                                              rows=["am+mask-rigid", "am+mask-gt"]))  # fmt: skip
+    assert [kw.get("input_masks") for _, kw in evaluator.calls] == ["gt"]  # rigid: reused
+    saved = ExperimentRecords.load(tmp_path / "results" / f"masking_{PICK}.json")
+    rigid = next(r for r in saved.runs if r.row == "am+mask-rigid")
+    assert rigid.result.variant("id").successes == 4

@@ -35,6 +35,7 @@ ROW_TITLES: dict[str, str] = {
     "am+aug-masked": "AM + Aug, masked at test (tracked masks)",
     "am+mask": "AM + Mask (masked in training and test, tracked masks)",
     "am+mask-gt": "AM + Mask, simulator masks at test",
+    "am+mask-rigid": "AM + Mask, rigid-part tracker at test (flow:rigid)",
 }
 
 PAPER_RESULTS: dict[str, dict[str, dict[str, dict[str, float]]]] = {
