@@ -406,3 +406,29 @@ def test_the_export_of_an_import_has_its_sources_features_so_lerobot_merges_them
     from mmil.data.video import read_frames
 
     assert read_frames(video, [0.0]).shape[1:] == tuple(wrist)
+
+
+def test_cameras_a_source_stores_as_images_go_back_as_images(tmp_path):
+    # v30_images: the v3.0 fixture written by lerobot with its cameras as PNG images
+    # (make_fixture.py v30_images image).
+    pq = pytest.importorskip("pyarrow.parquet")
+    source_root = FIXTURES / "v30_images"
+    data_main(["import", "lerobot", str(source_root), "--out", str(tmp_path / "mmil")])
+    export_lerobot(tmp_path / "mmil", tmp_path / "lr")
+    source = json.loads((source_root / "meta" / "info.json").read_text())
+    ours = json.loads((tmp_path / "lr" / "meta" / "info.json").read_text())
+    assert ours["features"] == source["features"]
+    assert not (tmp_path / "lr" / "videos").exists()
+    table = pq.read_table(next((tmp_path / "lr" / "data").glob("chunk-*/file-*.parquet")))
+    assert (
+        table.schema.field("observation.images.wrist").type
+        == pq.read_table(next((source_root / "data").glob("chunk-*/file-*.parquet")))
+        .schema.field("observation.images.wrist")
+        .type
+    )
+    # Lossless PNG both ways: the top camera (at the dataset's size) comes back exactly.
+    back = LeRobotSource(tmp_path / "lr")
+    first = next(back.episodes())
+    np.testing.assert_array_equal(
+        first.images["top"], expected(0, fixture.LENGTHS[0], "observation.images.top")
+    )

@@ -17,7 +17,8 @@ Writes the files, columns and fields lerobot's ``LeRobotDataset(repo_id, root=RO
                                         next.success, timestamp, frame_index, episode_index,
                                         index, task_index
     videos/observation.images.<camera>/chunk-000/file-000.mp4   H.264 (AV1 for a LeRobot source
-                                        in AV1), episodes one after another
+                                        in AV1), episodes one after another (a LeRobot source's
+                                        image-type camera: PNG cells in the data file instead)
 
 Every episode goes into one data file and one video per camera whatever their size (lerobot
 starts new files past ``data_files_size_in_mb``/``video_files_size_in_mb``; its reader takes
@@ -58,6 +59,8 @@ from mmil.errors import DatasetError
 _log = logging.getLogger(__name__)
 
 CODEBASE_VERSION = "v3.0"
+#: lerobot's dtype of a camera stored as PNG images in the data file rather than as a video.
+IMAGE = "image"
 DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 VIDEO_PATH = "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"
 EPISODES_PATH = "meta/episodes/chunk-000/file-000.parquet"
@@ -92,7 +95,7 @@ def export_lerobot(directory: str | Path, out: str | Path) -> dict[str, Any]:
     fps = int(meta.control_hz) if float(meta.control_hz).is_integer() else meta.control_hz
     like = _source_features(meta)
     source_cameras = meta.extra.get("source", {}).get("cameras") or {} if like else {}
-    video_keys = {cam: source_cameras.get(cam, CAMERA_PREFIX + cam) for cam in cameras}
+    camera_keys = {cam: source_cameras.get(cam, CAMERA_PREFIX + cam) for cam in cameras}
     flags = {k: v for k, v in _FLAGS.items() if like is None or k in like}
     exported = {keys.PROPRIO, keys.ACTION, *(keys.rgb_key(c) for c in cameras),
                 *((keys.NEXT, flag) for flag, _ in flags.values())}  # fmt: skip
@@ -104,16 +107,20 @@ def export_lerobot(directory: str | Path, out: str | Path) -> dict[str, Any]:
                   ", ".join(left))  # fmt: skip
     with atomic_directory(out, new_folder="--out") as root:
         with ExitStack() as open_videos:
-            videos = {}
+            videos, pictures = {}, {}
             sizes, codecs = {}, {}
-            for cam, key in video_keys.items():
-                path = root / VIDEO_PATH.format(video_key=key, chunk_index=0, file_index=0)
-                path.parent.mkdir(parents=True)
+            for cam, key in camera_keys.items():
                 own = tuple(int(n) for n in first[keys.rgb_key(cam)].shape[-2:])
                 sizes[cam], codecs[cam] = _video_like(like, key, own)
+                if codecs[cam] == IMAGE:
+                    pictures[cam] = []  # PNG cells of the data file, as the source stores them
+                    continue
+                path = root / VIDEO_PATH.format(video_key=key, chunk_index=0, file_index=0)
+                path.parent.mkdir(parents=True)
                 writer = Mp4Writer(path, fps=fps, height=sizes[cam][0], width=sizes[cam][1],
                                    codec=codecs[cam])  # fmt: skip
                 videos[cam] = open_videos.enter_context(writer)
+            video_keys = {cam: camera_keys[cam] for cam in videos}
             columns: dict[str, list[np.ndarray]] = {}
             histograms = {cam: np.zeros((3, 256), dtype=np.int64) for cam in cameras}
             tasks = [_episode_tasks(meta, number) for number in range(demos.num_episodes)]
@@ -123,14 +130,17 @@ def export_lerobot(directory: str | Path, out: str | Path) -> dict[str, Any]:
                 steps = demos.episode(number)
                 length = steps.batch_size[0]
                 row = _episode_row(number, length, start, fps, tasks[number], video_keys.values())
-                for cam, video in videos.items():
+                for cam in cameras:
                     rgb = steps[keys.rgb_key(cam)].numpy().transpose(0, 2, 3, 1)
                     if rgb.shape[1:3] != sizes[cam]:
                         rgb = resize_rgb(rgb, sizes[cam])  # back to its source's size
-                    video.add(rgb)
+                    if cam in videos:
+                        videos[cam].add(rgb)
+                    else:
+                        pictures[cam] += [_png_cell(image, start + i) for i, image in enumerate(rgb)]
                     histogram = _histogram(rgb.transpose(0, 3, 1, 2))
                     histograms[cam] += histogram
-                    row.update(_stat_columns(video_keys[cam], _image_stats(histogram, length)))
+                    row.update(_stat_columns(camera_keys[cam], _image_stats(histogram, length)))
                 task_index = all_tasks.index(tasks[number][0])
                 frame_columns = _frame_columns(steps, number, start, fps, task_index, flags)
                 for name, values in _renamed(frame_columns, meta, like).items():
@@ -138,14 +148,18 @@ def export_lerobot(directory: str | Path, out: str | Path) -> dict[str, Any]:
                     row.update(_stat_columns(name, _stats(values)))
                 episodes.append(row)
                 start += length
-        table = pa.table({name: _arrow(pa, np.concatenate(parts)) for name, parts in columns.items()})
+        table = pa.table({
+            **{camera_keys[cam]: pa.array(cells, type=_png_type(pa)) for cam, cells in pictures.items()},
+            **{name: _arrow(pa, np.concatenate(parts)) for name, parts in columns.items()},
+        })  # fmt: skip
         _write(parquet, table, root / DATA_PATH.format(chunk_index=0, file_index=0))
         _write(parquet, pa.Table.from_pylist(episodes), root / EPISODES_PATH)
         _write(parquet, _tasks_table(pa, all_tasks), root / "meta" / "tasks.parquet")
         stats = {name: _stats(np.concatenate(parts)) for name, parts in columns.items()}
         for cam in cameras:
-            stats[video_keys[cam]] = _image_stats(histograms[cam], start)
-        info = _info(fps, meta, columns, videos, video_keys, start, len(all_tasks), like)
+            stats[camera_keys[cam]] = _image_stats(histograms[cam], start)
+        info = _info(fps, meta, columns, videos, video_keys, start, len(all_tasks), like,
+                     {camera_keys[cam]: sizes[cam] for cam in pictures})  # fmt: skip
         (root / "meta" / "stats.json").write_text(json.dumps(stats, indent=2))
         (root / "meta" / "info.json").write_text(json.dumps(info, indent=4))
     return info
@@ -163,14 +177,32 @@ def _source_features(meta: DemoMeta) -> dict[str, Any] | None:
 def _video_like(
     like: dict[str, Any] | None, key: str, own: tuple[int, int]
 ) -> tuple[tuple[int, int], str]:
-    """(H, W) and codec of a camera's video: its LeRobot source's (the import resized every
-    camera to one size; the export gives each its own back) or, for any other dataset, the
-    dataset's size in H.264."""
+    """(H, W) and codec of a camera: its LeRobot source's (the import resized every camera to one
+    size; the export gives each its own back; :data:`IMAGE` for a camera the source stores as
+    images) or, for any other dataset, the dataset's size in H.264."""
     feature = (like or {}).get(key)
+    if feature and feature.get("dtype") == IMAGE:
+        return feature_height_width(feature), IMAGE
     if not feature or feature.get("dtype") != "video":
         return own, "h264"
     codec = (feature.get("info") or {}).get("video.codec", "h264")
     return feature_height_width(feature), codec if codec in CODECS else "h264"
+
+
+def _png_type(pa: Any) -> Any:
+    """The parquet type of an image cell, as lerobot (``datasets.Image``) stores it."""
+    return pa.struct([("bytes", pa.binary()), ("path", pa.string())])
+
+
+def _png_cell(image: np.ndarray, index: int) -> dict[str, Any]:
+    """One RGB frame ``[H, W, 3]`` as the ``{"bytes": PNG, "path": name}`` cell of an image
+    feature."""
+    import cv2
+
+    ok, encoded = cv2.imencode(".png", np.ascontiguousarray(image[..., ::-1]))
+    if not ok:
+        raise DatasetError(f"cannot encode frame {index} as PNG")
+    return {"bytes": encoded.tobytes(), "path": f"frame-{index:06d}.png"}
 
 
 def _renamed(
@@ -325,10 +357,14 @@ def _info(
     total_frames: int,
     total_tasks: int = 1,
     like: dict[str, Any] | None = None,
+    images: dict[str, tuple[int, int]] | None = None,
 ) -> dict[str, Any]:
     source = meta.extra.get("source", {})
     source_names = source.get("names") or {}
-    features: dict[str, Any] = {}
+    features: dict[str, Any] = {
+        key: {"dtype": IMAGE, "shape": [h, w, 3], "names": ["height", "width", "channels"]}
+        for key, (h, w) in (images or {}).items()
+    }
     for cam, key in video_keys.items():
         video = videos[cam]
         features[key] = {"dtype": "video",
