@@ -11,8 +11,8 @@ which of the grid's seeds (:data:`GRID_SEEDS`) each row still lacks; between
 records (:data:`mmil.evaluation.claims.PAPER_CLAIMS`, training seeds pooled) and, per task, the
 proposal against every other row of each experiment on every variant. A number in the prose is
 written as a fact, ``<!-- fact:NAME -->VALUE<!-- /fact -->``, and VALUE is recomputed from the
-records (:func:`fact`): ``rate:EXPERIMENT:TASK:ROW:VARIANT`` (the row's rate pooled over its
-training seeds, %), ``diff:EXPERIMENT:TASK:ROW_A:ROW_B:VARIANT`` (A minus B with both intervals,
+records (:func:`fact`): ``rate:EXPERIMENT:TASK:ROW:VARIANT[:SEED]`` (the row's rate pooled over
+its training seeds, or of one seed, %), ``diff:EXPERIMENT:TASK:ROW_A:ROW_B:VARIANT`` (A minus B with both intervals,
 :func:`mmil.evaluation.claims.difference_cell`), ``seeds:EXPERIMENT:TASK:ROW`` and
 ``file:RESULTS.json:VARIANT`` (one evaluation's rate, %) and ``spread`` (the largest
 difference between two training seeds of one row on one variant); an EXPERIMENT ``dev/NAME``
@@ -226,9 +226,12 @@ def fact(name: str, records: Records) -> str:
         SystemExit: an unknown fact, or one that names what the records lack.
     """
     kind, *args = name.split(":")
-    if kind == "rate" and len(args) == 4:
-        experiment, task, row, variant = args
-        pooled = VariantResult.pooled(variant, _pooled(records, *args[:3]).values())
+    if kind == "rate" and len(args) in (4, 5):
+        experiment, task, row, variant = args[:4]
+        runs = _pooled(records, *args[:3])
+        if len(args) == 5:  # one training seed's rate
+            runs = {int(args[4]): runs[int(args[4])]} if int(args[4]) in runs else {}
+        pooled = VariantResult.pooled(variant, runs.values())
         if not pooled.episodes:
             raise SystemExit(f"fact {name!r}: row {row!r} has no trial of {variant!r}")
         return f"{100 * pooled.rate:.1f}"
@@ -252,7 +255,7 @@ def fact(name: str, records: Records) -> str:
     if kind == "spread" and not args:
         return f"{seed_spread(records)[0]:.1f}"
     raise SystemExit(
-        f"unknown fact {name!r}; valid: rate:E:T:ROW:VARIANT, diff:E:T:A:B:VARIANT, "
+        f"unknown fact {name!r}; valid: rate:E:T:ROW:VARIANT[:SEED], diff:E:T:A:B:VARIANT, "
         "seeds:E:T:ROW, file:RESULTS.json:VARIANT, spread"
     )
 

@@ -158,3 +158,15 @@ def test_facts_in_the_prose_are_recomputed_from_the_records_and_checked(tmp_path
         readme_results.fact("rates:x", records)
     with pytest.raises(SystemExit, match="no row 'vib_h'"):
         readme_results.fact("rate:regions:pick_bottle_from_shelf:vib_h:id", records)
+
+
+def test_a_rate_fact_of_one_training_seed_reads_that_seed_only(tmp_path):
+    rr = readme_results
+    records = rr.load_records(ROOT / "results")
+    both = rr.fact("rate:regions:pick_bottle_from_shelf:am+aug:id", records)
+    seed0 = rr.fact("rate:regions:pick_bottle_from_shelf:am+aug:id:0", records)
+    seed1 = rr.fact("rate:regions:pick_bottle_from_shelf:am+aug:id:1", records)
+    low, high = sorted((float(seed0), float(seed1)))
+    assert low < high and low <= float(both) <= high
+    with pytest.raises(SystemExit, match="has no trial"):
+        rr.fact("rate:regions:pick_bottle_from_shelf:am+aug:id:99", records)
