@@ -208,7 +208,7 @@ def episode_steps(episode: SourceEpisode, image_size: tuple[int, int]) -> Tensor
 def _numeric(index: int, what: str, values: Any, length: int) -> np.ndarray:
     """``values`` as float32 ``[length, D]``, finite, or a :class:`DatasetError` that says why."""
     try:
-        array = np.asarray(values, dtype=np.float32).reshape(length, -1)
+        array = np.array(values, dtype=np.float32).reshape(length, -1)  # a writable copy
     except (TypeError, ValueError) as exc:
         raise DatasetError(
             f"episode {index}: {what} is not a numeric [steps, values] array ({exc}); it must "
