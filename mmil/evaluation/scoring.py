@@ -125,6 +125,26 @@ def _default_env_fn() -> Callable[..., EnvBase]:
     return make_env
 
 
+def _probe(
+    env_fn: ExternalEnv, loaded: LoadedCheckpoint, variant: Any, seed: int, timeout_s: float
+) -> None:
+    """Build the outside env once and check it fits the policy before any rollout; the check
+    resets and steps it in this process, so under the worker timeout (a blocking env is a clear
+    error, not a hang)."""
+    config = loaded.policy.config
+    try:
+        with time_limit(timeout_s, f"env {env_fn.factory!r}'s first reset and step"):
+            probe = env_fn(variant=variant, image_size=loaded.image_size, seed=seed)
+            try:
+                check_external_env(
+                    probe, env_fn.factory, loaded.views, config.proprio_dim, config.action_dim
+                )
+            finally:
+                probe.close()
+    except TimeoutError as exc:
+        raise ConfigError(f"{exc} (--worker-timeout): does its reset or step block?") from None
+
+
 def evaluate(
     checkpoint: str | Path | LoadedCheckpoint,
     variants: Sequence[Any] | None = None,
@@ -238,22 +258,7 @@ def evaluate(
             # Unmasked rollouts never read the masks: rendering only RGB halves the render time.
             env_kwargs = {"masks": masking is not None, **(env_kwargs or {})}
         elif isinstance(env_fn, ExternalEnv):
-            config = loaded.policy.config
-            try:
-                # The check resets and steps the env in this process: under the worker timeout.
-                with time_limit(worker_timeout_s, f"env {env_fn.factory!r}'s first reset and step"):
-                    probe = env_fn(variant=chosen[0][1], image_size=loaded.image_size, seed=seed)
-                    try:
-                        check_external_env(
-                            probe, env_fn.factory, loaded.views, config.proprio_dim,
-                            config.action_dim,
-                        )  # fmt: skip
-                    finally:
-                        probe.close()
-            except TimeoutError as exc:
-                raise ConfigError(
-                    f"{exc} (--worker-timeout): does its reset or step block?"
-                ) from None
+            _probe(env_fn, loaded, chosen[0][1], seed, worker_timeout_s)
         attention = videos > 0 and bool(loaded.policy.config.attention_views)
         actor = ChunkedActor(
             loaded.policy,
