@@ -27,6 +27,8 @@ from .env import check_action_dtype
 from .ik import WholeBodyIK
 from .robot import GRIPPER_OPEN
 
+#: Meaning of each entry of the 7-D action (hand motion in the base frame, gripper command).
+ACTION_NAMES: tuple[str, ...] = ("dx", "dy", "dz", "droll", "dpitch", "dyaw", "gripper")
 #: Per-step bounds of the relative action: translation (m) and rotation (rad) at 10 Hz.
 MAX_TRANSLATION, MAX_ROTATION = 0.05, 0.25
 

@@ -96,6 +96,24 @@ class LockedError(MmilError, RuntimeError):
     """A folder is being written by another process (its ``.lock`` is held)."""
 
 
+class ProtocolError(MmilError, ValueError):
+    """A policy-server message is malformed or breaks the policy's contract.
+
+    Attributes:
+        field: the message field at fault (e.g. ``"observations[0].cameras.head.rgb"``), or "".
+        expected: what the contract expects there (JSON-able), or None.
+    """
+
+    def __init__(self, message: str, field: str = "", expected: object = None) -> None:
+        super().__init__(message)
+        self.field = field
+        self.expected = expected
+
+
+class ServerUnavailableError(MmilError, ConnectionError):
+    """The policy server did not answer (not running, unreachable, or it died mid-request)."""
+
+
 def run_cli(body: Callable[[], int], interrupted: str = "nothing was written") -> int:
     """The exit code of a CLI whose work is ``body`` (which returns its own code on success).
 

@@ -37,6 +37,7 @@ from __future__ import annotations
 
 from .env import (
     ACTION_DIM,
+    ACTION_NAMES,
     CAMERAS,
     DEFAULT_MAX_STEPS,
     PROPRIO_NAMES,
@@ -56,6 +57,7 @@ from .factors import FACTORS, ID_VARIANT, STRENGTHS, VARIANTS, FactorVariant
 
 __all__ = [
     "ACTION_DIM",
+    "ACTION_NAMES",
     "CAMERAS",
     "DEFAULT_MAX_STEPS",
     "FACTORS",

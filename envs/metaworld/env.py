@@ -44,6 +44,8 @@ SHADOW_SIZE = 1024
 DEFAULT_MAX_STEPS = 150
 PROPRIO_NAMES: tuple[str, ...] = ("hand_x", "hand_y", "hand_z", "gripper_opening")
 ACTION_DIM = 4
+#: Meaning of each action entry (Meta-World's: hand motion and gripper effort, each in [-1, 1]).
+ACTION_NAMES: tuple[str, ...] = ("dx", "dy", "dz", "gripper_effort")
 
 
 def _metaworld() -> Any:

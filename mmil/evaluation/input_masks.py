@@ -21,7 +21,7 @@ parallel backend's spawned workers build their own trackers.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -96,18 +96,22 @@ def run_masking(mode: str, loaded: Any, tracker: str | None = None) -> InputMask
 
 
 def masking_transforms(
-    masking: InputMasking, base_env: EnvBase, cameras: Sequence[str]
+    masking: InputMasking, source: EnvBase | Collection[Any], cameras: Sequence[str]
 ) -> list[Transform]:
-    """The transforms that mask ``cameras`` of ``base_env`` (to run before any crop).
+    """The transforms that mask ``cameras`` (to run before any crop) of ``source``: an env, or
+    the keys its observations have (the policy server's clients send no spec).
 
     Raises:
-        ConfigError: the env lacks a key the masks need (the ground-truth masks for ``gt``).
+        ConfigError: the source lacks a key the masks need (the ground-truth masks for ``gt``).
     """
     from mmil.transforms import MaskedFill, MaskTracker
     from mmil.transforms.selection import make_detector, make_tracker
 
-    spec = base_env.observation_spec
-    present = set(spec.keys(True, True))
+    present = (
+        set(source.observation_spec.keys(True, True))
+        if isinstance(source, EnvBase)
+        else set(source)
+    )
     robot = [robot_mask_key(c) for c in cameras]
     keep = robot if all(k in present for k in robot) else None
     images = [rgb_key(c) for c in cameras]

@@ -124,10 +124,15 @@ def worker_env(
     if masking is not None:
         transforms += masking_transforms(masking, base, cameras)
     if crop is not None:
-        # torchrl 0.14's CenterCrop hands [w, h] to torchvision, which reads it as [h, w]: pass
-        # the height as ``w`` so that the output really is (h, w) (specs follow the same path).
-        transforms.append(CenterCrop(crop[0], crop[1], in_keys=[rgb_key(c) for c in cameras]))
+        transforms.append(centre_crop(crop, cameras))
     return TransformedEnv(base, Compose(*transforms))
+
+
+def centre_crop(crop: tuple[int, int], cameras: Sequence[str]) -> CenterCrop:
+    """The evaluation's centre crop of ``cameras`` to ``(h, w)`` (also the policy server's)."""
+    # torchrl 0.14's CenterCrop hands [w, h] to torchvision, which reads it as [h, w]: pass
+    # the height as ``w`` so that the output really is (h, w) (specs follow the same path).
+    return CenterCrop(crop[0], crop[1], in_keys=[rgb_key(c) for c in cameras])
 
 
 @contextmanager

@@ -1,0 +1,118 @@
+"""One client's episode on the policy server: its observation pipeline, history and noise.
+
+The observations a client sends go through what :func:`mmil.evaluation.rollout.worker_env` puts
+on an evaluation env, built from the same functions: the test-time masks of a run trained with
+``--aug mask`` (:func:`mmil.evaluation.input_masks.masking_transforms`: the t=0 detection at the
+first frame of an episode, the tracker at every later frame) and the policy's centre crop. The
+session keeps the last To processed observations (the first one repeated To times at an
+episode's start, as :class:`mmil.policies.actor.ChunkedActor` does) and a noise generator seeded
+from the episode seed exactly as the actor's ``noise="episode"``, so a client that sends the
+frames of an evaluation trial gets the actions ``mmil.eval`` would have taken.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+from torchrl.envs import Compose
+
+from mmil.errors import ProtocolError
+from mmil.evaluation.input_masks import InputMasking, masking_transforms
+from mmil.evaluation.rollout import centre_crop
+from mmil.keys import PROPRIO, gt_mask_key, observation_keys, rgb_key, robot_mask_key
+from mmil.policies.actor import episode_noise_seed
+
+from .contract import PolicyContract, check_observation
+
+_MASK_KEYS = {"robot_mask": robot_mask_key, "gt_mask": gt_mask_key}
+
+
+def observation_tensordict(obs: dict[str, Any]) -> TensorDict:
+    """A checked wire observation -> mmil's nested keys (batch [])."""
+    values: dict[Any, torch.Tensor] = {PROPRIO: torch.from_numpy(np.array(obs["proprio"]))}
+    for cam, entry in obs["cameras"].items():
+        values[rgb_key(cam)] = torch.from_numpy(np.array(entry["rgb"]))
+        for name, key in _MASK_KEYS.items():
+            if name in entry:
+                values[key(cam)] = torch.from_numpy(np.array(entry[name]))
+    return TensorDict(values, batch_size=[])
+
+
+class Session:
+    """A client's episode state (see the module docstring).
+
+    Args:
+        contract: the served policy's contract (observations are checked against it).
+        crop: (h, w) of the policy's input.
+        masking: the test-time masks, or None.
+        seed: the server's noise seed (``ChunkedActor``'s ``seed``).
+        episode_seed: the episode's env seed (None: a per-session counter stands in, as the actor
+            uses the env index without one).
+        name: the session's id (for messages).
+    """
+
+    def __init__(
+        self,
+        contract: PolicyContract,
+        crop: tuple[int, int],
+        masking: InputMasking | None,
+        seed: int,
+        episode_seed: int | None,
+        name: str,
+    ) -> None:
+        self.contract = contract
+        self.crop = crop
+        self.masking = masking
+        self.name = name
+        self.generator = torch.Generator(device="cpu")
+        key: int | str = episode_seed if episode_seed is not None else f"session/{name}"
+        self.generator.manual_seed(episode_noise_seed(seed, key))
+        self.history: TensorDict | None = None
+        self.pipeline: Compose | None = None
+        self.frames = 0
+        self.chunks = 0
+        self.last_used = time.monotonic()
+
+    def _build_pipeline(self, first: TensorDict) -> Compose:
+        cams = list(self.contract.cameras)
+        transforms = []
+        if self.masking is not None:
+            transforms += masking_transforms(self.masking, set(first.keys(True, True)), cams)
+        transforms.append(centre_crop(self.crop, cams))
+        return Compose(*transforms)
+
+    def observe(self, obs: Any, field: str) -> None:
+        """Check one wire observation, run it through the pipeline, append it to the history."""
+        check_observation(obs, self.contract, field)
+        td = observation_tensordict(obs)
+        if self.pipeline is None:
+            self.pipeline = self._build_pipeline(td)
+            self._keys = set(td.keys(True, True))
+            td = self.pipeline._reset(td.empty(), td)
+        else:
+            keys = set(td.keys(True, True))
+            if keys != self._keys:
+                raise ProtocolError(
+                    f"{field} has keys {sorted(map(str, keys - self._keys))} more and "
+                    f"{sorted(map(str, self._keys - keys))} fewer than the episode's first "
+                    "observation: every observation of an episode carries the same optional masks",
+                    field=field,
+                )
+            td = self.pipeline._call(td)
+        td = td.select(*observation_keys(self.contract.cameras))
+        if self.history is None:
+            self.history = td.unsqueeze(0).expand(self.contract.n_obs_steps).clone()
+        else:
+            self.history = torch.cat([self.history[1:], td.unsqueeze(0)], 0)
+        self.frames += 1
+        self.last_used = time.monotonic()
+
+    def noise(self) -> torch.Tensor:
+        """The next chunk's starting noise [Tp, A] (the actor's per-episode draw)."""
+        return torch.randn(
+            (self.contract.horizon, self.contract.action_dim), generator=self.generator
+        )
