@@ -140,14 +140,23 @@ class DiffusionPolicy(nn.Module):
         if missing:
             raise PolicyInputError(f"observation lacks keys {missing} needed by views {cfg.views}")
         proprio = self._steps(obs[PROPRIO], PROPRIO, (cfg.proprio_dim,)).float()
+        images = {
+            cam: self._steps(obs[rgb_key(cam)], rgb_key(cam), (3, *cfg.image_shape))
+            for cam in self.encoders
+        }
+        return self.encode_tensors(images, proprio)
+
+    def encode_tensors(self, images: dict[str, Tensor], proprio: Tensor) -> Encoded:
+        """:meth:`encode` on checked tensors: ``images`` camera -> uint8 [B, To, 3, h, w] (every
+        camera of the policy), ``proprio`` float32 [B, To, P] (what the ONNX export traces)."""
+        cfg = self.config
         batch = proprio.shape[0]
         parts = []
         kl = proprio.new_zeros(())
         attention = {}
         dtype = self.compute_dtype
         for cam, encoder in self.encoders.items():
-            images = self._steps(obs[rgb_key(cam)], rgb_key(cam), (3, *cfg.image_shape))
-            flat = Normalizer.normalize_image(images.flatten(0, 1)).to(dtype)
+            flat = Normalizer.normalize_image(images[cam].flatten(0, 1)).to(dtype)
             out = encoder(flat)
             parts.append(out.feature.float().view(batch, cfg.n_obs_steps, -1))
             if out.kl is not None:
