@@ -26,6 +26,8 @@ CLI_MODULES = {
     "mmil.experiment",
     "mmil.policies.summary",
     "mmil.preview",
+    "mmil.serve",
+    "mmil.export",
     "mmil.train",
 }
 #: Layer -> the module names (or package prefixes) in it.
@@ -40,6 +42,7 @@ LAYERS = {
     "evaluation": ("mmil.evaluation",),
     "trainers": ("mmil.trainers",),
     "experiments": ("mmil.experiment_plan", "mmil.experiment_runner"),
+    "serving": ("mmil.serving",),
 }  # fmt: skip
 #: Layer -> the other layers its modules may import (besides their own).
 ALLOWED = {
@@ -52,6 +55,7 @@ ALLOWED = {
     "evaluation": {"core", "envs", "policies", "run", "transforms"},
     "trainers": {"core", "policies", "data", "run", "transforms", "evaluation"},
     "experiments": {"core", "run", "evaluation", "trainers"},
+    "serving": {"core", "envs", "policies", "evaluation"},
 }
 
 
