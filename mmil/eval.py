@@ -45,18 +45,11 @@ from mmil.evaluation.input_masks import INPUT_MASKS
 from mmil.evaluation.rollout import BACKENDS
 from mmil.evaluation.scoring import evaluate
 from mmil.evaluation.trial_seeds import TRIAL_SETS
-from mmil.flags import add_dataclass_flags, collect_overrides
+from mmil.flags import add_dataclass_flags
 from mmil.policies.actor import NOISE_MODES
-from mmil.policies.config import ROLLOUT_SAMPLERS, PolicyConfig
+from mmil.policies.config import add_rollout_flags, rollout_overrides
 from mmil.precision import PRECISIONS
 from mmil.run_config import TrainConfig
-
-#: The policy fields an evaluation may change for its rollouts -> their flags (without ``--``).
-ROLLOUT_FLAGS: dict[str, str] = {
-    "n_action_steps": "action_steps",
-    "num_inference_steps": "inference_steps",
-    "sampler": "sampler",
-}
 
 
 def add_trial_flags(parser: argparse.ArgumentParser) -> None:
@@ -185,15 +178,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     # The flags that name a field of the training or policy config take its type and docs.
     add_trial_flags(parser)
-    add_dataclass_flags(
-        parser,
-        PolicyConfig,
-        only=tuple(ROLLOUT_FLAGS),
-        renames=ROLLOUT_FLAGS,
-        default_text="the policy's",
-        choices={"sampler": ROLLOUT_SAMPLERS},
-        title="the policy's rollout",
-    )
+    add_rollout_flags(parser, "the policy's rollout")
     return parser
 
 
@@ -255,7 +240,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             noise=args.noise,
             input_masks=args.input_masks,
             input_tracker=args.input_tracker,
-            **collect_overrides(args, {flag: name for name, flag in ROLLOUT_FLAGS.items()}),
+            **rollout_overrides(args),
         )
         from mmil.evaluation.report import markdown_report
 

@@ -24,16 +24,8 @@ import torch
 
 from mmil.errors import ConfigError, run_cli
 from mmil.evaluation.input_masks import INPUT_MASKS
-from mmil.flags import add_dataclass_flags, collect_overrides
-from mmil.policies.config import ROLLOUT_SAMPLERS, PolicyConfig
+from mmil.policies.config import add_rollout_flags, rollout_overrides
 from mmil.precision import PRECISIONS
-
-#: The policy fields the server may change for its chunks -> their flags (as mmil.eval's).
-ROLLOUT_FLAGS: dict[str, str] = {
-    "n_action_steps": "action_steps",
-    "num_inference_steps": "inference_steps",
-    "sampler": "sampler",
-}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -80,15 +72,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--max-message-mb", type=float, default=16.0, help="largest request (default 16 MB)"
     )
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
-    add_dataclass_flags(
-        parser,
-        PolicyConfig,
-        only=tuple(ROLLOUT_FLAGS),
-        renames=ROLLOUT_FLAGS,
-        default_text="the policy's",
-        choices={"sampler": ROLLOUT_SAMPLERS},
-        title="the policy's chunks",
-    )
+    add_rollout_flags(parser, "the policy's chunks")
     return parser
 
 
@@ -120,7 +104,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             max_message_bytes=int(args.max_message_mb * 2**20),
             max_sessions=args.max_sessions,
             max_batch=args.max_batch,
-            **collect_overrides(args, {flag: name for name, flag in ROLLOUT_FLAGS.items()}),
+            **rollout_overrides(args),
         )
         endpoint = server.bind()
         c = server.contract

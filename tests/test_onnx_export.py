@@ -65,6 +65,7 @@ def test_exported_chunks_match_torch_at_any_batch(exported, batch):
     assert json.loads((folder / "check.json").read_text())["max_abs_action_diff"] < 1e-3
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method, sampler", [("vib_hf", "ddim"), ("original", "dpm")])
 def test_vib_and_original_policies_export_under_either_sampler(tmp_path, method, sampler):
     policy = _policy(method, seed=1)

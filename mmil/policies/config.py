@@ -9,11 +9,14 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from mmil.errors import ConfigError, check_choice, check_field_types, check_fields
 from mmil.keys import ACTION_DIM, CAMERAS, HEAD, IN_HAND, check_camera_name
 from mmil.presets import PRESET_VALUES, PRESETS
+
+if TYPE_CHECKING:
+    import argparse
 
 #: Policy variants of the paper: original DP, VIB on z_h / z_f / both, spatial attention (AM).
 METHODS: tuple[str, ...] = ("original", "vib_h", "vib_f", "vib_hf", "am")
@@ -274,3 +277,34 @@ class PolicyConfig:
         part) with field overrides applied on top."""
         check_choice("preset", name, PRESETS)
         return cls(**{**PRESET_VALUES[name].get("policy", {}), **overrides})
+
+
+#: The policy fields a rollout may change (``mmil.eval``, ``mmil.serve``) -> their flags.
+ROLLOUT_FLAGS: dict[str, str] = {
+    "n_action_steps": "action_steps",
+    "num_inference_steps": "inference_steps",
+    "sampler": "sampler",
+}
+
+
+def add_rollout_flags(parser: argparse.ArgumentParser, title: str) -> None:
+    """``--action-steps``, ``--inference-steps`` and ``--sampler``, typed and documented from
+    the config's fields (defaults: the policy's own)."""
+    from mmil.flags import add_dataclass_flags
+
+    add_dataclass_flags(
+        parser,
+        PolicyConfig,
+        only=tuple(ROLLOUT_FLAGS),
+        renames=ROLLOUT_FLAGS,
+        default_text="the policy's",
+        choices={"sampler": ROLLOUT_SAMPLERS},
+        title=title,
+    )
+
+
+def rollout_overrides(args: argparse.Namespace) -> dict[str, Any]:
+    """The rollout fields given on the command line, ``{field: value}``."""
+    from mmil.flags import collect_overrides
+
+    return collect_overrides(args, {flag: name for name, flag in ROLLOUT_FLAGS.items()})
