@@ -38,6 +38,7 @@ from mmil.experiment_plan import (
 )
 from mmil.locks import DirectoryLock
 from mmil.run_identity import run_identity
+from mmil.trainers.logs import training_curves
 
 log = logging.getLogger(__name__)
 
@@ -156,7 +157,10 @@ def run_experiment(
         kept = [v for v in record.result.variants] if record is not None else []
         res.variants = kept + measured
         res.method = row.label
-        record = RunRecord(row.label, seed, key[2], run_dir.name, episodes, eval_seed, res)
+        curves = training_curves(run_dir) or None
+        record = RunRecord(
+            row.label, seed, key[2], run_dir.name, episodes, eval_seed, res, training=curves
+        )
         records = _save_record(records_path, records, record)
         render(records, out)
     for row, seed, cfg in [] if dry_run else plan:

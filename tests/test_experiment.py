@@ -691,3 +691,25 @@ def test_an_evaluation_left_in_its_folder_is_reused_when_its_masks_and_tracker_m
     saved = ExperimentRecords.load(tmp_path / "results" / f"masking_{PICK}.json")
     rigid = next(r for r in saved.runs if r.row == "am+mask-rigid")
     assert rigid.result.variant("id").successes == 4
+
+
+class LoggingTrainer(FakeTrainer):
+    """A fake trainer that also leaves a KL log behind, as the real one does."""
+
+    def __call__(self, config):
+        run = super().__call__(config)
+        scalars = run / "logs" / "scalars"
+        scalars.mkdir(parents=True, exist_ok=True)
+        rows = "".join(f"{s},{1.0 / s}\n" for s in range(1, 101))
+        (scalars / "loss_kl.csv").write_text(rows)
+        return run
+
+
+def test_a_record_keeps_its_runs_training_curves(tmp_path):
+    run_experiment(
+        "regions", PICK, preset="smoke", seeds=[0], episodes=4, runs_dir=tmp_path,
+        out=tmp_path / "o", train_fn=LoggingTrainer(), eval_fn=FakeEvaluator(), rows=["am"],
+    )  # fmt: skip
+    records = ExperimentRecords.load(tmp_path / "o" / f"regions_{PICK}.json")
+    curve = records.runs[0].training["loss_kl"]
+    assert len(curve) <= 40 and curve[0] == [1, 1.0] and curve[-1] == [100, 0.01]

@@ -93,6 +93,39 @@ def read_scalar_csv(run_dir: Path, name: str) -> list[tuple[int, float]]:
     return sorted(rows.items())
 
 
+#: The scalars an experiment record keeps of its run's training (:func:`training_curves`).
+CURVE_SCALARS: tuple[str, ...] = ("loss", "loss_diffusion", "loss_kl", "steps_per_s")
+
+
+def training_curves(
+    run_dir: Path, names: tuple[str, ...] = CURVE_SCALARS, points: int = 40
+) -> dict[str, list[list[float]]]:
+    """Each logged scalar of ``names`` as at most ``points`` ``[step, value]`` pairs, evenly
+    spaced over the run and always with its last row (what a record keeps once the run directory
+    is gone: e.g. a VIB's KL over training). Scalars without a CSV log are left out.
+
+    Examples:
+        >>> logger = make_logger("csv", Path("/tmp/mmil-doctest-curves"))
+        >>> for step in range(1, 101):
+        ...     logger.log_scalar("loss_kl", 1.0 / step, step=step)
+        >>> flush_logger(logger)
+        >>> curve = training_curves(Path("/tmp/mmil-doctest-curves"), ("loss_kl",), 5)["loss_kl"]
+        >>> len(curve), curve[-1]
+        (5, [100, 0.01])
+    """
+    out = {}
+    for name in names:
+        rows = read_scalar_csv(Path(run_dir), name)
+        if not rows:
+            continue
+        stride = max(1, -(-len(rows) // points))
+        kept = rows[::stride]
+        if kept[-1] != rows[-1]:
+            kept = [*kept[: points - 1], rows[-1]]
+        out[name] = [[step, value] for step, value in kept]
+    return out
+
+
 def plot_loss(run_dir: Path, name: str = "loss") -> Path | None:
     """Write ``RUN_DIR/loss.png`` from the CSV log (None if nothing was logged yet)."""
     run_dir = Path(run_dir)

@@ -68,6 +68,9 @@ class RunRecord:
         result: the evaluation, one :class:`VariantResult` per variant.
         step: the checkpoint step scored for a point of the step curve; ``None`` for the run's
             final (EMA) policy.
+        training: the run's logged training scalars (``loss``, ``loss_kl``, ...) as
+            ``[step, value]`` curves (:func:`mmil.trainers.logs.training_curves`), or None
+            (records written before they were kept).
     """
 
     row: str
@@ -78,6 +81,7 @@ class RunRecord:
     eval_seed: int
     result: EvalResult
     step: int | None = None
+    training: dict[str, list[list[float]]] | None = None
 
     def key(self) -> tuple[str, int, str, int, int, int | None]:
         return (self.row, self.seed, self.identity, self.episodes, self.eval_seed, self.step)
@@ -92,6 +96,7 @@ class RunRecord:
             "eval_seed": self.eval_seed,
             "step": self.step,
             "result": self.result.to_dict(),
+            **({} if self.training is None else {"training": self.training}),
         }
 
     @classmethod
@@ -105,6 +110,7 @@ class RunRecord:
             eval_seed=int(data["eval_seed"]),
             result=EvalResult.from_dict(data["result"]),
             step=None if data.get("step") is None else int(data["step"]),
+            training=data.get("training"),
         )
 
 
