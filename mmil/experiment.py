@@ -55,6 +55,7 @@ from mmil.errors import ConfigError, run_cli
 from mmil.evaluation.comparison import comparison_table
 from mmil.evaluation.scoring import resolve_variants
 from mmil.evaluation.trial_seeds import TRIAL_SETS
+from mmil.experiment_jobs import LAUNCHERS, LaunchOptions
 from mmil.experiment_plan import (  # noqa: F401  (the names users import from here)
     EXPERIMENTS,
     ROWS,
@@ -176,6 +177,40 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="only redraw the .md table and the .png chart from the .json records in --out",
     )
+    grid = parser.add_argument_group(
+        "where the runs train (mmil.experiment_jobs): one job per run, records written as they land"
+    )
+    grid.add_argument(
+        "--launcher",
+        choices=LAUNCHERS,
+        default="local",
+        help="local (one after another in this process), ray (one task per run on a Ray "
+        "cluster) or submitit (one Slurm job per run)",
+    )
+    grid.add_argument(
+        "--job-threads",
+        type=int,
+        default=0,
+        help="CPUs (torch threads) reserved per job; required by ray and submitit (default 0: "
+        "torch's own count, local only)",
+    )
+    grid.add_argument("--job-gpus", type=int, default=0, help="GPUs per job (ray, submitit)")
+    grid.add_argument(
+        "--ray-address",
+        default="auto",
+        help="the Ray cluster (default auto: RAY_ADDRESS, or one started here by ray start --head)",
+    )
+    grid.add_argument(
+        "--submitit-folder", default="runs/submitit", help="submitit's job files and logs"
+    )
+    grid.add_argument(
+        "--submitit-cluster",
+        default=None,
+        help="submitit's cluster: default Slurm where available; local runs local processes",
+    )
+    grid.add_argument(
+        "--timeout-min", type=int, default=24 * 60, help="submitit time limit per job (minutes)"
+    )
     # The flags that name a training field take its type and docs.
     add_dataclass_flags(
         parser,
@@ -235,6 +270,15 @@ def main(argv: Sequence[str] | None = None, train_fn: Callable[[Any], Path] | No
             max_steps=args.max_steps,
             rows=[r for r in args.rows.split(",") if r] or None,
             curve_steps=_parse_seeds(args.curve_steps, "--curve-steps"),
+            launch_options=LaunchOptions(
+                launcher=args.launcher,
+                threads=args.job_threads,
+                gpus=args.job_gpus,
+                ray_address=args.ray_address,
+                submitit_folder=args.submitit_folder,
+                submitit_cluster=args.submitit_cluster,
+                timeout_min=args.timeout_min,
+            ),
         )
         if not args.dry_run:
             names = resolve_variants(args.task, variants or None, overrides.get("env", ""))

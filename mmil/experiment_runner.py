@@ -12,7 +12,6 @@ can be completed over several sittings; :func:`render_experiment` redraws the ``
 from __future__ import annotations
 
 import logging
-import re
 from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
@@ -20,25 +19,23 @@ from typing import Any
 
 from mmil import run_dir as layout
 from mmil.atomic import ensure_writable_dir
-from mmil.errors import CheckpointError, ConfigError, check_choice
+from mmil.errors import ConfigError, TrainingError, check_choice
 from mmil.evaluation.comparison import ExperimentRecords, RunRecord, render
 from mmil.evaluation.input_masks import resolve_input_masks
-from mmil.evaluation.report import RESULTS_FILE
 from mmil.evaluation.results import EvalResult
 from mmil.evaluation.scoring import evaluate, resolve_variants
+from mmil.experiment_jobs import Job, LaunchOptions, RowJob, eval_folder, eval_protocol, launch
 from mmil.experiment_plan import (
     EXPERIMENTS,
     ROWS,
     EvalFn,
     Row,
     TrainFn,
-    default_train,
     is_finished,
     plan_runs,
 )
 from mmil.locks import DirectoryLock
 from mmil.run_identity import run_identity
-from mmil.trainers.logs import training_curves
 
 log = logging.getLogger(__name__)
 
@@ -62,6 +59,7 @@ def run_experiment(
     max_steps: int | None = None,
     rows: Sequence[str] | None = None,
     curve_steps: Sequence[int] = (),
+    launch_options: LaunchOptions | None = None,
 ) -> dict[str, dict[int, EvalResult]]:
     """Train what is missing, evaluate what has no record yet, write the records and the table.
 
@@ -74,6 +72,12 @@ def run_experiment(
     table still shows every row that has records. ``curve_steps`` also scores each run's
     checkpoints of those steps on the same trials (the step curve); the runs then keep all their
     checkpoints (``keep_checkpoints`` does not change what is learned, so not the run's name).
+    ``launch_options`` says where the runs train and are scored (:mod:`mmil.experiment_jobs`:
+    here, one after another, by default; on Ray or submitit); the step curve is scored here.
+
+    Raises:
+        TrainingError: some runs failed on every attempt (after the others' records are
+            written).
 
     Returns:
         row label -> training seed -> :class:`EvalResult` (empty for a dry run).
@@ -99,8 +103,6 @@ def run_experiment(
     )
     records.variants = list(names)
     records.plan = [(row.label, seed, run_identity(cfg)) for row, seed, cfg in plan]
-    train_fn = train_fn or default_train
-    eval_fn = eval_fn or evaluate
     others: list[ExperimentRecords] | None = None
 
     def _others() -> list[ExperimentRecords]:
@@ -110,6 +112,7 @@ def run_experiment(
             others = _other_records(out, experiment, task)
         return others
 
+    jobs: dict[str, Job] = {}
     for row, seed, cfg in plan:
         run_dir = Path(cfg.run_dir)
         key = (row.label, seed, run_identity(cfg), episodes, eval_seed, None)
@@ -131,38 +134,25 @@ def run_experiment(
             continue
         if not missing:
             continue
-        if not done:
-            run_dir = Path(train_fn(cfg))
-        # The trainer's own evaluation used the run's own masks; a row of other test-time masks
-        # is scored into a folder of its own. An evaluation found there with this protocol (the
-        # trainer's, or one whose record was not written: a crash in between) is reused.
-        out_dir = _eval_out(layout.eval_dir(run_dir), eval_seed, row.input_masks, row.input_tracker)
-        own = _own_evaluation(out_dir, missing, episodes, eval_seed, cfg.steps, max_steps, row, cfg)
-        measured = list(own.variants) if own is not None else []
-        todo = [n for n in missing if n not in {v.name for v in measured}]
-        if todo:
-            masks = {} if row.input_masks == "auto" else {"input_masks": row.input_masks}
-            if row.input_tracker is not None:
-                masks["input_tracker"] = row.input_tracker
-            res = eval_fn(
-                run_dir,
-                variants=todo,
-                out=out_dir,
-                **_protocol(episodes, eval_seed, num_envs, max_steps),
-                **masks,
-            )
-            measured += [v for v in res.variants if v.name in todo]
-        else:
-            res = own  # every variant measured by the trainer: keep its weights and step
-        kept = [v for v in record.result.variants] if record is not None else []
-        res.variants = kept + measured
-        res.method = row.label
-        curves = training_curves(run_dir) or None
-        record = RunRecord(
-            row.label, seed, key[2], run_dir.name, episodes, eval_seed, res, training=curves
+        kept = list(record.result.variants) if record is not None else []
+        job = jobs.setdefault(
+            str(run_dir), Job(cfg, seed, [], episodes, eval_seed, num_envs, max_steps)
         )
-        records = _save_record(records_path, records, record)
+        job.rows.append(RowJob(row, key, missing, kept))
+
+    def on_result(job: Job, landed: list[RunRecord]) -> None:
+        nonlocal records
+        for record in landed:
+            records = _save_record(records_path, records, record)
         render(records, out)
+
+    failures = launch(
+        list(jobs.values()),
+        launch_options or LaunchOptions(),
+        on_result,
+        train_fn=train_fn,
+        eval_fn=eval_fn or evaluate,  # the module's name: tests patch it
+    )
     for row, seed, cfg in [] if dry_run else plan:
         if (rows and row.label not in rows) or not is_finished(Path(cfg.run_dir), cfg.steps):
             continue
@@ -176,7 +166,7 @@ def run_experiment(
                 names,
                 episodes,
                 eval_seed,
-                eval_fn,
+                eval_fn or evaluate,
                 num_envs,
                 max_steps,
             )
@@ -186,6 +176,11 @@ def run_experiment(
     if not dry_run:
         records = _save_record(records_path, records)
         render(records, out)
+    if failures:
+        raise TrainingError(
+            f"{len(failures)} job(s) of the grid failed on every attempt (the records of the "
+            "others are written; rerun the command to retry them):\n" + "\n".join(failures)
+        )
     return {} if dry_run else records.planned()
 
 
@@ -222,30 +217,6 @@ def _twin_record(
                 result = replace(found.result, method=label)
                 return replace(found, row=label, result=result)
     return None
-
-
-def _eval_out(
-    base: Path, eval_seed: int, input_masks: str, input_tracker: str | None = None
-) -> Path:
-    """Where one evaluation of a run writes its report: the run's eval folder for its own
-    masks on the test trials (seed 0, what the trainer's final evaluation writes), a subfolder
-    per other trial seed, per other test-time masks and per other tracker of them, so no
-    evaluation overwrites another."""
-    out = base if eval_seed == 0 else base / f"trials-{eval_seed}"
-    out = out if input_masks == "auto" else out / f"masks-{input_masks}"
-    if input_tracker is None:
-        return out
-    return out / ("tracker-" + re.sub(r"[^\w.-]+", "_", input_tracker))
-
-
-def _protocol(episodes: int, eval_seed: int, num_envs: int, max_steps: int | None) -> dict:
-    """The evaluation arguments every run of an experiment shares (paired trials)."""
-    return {
-        "episodes": episodes,
-        "seed": eval_seed,
-        "num_envs": num_envs,
-        "env_kwargs": None if max_steps is None else {"max_steps": max_steps},
-    }
 
 
 def _keeping_curve(cfg: Any, curve_steps: Sequence[int]) -> Any:
@@ -294,47 +265,15 @@ def _score_step(
     res = eval_fn(
         run_dir,
         variants=todo,
-        out=_eval_out(layout.curve_eval_dir(run_dir, step), eval_seed, "auto"),
+        out=eval_folder(layout.curve_eval_dir(run_dir, step), eval_seed, "auto"),
         step=step,
-        **_protocol(episodes, eval_seed, num_envs, max_steps),
+        **eval_protocol(episodes, eval_seed, num_envs, max_steps),
     )
     res.variants = (list(record.result.variants) if record is not None else []) + [
         v for v in res.variants if v.name in todo
     ]
     res.method, res.step = label, step
     return RunRecord(label, seed, key[2], run_dir.name, episodes, eval_seed, res, step)
-
-
-def _own_evaluation(
-    out_dir: Path,
-    variants: Sequence[str],
-    episodes: int,
-    eval_seed: int,
-    steps: int,
-    max_steps: int | None,
-    row: Row,
-    cfg: Any,
-) -> EvalResult | None:
-    """``out_dir/results.json`` (the trainer's final evaluation writes the run's own) reduced to
-    the ``variants`` measured with this protocol on the final weights with the row's test-time
-    masks and tracker, else None."""
-    path = out_dir / RESULTS_FILE
-    if max_steps is not None or not path.is_file():
-        return None
-    try:
-        res = EvalResult.load_json(path)
-    except CheckpointError:
-        return None
-    masks = resolve_input_masks(row.input_masks, cfg.aug)
-    if (res.seed, res.step, res.input_masks, res.input_tracker) != (
-        eval_seed,
-        steps,
-        masks,
-        row.input_tracker or "",
-    ):
-        return None
-    res.variants = [v for v in res.variants if v.name in variants and v.episodes == episodes]
-    return res
 
 
 def _save_record(

@@ -41,7 +41,7 @@ LAYERS = {
     "transforms": ("mmil.transforms",),
     "evaluation": ("mmil.evaluation",),
     "trainers": ("mmil.trainers",),
-    "experiments": ("mmil.experiment_plan", "mmil.experiment_runner"),
+    "experiments": ("mmil.experiment_plan", "mmil.experiment_jobs", "mmil.experiment_runner"),
     "serving": ("mmil.serving",),
 }  # fmt: skip
 #: Layer -> the other layers its modules may import (besides their own).
