@@ -71,7 +71,7 @@ from mmil.run_config import TrainConfig
 log = logging.getLogger(__name__)
 
 #: Training fields with a flag of their own (the others through ``--set``).
-_TRAINING_FLAGS: tuple[str, ...] = ("steps", "device", "env")
+_TRAINING_FLAGS: tuple[str, ...] = ("steps", "device", "env", "logger")
 
 
 def _parse_seeds(text: str, flag: str = "--seeds") -> list[int]:

@@ -186,6 +186,8 @@ def plan_runs(
             log.info("%s: %s do not apply to it", row.label, sorted(overrides.keys() - own.keys()))
         for seed in seeds:
             fields = {**own, "task": task, "method": row.method, "aug": row.aug, "seed": seed}
+            # The runs of one grid share the tracker's group (W&B group, MLflow experiment).
+            fields.setdefault("log_group", f"{experiment}-{task}")
             if row.views is not None:
                 fields["views"] = row.views
             cfg = TrainConfig.preset(preset, **fields)

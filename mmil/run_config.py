@@ -30,7 +30,7 @@ from mmil.presets import PRESET_VALUES, PRESETS
 
 AUGMENTATIONS: tuple[str, ...] = ("none", "fractal", "mask")
 AUG_MODES: tuple[str, ...] = ("offline", "online")
-LOGGERS: tuple[str, ...] = ("csv", "tensorboard")
+LOGGERS: tuple[str, ...] = ("csv", "tensorboard", "wandb", "mlflow")
 DEFAULT_TASK = "pick_bottle_from_shelf"
 #: Fields only a run with image augmentation reads (its masks and PixMix): a run trained with
 #: ``aug none`` learns the same whatever their values (``mmil.experiment`` leaves them out of its
@@ -217,7 +217,11 @@ class TrainConfig:
     run_dir: str = ""
     """Run directory; empty means runs/<date>-<task>-<method>."""
     logger: str = "csv"
-    """Scalar logger: csv or tensorboard (needs the tensorboard package)."""
+    """Scalar logger: csv (always written), or also tensorboard, wandb or mlflow (each needs
+    its package: pip install 'mmil[NAME]'; WANDB_MODE=offline, MLFLOW_TRACKING_URI apply)."""
+    log_group: str = ""
+    """Group of the tracker's runs (the W&B group, the MLflow experiment); mmil.experiment
+    sets <experiment>-<task> for the runs of one grid."""
     progress: bool = True
     """Show tqdm progress bars."""
     policy: PolicyConfig = dataclasses.field(default_factory=lambda: PolicyConfig(views=None))

@@ -40,6 +40,7 @@ RESUMABLE_FIELDS: tuple[str, ...] = (
     "num_workers",
     "run_dir",
     "logger",
+    "log_group",
     "progress",
 )
 #: Resumable fields that still change what is learned, so they stay in a run's identity: the

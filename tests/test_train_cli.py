@@ -29,11 +29,11 @@ ENV = {**os.environ, "OMP_NUM_THREADS": "1", "MUJOCO_GL": os.environ.get("MUJOCO
 SMOKE = ["--preset", "smoke", "--num-threads", "1", "--no-progress", "--no-final-eval"]
 
 
-def _train(args, cwd, **kwargs) -> subprocess.CompletedProcess:
+def _train(args, cwd, env=None, **kwargs) -> subprocess.CompletedProcess:
     return subprocess.run(
         [sys.executable, "-m", "mmil.train", *SMOKE, *args],
         cwd=cwd,
-        env=ENV,
+        env=env or ENV,
         capture_output=True,
         text=True,
         timeout=300,
@@ -334,3 +334,24 @@ def test_resume_on_a_dataset_changed_since_the_run_started_is_refused_unless_ask
     assert json.loads((run / layout.DATASET_FILE).read_text())["episodes"] == 3
     assert main(["--resume-on-changed-data"]) == 2
     assert "give --resume RUN_DIR too" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_a_run_logged_to_mlflow_carries_its_config_losses_and_group(tmp_path, demos):
+    pytest.importorskip("mlflow", reason="the mlflow extra (pip install 'mmil[mlflow]') is missing")
+    pytest.importorskip(
+        "omegaconf", reason="the mlflow extra (pip install 'mmil[mlflow]') is missing"
+    )
+    store = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    args = ["--data", str(demos), "--aug", "none", "--run-dir", str(tmp_path / "run")]
+    args += ["--steps", "4", "--log-every", "1", "--logger", "mlflow", "--log-group", "grid-a"]
+    result = _train(args, cwd=tmp_path, env={**ENV, "MLFLOW_TRACKING_URI": store})
+    assert result.returncode == 0, result.stderr[-3000:]
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(store)
+    (experiment,) = [e for e in client.search_experiments() if e.name == "grid-a"]
+    (run,) = client.search_runs([experiment.experiment_id])
+    assert run.data.params["policy.method"] == "am" and run.data.params["steps"] == "4"
+    assert len(client.get_metric_history(run.info.run_id, "loss")) == 4
+    assert (tmp_path / "run" / "logs" / "scalars" / "loss.csv").is_file()  # the CSV log stays

@@ -1,8 +1,8 @@
 """Scalar loggers (TorchRL's) and the loss-curve PNG of a run directory.
 
-``csv`` (the default, no dependency) writes ``RUN_DIR/logs/scalars/<name>.csv`` rows of
-``step,value``; ``tensorboard`` writes event files under ``RUN_DIR/logs`` and needs the
-``tensorboard`` package (``pip install mmil[tensorboard]``).
+``csv`` (always, no dependency) writes ``RUN_DIR/logs/scalars/<name>.csv`` rows of
+``step,value``; ``--logger tensorboard|wandb|mlflow`` adds that tracker beside it, through
+TorchRL's loggers (:func:`make_logger`; each needs its package, ``pip install mmil[<name>]``).
 
 Exactly one row per logged step: the trainer flushes the logger to disk before each checkpoint
 (:func:`flush_logger`) and a resumed run first drops the CSV rows after its checkpoint's step
@@ -15,6 +15,7 @@ from __future__ import annotations
 import importlib.util
 import os
 from pathlib import Path
+from typing import Any
 
 from torchrl.record.loggers import CSVLogger, Logger, TensorboardLogger
 
@@ -24,28 +25,121 @@ from mmil.run_config import LOGGERS
 from mmil.run_dir import LOG_DIR, LOSS_PLOT
 
 
-def make_logger(kind: str, run_dir: Path) -> Logger:
-    """A torchrl logger writing under ``RUN_DIR/logs``.
+def make_logger(
+    kind: str, run_dir: Path, group: str = "", config: dict[str, Any] | None = None
+) -> Logger:
+    """A TorchRL logger for ``RUN_DIR``: the CSV log always (the loss plot, the resume's
+    truncation and the experiment records read it), plus ``kind``'s tracker when it is not csv.
+
+    - ``tensorboard``: event files under ``RUN_DIR/logs`` (the ``tensorboard`` package);
+    - ``wandb``: a W&B run named after the run directory in project ``mmil``, in group
+      ``group``, with the config; its files under ``RUN_DIR/logs``; ``WANDB_MODE=offline`` keeps
+      it on this machine (``wandb sync`` later);
+    - ``mlflow``: an MLflow run in experiment ``group`` (else the run's name) at
+      ``MLFLOW_TRACKING_URI``, by default the SQLite store ``mlflow.db`` beside the run
+      directory (``mlflow ui --backend-store-uri sqlite:///runs/mlflow.db`` shows it).
+
+    ``config`` (the run's resolved config, flat) is logged as its hyperparameters.
 
     Examples:
         >>> logger = make_logger("csv", Path("/tmp/mmil-doctest-run"))
         >>> logger.log_scalar("loss", 0.5, step=1)
     """
     check_choice("logger", kind, LOGGERS)
-    if kind == "tensorboard":
-        if importlib.util.find_spec("tensorboard") is None:
-            raise ConfigError(
-                "logger 'tensorboard' needs the tensorboard package, which is not installed. "
-                "Install it (pip install 'mmil[tensorboard]') or use --logger csv. "
-                f"Valid choices: {', '.join(LOGGERS)}"
+    csv = CSVLogger(exp_name=LOG_DIR, log_dir=str(run_dir))
+    if kind == "csv":
+        tracker = None
+    else:
+        _needs(kind)
+        name = Path(run_dir).name or "run"
+        if kind == "tensorboard":
+            tracker = TensorboardLogger(exp_name=LOG_DIR, log_dir=str(run_dir))
+        elif kind == "wandb":
+            from torchrl.record.loggers.wandb import WandbLogger
+
+            save = Path(run_dir) / LOG_DIR
+            save.mkdir(parents=True, exist_ok=True)
+            tracker = WandbLogger(
+                exp_name=name,
+                save_dir=str(save),
+                project="mmil",
+                group=group or None,
+                log_env_packages=False,
+                offline=os.environ.get("WANDB_MODE") == "offline",
             )
-        return TensorboardLogger(exp_name=LOG_DIR, log_dir=str(run_dir))
-    return CSVLogger(exp_name=LOG_DIR, log_dir=str(run_dir))
+        else:
+            from torchrl.record.loggers.mlflow import MLFlowLogger
+
+            # MLflow 3 refuses new file stores: the default is a SQLite store beside the runs.
+            default = f"sqlite:///{Path(run_dir).resolve().parent / 'mlflow.db'}"
+            uri = os.environ.get("MLFLOW_TRACKING_URI") or default
+            tracker = MLFlowLogger(exp_name=group or name, tracking_uri=uri)
+            import mlflow
+
+            # MLFlowLogger starts its run without a name: name it after the run directory.
+            mlflow.set_tags({"mlflow.runName": name, "mmil.run_dir": str(run_dir)})
+    logger = csv if tracker is None else FanOutLogger([csv, tracker])
+    if config and tracker is not None:
+        tracker.log_hparams(dict(config))
+    return logger
+
+
+#: The package each tracking logger needs, and its extra.
+_TRACKER_PACKAGES = {"tensorboard": "tensorboard", "wandb": "wandb", "mlflow": "mlflow"}
+
+
+def _needs(kind: str) -> None:
+    package = _TRACKER_PACKAGES[kind]
+    if importlib.util.find_spec(package) is None:
+        raise ConfigError(
+            f"logger {kind!r} needs the {package} package, which is not installed. Install it "
+            f"(pip install 'mmil[{kind}]') or use --logger csv. Valid choices: {', '.join(LOGGERS)}"
+        )
+
+
+class FanOutLogger(Logger):
+    """Every call to several TorchRL loggers at once (the CSV log beside a tracker).
+
+    Written here because TorchRL's loggers each write to one backend and it has no composite.
+
+    Examples:
+        >>> logger = FanOutLogger([CSVLogger("a", "/tmp/mmil-doctest-fan"), CSVLogger("b", "/tmp/mmil-doctest-fan")])
+        >>> logger.log_scalar("loss", 1.0, step=1)
+    """
+
+    def __init__(self, loggers: list[Logger]) -> None:
+        self.loggers = list(loggers)
+        super().__init__(exp_name=loggers[0].exp_name, log_dir=str(loggers[0].log_dir))
+
+    def _create_experiment(self) -> None:
+        return None
+
+    def log_scalar(self, name: str, value: float, step: int | None = None) -> None:
+        for logger in self.loggers:
+            logger.log_scalar(name, value, step=step)
+
+    def log_video(self, name: str, video: Any, step: int | None = None, **kwargs: Any) -> None:
+        for logger in self.loggers:
+            logger.log_video(name, video, step=step, **kwargs)
+
+    def log_hparams(self, cfg: Any) -> None:
+        for logger in self.loggers:
+            logger.log_hparams(cfg)
+
+    def log_histogram(self, name: str, data: Any, **kwargs: Any) -> None:
+        for logger in self.loggers:
+            logger.log_histogram(name, data, **kwargs)
+
+    def __repr__(self) -> str:
+        return f"FanOutLogger({', '.join(type(x).__name__ for x in self.loggers)})"
 
 
 def flush_logger(logger: Logger | None) -> None:
     """Put every row logged so far on disk (fsync), e.g. before a checkpoint is written."""
-    if isinstance(logger, CSVLogger):
+    if isinstance(logger, FanOutLogger):
+        for each in logger.loggers:
+            flush_logger(each)
+    elif isinstance(logger, CSVLogger):
         # CSVExperiment keeps one open file per scalar in ``files``.
         for handle in getattr(logger.experiment, "files", {}).values():
             if not handle.closed:

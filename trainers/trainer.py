@@ -98,7 +98,13 @@ class Trainer:
         if self.dist.enabled:
             ids = [device.index] if device.type == "cuda" else None
             self.model = DistributedDataParallel(self.model, device_ids=ids)
-        self.logger = make_logger(self.cfg.logger, self.run_dir) if self.dist.is_main else None
+        self.logger = (
+            make_logger(
+                self.cfg.logger, self.run_dir, self.cfg.log_group, _flat(self.cfg.to_dict())
+            )
+            if self.dist.is_main
+            else None
+        )
         # Under DDP each rank owns its share of the cores; adapting there would fight the split.
         adaptive = device.type == "cpu" and self.cfg.num_threads == 0 and not self.dist.enabled
         self.threads = AdaptiveThreads() if adaptive else None
@@ -331,3 +337,15 @@ def _call(hook: object, name: str, *args: Any) -> None:
     method: Callable[..., None] | None = getattr(hook, name, None)
     if method is not None:
         method(*args)
+
+
+def _flat(config: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """A nested config as ``{"policy.method": ...}``, scalars and strings only (what trackers show)."""
+    out: dict[str, Any] = {}
+    for key, value in config.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            out.update(_flat(value, f"{name}."))
+        else:
+            out[name] = value if isinstance(value, (int, float, str, bool)) else str(value)
+    return out
