@@ -6,6 +6,9 @@ Usage::
     python -m mmil.experiment viewpoints --task place_banana_on_plate
     python -m mmil.experiment regions    --task pick_bottle_from_shelf [--episodes 30] [--dry-run]
     python -m mmil.experiment regions    --task pick_bottle_from_shelf --render
+    python -m mmil.experiment overall,viewpoints,regions \
+        --task pick_bottle_from_shelf,place_banana_on_plate --seeds 0,1,2,3 \
+        --launcher ray --job-threads 4      # the whole grid as one set of jobs
 
 Rows per experiment (the paper's tables):
 
@@ -51,7 +54,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from mmil.errors import ConfigError, run_cli
+from mmil.errors import ConfigError, check_choice, run_cli
 from mmil.evaluation.comparison import comparison_table
 from mmil.evaluation.scoring import resolve_variants
 from mmil.evaluation.trial_seeds import TRIAL_SETS
@@ -64,7 +67,7 @@ from mmil.experiment_plan import (  # noqa: F401  (the names users import from h
     is_finished,
     plan_runs,
 )
-from mmil.experiment_runner import render_experiment, run_experiment  # noqa: F401
+from mmil.experiment_runner import render_experiment, run_experiment, run_grid  # noqa: F401
 from mmil.flags import add_dataclass_flags, collect_overrides
 from mmil.run_config import TrainConfig
 
@@ -112,7 +115,11 @@ def build_parser() -> argparse.ArgumentParser:
         prog="python -m mmil.experiment",
         description="Run one of the paper's experiments (or the recipes grid, also on another simulator with --env): train (reusing finished runs), evaluate with identical trial seeds, compare with the paper.",
     )
-    parser.add_argument("experiment", choices=EXPERIMENTS)
+    parser.add_argument(
+        "experiment",
+        help=f"one of {', '.join(EXPERIMENTS)}, or several comma-separated: one grid, a run "
+        "that several experiments share trained and scored once",
+    )
     parser.add_argument(
         "--task",
         required=True,
@@ -245,17 +252,25 @@ def main(argv: Sequence[str] | None = None, train_fn: Callable[[Any], Path] | No
             args.eval_seed = chosen
         if args.out is None:
             args.out = "results/dev" if args.trials == "dev" else "results"
+        experiments = [e.strip() for e in args.experiment.split(",") if e.strip()]
+        tasks = [t.strip() for t in args.task.split(",") if t.strip()]
+        for name in experiments:
+            check_choice("experiment", name, EXPERIMENTS)
+        if not experiments or not tasks:
+            raise ConfigError("give at least one experiment and one --task")
         if args.render:
-            paths = render_experiment(args.experiment, args.task, Path(args.out))
-            print(Path(paths["markdown"]).read_text())
+            for experiment in experiments:
+                for task in tasks:
+                    paths = render_experiment(experiment, task, Path(args.out))
+                    print(Path(paths["markdown"]).read_text())
             return 0
         overrides = _parse_set(args.set)
         overrides.update(collect_overrides(args, {name: name for name in _TRAINING_FLAGS}))
         seeds = _parse_seeds(args.seeds)
         variants = [v for v in args.variants.split(",") if v]
-        results = run_experiment(
-            args.experiment,
-            args.task,
+        results = run_grid(
+            experiments,
+            tasks,
             preset=args.preset,
             seeds=seeds,
             episodes=args.episodes,
@@ -281,9 +296,10 @@ def main(argv: Sequence[str] | None = None, train_fn: Callable[[Any], Path] | No
             ),
         )
         if not args.dry_run:
-            names = resolve_variants(args.task, variants or None, overrides.get("env", ""))
-            print(comparison_table(args.experiment, args.task, names, results))
-            print(f"records, table and chart in {args.out}")
+            for (experiment, task), planned in results.items():
+                names = resolve_variants(task, variants or None, overrides.get("env", ""))
+                print(comparison_table(experiment, task, names, planned))
+            print(f"records, tables and charts in {args.out}")
         return 0
 
     return run_cli(body, "finished runs are kept; rerun the same command to continue")

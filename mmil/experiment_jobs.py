@@ -60,6 +60,8 @@ class RowJob:
     key: tuple[str, int, str, int, int, int | None]
     missing: list[str]
     kept: list[VariantResult] = field(default_factory=list)
+    #: Index of the (experiment, task) whose records the row's record goes to.
+    part: int = 0
 
 
 @dataclass
@@ -107,8 +109,9 @@ def run_job(
         run_dir = Path(train_fn(job.cfg))
     curves = training_curves(run_dir) or None
     records = []
+    scored: Scored = {}
     for part in job.rows:
-        res = row_result(job, part, run_dir, eval_fn)
+        res = row_result(job, part, run_dir, eval_fn, scored)
         records.append(
             RunRecord(
                 part.row.label,
@@ -124,38 +127,52 @@ def run_job(
     return records
 
 
-def row_result(job: Job, part: RowJob, run_dir: Path, eval_fn: EvalFn) -> EvalResult:
+#: What one job has scored, per (test-time masks, tracker): the evaluation it came from and
+#: each variant's result, so rows of two experiments sharing a run are scored once.
+Scored = dict[tuple[str, str | None], tuple[EvalResult, dict[str, VariantResult]]]
+
+
+def row_result(
+    job: Job, part: RowJob, run_dir: Path, eval_fn: EvalFn, scored: Scored | None = None
+) -> EvalResult:
     """One row's evaluation of a finished run: its record's variants, then those it lacked,
-    scored now (or found in the run's own evaluation with this protocol)."""
+    taken from ``scored`` (what this job already measured with the row's masks and tracker),
+    found in the run's own evaluation with this protocol, or scored now."""
     row, cfg = part.row, job.cfg
-    # The trainer's own evaluation used the run's own masks; a row of other test-time masks
-    # is scored into a folder of its own. An evaluation found there with this protocol (the
-    # trainer's, or one whose record was not written: a crash in between) is reused.
-    out_dir = eval_folder(
-        layout.eval_dir(run_dir), job.eval_seed, row.input_masks, row.input_tracker
-    )
-    own = own_evaluation(
-        out_dir, part.missing, job.episodes, job.eval_seed, cfg.steps, job.max_steps, row, cfg
-    )
-    measured = list(own.variants) if own is not None else []
-    todo = [n for n in part.missing if n not in {v.name for v in measured}]
-    if todo:
-        masks = {} if row.input_masks == "auto" else {"input_masks": row.input_masks}
-        if row.input_tracker is not None:
-            masks["input_tracker"] = row.input_tracker
-        res = eval_fn(
-            run_dir,
-            variants=todo,
-            out=out_dir,
-            **eval_protocol(job.episodes, job.eval_seed, job.num_envs, job.max_steps),
-            **masks,
+    scored = {} if scored is None else scored
+    template, done = scored.get((row.input_masks, row.input_tracker), (None, {}))
+    need = [n for n in part.missing if n not in done]
+    if need:
+        # The trainer's own evaluation used the run's own masks; a row of other test-time
+        # masks is scored into a folder of its own. An evaluation found there with this
+        # protocol (the trainer's, or one whose record was not written) is reused.
+        out_dir = eval_folder(
+            layout.eval_dir(run_dir), job.eval_seed, row.input_masks, row.input_tracker
         )
-        measured += [v for v in res.variants if v.name in todo]
-    else:
+        own = own_evaluation(
+            out_dir, need, job.episodes, job.eval_seed, cfg.steps, job.max_steps, row, cfg
+        )
+        measured = list(own.variants) if own is not None else []
+        todo = [n for n in need if n not in {v.name for v in measured}]
         res = own  # every variant measured by the trainer: keep its weights and step
-    res.variants = part.kept + measured
-    res.method = row.label
-    return res
+        if todo:
+            masks = {} if row.input_masks == "auto" else {"input_masks": row.input_masks}
+            if row.input_tracker is not None:
+                masks["input_tracker"] = row.input_tracker
+            res = eval_fn(
+                run_dir,
+                variants=todo,
+                out=out_dir,
+                **eval_protocol(job.episodes, job.eval_seed, job.num_envs, job.max_steps),
+                **masks,
+            )
+            measured += [v for v in res.variants if v.name in todo]
+        template = res
+        done = {**done, **{v.name: v for v in measured}}
+        scored[(row.input_masks, row.input_tracker)] = (template, done)
+    assert template is not None  # part.missing is never empty
+    variants = part.kept + [done[n] for n in part.missing]
+    return replace(template, variants=variants, method=row.label)
 
 
 def eval_folder(

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Sequence
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -74,6 +74,7 @@ def run_experiment(
     checkpoints (``keep_checkpoints`` does not change what is learned, so not the run's name).
     ``launch_options`` says where the runs train and are scored (:mod:`mmil.experiment_jobs`:
     here, one after another, by default; on Ray or submitit); the step curve is scored here.
+    :func:`run_grid` runs several experiments and tasks as one grid.
 
     Raises:
         TrainingError: some runs failed on every attempt (after the others' records are
@@ -82,69 +83,112 @@ def run_experiment(
     Returns:
         row label -> training seed -> :class:`EvalResult` (empty for a dry run).
     """
-    names = resolve_variants(task, variants, (overrides or {}).get("env", ""))
+    return run_grid(
+        [experiment],
+        [task],
+        preset=preset,
+        seeds=seeds,
+        episodes=episodes,
+        variants=variants,
+        eval_seed=eval_seed,
+        num_envs=num_envs,
+        runs_dir=runs_dir,
+        out=out,
+        overrides=overrides,
+        train_fn=train_fn,
+        eval_fn=eval_fn,
+        dry_run=dry_run,
+        max_steps=max_steps,
+        rows=rows,
+        curve_steps=curve_steps,
+        launch_options=launch_options,
+    )[(experiment, task)]
+
+
+@dataclass
+class _Part:
+    """One (experiment, task) of a grid: its plan and its records file."""
+
+    experiment: str
+    task: str
+    names: list[str]
+    plan: list[tuple[Row, int, Any]]
+    path: Path
+    records: ExperimentRecords
+
+
+def run_grid(
+    experiments: Sequence[str],
+    tasks: Sequence[str],
+    *,
+    preset: str = "cpu",
+    seeds: Sequence[int] = (0,),
+    episodes: int = 30,
+    variants: Sequence[str] | None = None,
+    eval_seed: int = 0,
+    num_envs: int = 1,
+    runs_dir: Path = Path("runs/experiments"),
+    out: Path | None = None,
+    overrides: dict[str, Any] | None = None,
+    train_fn: TrainFn | None = None,
+    eval_fn: EvalFn | None = None,
+    dry_run: bool = False,
+    max_steps: int | None = None,
+    rows: Sequence[str] | None = None,
+    curve_steps: Sequence[int] = (),
+    launch_options: LaunchOptions | None = None,
+) -> dict[tuple[str, str], dict[str, dict[int, EvalResult]]]:
+    """:func:`run_experiment` for every experiment x task at once, as one set of jobs: a run
+    that rows of several experiments share (the ``am+aug`` of ``overall``, ``regions`` and
+    ``viewpoints``) is one job, trained once and scored once per test-time masks, and every
+    job can run at the same time on a cluster. Each experiment keeps its own records file.
+
+    Returns:
+        (experiment, task) -> row label -> training seed -> :class:`EvalResult`.
+    """
     if not seeds:
         raise ConfigError("seeds must name at least one training seed, e.g. --seeds 0,1,2")
-    plan = plan_runs(experiment, task, preset, seeds, Path(runs_dir), dict(overrides or {}))
-    for label in rows or ():
-        check_choice("row", label, [row.label for row in ROWS[experiment]])
-    if curve_steps:
-        plan = [(row, seed, _keeping_curve(cfg, curve_steps)) for row, seed, cfg in plan]
+    if not experiments or not tasks:
+        raise ConfigError("a grid needs at least one experiment and one task")
     out = Path(out) if out is not None else Path(runs_dir)
+    parts = []
+    for experiment in experiments:
+        check_choice("experiment", experiment, EXPERIMENTS)
+        for label in rows or ():
+            # --rows names rows of at least one of the grid's experiments.
+            if not any(label in [r.label for r in ROWS[e]] for e in experiments):
+                check_choice("row", label, [row.label for row in ROWS[experiment]])
+        for task in tasks:
+            names = resolve_variants(task, variants, (overrides or {}).get("env", ""))
+            plan = plan_runs(experiment, task, preset, seeds, Path(runs_dir), dict(overrides or {}))
+            if curve_steps:
+                plan = [(row, seed, _keeping_curve(cfg, curve_steps)) for row, seed, cfg in plan]
+            path = ExperimentRecords.path(out, experiment, task)
+            records = (
+                ExperimentRecords.load(path)
+                if path.is_file()
+                else ExperimentRecords(experiment, task)
+            )
+            records.variants = list(names)
+            records.plan = [(row.label, seed, run_identity(cfg)) for row, seed, cfg in plan]
+            parts.append(_Part(experiment, task, list(names), plan, path, records))
     if not dry_run:
         # Before hours of training, not when the table is written at the end.
         ensure_writable_dir(runs_dir, "--runs-dir")
         ensure_writable_dir(out, "--out")
-    records_path = ExperimentRecords.path(out, experiment, task)
-    records = (
-        ExperimentRecords.load(records_path)
-        if records_path.is_file()
-        else ExperimentRecords(experiment, task)
-    )
-    records.variants = list(names)
-    records.plan = [(row.label, seed, run_identity(cfg)) for row, seed, cfg in plan]
-    others: list[ExperimentRecords] | None = None
-
-    def _others() -> list[ExperimentRecords]:
-        # The other experiments' records, read once and only when a row lacks a record.
-        nonlocal others
-        if others is None:
-            others = _other_records(out, experiment, task)
-        return others
-
     jobs: dict[str, Job] = {}
-    for row, seed, cfg in plan:
-        run_dir = Path(cfg.run_dir)
-        key = (row.label, seed, run_identity(cfg), episodes, eval_seed, None)
-        record = records.find(key)
-        if record is None:
-            record = _twin_record(_others(), row, cfg, key)
-            if record is not None and not dry_run:
-                records = _save_record(records_path, records, record)
-        have = {v.name for v in record.result.variants} if record is not None else set()
-        missing = [n for n in names if n not in have]
-        done = is_finished(run_dir, cfg.steps)
-        state = "measured" if not missing else "finished" if done else "train"
-        if rows and row.label not in rows:
-            state = "skipped: not in --rows"
-            missing = []
-        log.info("%s seed %d: %s (%s)", row.label, seed, run_dir, state)
-        if dry_run:
-            print(f"{row.label:12s} seed {seed}: {run_dir} [{state}]")
-            continue
-        if not missing:
-            continue
-        kept = list(record.result.variants) if record is not None else []
-        job = jobs.setdefault(
-            str(run_dir), Job(cfg, seed, [], episodes, eval_seed, num_envs, max_steps)
-        )
-        job.rows.append(RowJob(row, key, missing, kept))
+    for index, part in enumerate(parts):
+        _collect_jobs(index, part, parts, jobs, out, rows, dry_run, episodes, eval_seed,
+                      num_envs, max_steps)  # fmt: skip
 
     def on_result(job: Job, landed: list[RunRecord]) -> None:
-        nonlocal records
-        for record in landed:
-            records = _save_record(records_path, records, record)
-        render(records, out)
+        touched = set()
+        for row_job, record in zip(job.rows, landed):
+            part = parts[row_job.part]
+            part.records = _save_record(part.path, part.records, record)
+            touched.add(row_job.part)
+        for index in sorted(touched):
+            render(parts[index].records, out)
 
     failures = launch(
         list(jobs.values()),
@@ -153,35 +197,86 @@ def run_experiment(
         train_fn=train_fn,
         eval_fn=eval_fn or evaluate,  # the module's name: tests patch it
     )
-    for row, seed, cfg in [] if dry_run else plan:
-        if (rows and row.label not in rows) or not is_finished(Path(cfg.run_dir), cfg.steps):
-            continue
-        for step in curve_steps:
-            scored = _score_step(
-                records,
-                row.label,
-                seed,
-                cfg,
-                step,
-                names,
-                episodes,
-                eval_seed,
-                eval_fn or evaluate,
-                num_envs,
-                max_steps,
-            )
-            if scored is not None:
-                records = _save_record(records_path, records, scored)
-                render(records, out)
-    if not dry_run:
-        records = _save_record(records_path, records)
-        render(records, out)
+    for part in [] if dry_run else parts:
+        _score_curve(part, rows, curve_steps, episodes, eval_seed, eval_fn or evaluate,
+                     num_envs, max_steps, out)  # fmt: skip
+        part.records = _save_record(part.path, part.records)
+        render(part.records, out)
     if failures:
         raise TrainingError(
             f"{len(failures)} job(s) of the grid failed on every attempt (the records of the "
             "others are written; rerun the command to retry them):\n" + "\n".join(failures)
         )
-    return {} if dry_run else records.planned()
+    return {(p.experiment, p.task): {} if dry_run else p.records.planned() for p in parts}
+
+
+def _collect_jobs(
+    index: int,
+    part: _Part,
+    parts: Sequence[_Part],
+    jobs: dict[str, Job],
+    out: Path,
+    rows: Sequence[str] | None,
+    dry_run: bool,
+    episodes: int,
+    eval_seed: int,
+    num_envs: int,
+    max_steps: int | None,
+) -> None:
+    """Add to ``jobs`` (run directory -> job) what ``part``'s rows lack; print a dry run."""
+    others: list[ExperimentRecords] | None = None
+    for row, seed, cfg in part.plan:
+        run_dir = Path(cfg.run_dir)
+        key = (row.label, seed, run_identity(cfg), episodes, eval_seed, None)
+        record = part.records.find(key)
+        if record is None:
+            if others is None:  # read once, and only when a row lacks a record
+                others = _other_records(out, part.experiment, part.task)
+            record = _twin_record(others, row, cfg, key)
+            if record is not None and not dry_run:
+                part.records = _save_record(part.path, part.records, record)
+        have = {v.name for v in record.result.variants} if record is not None else set()
+        missing = [n for n in part.names if n not in have]
+        done = is_finished(run_dir, cfg.steps)
+        state = "measured" if not missing else "finished" if done else "train"
+        if rows and row.label not in rows:
+            state = "skipped: not in --rows"
+            missing = []
+        log.info("%s seed %d: %s (%s)", row.label, seed, run_dir, state)
+        if dry_run:
+            prefix = f"{part.experiment}/{part.task} " if len(parts) > 1 else ""
+            print(f"{prefix}{row.label:12s} seed {seed}: {run_dir} [{state}]")
+            continue
+        if not missing:
+            continue
+        kept = list(record.result.variants) if record is not None else []
+        job = jobs.setdefault(
+            str(run_dir), Job(cfg, seed, [], episodes, eval_seed, num_envs, max_steps)
+        )
+        job.rows.append(RowJob(row, key, missing, kept, part=index))
+
+
+def _score_curve(
+    part: _Part,
+    rows: Sequence[str] | None,
+    curve_steps: Sequence[int],
+    episodes: int,
+    eval_seed: int,
+    eval_fn: EvalFn,
+    num_envs: int,
+    max_steps: int | None,
+    out: Path,
+) -> None:
+    """Score the step curve's checkpoints of ``part``'s finished runs (here, in the driver)."""
+    for row, seed, cfg in part.plan:
+        if (rows and row.label not in rows) or not is_finished(Path(cfg.run_dir), cfg.steps):
+            continue
+        for step in curve_steps:
+            scored = _score_step(part.records, row.label, seed, cfg, step, part.names, episodes,
+                                 eval_seed, eval_fn, num_envs, max_steps)  # fmt: skip
+            if scored is not None:
+                part.records = _save_record(part.path, part.records, scored)
+                render(part.records, out)
 
 
 def _other_records(out: Path, experiment: str, task: str) -> list[ExperimentRecords]:

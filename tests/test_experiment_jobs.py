@@ -213,3 +213,22 @@ def test_a_grid_through_submitits_local_executor_equals_the_local_grid(tmp_path)
     assert local.returncode == 0, out
     got = _outcomes(tmp_path / "submitit" / f"regions_{PICK}.json")
     assert got == _outcomes(tmp_path / "local" / f"regions_{PICK}.json") and len(got) == 4
+
+
+def test_a_grid_of_experiments_trains_and_scores_a_shared_run_once(tmp_path):
+    from test_experiment import FakeEvaluator, FakeTrainer
+
+    from mmil.experiment_runner import run_grid
+
+    trainer, evaluator = FakeTrainer(), FakeEvaluator()
+    results = run_grid(
+        ["overall", "regions"], [PICK], preset="smoke", seeds=[0], episodes=4,
+        variants=["id"], runs_dir=tmp_path / "runs", out=tmp_path / "out",
+        train_fn=trainer, eval_fn=evaluator,
+    )  # fmt: skip
+    # overall: 5 rows, regions: 3, am+aug in both: 7 runs, each trained and scored once.
+    assert len(trainer.configs) == 7 and len(evaluator.calls) == 7
+    overall, regions = (results[(e, PICK)]["am+aug"][0] for e in ("overall", "regions"))
+    assert overall.variant("id").records == regions.variant("id").records
+    for experiment in ("overall", "regions"):
+        assert (tmp_path / "out" / f"{experiment}_{PICK}.md").is_file()
