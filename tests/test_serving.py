@@ -444,3 +444,16 @@ def test_a_chunk_slower_than_refill_at_steps_makes_the_robot_wait():
 def test_refill_at_beyond_ta_is_refused():
     with pytest.raises(ConfigError, match="refill_at must be in 0..4"):
         ChunkRunner(_TimedClient(0.0), refill_at=5)
+
+
+def test_a_request_with_one_bad_frame_leaves_the_episode_unchanged(served):
+    with PolicyClient(served.endpoint, check=False) as client:
+        client.reset(episode_seed=3)
+        good = _obs(client.contract, 5)
+        bad = _obs(client.contract)
+        bad["proprio"][0] = np.inf
+        with pytest.raises(ProtocolError, match="observations\\[1\\].proprio has 1 NaN"):
+            client.send_act([good, bad])
+        after = client.act(good).actions
+        client.reset(episode_seed=3)
+        assert np.array_equal(client.act(good).actions, after)  # the bad request left no frame
