@@ -62,6 +62,7 @@ NEUTRAL_VALUES: dict[str, Any] = {
     "aug_colour_p": 0.0,
     "vib_warmup": 0,
     "env": "",
+    "log_group": "",
 }
 
 

@@ -59,7 +59,7 @@ def test_flags_override_preset_values():
         ("--preset", "laptop", "unknown preset 'laptop'. Valid choices: smoke, cpu, paper"),
         ("--views", "head,wrist", "unknown view 'wrist'. Valid choices: head, in_hand"),
         ("--aug", "mixup", "unknown aug 'mixup'. Valid choices: none, fractal"),
-        ("--logger", "wandb", "unknown logger 'wandb'"),
+        ("--logger", "neptune", "unknown logger 'neptune'"),
         ("--precision", "fp16", "unknown precision 'fp16'. Valid choices: auto, fp32, bf16"),
     ],
 )
@@ -310,7 +310,7 @@ def test_the_flat_layout_is_the_one_before_the_nesting():
     flat = run.train.flat_dict()
     # Fields added since load at their neutral value (how that run was trained).
     added = {k for k in flat.keys() - legacy.keys() if flat[k] == NEUTRAL_VALUES.get(k, object())}
-    assert added == {"aug_colour_p", "vib_warmup", "env"}
+    assert added == {"aug_colour_p", "vib_warmup", "env", "log_group"}
     assert {k: v for k, v in flat.items() if k not in added} == legacy
 
 
