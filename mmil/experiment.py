@@ -6,6 +6,9 @@ Usage::
     python -m mmil.experiment viewpoints --task place_banana_on_plate
     python -m mmil.experiment regions    --task pick_bottle_from_shelf [--episodes 30] [--dry-run]
     python -m mmil.experiment regions    --task pick_bottle_from_shelf --render
+    python -m mmil.experiment overall,viewpoints,regions \
+        --task pick_bottle_from_shelf,place_banana_on_plate --seeds 0,1,2,3 \
+        --launcher ray --job-threads 4      # the whole grid as one set of jobs
 
 Rows per experiment (the paper's tables):
 
@@ -51,10 +54,11 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from mmil.errors import ConfigError, run_cli
+from mmil.errors import ConfigError, check_choice, run_cli
 from mmil.evaluation.comparison import comparison_table
 from mmil.evaluation.scoring import resolve_variants
 from mmil.evaluation.trial_seeds import TRIAL_SETS
+from mmil.experiment_jobs import LAUNCHERS, LaunchOptions
 from mmil.experiment_plan import (  # noqa: F401  (the names users import from here)
     EXPERIMENTS,
     ROWS,
@@ -63,14 +67,14 @@ from mmil.experiment_plan import (  # noqa: F401  (the names users import from h
     is_finished,
     plan_runs,
 )
-from mmil.experiment_runner import render_experiment, run_experiment  # noqa: F401
+from mmil.experiment_runner import render_experiment, run_experiment, run_grid  # noqa: F401
 from mmil.flags import add_dataclass_flags, collect_overrides
 from mmil.run_config import TrainConfig
 
 log = logging.getLogger(__name__)
 
 #: Training fields with a flag of their own (the others through ``--set``).
-_TRAINING_FLAGS: tuple[str, ...] = ("steps", "device", "env")
+_TRAINING_FLAGS: tuple[str, ...] = ("steps", "device", "env", "logger")
 
 
 def _parse_seeds(text: str, flag: str = "--seeds") -> list[int]:
@@ -111,7 +115,11 @@ def build_parser() -> argparse.ArgumentParser:
         prog="python -m mmil.experiment",
         description="Run one of the paper's experiments (or the recipes grid, also on another simulator with --env): train (reusing finished runs), evaluate with identical trial seeds, compare with the paper.",
     )
-    parser.add_argument("experiment", choices=EXPERIMENTS)
+    parser.add_argument(
+        "experiment",
+        help=f"one of {', '.join(EXPERIMENTS)}, or several comma-separated: one grid, a run "
+        "that several experiments share trained and scored once",
+    )
     parser.add_argument(
         "--task",
         required=True,
@@ -176,6 +184,40 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="only redraw the .md table and the .png chart from the .json records in --out",
     )
+    grid = parser.add_argument_group(
+        "where the runs train (mmil.experiment_jobs): one job per run, records written as they land"
+    )
+    grid.add_argument(
+        "--launcher",
+        choices=LAUNCHERS,
+        default="local",
+        help="local (one after another in this process), ray (one task per run on a Ray "
+        "cluster) or submitit (one Slurm job per run)",
+    )
+    grid.add_argument(
+        "--job-threads",
+        type=int,
+        default=0,
+        help="CPUs (torch threads) reserved per job; required by ray and submitit (default 0: "
+        "torch's own count, local only)",
+    )
+    grid.add_argument("--job-gpus", type=int, default=0, help="GPUs per job (ray, submitit)")
+    grid.add_argument(
+        "--ray-address",
+        default="auto",
+        help="the Ray cluster (default auto: RAY_ADDRESS, or one started here by ray start --head)",
+    )
+    grid.add_argument(
+        "--submitit-folder", default="runs/submitit", help="submitit's job files and logs"
+    )
+    grid.add_argument(
+        "--submitit-cluster",
+        default=None,
+        help="submitit's cluster: default Slurm where available; local runs local processes",
+    )
+    grid.add_argument(
+        "--timeout-min", type=int, default=24 * 60, help="submitit time limit per job (minutes)"
+    )
     # The flags that name a training field take its type and docs.
     add_dataclass_flags(
         parser,
@@ -210,17 +252,25 @@ def main(argv: Sequence[str] | None = None, train_fn: Callable[[Any], Path] | No
             args.eval_seed = chosen
         if args.out is None:
             args.out = "results/dev" if args.trials == "dev" else "results"
+        experiments = [e.strip() for e in args.experiment.split(",") if e.strip()]
+        tasks = [t.strip() for t in args.task.split(",") if t.strip()]
+        for name in experiments:
+            check_choice("experiment", name, EXPERIMENTS)
+        if not experiments or not tasks:
+            raise ConfigError("give at least one experiment and one --task")
         if args.render:
-            paths = render_experiment(args.experiment, args.task, Path(args.out))
-            print(Path(paths["markdown"]).read_text())
+            for experiment in experiments:
+                for task in tasks:
+                    paths = render_experiment(experiment, task, Path(args.out))
+                    print(Path(paths["markdown"]).read_text())
             return 0
         overrides = _parse_set(args.set)
         overrides.update(collect_overrides(args, {name: name for name in _TRAINING_FLAGS}))
         seeds = _parse_seeds(args.seeds)
         variants = [v for v in args.variants.split(",") if v]
-        results = run_experiment(
-            args.experiment,
-            args.task,
+        results = run_grid(
+            experiments,
+            tasks,
             preset=args.preset,
             seeds=seeds,
             episodes=args.episodes,
@@ -235,11 +285,21 @@ def main(argv: Sequence[str] | None = None, train_fn: Callable[[Any], Path] | No
             max_steps=args.max_steps,
             rows=[r for r in args.rows.split(",") if r] or None,
             curve_steps=_parse_seeds(args.curve_steps, "--curve-steps"),
+            launch_options=LaunchOptions(
+                launcher=args.launcher,
+                threads=args.job_threads,
+                gpus=args.job_gpus,
+                ray_address=args.ray_address,
+                submitit_folder=args.submitit_folder,
+                submitit_cluster=args.submitit_cluster,
+                timeout_min=args.timeout_min,
+            ),
         )
         if not args.dry_run:
-            names = resolve_variants(args.task, variants or None, overrides.get("env", ""))
-            print(comparison_table(args.experiment, args.task, names, results))
-            print(f"records, table and chart in {args.out}")
+            for (experiment, task), planned in results.items():
+                names = resolve_variants(task, variants or None, overrides.get("env", ""))
+                print(comparison_table(experiment, task, names, planned))
+            print(f"records, tables and charts in {args.out}")
         return 0
 
     return run_cli(body, "finished runs are kept; rerun the same command to continue")

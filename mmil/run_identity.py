@@ -40,6 +40,7 @@ RESUMABLE_FIELDS: tuple[str, ...] = (
     "num_workers",
     "run_dir",
     "logger",
+    "log_group",
     "progress",
 )
 #: Resumable fields that still change what is learned, so they stay in a run's identity: the
@@ -61,6 +62,7 @@ NEUTRAL_VALUES: dict[str, Any] = {
     "aug_colour_p": 0.0,
     "vib_warmup": 0,
     "env": "",
+    "log_group": "",
 }
 
 
