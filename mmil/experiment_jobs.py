@@ -27,6 +27,7 @@ exits non-zero. The worker's torch threads are ``--job-threads``.
 from __future__ import annotations
 
 import logging
+import os
 import re
 import time
 from collections.abc import Callable, Sequence
@@ -84,6 +85,8 @@ class Job:
     num_envs: int = 1
     max_steps: int | None = None
     threads: int = 0
+    #: The driver's working folder: relative paths (runs, datasets) mean the same in a worker.
+    cwd: str = ""
 
     @property
     def run_dir(self) -> Path:
@@ -236,6 +239,8 @@ def job_entry(job: Job, attempt: int = 1) -> list[RunRecord]:
     ``RUN_DIR/logs/job-<attempt>.log`` (the report of a failure shows its tail)."""
     import torch
 
+    if job.cwd:
+        os.chdir(job.cwd)
     if job.threads > 0:
         torch.set_num_threads(job.threads)
     path = job_log(job, attempt)
@@ -340,9 +345,31 @@ def launch(
         return _launch_local(jobs, on_result)
     if not real:
         raise ConfigError(f"launcher {options.launcher!r} runs the real trainer and evaluation")
+    cwd = os.getcwd()
+    jobs = [replace(job, cwd=cwd) for job in jobs]
+    prepare_datasets(jobs)
     if options.launcher == "ray":
         return _launch_ray(jobs, options, on_result)
     return _launch_submitit(jobs, options, on_result)
+
+
+def prepare_datasets(jobs: Sequence[Job]) -> None:
+    """Collect here, before any job starts, the default datasets that the jobs to train lack.
+
+    Jobs running at once would otherwise race to collect the same dataset (one of them refused
+    by its lock), and which run's seed collected it would depend on which job started first; here
+    it is the first job in the plan's order, as when the grid runs one job after another.
+    """
+    from mmil.trainers.pipeline import prepare_demos
+
+    seen: set[Path] = set()
+    for job in jobs:
+        if is_finished(job.run_dir, job.cfg.steps) or layout.list_checkpoints(job.run_dir):
+            continue  # trained or resuming: its dataset is there already
+        directory = job.cfg.resolved_dataset_dir().resolve()
+        if directory not in seen:
+            seen.add(directory)
+            prepare_demos(job.cfg)
 
 
 def _launch_local(jobs: Sequence[Job], on_result: Callable) -> list[str]:

@@ -24,6 +24,7 @@ from mmil.evaluation.comparison import ExperimentRecords, RunRecord
 from mmil.evaluation.results import EpisodeRecord, EvalResult, VariantResult
 from mmil.experiment_jobs import Job, LaunchOptions, launch
 from mmil.experiment_runner import run_experiment
+from mmil.run_dir import checkpoint_name
 
 PICK = "pick_bottle_from_shelf"
 
@@ -106,6 +107,26 @@ def test_cluster_launchers_reserve_cpus_per_job(launcher):
         LaunchOptions(launcher)
     with pytest.raises(ConfigError, match="Valid choices: local, ray, submitit"):
         LaunchOptions("kubernetes", threads=1)
+
+
+def test_the_driver_collects_each_missing_dataset_once_with_the_plans_first_run(
+    tmp_path, monkeypatch
+):
+    from mmil.trainers import pipeline
+
+    from mmil.experiment_plan import plan_runs
+
+    collected = []
+    monkeypatch.setattr(pipeline, "prepare_demos", lambda cfg: collected.append(cfg.seed))
+    plan = plan_runs("regions", PICK, "smoke", [1, 0], tmp_path / "runs", {})
+    jobs = [Job(cfg, seed, [], 1, 0) for _, seed, cfg in plan]
+    finished = jobs[0].run_dir / "checkpoints"
+    finished.mkdir(parents=True)
+    (finished / checkpoint_name(jobs[0].cfg.steps)).write_bytes(b"final")
+    experiment_jobs.prepare_datasets(jobs)
+    # One dataset for all six runs; the first run of the plan is trained already, so the next
+    # one (seed 0 of the first row) collects it, as it would when the grid runs in order.
+    assert collected == [0]
 
 
 def test_cluster_launchers_run_only_the_real_trainer():
@@ -193,6 +214,7 @@ def test_a_grid_on_a_loopback_ray_cluster_resumes_and_equals_the_local_grid(tmp_
     for run in ExperimentRecords.load(records).runs:
         jobs = (runs[run.run] / "logs" / "job-1.log").read_text().count(", attempt 1")
         assert jobs == 1 if (run.row, run.seed) in landed else 1 <= jobs <= 2
+        assert not (runs[run.run] / "logs" / "job-2.log").exists()  # no job had to be retried
     # The two workers ran two jobs at once.
     windows = sorted(_job_window(p) for p in runs.values())
     assert any(b[0] < a[1] for a, b in zip(windows, windows[1:]))
