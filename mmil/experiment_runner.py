@@ -40,69 +40,14 @@ from mmil.run_identity import run_identity
 log = logging.getLogger(__name__)
 
 
-def run_experiment(
-    experiment: str,
-    task: str,
-    *,
-    preset: str = "cpu",
-    seeds: Sequence[int] = (0,),
-    episodes: int = 30,
-    variants: Sequence[str] | None = None,
-    eval_seed: int = 0,
-    num_envs: int = 1,
-    runs_dir: Path = Path("runs/experiments"),
-    out: Path | None = None,
-    overrides: dict[str, Any] | None = None,
-    train_fn: TrainFn | None = None,
-    eval_fn: EvalFn | None = None,
-    dry_run: bool = False,
-    max_steps: int | None = None,
-    rows: Sequence[str] | None = None,
-    curve_steps: Sequence[int] = (),
-    launch_options: LaunchOptions | None = None,
-) -> dict[str, dict[int, EvalResult]]:
-    """Train what is missing, evaluate what has no record yet, write the records and the table.
-
-    A (row, seed) whose record with this protocol (``episodes``, ``eval_seed``) is in
-    ``out/<experiment>_<task>.json`` is neither trained nor evaluated again, even when its run
-    directory is gone; a finished run directory is evaluated without training; a run's own
-    ``eval/results.json`` with this protocol (the trainer's final evaluation) is reused. The
-    records, the Markdown table and the chart are rewritten after every run, so an interrupted
-    grid keeps what it measured. ``rows`` (labels) limits what is trained and evaluated now; the
-    table still shows every row that has records. ``curve_steps`` also scores each run's
-    checkpoints of those steps on the same trials (the step curve); the runs then keep all their
-    checkpoints (``keep_checkpoints`` does not change what is learned, so not the run's name).
-    ``launch_options`` says where the runs train and are scored (:mod:`mmil.experiment_jobs`:
-    here, one after another, by default; on Ray or submitit); the step curve is scored here.
-    :func:`run_grid` runs several experiments and tasks as one grid.
-
-    Raises:
-        TrainingError: some runs failed on every attempt (after the others' records are
-            written).
+def run_experiment(experiment: str, task: str, **options: Any) -> dict[str, dict[int, EvalResult]]:
+    """One experiment on one task: :func:`run_grid` of one (experiment, task), which documents
+    ``options`` (``preset``, ``seeds``, ``episodes``, ``variants``, ``eval_seed``, ...).
 
     Returns:
         row label -> training seed -> :class:`EvalResult` (empty for a dry run).
     """
-    return run_grid(
-        [experiment],
-        [task],
-        preset=preset,
-        seeds=seeds,
-        episodes=episodes,
-        variants=variants,
-        eval_seed=eval_seed,
-        num_envs=num_envs,
-        runs_dir=runs_dir,
-        out=out,
-        overrides=overrides,
-        train_fn=train_fn,
-        eval_fn=eval_fn,
-        dry_run=dry_run,
-        max_steps=max_steps,
-        rows=rows,
-        curve_steps=curve_steps,
-        launch_options=launch_options,
-    )[(experiment, task)]
+    return run_grid([experiment], [task], **options)[(experiment, task)]
 
 
 @dataclass
@@ -138,13 +83,32 @@ def run_grid(
     curve_steps: Sequence[int] = (),
     launch_options: LaunchOptions | None = None,
 ) -> dict[tuple[str, str], dict[str, dict[int, EvalResult]]]:
-    """:func:`run_experiment` for every experiment x task at once, as one set of jobs: a run
-    that rows of several experiments share (the ``am+aug`` of ``overall``, ``regions`` and
-    ``viewpoints``) is one job, trained once and scored once per test-time masks, and every
-    job can run at the same time on a cluster. Each experiment keeps its own records file.
+    """Train what is missing, evaluate what has no record yet, write the records and the tables
+    of every experiment x task, as one set of jobs.
+
+    A (row, seed) whose record with this protocol (``episodes``, ``eval_seed``) is in
+    ``out/<experiment>_<task>.json`` is neither trained nor evaluated again, even when its run
+    directory is gone; a finished run directory is evaluated without training; a run's own
+    ``eval/results.json`` with this protocol (the trainer's final evaluation) is reused. The
+    records, the Markdown table and the chart are rewritten as each run lands, so an
+    interrupted grid keeps what it measured. ``rows`` (labels) limits what is trained and
+    evaluated now; the tables still show every row that has records. ``curve_steps`` also scores
+    each run's checkpoints of those steps on the same trials (the step curve, scored here); the
+    runs then keep all their checkpoints (``keep_checkpoints`` does not change what is learned,
+    so not the run's name). ``launch_options`` says where the runs train and are scored
+    (:mod:`mmil.experiment_jobs`: here, one after another, by default; on Ray or submitit).
+
+    A run that rows of several experiments share (the ``am+aug`` of ``overall``, ``regions``
+    and ``viewpoints``) is one job, trained once and scored once per test-time masks; each
+    experiment keeps its own records file.
+
+    Raises:
+        TrainingError: some runs failed on every attempt (after the others' records are
+            written).
 
     Returns:
-        (experiment, task) -> row label -> training seed -> :class:`EvalResult`.
+        (experiment, task) -> row label -> training seed -> :class:`EvalResult` (empty for a
+        dry run).
     """
     if not seeds:
         raise ConfigError("seeds must name at least one training seed, e.g. --seeds 0,1,2")
