@@ -28,7 +28,7 @@ import mmil  # noqa: F401
 
 import argparse
 import os
-import socket
+import re
 import statistics
 import subprocess
 import sys
@@ -45,12 +45,6 @@ from mmil.policies import DiffusionPolicy, PolicyConfig, save_policy
 from mmil.serving.client import PolicyClient
 from mmil.serving.server import PolicyServer
 from mmil.serving.wire import PROTOCOL_VERSION
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _rss_mb(pid: int) -> float:
@@ -117,7 +111,6 @@ def main() -> None:
         del local
 
         # 2. and 3. Over loopback, the server in its own process.
-        port = _free_port()
         env = {**os.environ, "OMP_NUM_THREADS": str(args.threads)}
         server = subprocess.Popen(
             [
@@ -127,7 +120,7 @@ def main() -> None:
                 "--checkpoint",
                 checkpoint,
                 "--port",
-                str(port),
+                "0",  # any free port: the server prints the one it bound
                 "--threads",
                 str(args.threads),
             ],
@@ -138,9 +131,10 @@ def main() -> None:
         )
         try:
             line = server.stdout.readline()
-            if "serving" not in line:
+            found = re.search(r" on (tcp://\S+):", line)
+            if found is None:
                 raise SystemExit(f"the server did not start: {line}{server.stdout.read()}")
-            endpoint = f"tcp://127.0.0.1:{port}"
+            endpoint = found.group(1)
             with PolicyClient(endpoint, timeout_s=60) as client:
                 client.reset(episode_seed=0)
                 client.act(obs)

@@ -25,18 +25,12 @@ import mmil  # noqa: F401  (MUJOCO_GL before mujoco)
 import argparse
 import dataclasses
 import json
-import socket
+import re
 import statistics
 import subprocess
 import sys
 import tempfile
 from pathlib import Path
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def main() -> int:
@@ -68,16 +62,19 @@ def main() -> int:
     server = None
     endpoint = args.endpoint
     if args.server is not None:
-        port = _free_port()
-        endpoint = f"tcp://127.0.0.1:{port}"
         command = [sys.executable, "-m", "mmil.serve", "--checkpoint", args.server]
         server = subprocess.Popen(
-            [*command, "--port", str(port), "--threads", "1"],
+            [*command, "--port", "0", "--threads", "1"],  # any free port, printed when bound
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
             text=True,
         )
-        print(server.stdout.readline().strip())
+        line = server.stdout.readline()
+        print(line.strip())
+        found = re.search(r" on (tcp://\S+):", line)
+        if found is None:
+            raise SystemExit(f"the server did not start: {line}{server.stdout.read()}")
+        endpoint = found.group(1)
     try:
         client = PolicyClient(endpoint, token=args.token, timeout_s=120)
         contract = client.contract

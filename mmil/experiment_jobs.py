@@ -143,7 +143,8 @@ def row_result(
     found in the run's own evaluation with this protocol, or scored now."""
     row, cfg = part.row, job.cfg
     scored = {} if scored is None else scored
-    template, done = scored.get((row.input_masks, row.input_tracker), (None, {}))
+    key = (row.input_masks, row.input_tracker)
+    done = scored[key][1] if key in scored else {}
     need = [n for n in part.missing if n not in done]
     if need:
         # The trainer's own evaluation used the run's own masks; a row of other test-time
@@ -170,10 +171,8 @@ def row_result(
                 **masks,
             )
             measured += [v for v in res.variants if v.name in todo]
-        template = res
-        done = {**done, **{v.name: v for v in measured}}
-        scored[(row.input_masks, row.input_tracker)] = (template, done)
-    assert template is not None  # part.missing is never empty
+        scored[key] = (res, {**done, **{v.name: v for v in measured}})
+    template, done = scored[key]  # a row job always lacks a variant, so it scored or found one
     variants = part.kept + [done[n] for n in part.missing]
     return replace(template, variants=variants, method=row.label)
 

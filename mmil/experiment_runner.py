@@ -115,13 +115,13 @@ def run_grid(
     if not experiments or not tasks:
         raise ConfigError("a grid needs at least one experiment and one task")
     out = Path(out) if out is not None else Path(runs_dir)
-    parts = []
     for experiment in experiments:
         check_choice("experiment", experiment, EXPERIMENTS)
-        for label in rows or ():
-            # --rows names rows of at least one of the grid's experiments.
-            if not any(label in [r.label for r in ROWS[e]] for e in experiments):
-                check_choice("row", label, [row.label for row in ROWS[experiment]])
+    labels = list(dict.fromkeys(row.label for e in experiments for row in ROWS[e]))
+    for label in rows or ():  # a row of at least one of the grid's experiments
+        check_choice("row", label, labels)
+    parts = []
+    for experiment in experiments:
         for task in tasks:
             names = resolve_variants(task, variants, (overrides or {}).get("env", ""))
             plan = plan_runs(experiment, task, preset, seeds, Path(runs_dir), dict(overrides or {}))

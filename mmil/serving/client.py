@@ -290,9 +290,8 @@ class ChunkRunner:
         self._requested_at = self.t
         self._future = self._executor.submit(self.client.send_act, frames)
 
-    def _install(self) -> None:
-        assert self._future is not None
-        chunk = self._future.result()
+    def _install(self, future: Future[Chunk]) -> None:
+        chunk = future.result()
         self._future = None
         stale = self.t - self._requested_at
         self._queue = collections.deque(chunk.actions[stale : self.n_action_steps])
@@ -304,14 +303,14 @@ class ChunkRunner:
         """The action for this control step, given its observation."""
         self.client.observe(observation)
         if self._future is not None and self._future.done():
-            self._install()
+            self._install(self._future)
         if self._future is None and len(self._queue) <= self.refill_at:
             self._submit()
         while not self._queue:
             if self._future is None:  # a chunk that arrived entirely stale
                 self._submit()
             start = time.perf_counter()
-            self._install()
+            self._install(self._future)
             if self.t > 0:
                 self.stats.waits += 1
                 self.stats.wait_s += time.perf_counter() - start

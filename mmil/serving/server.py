@@ -37,7 +37,7 @@ from mmil.evaluation.loading import LoadedCheckpoint
 from mmil.policies.config import ROLLOUT_SAMPLERS
 from mmil.precision import resolve_inference_precision
 
-from .contract import PolicyContract, check_observation
+from .contract import PolicyContract
 from .session import Session
 from .wire import PROTOCOL_VERSION, decode, encode, error_reply
 
@@ -294,11 +294,9 @@ class PolicyServer:
                 field="observations",
                 expected=self.contract.expected_observation(),
             )
-        # Every frame is checked before any enters the episode: a bad request changes nothing.
-        for i, obs in enumerate(frames):
-            check_observation(obs, self.contract, f"observations[{i}]")
-        for i, obs in enumerate(frames):
-            session.observe(obs, f"observations[{i}]")
+        session.check(frames)  # every frame before any enters the episode
+        for obs in frames:
+            session.observe(obs)
         return session
 
     def _plan(self, sessions: list[Session]) -> list[np.ndarray]:

@@ -42,6 +42,11 @@ def observation_tensordict(obs: dict[str, Any]) -> TensorDict:
     return TensorDict(values, batch_size=[])
 
 
+def _wire_keys(obs: dict[str, Any]) -> set[tuple[str, str]]:
+    """The (camera, key) pairs of a checked wire observation, e.g. ("head", "robot_mask")."""
+    return {(cam, key) for cam, entry in obs["cameras"].items() for key in entry}
+
+
 class Session:
     """A client's episode state (see the module docstring).
 
@@ -73,6 +78,7 @@ class Session:
         self.generator.manual_seed(episode_noise_seed(seed, key))
         self.history: TensorDict | None = None
         self.pipeline: Compose | None = None
+        self._keys: set[tuple[str, str]] | None = None  # the episode's (camera, key) pairs
         self.frames = 0
         self.chunks = 0
         self.last_used = time.monotonic()
@@ -85,23 +91,33 @@ class Session:
         transforms.append(centre_crop(self.crop, cams))
         return Compose(*transforms)
 
-    def observe(self, obs: Any, field: str) -> None:
-        """Check one wire observation, run it through the pipeline, append it to the history."""
-        check_observation(obs, self.contract, field)
+    def check(self, frames: list[Any]) -> None:
+        """Raise :class:`ProtocolError` naming the first of ``frames`` (one request's, oldest
+        first) that breaks the contract or carries other optional masks than the episode's first
+        frame, before any of them enters the episode (a bad request changes nothing)."""
+        keys = self._keys
+        for i, obs in enumerate(frames):
+            field = f"observations[{i}]"
+            check_observation(obs, self.contract, field)
+            have = _wire_keys(obs)
+            keys = have if keys is None else keys
+            if have != keys:
+                raise ProtocolError(
+                    f"{field} has the camera keys {sorted(have - keys)} more and "
+                    f"{sorted(keys - have)} fewer than the episode's first observation: every "
+                    "observation of an episode carries the same optional masks",
+                    field=field,
+                )
+
+    def observe(self, obs: Any) -> None:
+        """Run one observation that :meth:`check` passed through the pipeline and append it to
+        the history."""
         td = observation_tensordict(obs)
         if self.pipeline is None:
             self.pipeline = self._build_pipeline(td)
-            self._keys = set(td.keys(True, True))
+            self._keys = _wire_keys(obs)
             td = self.pipeline._reset(td.empty(), td)
         else:
-            keys = set(td.keys(True, True))
-            if keys != self._keys:
-                raise ProtocolError(
-                    f"{field} has keys {sorted(map(str, keys - self._keys))} more and "
-                    f"{sorted(map(str, self._keys - keys))} fewer than the episode's first "
-                    "observation: every observation of an episode carries the same optional masks",
-                    field=field,
-                )
             td = self.pipeline._call(td)
         td = td.select(*observation_keys(self.contract.cameras))
         if self.history is None:
