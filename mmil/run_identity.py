@@ -64,6 +64,28 @@ NEUTRAL_VALUES: dict[str, Any] = {
     "env": "",
     "log_group": "",
 }
+#: :data:`NEUTRAL_VALUES` of the policy config: policy fields added after runs were written.
+POLICY_NEUTRAL_VALUES: dict[str, Any] = {
+    "head": "diffusion",
+}
+
+
+def _without_neutral_policy(policy: dict[str, Any] | None) -> dict[str, Any] | None:
+    """``policy`` without the fields at their :data:`POLICY_NEUTRAL_VALUES`.
+
+    Examples:
+        >>> _without_neutral_policy({"head": "diffusion", "horizon": 16})
+        {'horizon': 16}
+        >>> _without_neutral_policy({"head": "flow"})
+        {'head': 'flow'}
+    """
+    if policy is None:
+        return None
+    return {
+        k: v
+        for k, v in policy.items()
+        if not (k in POLICY_NEUTRAL_VALUES and v == POLICY_NEUTRAL_VALUES[k])
+    }
 
 
 def identity_fields(train: dict[str, Any], *, resume: bool) -> dict[str, Any]:
@@ -95,7 +117,7 @@ def config_identity(run_dict: dict[str, Any]) -> dict[str, Any]:
     (:func:`identity_fields` with ``resume=True``)."""
     data = upgrade_run_dict(run_dict)
     policy = data.pop("policy", None)
-    return {**identity_fields(data, resume=True), "policy": policy}
+    return {**identity_fields(data, resume=True), "policy": _without_neutral_policy(policy)}
 
 
 def run_identity(config: Any) -> str:
@@ -108,10 +130,12 @@ def run_identity(config: Any) -> str:
     policy = PolicyConfig.preset(
         config.preset_name, **task_policy_defaults(config.task, config.preset_name)
     )
-    fields["policy_preset"] = preset = policy.to_dict()
-    chosen = config.policy.to_dict()
+    fields["policy_preset"] = preset = _without_neutral_policy(policy.to_dict())
+    chosen = _without_neutral_policy(config.policy.to_dict())
     changed = {
-        k: v for k, v in chosen.items() if k not in POLICY_FIELDS_FROM_TRAINING and v != preset[k]
+        k: v
+        for k, v in chosen.items()
+        if k not in POLICY_FIELDS_FROM_TRAINING and v != preset.get(k, POLICY_NEUTRAL_VALUES.get(k))
     }
     if changed:
         fields["policy"] = changed

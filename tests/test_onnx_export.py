@@ -143,3 +143,19 @@ def test_the_cli_exports_a_policy_file_and_refuses_a_used_folder(tmp_path, capsy
     assert meta["notes"]["task"] == PICK and meta["notes"]["policy_input"] == [24, 32]
     assert main(["onnx", str(path), "--out", str(tmp_path / "out")]) == 2
     assert "--out" in capsys.readouterr().err
+
+
+def test_a_flow_head_exports_and_its_euler_loop_matches_torch(tmp_path):
+    torch.manual_seed(2)
+    extra = {"task": PICK, "image_size": [28, 36], "aug": "fractal"}
+    cfg = PolicyConfig.preset(
+        "smoke", head="flow", sampler="euler", proprio_dim=9, num_inference_steps=3, extra=extra
+    )
+    policy = DiffusionPolicy(cfg)
+    folder = export_onnx(policy, tmp_path / "flow")
+    meta = json.loads((folder / "policy.json").read_text())
+    assert meta["sampler"] == "euler" and meta["timesteps"] == pytest.approx([0, 1 / 3, 2 / 3])
+    inputs = example_inputs(policy, batch=2, seed=3)
+    noise = torch.randn(2, cfg.horizon, cfg.action_dim)
+    got = OnnxPolicy(folder).predict_action_chunk(*_numpy_inputs(policy, inputs), noise.numpy())
+    np.testing.assert_allclose(got, _torch_chunk(policy.eval(), inputs, noise), atol=1e-4)

@@ -165,7 +165,9 @@ def test_ddpm_sampler_gives_the_same_shape():
     obs = random_batch(cfg, 2, with_action=False)
     chunk = policy.predict_action_chunk(obs, torch.Generator().manual_seed(0), sampler="ddpm")
     assert chunk.shape == (2, cfg.horizon, 7)
-    with pytest.raises(ConfigError, match="unknown sampler 'euler'"):
+    with pytest.raises(ConfigError, match="unknown sampler 'heun'"):
+        policy.predict_action_chunk(obs, sampler="heun")
+    with pytest.raises(ConfigError, match="sampler 'euler' does not fit the diffusion head"):
         policy.predict_action_chunk(obs, sampler="euler")
 
 
@@ -335,5 +337,7 @@ def test_dpm_sampler_is_deterministic_and_differs_from_ddim():
     ddim = policy.predict_action_chunk(obs, torch.Generator().manual_seed(1), sampler="ddim")
     assert torch.equal(a, b) and torch.isfinite(a).all()
     assert not torch.equal(a, ddim)
-    with pytest.raises(ConfigError, match="unknown sampler 'heun'. Valid choices: ddim, dpm, ddpm"):
+    with pytest.raises(
+        ConfigError, match="unknown sampler .heun.. Valid choices: ddim, dpm, ddpm, euler"
+    ):
         PolicyConfig.preset("smoke", sampler="heun")

@@ -1,6 +1,7 @@
 """Networks of mmil: the multi-view diffusion policy with spatial attention and VIB variants.
 
-Plain ``nn.Module`` cores (encoders, attention, VIB, UNet1D, scheduler, normalizer, policy),
+Plain ``nn.Module`` cores (encoders, attention, VIB, UNet1D, scheduler or flow matching,
+normalizer, policy),
 wrapped at the edge for TorchRL: :class:`DiffusionLoss` (a ``LossModule``) and
 :class:`ChunkedActor` (a collector policy).
 
@@ -13,8 +14,9 @@ Examples:
 from mmil.policies.actor import ChunkedActor
 from mmil.policies.attention import SpatialAttention
 from mmil.policies.batch import random_batch
-from mmil.policies.config import METHODS, PRESETS, PolicyConfig
+from mmil.policies.config import HEADS, METHODS, PRESETS, PolicyConfig
 from mmil.policies.encoders import SmallCNN, SpatialSoftmax, ViewEncoder, resnet18_gn_trunk
+from mmil.policies.flow import FlowMatching
 from mmil.policies.loss import DiffusionLoss
 from mmil.policies.normalizer import Normalizer
 from mmil.policies.policy import DiffusionPolicy, Encoded
@@ -24,6 +26,7 @@ from mmil.policies.unet import ConditionalUnet1D
 from mmil.policies.vib import VariationalBottleneck
 
 __all__ = [
+    "HEADS",
     "METHODS",
     "PRESETS",
     "ChunkedActor",
@@ -31,6 +34,7 @@ __all__ = [
     "DiffusionLoss",
     "DiffusionPolicy",
     "Encoded",
+    "FlowMatching",
     "NoiseScheduler",
     "Normalizer",
     "PolicyConfig",

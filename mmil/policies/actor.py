@@ -76,7 +76,7 @@ class ChunkedActor(TensorDictModuleBase):
         n_action_steps: actions executed per chunk (default ``config.n_action_steps``).
         num_inference_steps: denoising steps per chunk (default ``config.num_inference_steps``).
         write_attention: also write the attention maps (``am`` policies only).
-        sampler: ``ddim`` or ``dpm`` (default ``config.sampler``; see
+        sampler: ``ddim`` or ``dpm`` (``euler`` for the flow head; default ``config.sampler``; see
             :meth:`DiffusionPolicy.sample`).
         noise: ``episode`` or ``shared`` (see above).
         precision: ``auto``, ``fp32`` or ``bf16`` (:func:`mmil.precision.resolve_inference_precision`:
@@ -120,7 +120,7 @@ class ChunkedActor(TensorDictModuleBase):
         if not 1 <= ta <= max_ta:
             raise ConfigError(f"n_action_steps must be in 1..{max_ta}, got {ta}")
         steps = cfg.num_inference_steps if num_inference_steps is None else num_inference_steps
-        policy.scheduler.ddim_timesteps(steps)  # the scheduler's range check, before any rollout
+        policy.check_inference(self.sampler, steps)  # sampler and steps, before any rollout
         if write_attention and not cfg.attention_views:
             raise ConfigError(
                 f"write_attention needs an attention method (am), got method {cfg.method!r}"

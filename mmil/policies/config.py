@@ -23,9 +23,16 @@ METHODS: tuple[str, ...] = ("original", "vib_h", "vib_f", "vib_hf", "am")
 ENCODERS: tuple[str, ...] = ("small_cnn", "resnet18_gn")
 POOLINGS: tuple[str, ...] = ("spatial_softmax", "avgpool")
 BETA_SCHEDULES: tuple[str, ...] = ("squaredcos_cap_v2", "linear")
-SAMPLERS: tuple[str, ...] = ("ddim", "dpm", "ddpm")
+#: Action heads: a diffusion (DDPM noise prediction) or a flow-matching velocity field.
+HEADS: tuple[str, ...] = ("diffusion", "flow")
+SAMPLERS: tuple[str, ...] = ("ddim", "dpm", "ddpm", "euler")
+#: The samplers of each head (euler integrates the flow head's velocity from noise to actions).
+HEAD_SAMPLERS: dict[str, tuple[str, ...]] = {
+    "diffusion": ("ddim", "dpm", "ddpm"),
+    "flow": ("euler",),
+}
 #: Samplers fit for rollouts (ddpm runs all training steps: a reference, not a controller).
-ROLLOUT_SAMPLERS: tuple[str, ...] = ("ddim", "dpm")
+ROLLOUT_SAMPLERS: tuple[str, ...] = ("ddim", "dpm", "euler")
 
 # Which cameras carry a VIB for each VIB method (o_h is the in-hand camera, o_f the head camera).
 _VIB_VIEWS: dict[str, tuple[str, ...]] = {
@@ -44,6 +51,23 @@ def vib_cameras(method: str) -> tuple[str, ...]:
         (('head',), ())
     """
     return _VIB_VIEWS.get(method, ())
+
+
+def check_sampler_fits_head(sampler: str, head: str) -> None:
+    """Raise ConfigError unless ``sampler`` is one of the samplers of ``head``.
+
+    Examples:
+        >>> check_sampler_fits_head("euler", "flow")
+        >>> check_sampler_fits_head("ddim", "flow")
+        Traceback (most recent call last):
+        ...
+        mmil.errors.ConfigError: sampler 'ddim' does not fit the flow head. Valid choices: euler
+    """
+    valid = HEAD_SAMPLERS[head]
+    if sampler not in valid:
+        raise ConfigError(
+            f"sampler {sampler!r} does not fit the {head} head. Valid choices: {', '.join(valid)}"
+        )
 
 
 _TUPLE_FIELDS = ("views", "image_shape", "down_dims", "cnn_channels", "cnn_strides")
@@ -107,13 +131,18 @@ class PolicyConfig:
     """GroupNorm groups in the UNet1D."""
     diffusion_step_embed_dim: int = 128
     """Size of the sinusoidal diffusion-step embedding."""
+    head: str = "diffusion"
+    """Action head: ``diffusion`` (the paper's: DDPM noise prediction, DDIM/DPM sampling) or
+    ``flow`` (flow matching on straight paths, :mod:`mmil.policies.flow`: the same UNet predicts a
+    velocity, integrated with ``num_inference_steps`` Euler steps; needs sampler euler)."""
     num_train_timesteps: int = 100
-    """DDPM steps in training."""
+    """DDPM steps in training (the flow head: the scale of its step embedding's input)."""
     num_inference_steps: int = 8
-    """Denoising steps at inference."""
+    """Denoising steps at inference (Euler steps for the flow head)."""
     sampler: str = "ddim"
     """Inference sampler: ddim (first order, the paper's) or dpm (DPM-Solver++(2M), second order
-    at the same cost per step); ddpm (all training steps) is for reference only."""
+    at the same cost per step); ddpm (all training steps) is for reference only; euler for the
+    flow head."""
     beta_schedule: str = "squaredcos_cap_v2"
     """One of :data:`BETA_SCHEDULES`."""
     clip_sample: bool = True
@@ -145,7 +174,9 @@ class PolicyConfig:
         check_choice("encoder", self.encoder, ENCODERS)
         check_choice("pooling", self.pooling, POOLINGS)
         check_choice("beta_schedule", self.beta_schedule, BETA_SCHEDULES)
+        check_choice("head", self.head, HEADS)
         check_choice("sampler", self.sampler, SAMPLERS)
+        check_sampler_fits_head(self.sampler, self.head)
         if self.views is not None:
             self._check_views(self.views)
         self._check_sizes()

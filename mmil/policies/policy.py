@@ -1,4 +1,5 @@
-"""The multi-view diffusion policy: per-camera encoders + FiLM UNet1D + DDPM/DDIM.
+"""The multi-view diffusion policy: per-camera encoders + FiLM UNet1D + DDPM/DDIM (or a
+flow-matching head on the same UNet, ``PolicyConfig.head``).
 
 Batch contract (docs/ARCHITECTURE.md), batch size [B]::
 
@@ -20,8 +21,9 @@ from torch.nn import functional as F
 
 from mmil.errors import ConfigError, PolicyInputError
 from mmil.keys import ACTION, PROPRIO, rgb_key
-from mmil.policies.config import SAMPLERS, PolicyConfig
+from mmil.policies.config import SAMPLERS, PolicyConfig, check_sampler_fits_head
 from mmil.policies.encoders import ViewEncoder
+from mmil.policies.flow import FlowMatching
 from mmil.policies.normalizer import Normalizer
 from mmil.policies.scheduler import NoiseScheduler, randn
 from mmil.policies.unet import ConditionalUnet1D
@@ -100,6 +102,9 @@ class DiffusionPolicy(nn.Module):
             config.clip_sample,
             config.clip_sample_range,
         )
+        self.flow = FlowMatching(
+            config.num_train_timesteps, config.clip_sample, config.clip_sample_range
+        )
         self.last_attention: dict[str, Tensor] = {}
 
     @property
@@ -176,6 +181,8 @@ class DiffusionPolicy(nn.Module):
     ) -> TensorDict:
         """Epsilon MSE over the horizon + kl_weight * vib_beta * KL (``kl_weight`` < 1 while the
         trainer anneals the KL in, ``TrainConfig.vib_warmup``; ``"loss_kl"`` is the unweighted KL).
+        The flow head regresses the straight path's velocity instead of the noise
+        (``"loss_diffusion"`` is then that MSE).
 
         Returns:
             TensorDict (batch size []) with ``"loss"``, ``"loss_diffusion"``, ``"loss_kl"``.
@@ -190,15 +197,23 @@ class DiffusionPolicy(nn.Module):
         encoded = self.encode(batch)
         target = self.normalizer.normalize_action(action.float())
         noise = randn(target.shape, generator, target.device)
-        steps = torch.randint(
-            0,
-            cfg.num_train_timesteps,
-            (target.shape[0],),
-            generator=generator,
-            device=generator.device if generator is not None else target.device,
-        ).to(target.device)
-        noisy = self.scheduler.add_noise(target, noise, steps)
-        loss_diffusion = F.mse_loss(self.unet(noisy, steps, encoded.global_cond), noise)
+        draw_device = generator.device if generator is not None else target.device
+        if cfg.head == "flow":
+            t = torch.rand(target.shape[0], generator=generator, device=draw_device)
+            t = t.to(target.device)
+            noisy = self.flow.interpolate(target, noise, t)
+            prediction = self.unet(noisy, self.flow.model_times(t), encoded.global_cond)
+            loss_diffusion = F.mse_loss(prediction, self.flow.velocity(target, noise))
+        else:
+            steps = torch.randint(
+                0,
+                cfg.num_train_timesteps,
+                (target.shape[0],),
+                generator=generator,
+                device=draw_device,
+            ).to(target.device)
+            noisy = self.scheduler.add_noise(target, noise, steps)
+            loss_diffusion = F.mse_loss(self.unet(noisy, steps, encoded.global_cond), noise)
         loss = loss_diffusion + kl_weight * cfg.vib_beta * encoded.kl
         return TensorDict(
             {"loss": loss, "loss_diffusion": loss_diffusion, "loss_kl": encoded.kl},
@@ -208,6 +223,20 @@ class DiffusionPolicy(nn.Module):
     def forward(self, batch: TensorDictBase) -> TensorDict:
         """Same as :meth:`compute_loss`, so that wrappers such as DDP see a forward call."""
         return self.compute_loss(batch)
+
+    def check_inference(self, sampler: str | None = None, num_steps: int | None = None) -> None:
+        """Raise ConfigError unless ``sampler`` (default the config's) fits this policy's head and
+        ``num_steps`` (default the config's) its range, before any rollout starts."""
+        cfg = self.config
+        sampler = sampler or cfg.sampler
+        if sampler not in SAMPLERS:
+            raise ConfigError(f"unknown sampler {sampler!r}. Valid choices: {', '.join(SAMPLERS)}")
+        check_sampler_fits_head(sampler, cfg.head)
+        num_steps = cfg.num_inference_steps if num_steps is None else num_steps
+        if sampler == "euler":
+            self.flow.times(num_steps)
+        elif sampler != "ddpm":
+            self.scheduler.ddim_timesteps(num_steps)
 
     def sample(
         self,
@@ -222,15 +251,15 @@ class DiffusionPolicy(nn.Module):
         ``sampler`` (default ``config.sampler``): ``"ddim"`` runs ``num_steps`` (default
         ``config.num_inference_steps``) deterministic DDIM steps, ``"dpm"`` as many
         DPM-Solver++(2M) steps on the same timesteps; ``"ddpm"`` runs all training steps
-        ancestrally (the slow reference the benchmark compares against).
+        ancestrally (the slow reference the benchmark compares against); ``"euler"`` (the flow
+        head's) integrates the velocity from t = 0 to 1 in ``num_steps`` equal steps.
 
         ``noise`` [B, Tp, A], if given, is the starting noise instead of a draw from
         ``generator``; ddim and dpm are then deterministic functions of it (ddpm still draws its
         per-step noise from ``generator``).
         """
         sampler = sampler or self.config.sampler
-        if sampler not in SAMPLERS:
-            raise ConfigError(f"unknown sampler {sampler!r}. Valid choices: {', '.join(SAMPLERS)}")
+        self.check_inference(sampler, num_steps)
         cfg = self.config
         shape = (global_cond.shape[0], cfg.horizon, cfg.action_dim)
         if noise is None:
@@ -239,19 +268,28 @@ class DiffusionPolicy(nn.Module):
             raise PolicyInputError(f"noise must have shape {list(shape)}, got {list(noise.shape)}")
         else:
             x = noise.to(global_cond.device, global_cond.dtype)
-        if sampler == "ddpm":
+        num_steps = num_steps or cfg.num_inference_steps
+        if sampler == "euler":
+            steps = self.flow.times(num_steps).tolist()
+            model_steps = self.flow.model_times(torch.tensor(steps))
+        elif sampler == "ddpm":
             steps = list(range(cfg.num_train_timesteps - 1, -1, -1))
+            model_steps = torch.tensor(steps)
         else:  # ddim and dpm share the timestep spacing
-            steps = self.scheduler.ddim_timesteps(num_steps or cfg.num_inference_steps).tolist()
+            steps = self.scheduler.ddim_timesteps(num_steps).tolist()
+            model_steps = torch.tensor(steps)
         # The condition is fixed within a chunk: every step's FiLM scales and biases in one go.
         dtype = self.compute_dtype
         films = self.unet.film_params(
-            torch.tensor(steps, device=x.device)[:, None], global_cond.to(dtype)[None]
+            model_steps.to(x.device)[:, None], global_cond.to(dtype)[None]
         )
         previous = None
         for i, (t, prev_t) in enumerate(zip(steps, [*steps[1:], -1])):
             eps = self.unet.denoise(x.to(dtype), [film[i] for film in films]).to(x.dtype)
-            if sampler == "ddpm":
+            if sampler == "euler":  # eps is the velocity; prev_t the next time (-1: t = 1)
+                last = prev_t < 0
+                x = self.flow.euler_step(eps, (1.0 if last else prev_t) - t, x, last)
+            elif sampler == "ddpm":
                 x = self.scheduler.ddpm_step(eps, t, x, generator)
             elif sampler == "dpm":
                 x, previous = self.scheduler.dpm_solver_step(eps, t, prev_t, x, previous)

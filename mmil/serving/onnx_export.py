@@ -4,13 +4,14 @@
 
 - ``encoder.onnx``: ``rgb_<cam>`` uint8 [B, To, 3, h, w] for each camera (centre-cropped, as
   the policy's input) and ``proprio`` float32 [B, To, P] -> ``global_cond`` float32 [B, G];
-- ``films.onnx``: ``timesteps`` int64 [S] and ``global_cond`` -> ``film_<i>`` float32
+- ``films.onnx``: ``timesteps`` float32 [S] (the UNet step embedding's inputs: diffusion steps,
+  or flow times scaled by ``time_scale``) and ``global_cond`` -> ``film_<i>`` float32
   [S, B, 2 C_i], every FiLM block's scale and bias at each of the chunk's S denoising steps
   (computed once per chunk, as the torch sampler does: the condition is fixed within a chunk);
 - ``denoiser.onnx``: ``sample`` float32 [B, Tp, A] and one step's ``film_<i>`` [B, 2 C_i]
   -> ``eps`` float32 [B, Tp, A] (one denoising step of the UNet);
 - ``policy.json``: the policy's config, the scheduler's ``alphas_cumprod``, the sampler, its
-  timesteps, the clipping and the action normaliser's scale and offset, so that
+  timesteps (the flow head's Euler times in [0, 1] and ``time_scale``), the clipping and the action normaliser's scale and offset, so that
   :class:`mmil.serving.onnx_runtime.OnnxPolicy` runs the sampling loop in numpy;
 - ``check.json``: the largest difference between the exported chunk and the torch policy's on
   the inputs the export checked (``check_inputs``), and the tolerance it had to meet.
@@ -105,13 +106,19 @@ def sampler_facts(policy: DiffusionPolicy, sampler: str, num_steps: int) -> dict
     cfg = policy.config
     sched = policy.scheduler
     norm = policy.normalizer
+    policy.check_inference(sampler, num_steps)
+    if sampler == "euler":
+        timesteps = policy.flow.times(num_steps).tolist()
+    else:
+        timesteps = sched.ddim_timesteps(num_steps).tolist()
     return {
         "format": EXPORT_FORMAT,
         "version": EXPORT_VERSION,
         "config": cfg.to_dict(),
         "cameras": list(policy.encoders),
         "sampler": sampler,
-        "timesteps": sched.ddim_timesteps(num_steps).tolist(),
+        "timesteps": timesteps,
+        "time_scale": policy.flow.time_scale,
         "alphas_cumprod": sched.alphas_cumprod.tolist(),
         "clip_sample": bool(sched.clip_sample),
         "clip_range": float(sched.clip_range),
@@ -143,7 +150,7 @@ def _write_graphs(policy: DiffusionPolicy, folder: Path) -> None:
             verbose=False,
         )
         cond = encoder(*(trace[n] for n in names))
-        steps = torch.tensor([30, 20, 10])
+        steps = torch.tensor([30.0, 20.0, 10.0])
         films = _Films(policy).eval()
         film_names = [f"film_{i}" for i in range(len(policy.unet.blocks()))]
         step_dim = torch.export.Dim("steps", min=1, max=10_000)
@@ -211,7 +218,7 @@ def export_onnx(
     Args:
         policy: the policy (its EMA weights, for a training run).
         out: a folder that does not exist yet.
-        sampler: ``ddim`` or ``dpm`` (default the policy's).
+        sampler: ``ddim`` or ``dpm`` (``euler`` for the flow head; default the policy's).
         num_steps: denoising steps (default the policy's).
         check_inputs: encoder inputs to compare the export against torch on (default: random
             inputs of batch 2).

@@ -2,9 +2,10 @@
 
 :class:`OnnxPolicy` loads a folder written by ``python -m mmil.export onnx`` and predicts action
 chunks: the encoder and FiLM graphs once, then the denoiser graph once per step inside a numpy sampler
-loop (DDIM or DPM-Solver++(2M)). The loop restates :class:`mmil.policies.scheduler.DDIMScheduler`'s
-``ddim_step`` and ``dpm_solver_step`` in numpy because the robot side has no torch; the export
-checks the two against each other (``check.json``) and so do the tests.
+loop (DDIM, DPM-Solver++(2M), or Euler for the flow head). The loop restates
+:class:`mmil.policies.scheduler.NoiseScheduler`'s ``ddim_step`` and ``dpm_solver_step`` and
+:class:`mmil.policies.flow.FlowMatching`'s ``euler_step`` in numpy because the robot side has no
+torch; the export checks the two against each other (``check.json``) and so do the tests.
 """
 
 from __future__ import annotations
@@ -19,7 +20,8 @@ from mmil.errors import CheckpointError, MissingDependencyError, PolicyInputErro
 
 #: Format of an export's ``policy.json`` (this runtime refuses others).
 EXPORT_FORMAT = "mmil-onnx-policy"
-EXPORT_VERSION = 1
+#: 2: ``films.onnx`` takes float32 timesteps (the flow head's scaled times), ``time_scale``.
+EXPORT_VERSION = 2
 
 
 def _ort() -> Any:
@@ -81,7 +83,8 @@ class OnnxPolicy:
         self.proprio_dim = int(cfg["proprio_dim"])
         self.image_shape = tuple(cfg["image_shape"])
         self.sampler: str = meta["sampler"]
-        self.timesteps: list[int] = [int(t) for t in meta["timesteps"]]
+        self.timesteps: list[float] = [float(t) for t in meta["timesteps"]]
+        self.time_scale = float(meta["time_scale"])
         # As the torch scheduler: alpha_bar in float64, cast to the sample's float32 when used.
         self._abar = np.concatenate([[1.0], np.asarray(meta["alphas_cumprod"], np.float64)])
         self.clip = (bool(meta["clip_sample"]), float(meta["clip_range"]))
@@ -133,13 +136,24 @@ class OnnxPolicy:
         x = noise.astype(np.float32)
         previous: tuple[np.ndarray, int] | None = None
         steps = self.timesteps
+        euler = self.sampler == "euler"
+        model_steps = np.asarray(steps, np.float32)
+        if euler:
+            model_steps = model_steps * np.float32(self.time_scale)
         films = self.films.run(
-            self.film_names, {"timesteps": np.asarray(steps, np.int64), "global_cond": global_cond}
+            self.film_names, {"timesteps": model_steps, "global_cond": global_cond}
         )
+        if not euler:
+            steps = [int(t) for t in steps]
         for i, (t, prev_t) in enumerate(zip(steps, [*steps[1:], -1])):
             feeds = {"sample": x, **{n: f[i] for n, f in zip(self.film_names, films)}}
             eps = self.denoiser.run(["eps"], feeds)[0]
-            if self.sampler == "dpm":
+            if euler:  # eps is the flow's velocity; prev_t the next time (-1: t = 1)
+                last = prev_t < 0
+                x = (x + np.float32((1.0 if last else prev_t) - t) * eps).astype(np.float32)
+                if last and self.clip[0]:
+                    x = np.clip(x, -self.clip[1], self.clip[1])
+            elif self.sampler == "dpm":
                 x, previous = self._dpm_step(eps, t, prev_t, x, previous)
             else:
                 x0 = self._x0(eps, t, x)
