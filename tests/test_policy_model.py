@@ -341,3 +341,24 @@ def test_dpm_sampler_is_deterministic_and_differs_from_ddim():
         ConfigError, match="unknown sampler .heun.. Valid choices: ddim, dpm, ddpm, euler"
     ):
         PolicyConfig.preset("smoke", sampler="heun")
+
+
+def test_the_resnet_trunk_runs_channels_last_with_the_features_and_weights_of_nchw():
+    from mmil.policies import ViewEncoder
+
+    torch.manual_seed(0)
+    cfg = PolicyConfig.preset("smoke", encoder="resnet18_gn", image_shape=(32, 40))
+    encoder = ViewEncoder(cfg, attention=False, vib=False).eval()
+    conv = encoder.trunk[0].weight
+    assert encoder.channels_last and conv.is_contiguous(memory_format=torch.channels_last)
+    plain = ViewEncoder(cfg, attention=False, vib=False).eval()
+    plain.load_state_dict(encoder.state_dict())  # same names and shapes: saved policies load
+    plain.channels_last = False
+    plain.trunk.to(memory_format=torch.contiguous_format)
+    image = torch.rand(2, 3, 32, 40) * 2 - 1
+    with torch.no_grad():
+        torch.testing.assert_close(
+            encoder(image).feature, plain(image).feature, atol=1e-4, rtol=1e-4
+        )
+    small = ViewEncoder(PolicyConfig.preset("smoke"), attention=False, vib=False)
+    assert not small.channels_last

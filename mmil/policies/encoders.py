@@ -117,6 +117,13 @@ class ViewEncoder(nn.Module):
             )
         else:
             self.trunk = resnet18_gn_trunk()
+        # Why channels_last for the ResNet: oneDNN's NHWC convolutions took a training step of
+        # two ResNet18 cameras (batch 64, 88x116) from 7.96 s to 6.88 s on the 2-core CPU
+        # (benchmarks/peers.py's architecture); the small CNN gained nothing (0.180 vs 0.178 s
+        # per camera), so it stays NCHW. Only strides change: weights and state_dicts are the same.
+        self.channels_last = config.encoder == "resnet18_gn"
+        if self.channels_last:
+            self.trunk.to(memory_format=torch.channels_last)
         channels = self.trunk.out_channels
         self.attention = (
             SpatialAttention(channels, config.attention_kernel_size) if attention else None
@@ -142,6 +149,8 @@ class ViewEncoder(nn.Module):
 
     def forward(self, image: Tensor) -> EncoderOutput:
         """image float [N, 3, h, w] in [-1, 1] -> :class:`EncoderOutput`."""
+        if self.channels_last:
+            image = image.contiguous(memory_format=torch.channels_last)
         feature_map = self.trunk(image)
         weights = None
         if self.attention is not None:
