@@ -23,7 +23,7 @@ rise 15 cm, then wait while the banana settles. The goal corrects for where the 
 hand. Carrying level and descending only over the plate gives the policy one visual cue for the
 descent (the plate under the banana in the hand camera); the earlier plan descended on a diagonal
 whose slope depended on the plate's distance, and a policy that got the slope wrong put the
-banana on the floor before the plate (0/30 ID, see the README).
+banana on the floor before the plate (0/30 ID, see docs/LAB_NOTES.md).
 """
 
 from __future__ import annotations

@@ -136,7 +136,7 @@ class TrainConfig:
     aug_keep_robot: bool = False
     """Also keep the robot's own pixels (the demos' robot masks) out of PixMix, so the policy
     still sees its gripper; off by default as in the paper (object-only masks), since the
-    measured ID success did not differ (README)."""
+    measured ID success did not differ (docs/LAB_NOTES.md)."""
     num_fractals: int = 256
     """Fractal pictures in the PixMix mixing bank (generated once, cached beside the demos)."""
     detector: str = "color"
@@ -173,7 +173,7 @@ class TrainConfig:
     vib_warmup: int = 0
     """Beyond the paper: steps over which the weight of the VIBs' KL rises linearly from 0 to
     ``policy.vib_beta`` (KL annealing, Bowman et al. 2016, against the posterior collapse that the
-    paper's constant beta shows here; README). 0: the paper's constant beta. Only the VIB methods
+    paper's constant beta shows here; docs/RESULTS.md). 0: the paper's constant beta. Only the VIB methods
     have a KL to weigh."""
     ema_power: float = 0.75
     """EMA warm-up power: decay = 1 - (1 + step) ** -power, capped at ema_max_decay."""
@@ -490,7 +490,7 @@ def _pop_policy_aliases(fields: dict[str, Any]) -> dict[str, Any]:
 #: opens for a step, replans, closes again); Ta = 15 gave 86.7 / 90 / 90 / 90 %. Pick keeps the
 #: paper's Ta = 8: its default checkpoint gave ID 100 %, distractor 90, shelf 90, light 93.3 %
 #: at Ta = 8 against 76.7 / 80 / 60 / 83.3 % at Ta = 15 (reaching for the bottle needs the
-#: closed loop). Both in README ("What the default run gives") and ``results/default_*``.
+#: closed loop). Both in docs/LAB_NOTES.md ("What the default run gives") and ``results/default_*``.
 TASK_POLICY_DEFAULTS: dict[str, dict[str, Any]] = {
     "place_banana_on_plate": {"n_action_steps": 15},
 }

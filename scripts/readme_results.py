@@ -1,4 +1,4 @@
-"""Copy the experiments' tables (``results/<experiment>_<task>.md``) into the README.
+"""Copy the experiments' tables (``results/<experiment>_<task>.md``) into the results documents.
 
 ``python -m mmil.experiment ... `` rewrites ``results/<experiment>_<task>.md`` after every run;
 this puts each of those files, folded (``<details>``), between the README's markers
@@ -22,7 +22,9 @@ fact names a row, variant or seed the records lack).
 
 Usage::
 
-    python scripts/readme_results.py [--readme README.md] [--results results] [--check]
+    python scripts/readme_results.py [--doc FILE ...] [--results results] [--check]
+
+Without ``--doc`` it fills :data:`DOCS` (README.md and docs/RESULTS.md).
 """
 
 from __future__ import annotations
@@ -275,33 +277,68 @@ def update(readme: str, region: str, begin: str = BEGIN, end_marker: str = END) 
     return readme[:start] + region + readme[end + len(end_marker) :]
 
 
+#: The documents whose regions and facts are filled by default: the README's headline table and
+#: the results document it links to (docs/LAB_NOTES.md holds dated single runs, not records).
+DOCS: tuple[Path, ...] = (Path("README.md"), Path("docs/RESULTS.md"))
+
+
+def refresh(text: str, results: Path, records: dict | None) -> tuple[str, dict | None]:
+    """``text`` with its regions and facts recomputed; ``records`` are loaded on first need
+    (and returned, so that several documents read them once)."""
+    regions = (BEGIN, RUNS_BEGIN, CLAIMS_BEGIN)
+    if not any(marker in text for marker in regions) and not FACT.search(text):
+        raise SystemExit(f"the document has no {BEGIN} ... {END} region and no fact to fill")
+    new = update(text, render(results)) if BEGIN in text else text
+    if RUNS_BEGIN in new or CLAIMS_BEGIN in new or FACT.search(new):
+        if records is None:
+            records = load_records(results)
+            # Facts may also name the development trials' records: experiment "dev/NAME".
+            records.update(
+                {
+                    (f"dev/{experiment}", task): rec
+                    for (experiment, task), rec in load_records(results / "dev").items()
+                }
+            )
+        plain = {k: v for k, v in records.items() if not k[0].startswith("dev/")}
+        if RUNS_BEGIN in new:
+            new = update(new, render_progress(plain), RUNS_BEGIN, RUNS_END)
+        if CLAIMS_BEGIN in new:
+            new = update(new, render_claims(plain), CLAIMS_BEGIN, CLAIMS_END)
+        new = fill_facts(new, records)
+    return new, records
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--readme", type=Path, default=Path("README.md"))
+    parser.add_argument(
+        "--doc",
+        "--readme",
+        dest="docs",
+        type=Path,
+        action="append",
+        help=f"a document to fill (repeatable; default: {', '.join(map(str, DOCS))})",
+    )
     parser.add_argument("--results", type=Path, default=Path("results"))
-    parser.add_argument("--check", action="store_true", help="exit 1 if the README is stale")
+    parser.add_argument("--check", action="store_true", help="exit 1 if a document is stale")
     args = parser.parse_args(argv)
-    old = args.readme.read_text()
-    new = update(old, render(args.results))
-    if RUNS_BEGIN in new or CLAIMS_BEGIN in new or FACT.search(new):
-        records = load_records(args.results)
-        if RUNS_BEGIN in new:
-            new = update(new, render_progress(records), RUNS_BEGIN, RUNS_END)
-        if CLAIMS_BEGIN in new:
-            new = update(new, render_claims(records), CLAIMS_BEGIN, CLAIMS_END)
-        # Facts may also name the development trials' records: experiment "dev/NAME".
-        dev = {
-            (f"dev/{experiment}", task): rec
-            for (experiment, task), rec in load_records(args.results / "dev").items()
-        }
-        new = fill_facts(new, {**records, **dev})
-    if args.check:
-        print("README tables are up to date" if new == old else "README tables are stale")
-        return int(new != old)
-    if new != old:
-        atomic_write_text(args.readme, new)  # a crash leaves the old README whole
-    print(f"{args.readme}: {'updated' if new != old else 'already up to date'}")
-    return 0
+    records = None
+    stale = []
+    for doc in args.docs or DOCS:
+        old = doc.read_text()
+        try:
+            new, records = refresh(old, args.results, records)
+        except SystemExit as exc:
+            raise SystemExit(f"{doc}: {exc}") from None
+        if new == old:
+            print(f"{doc}: up to date")
+            continue
+        stale.append(doc)
+        if not args.check:
+            atomic_write_text(doc, new)  # a crash leaves the old document whole
+            print(f"{doc}: updated")
+        else:
+            print(f"{doc}: stale")
+    return int(bool(stale) and args.check)
 
 
 if __name__ == "__main__":

@@ -46,9 +46,17 @@ def test_a_readme_without_the_markers_is_refused(tmp_path):
         readme_results.main(["--readme", str(readme), "--results", str(results)])
 
 
-def test_the_committed_readme_has_the_region():
-    text = (ROOT / "README.md").read_text()
+def test_the_committed_results_document_has_the_region():
+    text = (ROOT / "docs/RESULTS.md").read_text()
     assert text.count(readme_results.BEGIN) == 1 and text.count(readme_results.END) == 1
+
+
+def test_the_readme_is_short_with_the_install_command_on_its_first_screen():
+    lines = (ROOT / "README.md").read_text().splitlines()
+    assert len(lines) <= 200
+    first_screen = "\n".join(lines[:40])
+    assert "pip install -e \".[dev]\" && python -m mmil.train" in first_screen
+    assert "python -m pytest" in first_screen
 
 
 def _regions_records(results: Path) -> None:
@@ -111,8 +119,8 @@ def test_a_readme_without_the_progress_markers_keeps_only_the_tables(tmp_path):
     assert "rows missing" not in readme.read_text()
 
 
-def test_the_committed_readme_has_the_progress_region():
-    text = (ROOT / "README.md").read_text()
+def test_the_committed_results_document_has_the_progress_region():
+    text = (ROOT / "docs/RESULTS.md").read_text()
     assert text.count(readme_results.RUNS_BEGIN) == 1 and text.count(readme_results.RUNS_END) == 1
 
 

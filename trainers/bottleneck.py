@@ -62,7 +62,7 @@ class BottleneckWatch:
             "%d): those cameras no longer reach the policy. A smaller beta may let them through "
             "(now %g: --policy-vib-beta in mmil.train, --set policy.vib_beta=... in mmil.experiment; "
             "on the built-in pick task beta 1/128 collapsed too, and so did beta 1 with the KL "
-            "annealed in over 1,500 steps, --vib-warmup: README)",
+            "annealed in over 1,500 steps, --vib-warmup: docs/RESULTS.md)",
             ", ".join(self.cameras),
             kl,
             trainer.step,

@@ -4,7 +4,7 @@ Beyond the paper. Fractal PixMix mixes the recorded surfaces with fractals and P
 an augmented background keeps the recorded scene's mostly grey and brown palette underneath; a
 scene whose floor, walls and shelf are strongly coloured (``ood_colour`` of
 :mod:`mmil.envs.variants`) lies outside what it produces, and every policy of the benchmark fails
-there (README). This transform shifts the colours of everything that is not task-related, after
+there (docs/LAB_NOTES.md). This transform shifts the colours of everything that is not task-related, after
 PixMix, with one random linear colour map per sample:
 
     M = v * (P + s * R(theta) (I - P)),    P = g g^T,  g = (1, 1, 1) / sqrt(3)
