@@ -22,9 +22,9 @@ import time
 
 import numpy as np
 import torch
-from mmil.envs import TASKS, make_env
 
 from mmil import keys
+from mmil.envs import TASKS, make_env
 
 GOAL_STEPS_PER_S = 100.0
 GOAL_RGB_STEPS_PER_S = 150.0

@@ -24,9 +24,9 @@ import argparse
 import time
 
 import torch
-from mmil.envs import make_env
 from tensordict.nn import TensorDictModuleBase
 
+from mmil.envs import make_env
 from mmil.evaluation.input_masks import InputMasking
 from mmil.evaluation.rollout import RolloutConfig, run_variant
 from mmil.keys import ACTION, CAMERAS

@@ -20,13 +20,13 @@ import time
 
 import numpy as np
 import torch
-from mmil.envs import TASKS, make_env, privileged_state
-from mmil.envs.experts import make_expert
 from tqdm import tqdm
 
 import mmil  # noqa: F401  (selects headless EGL before mujoco loads)
 from mmil import keys
 from mmil.data.collection import episode_seed, run_expert_episode
+from mmil.envs import TASKS, make_env, privileged_state
+from mmil.envs.experts import make_expert
 
 
 def distractor_moved(env, threshold: float = 0.01) -> bool:

@@ -31,20 +31,20 @@ from pathlib import Path
 import cv2
 import numpy as np
 import torch
+from tqdm import tqdm
+
 from mmil.envs import TASKS, make_env
 from mmil.envs.experts import make_expert
 from mmil.envs.render import CameraRig
 from mmil.envs.scene import TASK_OBJECTS, geom_ids_with_prefix
 from mmil.envs.variants import MASK_VARIANTS, Variant, get_variant
+from mmil.keys import ACTION, CAMERAS, NEXT, gt_mask_key, rgb_key, robot_mask_key
 from mmil.transforms import (
     GroundTruthDetector,
     MaskTracker,
     Tracker,
 )
 from mmil.transforms.selection import make_tracker
-from tqdm import tqdm
-
-from mmil.keys import ACTION, CAMERAS, NEXT, gt_mask_key, rgb_key, robot_mask_key
 
 MIN_PIXELS = 20
 

@@ -17,11 +17,11 @@ import time
 
 import numpy as np
 import torch
-from mmil.envs.metaworld import TASKS, MetaWorldEnv
 from tensordict import TensorDict
 
 from mmil import keys
 from mmil.data.collection import run_expert_episode
+from mmil.envs.metaworld import TASKS, MetaWorldEnv
 
 
 def expert_stats(task: str, seeds: int, image_size: tuple[int, int]) -> dict:

@@ -31,10 +31,10 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from mmil.envs import make_env
-from mmil.envs.experts import make_expert
 from tensordict import TensorDict
 
+from mmil.envs import make_env
+from mmil.envs.experts import make_expert
 from mmil.keys import PROPRIO, rgb_key
 from mmil.policies import DiffusionPolicy, PolicyConfig
 from mmil.serving.onnx_export import export_onnx

@@ -143,10 +143,10 @@ def mmil_policy(arch: dict, preset: str):
 
 def run_mmil(arch: dict, data: np.lib.npyio.NpzFile, args: argparse.Namespace) -> dict:
     import torch
-    from mmil.transforms import RandomCrop
     from tensordict import TensorDict
 
     from mmil.keys import ACTION, PROPRIO, rgb_key
+    from mmil.transforms import RandomCrop
 
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)

@@ -16,10 +16,11 @@ import time
 
 import numpy as np
 import torch
+from PIL import Image, ImageOps
+
 from mmil.transforms import FractalBank, generate_fractals
 from mmil.transforms.pixmix import fractal_pixmix
 from mmil.transforms.pixmix_kernel import kernel_available
-from PIL import Image, ImageOps
 
 
 def _level(rng: np.random.Generator, severity: float, maxval: float) -> float:

@@ -21,10 +21,9 @@ import mmil  # noqa: F401  (selects MUJOCO_GL=egl before torchrl imports mujoco)
 import argparse
 from pathlib import Path
 
-from mmil.trainers.logs import plot_runs, read_scalar_csv
-
 from mmil.evaluation import evaluate
 from mmil.evaluation.results import EvalResult
+from mmil.trainers.logs import plot_runs, read_scalar_csv
 
 
 def final_loss(run_dir: Path, tail: int) -> float:

@@ -26,9 +26,9 @@ import time
 from pathlib import Path
 
 import torch
+
 from mmil.envs import make_env
 from mmil.envs.variants import get_variant
-
 from mmil.evaluation import evaluate, load_for_evaluation
 from mmil.policies import random_batch
 

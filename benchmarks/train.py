@@ -31,8 +31,6 @@ import time
 from pathlib import Path
 
 import torch
-from mmil.trainers.optim import make_ema, make_optimizer
-from mmil.trainers.pipeline import make_train_buffer
 from tensordict import TensorDict
 from torchrl.data import LazyMemmapStorage
 
@@ -41,6 +39,8 @@ from mmil.policies import DiffusionPolicy, Normalizer
 from mmil.precision import autocast, cpu_has_fast_bf16
 from mmil.run_config import TrainConfig
 from mmil.run_resolved import RunConfig
+from mmil.trainers.optim import make_ema, make_optimizer
+from mmil.trainers.pipeline import make_train_buffer
 
 
 class _Demos:

@@ -23,13 +23,13 @@ import matplotlib.pyplot as plt  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
-from mmil.envs import make_env  # noqa: E402
-from mmil.envs.experts import make_expert  # noqa: E402
-from mmil.envs.robot import ROBOT_GEOM_GROUP  # noqa: E402
 from tensordict import TensorDict  # noqa: E402
 
 from mmil import keys  # noqa: E402
 from mmil.atomic import atomic_write  # noqa: E402
+from mmil.envs import make_env  # noqa: E402
+from mmil.envs.experts import make_expert  # noqa: E402
+from mmil.envs.robot import ROBOT_GEOM_GROUP  # noqa: E402
 
 TASK_VARIANTS = (("pick_bottle_from_shelf", "id"), ("place_banana_on_plate", "id"))
 COLUMNS = 5

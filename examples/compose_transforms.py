@@ -19,15 +19,15 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from mmil.envs import make_env
-from mmil.transforms import FractalPixMix, MaskTracker, RandomCrop, compute_masks, load_masks
 from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import Compose, TransformedEnv
 
 from mmil.data import load_demos
 from mmil.data.collection import collect
+from mmil.envs import make_env
 from mmil.keys import CAMERAS, mask_key, rgb_key
+from mmil.transforms import FractalPixMix, MaskTracker, RandomCrop, compute_masks, load_masks
 
 TASK = "pick_bottle_from_shelf"
 

@@ -22,10 +22,10 @@ import mmil  # noqa: F401  (chooses headless rendering before mujoco loads)
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
-from mmil.envs.metaworld import CAMERAS, TASKS, VARIANTS, make_env  # noqa: E402
 from tensordict import TensorDict  # noqa: E402
 
 from mmil import keys  # noqa: E402
+from mmil.envs.metaworld import CAMERAS, TASKS, VARIANTS, make_env  # noqa: E402
 
 
 def draw(task: str, seed: int, size: tuple[int, int], out: Path) -> None:

@@ -33,6 +33,7 @@ from pathlib import Path
 
 import gymnasium
 import numpy as np
+
 from mmil.transforms.detectors import Detector
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -107,12 +108,11 @@ def main() -> None:
     work.mkdir(parents=True, exist_ok=True)
     data, run, exported = work / "data", work / "run", work / "lerobot"
 
-    from mmil.transforms import compute_masks, load_masks
-    from mmil.transforms.trackers import FlowColorTracker
-
     from mmil.data.__main__ import main as data_cli
     from mmil.eval import main as eval_cli
     from mmil.train import main as train_cli
+    from mmil.transforms import compute_masks, load_masks
+    from mmil.transforms.trackers import FlowColorTracker
 
     # 1. import
     if data_cli(["import", "lerobot", str(args.source), "--out", str(data)]) != 0:

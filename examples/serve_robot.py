@@ -54,7 +54,6 @@ def main() -> int:
     args = parser.parse_args()
 
     from mmil.envs import make_env
-
     from mmil.evaluation.trial_seeds import trial_seed
     from mmil.serving.client import ChunkRunner, PolicyClient
     from mmil.serving.sim_robot import run_trials

@@ -34,9 +34,8 @@ import re
 import sys
 from pathlib import Path
 
-from mmil.envs import TASKS
-
 from mmil.atomic import atomic_write_text
+from mmil.envs import TASKS
 from mmil.errors import MmilError
 from mmil.evaluation.claims import (
     ABOVE,

@@ -5,13 +5,13 @@ from __future__ import annotations
 import logging
 
 import pytest
+from test_train_loop import _trainer
+
+from mmil.policies import PolicyConfig
 from mmil.trainers.bottleneck import BottleneckWatch
 from mmil.trainers.evaluation import PeriodicEvaluation
 from mmil.trainers.logs import LossPlotHook
 from mmil.trainers.run import training_hooks
-from test_train_loop import _trainer
-
-from mmil.policies import PolicyConfig
 
 
 @pytest.mark.parametrize(("beta", "collapses"), [(0.0, False), (1000.0, True)])

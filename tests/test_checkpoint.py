@@ -7,12 +7,12 @@ import random
 import numpy as np
 import pytest
 import torch
-from mmil.trainers import training_state as ckpt
 
 from mmil import run_dir as layout
 from mmil.errors import CheckpointConfigError, CheckpointError
 from mmil.run_config import TrainConfig
 from mmil.run_resolved import RunConfig
+from mmil.trainers import training_state as ckpt
 
 EMPTY_STATE = {"policy": {}, "ema": {}, "optimizer": {}, "scheduler": {}}
 

@@ -6,10 +6,10 @@ import math
 
 import pytest
 import torch
-from mmil.transforms import MaskedColourShift, apply_colour_matrices, colour_matrices
 from tensordict import TensorDict
 
 from mmil.errors import ConfigError, TransformInputError
+from mmil.transforms import MaskedColourShift, apply_colour_matrices, colour_matrices
 
 HEAD, HAND = ("observation", "head", "rgb"), ("observation", "in_hand", "rgb")
 HEAD_MASK, HAND_MASK = ("observation", "head", "mask"), ("observation", "in_hand", "mask")

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import pytest
 import torch
-from mmil.transforms import RandomCrop, make_center_crop
 from tensordict import TensorDict
 from torchrl.data import Bounded, Composite, LazyTensorStorage, TensorDictReplayBuffer, Unbounded
 from torchrl.envs import Compose, EnvBase, TransformedEnv
@@ -12,6 +11,7 @@ from torchrl.envs.utils import check_env_specs
 
 from mmil.errors import ConfigError, TransformInputError
 from mmil.keys import mask_key, rgb_key
+from mmil.transforms import RandomCrop, make_center_crop
 
 H, W, CH, CW = 10, 14, 7, 9
 RGB, MASK = rgb_key("head"), mask_key("head")

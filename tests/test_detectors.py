@@ -1,6 +1,8 @@
 import numpy as np
 import pytest
 from _mask_scenes import blob_episode, iou
+
+from mmil.errors import TransformInputError
 from mmil.transforms import (
     COLOR_PRIORS,
     TASK_PROMPTS,
@@ -9,8 +11,6 @@ from mmil.transforms import (
     Detector,
     GroundTruthDetector,
 )
-
-from mmil.errors import TransformInputError
 
 
 def _frame(ep, t=0, with_gt=True):

@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from mmil.envs import TASKS, make_env, privileged_state
 from tensordict import TensorDict
 from torchrl.envs.utils import check_env_specs
 
 from mmil import keys
+from mmil.envs import TASKS, make_env, privileged_state
 from mmil.errors import ActionError, UnknownTaskError, UnknownVariantError
 
 PAIRS = [(task, variant) for task, variants in TASKS.items() for variant in variants]

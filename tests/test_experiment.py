@@ -190,10 +190,9 @@ def test_cli_refuses_bad_values_before_training_anything(tmp_path, capsys, flags
 def test_default_train_resumes_a_run_that_was_stopped(tmp_path, monkeypatch):
     from types import SimpleNamespace
 
-    from mmil.trainers import run as run_module
-
     from mmil.experiment import default_train
     from mmil.run_dir import checkpoint_name
+    from mmil.trainers import run as run_module
 
     calls = []
     monkeypatch.setattr(

@@ -112,9 +112,8 @@ def test_cluster_launchers_reserve_cpus_per_job(launcher):
 def test_the_driver_collects_each_missing_dataset_once_with_the_plans_first_run(
     tmp_path, monkeypatch
 ):
-    from mmil.trainers import pipeline
-
     from mmil.experiment_plan import plan_runs
+    from mmil.trainers import pipeline
 
     collected = []
     monkeypatch.setattr(pipeline, "prepare_demos", lambda cfg: collected.append(cfg.seed))

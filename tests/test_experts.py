@@ -5,6 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+
+from mmil import keys
+from mmil.data.collection import episode_seed, run_expert_episode
 from mmil.envs import TASKS, make_env, privileged_state
 from mmil.envs.experts import (
     MAX_STEP_ROTATION,
@@ -12,9 +15,6 @@ from mmil.envs.experts import (
     ExpertPolicy,
     make_expert,
 )
-
-from mmil import keys
-from mmil.data.collection import episode_seed, run_expert_episode
 from mmil.errors import ConfigError, UnknownTaskError
 
 SMALL = (24, 32)  # the experts read the physics, not the images

@@ -7,12 +7,12 @@ import mujoco
 import numpy as np
 import pytest
 import torch
+
+from mmil import keys
 from mmil.envs import make_env, privileged_state
 from mmil.envs.ik import DisplacementCollisionLimit, WholeBodyIK
 from mmil.envs.robot import IK_JOINTS
 from mmil.envs.variants import get_variant
-
-from mmil import keys
 
 PICK_START = np.array([0, 0, 0, 0.0, -0.3, 0, -1.27, 0])
 

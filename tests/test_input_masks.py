@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 import torch
-from mmil.envs import make_env
 
+from mmil.envs import make_env
 from mmil.errors import ConfigError
 from mmil.evaluation.input_masks import InputMasking, masking_transforms, resolve_input_masks
 from mmil.evaluation.results import EvalResult, VariantResult

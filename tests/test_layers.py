@@ -19,6 +19,7 @@ FOLDERS = {"mmil": "mmil", "envs": "mmil.envs", "transforms": "mmil.transforms",
 #: The command lines: they may import any library module; no module imports them.
 CLI_MODULES = {
     "mmil.attribution",
+    "mmil.cli",
     "mmil.collect",
     "mmil.compare",
     "mmil.data.__main__",

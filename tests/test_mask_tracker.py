@@ -4,14 +4,6 @@ import numpy as np
 import pytest
 import torch
 from _mask_scenes import blob_episode, blob_tensordict, iou
-from mmil.transforms import (
-    FlowColorTracker,
-    GroundTruthDetector,
-    MaskTracker,
-    compute_masks,
-    load_masks,
-    mask_episodes,
-)
 from tensordict import TensorDict
 from torchrl.data import Bounded, Composite, LazyTensorStorage, ReplayBuffer, Unbounded
 from torchrl.envs import Compose, EnvBase, TransformedEnv
@@ -21,6 +13,14 @@ from torchrl.envs.utils import check_env_specs
 from mmil.data import DemoMeta, DemoWriter, load_demos
 from mmil.errors import DatasetError, TransformInputError
 from mmil.keys import ACTION, gt_mask_key, mask_key, rgb_key, robot_mask_key
+from mmil.transforms import (
+    FlowColorTracker,
+    GroundTruthDetector,
+    MaskTracker,
+    compute_masks,
+    load_masks,
+    mask_episodes,
+)
 
 CAMS = ("head", "in_hand")
 PICK = "pick_bottle_from_shelf"  # the synthetic blob is blue, like the pick task's bottle

@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import pytest
 import torch
-from mmil.transforms import MaskedFill
 from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import Compose
 
 from mmil.errors import ConfigError, TransformInputError
 from mmil.keys import mask_key, rgb_key, robot_mask_key
+from mmil.transforms import MaskedFill
 
 HEAD, HAND = rgb_key("head"), rgb_key("in_hand")
 
@@ -90,9 +90,10 @@ def test_raises_if_mask_is_missing_or_does_not_fit_the_image():
 
 
 def test_on_an_env_masks_reset_and_step_and_keeps_the_specs():
-    from mmil.envs import make_env
     from torchrl.envs import TransformedEnv
     from torchrl.envs.utils import check_env_specs
+
+    from mmil.envs import make_env
 
     cams = ("head", "in_hand")
     env = TransformedEnv(

@@ -5,8 +5,8 @@ from __future__ import annotations
 import sys
 
 import pytest
-from mmil.envs import metaworld as mw
 
+from mmil.envs import metaworld as mw
 from mmil.errors import MissingDependencyError, UnknownVariantError
 
 

@@ -8,8 +8,6 @@ from pathlib import Path
 
 import pytest
 import torch
-from mmil.trainers.pipeline import dataset_fields, dataset_views
-from mmil.transforms.selection import make_detector
 from tensordict import TensorDict
 
 from mmil import keys
@@ -20,6 +18,8 @@ from mmil.policies import ChunkedActor, PolicyConfig, load_policy, read_policy
 from mmil.run_config import TrainConfig
 from mmil.run_resolved import RunConfig
 from mmil.train import main
+from mmil.trainers.pipeline import dataset_fields, dataset_views
+from mmil.transforms.selection import make_detector
 
 CAMERAS = ("left", "right", "wrist")
 ACTION_DIM, PROPRIO_DIM = 5, 4

@@ -6,6 +6,7 @@ import copy
 
 import numpy as np
 import pytest
+
 from mmil.transforms import CameraFrame
 from mmil.transforms.part_template import Anchor, RigidTemplate, find_anchor
 from mmil.transforms.trackers import FlowColorTracker

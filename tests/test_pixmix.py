@@ -5,8 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from mmil.transforms import FractalBank, FractalPixMix, generate_fractals
-from mmil.transforms.pixmix_kernel import kernel_available
 from tensordict import TensorDict
 from torchrl.data import (
     Bounded,
@@ -21,6 +19,8 @@ from torchrl.envs.utils import check_env_specs
 
 from mmil.errors import ConfigError, TransformInputError
 from mmil.keys import CAMERAS, gt_mask_key, mask_key, rgb_key
+from mmil.transforms import FractalBank, FractalPixMix, generate_fractals
+from mmil.transforms.pixmix_kernel import kernel_available
 
 H, W = 12, 16
 BANK = FractalBank.from_images(generate_fractals(6, 32, seed=0))

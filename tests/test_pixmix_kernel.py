@@ -6,6 +6,7 @@ import shutil
 import warnings
 
 import pytest
+
 from mmil.transforms import pixmix_kernel
 
 

@@ -55,7 +55,7 @@ def test_the_readme_is_short_with_the_install_command_on_its_first_screen():
     lines = (ROOT / "README.md").read_text().splitlines()
     assert len(lines) <= 200
     first_screen = "\n".join(lines[:40])
-    assert "pip install -e \".[dev]\" && python -m mmil.train" in first_screen
+    assert 'pip install -e ".[dev]" && python -m mmil.train' in first_screen
     assert "python -m pytest" in first_screen
 
 

@@ -5,9 +5,9 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 import pytest
+
 from mmil.envs import make_env
 from mmil.envs.render import CameraRig
-
 from mmil.errors import SimulationError
 from mmil.keys import CAMERAS
 

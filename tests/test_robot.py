@@ -5,6 +5,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 import pytest
+
 from mmil.envs.robot import (
     ARM_JOINTS,
     BODY_GEOMS,

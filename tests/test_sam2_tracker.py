@@ -7,10 +7,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from _mask_scenes import blob_tensordict
-from mmil.transforms import CameraFrame, GroundTruthDetector, MaskTracker, Sam2Tracker
 
 from mmil.errors import ConfigError, TransformInputError
 from mmil.keys import mask_key, robot_mask_key
+from mmil.transforms import CameraFrame, GroundTruthDetector, MaskTracker, Sam2Tracker
 
 PICK = "pick_bottle_from_shelf"
 

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import pytest
 import torch
-from mmil.trainers.sampler import EpisodeWindowSampler, WindowStorage, episode_table
 from tensordict import TensorDict
 from torchrl.data import LazyMemmapStorage, LazyTensorStorage, TensorDictReplayBuffer
 
 from mmil import keys
 from mmil.errors import ConfigError, DatasetError
+from mmil.trainers.sampler import EpisodeWindowSampler, WindowStorage, episode_table
 
 TO, TA, TP = 2, 4, 8
 

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import pytest
-from mmil.transforms import ColorPromptDetector, FlowColorTracker, GroundTruthDetector, Sam2Tracker
-from mmil.transforms.selection import check_spec, make_detector, make_tracker
 
 from mmil.errors import ConfigError
+from mmil.transforms import ColorPromptDetector, FlowColorTracker, GroundTruthDetector, Sam2Tracker
+from mmil.transforms.selection import check_spec, make_detector, make_tracker
 
 
 class LocalDetector(ColorPromptDetector):

@@ -18,9 +18,9 @@ import time
 import numpy as np
 import pytest
 import torch
-from mmil.envs import make_env
 from torchrl.envs import Compose
 
+from mmil.envs import make_env
 from mmil.errors import ConfigError, ProtocolError, ServerUnavailableError
 from mmil.evaluation import evaluate
 from mmil.evaluation.input_masks import masking_transforms

@@ -3,9 +3,9 @@ import copy
 import numpy as np
 import pytest
 from _mask_scenes import blob_episode, iou
-from mmil.transforms import CameraFrame, FlowColorTracker, Tracker
 
 from mmil.errors import ConfigError
+from mmil.transforms import CameraFrame, FlowColorTracker, Tracker
 
 
 def _run(tracker, ep):

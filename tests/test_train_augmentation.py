@@ -6,13 +6,13 @@ from pathlib import Path
 
 import pytest
 import torch
-from mmil.trainers.augmentation import prepare_augmentation
-from mmil.transforms.mask_cache import compute_masks, load_masks
 from torchrl.envs import Compose
 
 from mmil import keys
 from mmil.data import load_demos
 from mmil.run_config import TrainConfig
+from mmil.trainers.augmentation import prepare_augmentation
+from mmil.transforms.mask_cache import compute_masks, load_masks
 
 SIZE = (28, 36)
 

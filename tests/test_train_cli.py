@@ -14,14 +14,14 @@ from pathlib import Path
 
 import pytest
 import torch
-from mmil.trainers import training_state as ckpt
-from mmil.trainers.trainer import Trainer
 
 from mmil import run_dir as layout
 from mmil.locks import DirectoryLock
 from mmil.policies import load_policy
 from mmil.run_config import TrainConfig
 from mmil.train import main
+from mmil.trainers import training_state as ckpt
+from mmil.trainers.trainer import Trainer
 
 REPO = Path(__file__).resolve().parents[1]
 # Small and single-threaded so that several processes fit on two cores.

@@ -6,13 +6,13 @@ import json
 from pathlib import Path
 
 import pytest
-from mmil.trainers.flags import field_docs
-from mmil.trainers.optim import ema_decay, warmup_cosine
 
 from mmil.errors import ConfigError
 from mmil.run_config import TrainConfig
 from mmil.run_resolved import RunConfig
 from mmil.train import parse_args
+from mmil.trainers.flags import field_docs
+from mmil.trainers.optim import ema_decay, warmup_cosine
 
 
 def test_paper_preset_matches_table_one():
@@ -236,10 +236,9 @@ def test_config_file_with_an_unknown_field_names_it(tmp_path):
 
 def test_a_bad_mask_tracker_spec_is_refused_before_any_data_work(tmp_path, monkeypatch):
     import mmil.trainers.run as run_module
-    from mmil.trainers.run import train
-
     from mmil.errors import ConfigError
     from mmil.run_config import TrainConfig
+    from mmil.trainers.run import train
 
     # Touching the data (collecting, opening the demos) would fail the test.
     monkeypatch.setattr(run_module, "open_training_data", None)

@@ -5,11 +5,10 @@ from __future__ import annotations
 from pathlib import Path
 from types import SimpleNamespace
 
-from mmil.trainers import evaluation
-
 from mmil.evaluation.results import EpisodeRecord, EvalResult, VariantResult
 from mmil.policies import DiffusionPolicy, PolicyConfig
 from mmil.run_config import TrainConfig
+from mmil.trainers import evaluation
 
 
 def _result(successes: int, trials: int) -> EvalResult:

@@ -6,6 +6,7 @@ import os
 from pathlib import Path
 
 import pytest
+
 from mmil.trainers.logs import flush_logger, make_logger, read_scalar_csv, truncate_logs
 
 
@@ -84,9 +85,8 @@ def test_wandb_offline_keeps_the_run_and_its_config_on_this_machine(tmp_path, mo
 def test_a_tracker_without_its_package_is_refused_naming_the_extra(monkeypatch):
     import importlib.util
 
-    from mmil.trainers.logs import make_logger
-
     from mmil.errors import ConfigError
+    from mmil.trainers.logs import make_logger
 
     real = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec", lambda n: None if n == "wandb" else real(n))

@@ -4,10 +4,6 @@ from __future__ import annotations
 
 import pytest
 import torch
-from mmil.trainers import training_state as ckpt
-from mmil.trainers.logs import LossPlotHook, make_logger
-from mmil.trainers.sampler import EpisodeWindowSampler, WindowStorage
-from mmil.trainers.trainer import Trainer
 from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
@@ -16,6 +12,10 @@ from mmil.errors import ConfigError, TrainingError
 from mmil.policies import DiffusionPolicy, Normalizer
 from mmil.run_config import TrainConfig
 from mmil.run_resolved import RunConfig
+from mmil.trainers import training_state as ckpt
+from mmil.trainers.logs import LossPlotHook, make_logger
+from mmil.trainers.sampler import EpisodeWindowSampler, WindowStorage
+from mmil.trainers.trainer import Trainer
 
 P = 5
 HW = (24, 32)  # the smoke policy's input size: no crop needed
@@ -137,9 +137,8 @@ def test_tensorboard_logger_without_the_package_is_a_clear_error(tmp_path, monke
 
 
 def test_periodic_evaluation_scores_the_in_memory_ema_policy_of_the_step(tmp_path, monkeypatch):
-    from mmil.trainers import evaluation
-
     from mmil.evaluation.results import EpisodeRecord, EvalResult, VariantResult
+    from mmil.trainers import evaluation
 
     calls = []
 

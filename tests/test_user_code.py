@@ -11,12 +11,12 @@ import mmil  # noqa: F401  (selects MUJOCO_GL=egl before torchrl imports mujoco)
 
 import pytest
 import torch
-from mmil.transforms.selection import make_detector, make_tracker
 
 from mmil import collect
 from mmil import eval as eval_cli
 from mmil.errors import ConfigError
 from mmil.policies import DiffusionPolicy, PolicyConfig, save_policy
+from mmil.transforms.selection import make_detector, make_tracker
 
 
 @pytest.fixture

@@ -7,6 +7,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import torch
+from tensordict import TensorDict
+
+from mmil import keys
 from mmil.envs import TASKS, make_env, privileged_state
 from mmil.envs.scene import TASK_OBJECTS
 from mmil.envs.textures import Texture, texture_image
@@ -20,9 +23,6 @@ from mmil.envs.variants import (
     Variant,
     get_variant,
 )
-from tensordict import TensorDict
-
-from mmil import keys
 from mmil.errors import ConfigError, UnknownTaskError, UnknownVariantError
 
 SEED = TensorDict({keys.EPISODE_SEED: torch.tensor(4)}, [])

@@ -19,13 +19,12 @@ evaluation), :mod:`~mmil.trainers.flags` (:mod:`mmil.flags` re-exported), :mod:`
 end to end).
 """
 
+from mmil.run_config import PRESETS, TrainConfig
+from mmil.run_resolved import RunConfig
 from mmil.trainers.pipeline import dataset_fields
 from mmil.trainers.run import TrainOutcome, train
 from mmil.trainers.sampler import EpisodeWindowSampler, WindowStorage
 from mmil.trainers.trainer import Trainer, TrainerHook
-
-from mmil.run_config import PRESETS, TrainConfig
-from mmil.run_resolved import RunConfig
 
 __all__ = [
     "PRESETS",

@@ -18,8 +18,6 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from mmil.trainers.augmentation import Augmentation, prepare_augmentation
-from mmil.trainers.sampler import EpisodeWindowSampler, WindowStorage
 from tensordict import NestedKey, TensorDictBase
 from torchrl.data import TensorDictReplayBuffer
 from torchrl.envs import Compose, Transform
@@ -31,6 +29,8 @@ from mmil.policies import METHODS, Normalizer
 from mmil.policies.config import vib_cameras
 from mmil.run_config import TrainConfig
 from mmil.run_resolved import RunConfig
+from mmil.trainers.augmentation import Augmentation, prepare_augmentation
+from mmil.trainers.sampler import EpisodeWindowSampler, WindowStorage
 
 _log = logging.getLogger(__name__)
 

@@ -22,6 +22,19 @@ from typing import Any
 
 import numpy as np
 import torch
+
+from mmil import run_dir as layout
+from mmil.atomic import ensure_writable_dir
+from mmil.data.meta import dataset_identity
+from mmil.devices import resolve_device
+from mmil.errors import CheckpointConfigError
+from mmil.evaluation import simulator_mismatch
+from mmil.locks import DirectoryLock
+from mmil.policies import DiffusionPolicy, save_policy
+from mmil.policies.config import PolicyConfig, vib_cameras
+from mmil.run_config import TrainConfig
+from mmil.run_identity import RESUMABLE_FIELDS
+from mmil.run_resolved import RunConfig
 from mmil.trainers import training_state as ckpt
 from mmil.trainers.bottleneck import BottleneckWatch
 from mmil.trainers.distributed import DistInfo, barrier, init_distributed, shutdown
@@ -36,19 +49,6 @@ from mmil.trainers.pipeline import (
     prepare_demos,
 )
 from mmil.trainers.trainer import Trainer
-
-from mmil import run_dir as layout
-from mmil.atomic import ensure_writable_dir
-from mmil.data.meta import dataset_identity
-from mmil.devices import resolve_device
-from mmil.errors import CheckpointConfigError
-from mmil.evaluation import simulator_mismatch
-from mmil.locks import DirectoryLock
-from mmil.policies import DiffusionPolicy, save_policy
-from mmil.policies.config import PolicyConfig, vib_cameras
-from mmil.run_config import TrainConfig
-from mmil.run_identity import RESUMABLE_FIELDS
-from mmil.run_resolved import RunConfig
 
 _log = logging.getLogger(__name__)
 

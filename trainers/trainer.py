@@ -22,10 +22,6 @@ from pathlib import Path
 from typing import Any, Protocol
 
 import torch
-from mmil.trainers import training_state as ckpt
-from mmil.trainers.distributed import DistInfo, all_finite, any_rank, mean_over_ranks
-from mmil.trainers.logs import flush_logger, make_logger
-from mmil.trainers.optim import kl_weight, make_ema, make_optimizer, make_scheduler
 from tensordict import TensorDictBase
 from torch import nn
 from torch.nn.parallel import DistributedDataParallel
@@ -38,6 +34,10 @@ from mmil.policies import DiffusionLoss
 from mmil.precision import autocast, resolve_precision
 from mmil.run_resolved import RunConfig
 from mmil.threads import AdaptiveThreads
+from mmil.trainers import training_state as ckpt
+from mmil.trainers.distributed import DistInfo, all_finite, any_rank, mean_over_ranks
+from mmil.trainers.logs import flush_logger, make_logger
+from mmil.trainers.optim import kl_weight, make_ema, make_optimizer, make_scheduler
 
 _log = logging.getLogger(__name__)
 
