@@ -108,6 +108,17 @@ def timed(fn, repeats: int) -> list[float]:
     return out
 
 
+def time_training(policy, step, vision_step, args: argparse.Namespace) -> tuple[list, list]:
+    """Warm-up, then the timed steps and the encoders-only steps, in train mode; leaves the
+    policy in eval mode for the chunks."""
+    policy.train()
+    timed(step, args.warmup)
+    train = timed(step, args.steps)
+    vision = timed(vision_step, max(1, args.steps // 2))
+    policy.eval()
+    return train, vision
+
+
 # --- workers (each imports only its own framework) -------------------------------------------
 
 
@@ -183,11 +194,7 @@ def run_mmil(arch: dict, data: np.lib.npyio.NpzFile, args: argparse.Namespace) -
         policy.encode(td).global_cond.sum().backward()
         optimizer.zero_grad(set_to_none=True)
 
-    policy.train()
-    timed(step, args.warmup)
-    train = timed(step, args.steps)
-    vision = timed(vision_step, max(1, args.steps // 2))
-    policy.eval()
+    train, vision = time_training(policy, step, vision_step, args)
     h, w = cfg.image_shape
     fh, fw = arch["frame"]
     top, left = (fh - h) // 2, (fw - w) // 2
@@ -295,11 +302,7 @@ def run_lerobot(arch: dict, data: np.lib.npyio.NpzFile, args: argparse.Namespace
         policy.diffusion._prepare_global_conditioning(stacked(item)).sum().backward()
         optimizer.zero_grad(set_to_none=True)
 
-    policy.train()
-    timed(step, args.warmup)
-    train = timed(step, args.steps)
-    vision = timed(vision_step, max(1, args.steps // 2))
-    policy.eval()
+    train, vision = time_training(policy, step, vision_step, args)
     # LeRobot 0.4.4's predict_action_chunk reads its observation queues, which select_action
     # fills (the first observation copied To times): a rollout's first chunk, as it runs.
     obs = {
