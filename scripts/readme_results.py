@@ -14,9 +14,11 @@ written as a fact, ``<!-- fact:NAME -->VALUE<!-- /fact -->``, and VALUE is recom
 records (:func:`fact`): ``rate:EXPERIMENT:TASK:ROW:VARIANT[:SEED]`` (the row's rate pooled over
 its training seeds, or of one seed, %), ``diff:EXPERIMENT:TASK:ROW_A:ROW_B:VARIANT`` (A minus B with both intervals,
 :func:`mmil.evaluation.claims.difference_cell`), ``seeds:EXPERIMENT:TASK:ROW`` and
-``file:RESULTS.json:VARIANT`` (one evaluation's rate, %) and ``spread`` (the largest
-difference between two training seeds of one row on one variant); an EXPERIMENT ``dev/NAME``
-reads the development trials' records (``results/dev``).
+``file:RESULTS.json:VARIANT`` (one evaluation's rate, %), ``spread`` (the largest
+difference between two training seeds of one row on one variant) and ``kl:EXPERIMENT:TASK:ROW:SEED``
+(the run's KL over the last quarter of training, from its record's curve); an EXPERIMENT
+``FOLDER/NAME`` reads the records of ``results/FOLDER``: ``dev/masking`` the development trials',
+``dev/vib_beta_0.0001/overall`` a sweep's.
 ``--check`` only reports whether the README is up to date (exit 1 when it is not, also when a
 fact names a row, variant or seed the records lack).
 
@@ -114,15 +116,38 @@ def progress_row(records: ExperimentRecords) -> tuple[str, str]:
 Records = dict[tuple[str, str], ExperimentRecords]
 
 
-def load_records(results: Path) -> Records:
-    """Every experiment's records found in ``results``, by (experiment, task), read once."""
+def load_records(results: Path, prefix: str = "") -> Records:
+    """Every experiment's records found in ``results``, by (``prefix`` + experiment, task), read
+    once."""
     out = {}
     for experiment in EXPERIMENTS:
         for task in TASKS:
             path = ExperimentRecords.path(results, experiment, task)
             if path.is_file():
-                out[experiment, task] = ExperimentRecords.load(path)
+                out[prefix + experiment, task] = ExperimentRecords.load(path)
     return out
+
+
+def load_all_records(results: Path) -> Records:
+    """:func:`load_records` of ``results`` and of every folder below it, the experiment named by
+    its folder: ``dev/masking`` (``results/dev``), ``dev/vib_beta_0.0001/overall``."""
+    out = load_records(results)
+    for folder in sorted(p for p in results.rglob("*") if p.is_dir()):
+        out.update(load_records(folder, folder.relative_to(results).as_posix() + "/"))
+    return out
+
+
+def final_kl(records: Records, experiment: str, task: str, row: str, seed: int) -> float:
+    """The mean ``loss_kl`` over the last quarter of a run's logged training curve (what the
+    VIBs pass once training has settled), from its record."""
+    rec = records.get((experiment, task))
+    runs = [r for r in (rec.runs if rec else []) if (r.row, r.seed) == (row, seed) and r.training]
+    curve = next((r.training.get("loss_kl") for r in runs if r.training.get("loss_kl")), None)
+    if not curve:
+        raise SystemExit(f"fact: no KL curve of {row!r} seed {seed} in {experiment} on {task}")
+    last = curve[-1][0]
+    tail = [value for step, value in curve if step >= 0.75 * last]
+    return sum(tail) / len(tail)
 
 
 def render_progress(records: Records) -> str:
@@ -255,9 +280,11 @@ def fact(name: str, records: Records) -> str:
             raise SystemExit(f"fact {name!r}: {exc}") from exc
     if kind == "spread" and not args:
         return f"{seed_spread(records)[0]:.1f}"
+    if kind == "kl" and len(args) == 4:
+        return f"{final_kl(records, *args[:3], int(args[3])):.3g}"
     raise SystemExit(
         f"unknown fact {name!r}; valid: rate:E:T:ROW:VARIANT[:SEED], diff:E:T:A:B:VARIANT, "
-        "seeds:E:T:ROW, file:RESULTS.json:VARIANT, spread"
+        "seeds:E:T:ROW, file:RESULTS.json:VARIANT, spread, kl:E:T:ROW:SEED"
     )
 
 
@@ -290,15 +317,10 @@ def refresh(text: str, results: Path, records: dict | None) -> tuple[str, dict |
     new = update(text, render(results)) if BEGIN in text else text
     if RUNS_BEGIN in new or CLAIMS_BEGIN in new or FACT.search(new):
         if records is None:
-            records = load_records(results)
-            # Facts may also name the development trials' records: experiment "dev/NAME".
-            records.update(
-                {
-                    (f"dev/{experiment}", task): rec
-                    for (experiment, task), rec in load_records(results / "dev").items()
-                }
-            )
-        plain = {k: v for k, v in records.items() if not k[0].startswith("dev/")}
+            # Facts may also name the records of a folder below results: "dev/NAME" (the
+            # development trials), "dev/vib_beta_0.0001/overall" (a sweep's own folder).
+            records = load_all_records(results)
+        plain = {k: v for k, v in records.items() if "/" not in k[0]}
         if RUNS_BEGIN in new:
             new = update(new, render_progress(plain), RUNS_BEGIN, RUNS_END)
         if CLAIMS_BEGIN in new:

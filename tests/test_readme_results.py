@@ -178,3 +178,22 @@ def test_a_rate_fact_of_one_training_seed_reads_that_seed_only(tmp_path):
     assert low < high and low <= float(both) <= high
     with pytest.raises(SystemExit, match="has no trial"):
         rr.fact("rate:regions:pick_bottle_from_shelf:am+aug:id:99", records)
+
+
+def test_a_sweep_folder_is_an_experiment_and_its_kl_fact_reads_the_last_quarter(tmp_path):
+    from mmil.evaluation.comparison import ExperimentRecords, RunRecord
+    from mmil.evaluation.results import EpisodeRecord, EvalResult, VariantResult
+
+    results = tmp_path / "results"
+    (results / "dev" / "sweep").mkdir(parents=True)
+    res = EvalResult(PICK, "vib_hf+aug", [VariantResult("id", [EpisodeRecord(0, 0, True, 5)])])
+    curve = [[step, 8.0 if step < 300 else 2.0] for step in range(0, 401, 25)]
+    run = RunRecord("vib_hf+aug", 0, "abc", "r", 1, 1000, res, training={"loss_kl": curve})
+    rec = ExperimentRecords("overall", PICK, ["id"], plan=[("vib_hf+aug", 0, "abc")], runs=[run])
+    rec.save(results / "dev" / "sweep" / f"overall_{PICK}.json")
+    records = readme_results.load_all_records(results)
+    assert ("dev/sweep/overall", PICK) in records
+    assert readme_results.fact(f"kl:dev/sweep/overall:{PICK}:vib_hf+aug:0", records) == "2"
+    assert readme_results.fact(f"rate:dev/sweep/overall:{PICK}:vib_hf+aug:id", records) == "100.0"
+    with pytest.raises(SystemExit, match="no KL curve of 'vib_hf\\+aug' seed 1"):
+        readme_results.fact(f"kl:dev/sweep/overall:{PICK}:vib_hf+aug:1", records)
