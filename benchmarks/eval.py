@@ -7,7 +7,8 @@ for every setting, and prints episodes/minute, env steps/second and the ratio ag
 measured in the same run. docs/CALIBRATION.md found SerialEnv as fast as ParallelEnv on 2 cores.
 A setting ``backend:num_envs:MASKS`` also masks the rollouts' backgrounds (``tracked``: the mask
 tracker online, ``gt``: the simulator's masks; :mod:`mmil.evaluation.input_masks`), which measures
-what test-time masking costs per step.
+what test-time masking costs per step; ``backend:num_envs:lazy`` renders only the frames the
+actor reads (``render_every=(Ta, To)``, what ``mmil.eval`` does when nothing else reads the frames).
 
     python benchmarks/eval.py [--task place_banana_on_plate] [--preset cpu] [--episodes 6]
         [--max-steps 30] [--settings serial:1,serial:2,parallel:2,serial:1:tracked]
@@ -71,8 +72,11 @@ def measure(
     actor = HoldStill(actor) if still else actor
     cfg = RolloutConfig(episodes=episodes, num_envs=num_envs, backend=backend)
     kwargs = {"task": task, "variant": "id", "image_size": train.image_size, "max_steps": max_steps}
-    masking = None if masks == "none" else InputMasking(masks, task)
+    masking = None if masks in ("none", "lazy") else InputMasking(masks, task)
     kwargs["masks"] = masking is not None  # as mmil.eval: segmentation only for masked rollouts
+    if masks == "lazy":
+        inner = actor.actor if still else actor
+        kwargs["render_every"] = (inner.n_action_steps, policy.config.n_obs_steps)
     start = time.perf_counter()
     records, _ = run_variant(
         "id", make_env, kwargs, actor, cfg, crop=train.crop_size, cameras=CAMERAS, masking=masking
@@ -89,7 +93,9 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=6)
     parser.add_argument("--max-steps", type=int, default=30, help="episode step limit")
     parser.add_argument(
-        "--settings", default="serial:1,serial:2,parallel:2", help="backend:num_envs list"
+        "--settings",
+        default="serial:1,serial:1:lazy,serial:2,parallel:2",
+        help="backend:num_envs[:none|tracked|gt|lazy] list",
     )
     parser.add_argument(
         "--threads", type=int, default=1, help="torch threads of the policy process"

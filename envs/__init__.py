@@ -68,6 +68,7 @@ def make_env(
     max_steps: int | None = None,
     ik_iterations: int = 3,
     masks: bool = True,
+    render_every: tuple[int, int] | None = None,
 ) -> TransformedEnv:
     """A batch-less TorchRL env of one task variant with the 7-D relative end-effector action.
 
@@ -80,6 +81,8 @@ def make_env(
         max_steps: steps before truncation (default: the task's, about twice an expert's).
         ik_iterations: IK iterations per control step.
         masks: render the ``gt_mask`` and ``robot_mask`` keys (False: RGB only, faster).
+        render_every: ``(Ta, To)``: render only the frames a chunked policy reads
+            (:class:`HsrEnv`); None: every step.
 
     Raises:
         UnknownTaskError: unknown task (the message lists the tasks).
@@ -98,6 +101,7 @@ def make_env(
         device=device,
         max_steps=max_steps,
         masks=masks,
+        render_every=render_every,
     )
     return TransformedEnv(base, RelativeEEAction(n_iterations=ik_iterations))
 

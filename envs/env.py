@@ -66,6 +66,38 @@ def check_action_dtype(action: torch.Tensor, spec: str) -> None:
         )
 
 
+def check_render_every(render_every: tuple[int, int] | None) -> tuple[int, int] | None:
+    """``render_every`` as ``(Ta, To)`` positive ints, or None; ConfigError otherwise."""
+    if render_every is None:
+        return None
+    ok = (
+        isinstance(render_every, (tuple, list))
+        and len(render_every) == 2
+        and all(isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in render_every)
+    )
+    if not ok:
+        raise ConfigError(
+            f"render_every={render_every!r}: need (Ta, To), the actions per chunk and the "
+            "observation steps, both integers >= 1, or None to render every step"
+        )
+    return (int(render_every[0]), int(render_every[1]))
+
+
+def renders_step(render_every: tuple[int, int] | None, step: int) -> bool:
+    """Whether step ``step`` of an episode (0: the reset) is rendered under ``render_every``.
+
+    Examples:
+        >>> [s for s in range(18) if renders_step((8, 2), s)]
+        [0, 7, 8, 15, 16]
+        >>> all(renders_step(None, s) for s in range(5))
+        True
+    """
+    if render_every is None:
+        return True
+    ta, to = render_every
+    return (step + to - 1) % ta < to
+
+
 class HsrEnv(EnvBase):
     """One task variant with joint position targets as actions.
 
@@ -77,6 +109,11 @@ class HsrEnv(EnvBase):
         max_steps: steps before truncation (default: the task's).
         masks: render ``gt_mask`` and ``robot_mask`` (False drops both keys and the
             segmentation renders they need, e.g. for policy evaluation without a mask tracker).
+        render_every: ``(Ta, To)``: render the cameras only for the frames that a policy
+            replanning every Ta steps from the episode's start on its last To observations reads
+            (steps ``s`` with ``(s + To - 1) % Ta < To``); the other steps' images are black.
+            None (default): every step. For rollouts of :class:`mmil.policies.ChunkedActor`
+            only, with no video and no mask tracker reading the frames in between.
 
     Examples:
         >>> from mmil.envs.variants import get_variant
@@ -97,6 +134,7 @@ class HsrEnv(EnvBase):
         device: str | torch.device = "cpu",
         max_steps: int | None = None,
         masks: bool = True,
+        render_every: tuple[int, int] | None = None,
     ) -> None:
         height, width = image_size
         if height < 8 or width < 8 or height > 480 or width > 640:
@@ -113,6 +151,7 @@ class HsrEnv(EnvBase):
         from .render import CameraRig
 
         self.masks = masks
+        self.render_every = check_render_every(render_every)
         self.cameras = CameraRig(
             self.sim.model,
             keys.CAMERAS,
@@ -215,6 +254,8 @@ class HsrEnv(EnvBase):
     def _observe(self, diverged: bool, success: bool, done: tuple[bool, bool] | None) -> TensorDict:
         if diverged and self._last_frames is not None:
             frames = self._last_frames
+        elif not renders_step(self.render_every, self.step_count):
+            frames = self._black_frames()
         else:
             frames = self.cameras.render(self.sim.data)
             self._last_frames = frames
@@ -242,6 +283,13 @@ class HsrEnv(EnvBase):
         if done is not None:
             out["reward"] = torch.tensor([1.0 if success else 0.0])
         return TensorDict(out, batch_size=[], device=self.device)
+
+    def _black_frames(self) -> dict:
+        """The frames of a step no policy reads: black images (and empty masks)."""
+        h, w = self.image_size
+        rgb = np.zeros((3, h, w), np.uint8)
+        mask = np.zeros((1, h, w), bool) if self.masks else None
+        return {cam: (rgb, mask, mask) for cam in keys.CAMERAS}
 
     def proprio(self) -> np.ndarray:
         """float64 [9]: the arm joints, gripper opening (m), base velocity (vx, vy, wz) in the

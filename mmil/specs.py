@@ -67,6 +67,24 @@ def import_object(spec: str, what: str, forms: str = "package.module:NAME") -> A
         ) from None
 
 
+def named_keywords(factory: Any, offered: Sequence[str]) -> set[str]:
+    """Those of ``offered`` that ``factory``'s signature names itself (a ``**kwargs`` catches
+    none): for optional hints that a factory forwarding ``**kwargs`` elsewhere must not receive.
+
+    Examples:
+        >>> def make_env(variant="id", *, masks=True, **kwargs): ...
+        >>> sorted(named_keywords(make_env, ("masks", "render_every")))
+        ['masks']
+    """
+    try:
+        params = inspect.signature(factory).parameters.values()
+    except (TypeError, ValueError):
+        return set()
+    return {
+        p.name for p in params if p.name in offered and p.kind is not inspect.Parameter.VAR_KEYWORD
+    }
+
+
 def accepted_keywords(factory: Any, offered: Sequence[str]) -> set[str]:
     """Those of the keyword names ``offered`` that ``factory`` accepts: the ones its signature
     names, all of them if it takes ``**kwargs``, none if it has no readable signature. A user's

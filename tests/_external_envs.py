@@ -173,3 +173,19 @@ def make_reach_nan_at_reset():
 
 def make_reach_nan_later():
     return NanReach(nan_at=2)
+
+
+#: What the hint-taking factories below were called with (the tests read it).
+HINTS_SEEN: list[dict] = []
+
+
+def make_reach_taking_hints(variant="default", *, masks=True, render_every=None):
+    """A factory that names the rendering hints in its signature (as Meta-World's does)."""
+    HINTS_SEEN.append({"masks": masks, "render_every": render_every})
+    return Reach(variant)
+
+
+def make_reach_forwarding_kwargs(variant="default", **kwargs):
+    """A factory that forwards its **kwargs: it must not receive the rendering hints."""
+    HINTS_SEEN.append(dict(kwargs))
+    return Reach(variant)

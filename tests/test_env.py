@@ -10,7 +10,7 @@ from torchrl.envs.utils import check_env_specs
 
 from mmil import keys
 from mmil.envs import TASKS, make_env, privileged_state
-from mmil.errors import ActionError, UnknownTaskError, UnknownVariantError
+from mmil.errors import ActionError, ConfigError, UnknownTaskError, UnknownVariantError
 
 PAIRS = [(task, variant) for task, variants in TASKS.items() for variant in variants]
 
@@ -228,3 +228,25 @@ def test_robot_mask_covers_exactly_the_pixels_that_change_when_the_robot_is_hidd
     robot = td[keys.robot_mask_key(keys.HEAD)][0]
     assert robot.any()
     assert torch.equal(robot, changed)
+
+
+def test_render_every_renders_only_the_frames_a_chunked_actor_reads():
+    from mmil.envs.env import renders_step
+
+    env = make_env("place_banana_on_plate", "id", image_size=(24, 32), seed=0, masks=False,
+                   render_every=(4, 2))  # fmt: skip
+    td = env.reset()
+    lit = [bool(td["observation", "head", "rgb"].any())]
+    action = torch.zeros(7)
+    for _ in range(9):
+        td = env.step(td.set("action", action))["next"]
+        lit.append(bool(td["observation", "head", "rgb"].any()))
+    assert lit == [renders_step((4, 2), s) for s in range(10)]
+    assert lit == [True, False, False, True, True, False, False, True, True, False]
+    assert np.isfinite(td["observation", "proprio"].numpy()).all()  # proprio at every step
+
+
+@pytest.mark.parametrize("bad", [(0, 2), (8,), (8, 2.5), "8,2"])
+def test_a_bad_render_every_names_the_expected_pair(bad):
+    with pytest.raises(ConfigError, match="need \\(Ta, To\\)"):
+        make_env("place_banana_on_plate", "id", image_size=(24, 32), render_every=bad)

@@ -333,3 +333,16 @@ def test_nan_observations_end_the_trial_as_a_named_failure_not_a_score(tmp_path)
     # Reach succeeds at step 2 at the earliest, when its observation is already NaN: no trial
     # is scored a success, each is a failure that says why.
     assert [r.reason for r in records] == ["non_finite_observation"] * 4
+
+
+def test_rendering_hints_reach_only_a_factory_that_names_them():
+    import _external_envs
+
+    seen = _external_envs.HINTS_SEEN
+    seen.clear()
+    named = ExternalEnv("_external_envs:make_reach_taking_hints", KEY_MAP)
+    named(image_size=SHAPE, masks=False, render_every=(8, 2)).close()
+    assert seen[-1] == {"masks": False, "render_every": (8, 2)}
+    forwarding = ExternalEnv("_external_envs:make_reach_forwarding_kwargs", KEY_MAP)
+    forwarding(image_size=SHAPE, masks=False, render_every=(8, 2)).close()
+    assert "masks" not in seen[-1] and "render_every" not in seen[-1]

@@ -143,3 +143,44 @@ def test_rollout_leaves_the_torch_thread_count_as_it_found_it():
         assert torch.get_num_threads() == 1
     finally:
         torch.set_num_threads(before)
+
+
+class _ActionLog(torch.nn.Module):
+    """Wraps a ChunkedActor and keeps every action it takes (batch [K])."""
+
+    def __init__(self, actor) -> None:
+        super().__init__()
+        self.actor, self.actions = actor, []
+        self.in_keys, self.out_keys = actor.in_keys, actor.out_keys
+
+    def forward(self, td):
+        td = self.actor(td)
+        self.actions.append(td.get("action").clone())
+        return td
+
+
+@pytest.mark.parametrize("ta, to", [(4, 2), (3, 1)])
+def test_rendering_only_the_frames_the_actor_reads_changes_no_action(ta, to):
+    from mmil.envs import make_env
+    from mmil.policies import ChunkedActor, DiffusionPolicy, PolicyConfig
+
+    torch.manual_seed(0)
+    cfg = PolicyConfig.preset(
+        "smoke", proprio_dim=9, n_obs_steps=to, n_action_steps=ta, image_shape=(24, 32)
+    )
+    policy = DiffusionPolicy(cfg).eval()
+    runs = []
+    for render_every in (None, (ta, to)):
+        log = _ActionLog(ChunkedActor(policy, seed=0))
+        kwargs = {"task": "place_banana_on_plate", "variant": "id", "image_size": (28, 36),
+                  "max_steps": 11, "masks": False, "render_every": render_every}  # fmt: skip
+        records, _ = run_variant(
+            "id", make_env, kwargs, log, RolloutConfig(episodes=2, num_envs=1),
+            crop=(24, 32), cameras=CAMERAS,
+        )  # fmt: skip
+        runs.append((records, torch.stack(log.actions)))
+    (full, actions_full), (lazy, actions_lazy) = runs
+    assert [(r.trial, r.success, r.length) for r in full] == [
+        (r.trial, r.success, r.length) for r in lazy
+    ]
+    assert torch.equal(actions_full, actions_lazy)

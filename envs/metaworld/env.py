@@ -23,6 +23,7 @@ from mmil.errors import (
     check_choice,
 )
 
+from ..env import check_render_every, renders_step
 from ..render import CameraRig
 from .factors import ID_VARIANT, SCENE_CAMERA, FactorVariant
 
@@ -114,6 +115,8 @@ class MetaWorldEnv(EnvBase):
         device: device of the output tensors.
         max_steps: steps before truncation (default :data:`DEFAULT_MAX_STEPS`).
         masks: render ``gt_mask`` and ``robot_mask`` (False: RGB only, faster).
+        render_every: ``(Ta, To)``: render only the frames a chunked policy reads, black
+            images at the other steps (as :class:`mmil.envs.HsrEnv`); None: every step.
 
     Raises:
         UnknownTaskError, UnknownVariantError: listing the valid names.
@@ -138,8 +141,10 @@ class MetaWorldEnv(EnvBase):
         device: str | torch.device = "cpu",
         max_steps: int | None = None,
         masks: bool = True,
+        render_every: tuple[int, int] | None = None,
     ) -> None:
         check_choice("Meta-World task", task, TASKS, UnknownTaskError)
+        self.render_every = check_render_every(render_every)
         self.variant = FactorVariant.parse(variant)
         height, width = int(image_size[0]), int(image_size[1])
         if height < 8 or width < 8 or height > 480 or width > 640:
@@ -274,7 +279,12 @@ class MetaWorldEnv(EnvBase):
     def _observe(
         self, success: bool, done: tuple[bool, bool] | None, reward: float | None
     ) -> TensorDict:
-        frames = self.cameras.render(self.mw.data)
+        if renders_step(self.render_every, self.step_count):
+            frames = self.cameras.render(self.mw.data)
+        else:
+            h, w = self.image_size
+            mask = np.zeros((1, h, w), bool) if self.masks else None
+            frames = {cam: (np.zeros((3, h, w), np.uint8), mask, mask) for cam in CAMERAS.values()}
         obs: dict[str, Any] = {}
         for cam, model_cam in CAMERAS.items():
             rgb, gt, robot = frames[model_cam]
@@ -344,6 +354,7 @@ def make_env(
     seed: int | None = None,
     max_steps: int | None = None,
     masks: bool = True,
+    render_every: tuple[int, int] | None = None,
 ) -> MetaWorldEnv:
     """The factory of ``python -m mmil.collect --env mmil.envs.metaworld:make_env --task TASK``.
 
@@ -355,14 +366,28 @@ def make_env(
         >>> env = make_env("button-press-v3", "distractors_2", seed=0)  # doctest: +SKIP
     """
     return MetaWorldEnv(
-        task, variant, image_size=image_size, seed=seed, max_steps=max_steps, masks=masks
+        task,
+        variant,
+        image_size=image_size,
+        seed=seed,
+        max_steps=max_steps,
+        masks=masks,
+        render_every=render_every,
     )
 
 
 def _task_factory(task: str) -> Callable[..., MetaWorldEnv]:
-    def factory(variant: str = ID_VARIANT, **kwargs: Any) -> MetaWorldEnv:
+    def factory(
+        variant: str = ID_VARIANT,
+        *,
+        masks: bool = True,
+        render_every: tuple[int, int] | None = None,
+        **kwargs: Any,
+    ) -> MetaWorldEnv:
         # ExternalEnv hands a **kwargs factory every keyword it has (variant, seed, image_size,
-        # and a run's task when the run was trained with this factory as its env).
+        # and a run's task when the run was trained with this factory as its env); the
+        # rendering hints only to a factory that names them.
+        kwargs.update(masks=masks, render_every=render_every)
         named = kwargs.pop("task", task)
         if named != task:
             raise ConfigError(

@@ -46,7 +46,7 @@ from torchvision.transforms.v2 import functional as tvf
 
 from mmil.errors import ConfigError, NonFiniteObservationError
 from mmil.keys import ACTION, EPISODE_SEED, OBSERVATION, PROPRIO, SUCCESS, rgb_key
-from mmil.specs import accepted_keywords, call_user, import_object
+from mmil.specs import accepted_keywords, call_user, import_object, named_keywords
 
 log = logging.getLogger(__name__)
 
@@ -261,7 +261,10 @@ class ExternalEnv:
     Called as ``env_fn(task=, variant=, image_size=, seed=, max_steps=None)``; the ``task``
     keyword is not passed on (the checkpoint's task names the data it was trained on, not your
     env: the attribute ``task`` is what the env gets) and ``max_steps`` adds a TorchRL
-    ``StepCounter`` that truncates the episode.
+    ``StepCounter`` that truncates the episode. The rendering hints ``masks`` (render the mask
+    keys) and ``render_every`` (``(Ta, To)``: only the frames the actor reads, see
+    :class:`mmil.envs.HsrEnv`) reach a factory whose signature names them, never through a
+    ``**kwargs``.
 
     Examples:
         >>> env_fn = ExternalEnv("my_robot.envs:make_env",
@@ -302,12 +305,17 @@ class ExternalEnv:
         image_size: tuple[int, int],
         seed: int | None = None,
         max_steps: int | None = None,
+        masks: bool | None = None,
+        render_every: tuple[int, int] | None = None,
     ) -> EnvBase:
         offered = {"variant": variant, "seed": seed, "image_size": tuple(image_size)}
         if self.task is not None:
             offered["task"] = self.task
         accepted = self._accepted()
         called = {k: v for k, v in offered.items() if k in accepted}
+        hints = {"masks": masks, "render_every": render_every}
+        named = named_keywords(self._callable(), tuple(hints))
+        called.update({k: v for k, v in hints.items() if k in named and v is not None})
         made = call_user("--env", self.factory, self._callable(), **called)
         env = call_user("--env", self.factory, self._as_torchrl, made)
         key_map = list(self.key_map)

@@ -253,7 +253,8 @@ def evaluate(
         "evaluation output folder",
         advice="wait for that evaluation to finish or choose another --out",
     ):
-        if env_fn is None:
+        builtin = env_fn is None
+        if builtin:
             env_fn = _default_env_fn()
             # Unmasked rollouts never read the masks: rendering only RGB halves the render time.
             env_kwargs = {"masks": masking is not None, **(env_kwargs or {})}
@@ -270,6 +271,16 @@ def evaluate(
             sampler=sampler,
             noise=noise,
         )
+        if isinstance(env_fn, ExternalEnv):
+            # Rendering hints, for a factory that names them (the Meta-World adapter does).
+            env_kwargs = {"masks": masking is not None, **(env_kwargs or {})}
+        if (builtin or isinstance(env_fn, ExternalEnv)) and masking is None and not videos:
+            # Render only the frames the actor reads (its To frames before each replanning,
+            # every Ta steps): the same rollouts (tests/test_eval_rollout.py), a quarter of the
+            # renders at Ta = 8, To = 2 (benchmarks/eval.py).
+            env_kwargs.setdefault(
+                "render_every", (actor.n_action_steps, loaded.policy.config.n_obs_steps)
+            )
         result = EvalResult(
             loaded.task,
             loaded.method,
