@@ -203,3 +203,42 @@ def test_the_scripted_expert_succeeds_within_the_step_limit(task):
     assert bool(rollout[keys.NEXT, keys.SUCCESS][-1])
     assert rollout.batch_size[0] < env.max_steps
     env.close()
+
+
+def test_rendering_only_the_read_frames_keeps_the_rollout_and_blacks_out_the_rest():
+    from mmil.evaluation.rollout import RolloutConfig, run_variant
+    from mmil.policies import ChunkedActor, DiffusionPolicy, PolicyConfig
+
+    torch.manual_seed(0)
+    cfg = PolicyConfig.preset(
+        "smoke", views=("scene", "gripper"), proprio_dim=4, action_dim=4, image_shape=(24, 32)
+    )
+    policy = DiffusionPolicy(cfg).eval()
+
+    class Logged(torch.nn.Module):
+        def __init__(self, actor):
+            super().__init__()
+            self.actor, self.seen = actor, []
+            self.in_keys, self.out_keys = actor.in_keys, actor.out_keys
+
+        def forward(self, td):
+            td = self.actor(td)
+            self.seen.append(td.get("action").clone())
+            return td
+
+    actions = []
+    for render_every in (None, (cfg.n_action_steps, cfg.n_obs_steps)):
+        logged = Logged(ChunkedActor(policy, seed=0))
+        kwargs = {"task": "pick-place-v3", "variant": "id", "image_size": (24, 32),
+                  "max_steps": 9, "masks": False, "render_every": render_every}  # fmt: skip
+        run_variant("id", mw.make_env, kwargs, logged, RolloutConfig(episodes=1, num_envs=1))
+        actions.append(torch.stack(logged.seen))
+    assert torch.equal(actions[0], actions[1])
+    env = mw.make_env("pick-place-v3", image_size=(24, 32), seed=0, masks=False,
+                      render_every=(4, 2))  # fmt: skip
+    td = env.reset()
+    lit = [bool(td["observation", "scene", "rgb"].any())]
+    for _ in range(4):
+        td = env.step(td.set("action", torch.zeros(4)))["next"]
+        lit.append(bool(td["observation", "scene", "rgb"].any()))
+    assert lit == [True, False, False, True, True]
