@@ -241,4 +241,5 @@ def test_rendering_only_the_read_frames_keeps_the_rollout_and_blacks_out_the_res
     for _ in range(4):
         td = env.step(td.set("action", torch.zeros(4)))["next"]
         lit.append(bool(td["observation", "scene", "rgb"].any()))
+    env.close()
     assert lit == [True, False, False, True, True]
