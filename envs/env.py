@@ -255,7 +255,7 @@ class HsrEnv(EnvBase):
         if diverged and self._last_frames is not None:
             frames = self._last_frames
         elif not renders_step(self.render_every, self.step_count):
-            frames = self._black_frames()
+            frames = self.cameras.blank()
         else:
             frames = self.cameras.render(self.sim.data)
             self._last_frames = frames
@@ -283,13 +283,6 @@ class HsrEnv(EnvBase):
         if done is not None:
             out["reward"] = torch.tensor([1.0 if success else 0.0])
         return TensorDict(out, batch_size=[], device=self.device)
-
-    def _black_frames(self) -> dict:
-        """The frames of a step no policy reads: black images (and empty masks)."""
-        h, w = self.image_size
-        rgb = np.zeros((3, h, w), np.uint8)
-        mask = np.zeros((1, h, w), bool) if self.masks else None
-        return {cam: (rgb, mask, mask) for cam in keys.CAMERAS}
 
     def proprio(self) -> np.ndarray:
         """float64 [9]: the arm joints, gripper opening (m), base velocity (vx, vy, wz) in the

@@ -140,6 +140,13 @@ class CameraRig:
             colour |= pixels[..., 2].astype(np.int64) << 16
         return by_colour[np.minimum(colour, scene.ngeom)][::-1]
 
+    def blank(self) -> dict[str, tuple]:
+        """What :meth:`render` returns, black and empty, without rendering: the frames of a step
+        that no policy reads (``render_every`` of the envs)."""
+        rgb = np.zeros((3, self.height, self.width), np.uint8)
+        mask = np.zeros((1, self.height, self.width), bool) if self.masks else None
+        return {cam: (rgb, mask, mask) for cam in self.cameras}
+
     def render(self, data: mujoco.MjData) -> dict[str, tuple]:
         """Per camera: RGB uint8 [3, H, W], task mask bool [1, H, W], robot mask bool [1, H, W]
         (the masks are None without ``masks``)."""

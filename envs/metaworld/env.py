@@ -282,9 +282,7 @@ class MetaWorldEnv(EnvBase):
         if renders_step(self.render_every, self.step_count):
             frames = self.cameras.render(self.mw.data)
         else:
-            h, w = self.image_size
-            mask = np.zeros((1, h, w), bool) if self.masks else None
-            frames = {cam: (np.zeros((3, h, w), np.uint8), mask, mask) for cam in CAMERAS.values()}
+            frames = self.cameras.blank()
         obs: dict[str, Any] = {}
         for cam, model_cam in CAMERAS.items():
             rgb, gt, robot = frames[model_cam]

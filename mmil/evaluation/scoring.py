@@ -256,10 +256,13 @@ def evaluate(
         builtin = env_fn is None
         if builtin:
             env_fn = _default_env_fn()
-            # Unmasked rollouts never read the masks: rendering only RGB halves the render time.
-            env_kwargs = {"masks": masking is not None, **(env_kwargs or {})}
         elif isinstance(env_fn, ExternalEnv):
             _probe(env_fn, loaded, chosen[0][1], seed, worker_timeout_s)
+        # Rendering hints for the simulator, or for a factory that names them (Meta-World's):
+        # unmasked rollouts never read the masks, so RGB only halves the render time.
+        hinted = builtin or isinstance(env_fn, ExternalEnv)
+        if hinted:
+            env_kwargs = {"masks": masking is not None, **(env_kwargs or {})}
         attention = videos > 0 and bool(loaded.policy.config.attention_views)
         actor = ChunkedActor(
             loaded.policy,
@@ -271,10 +274,7 @@ def evaluate(
             sampler=sampler,
             noise=noise,
         )
-        if isinstance(env_fn, ExternalEnv):
-            # Rendering hints, for a factory that names them (the Meta-World adapter does).
-            env_kwargs = {"masks": masking is not None, **(env_kwargs or {})}
-        if (builtin or isinstance(env_fn, ExternalEnv)) and masking is None and not videos:
+        if hinted and masking is None and not videos:
             # Render only the frames the actor reads (its To frames before each replanning,
             # every Ta steps): the same rollouts (tests/test_eval_rollout.py), a quarter of the
             # renders at Ta = 8, To = 2 (benchmarks/eval.py).
