@@ -71,7 +71,12 @@ def measure(
     actor = ChunkedActor(policy, seed=0)
     actor = HoldStill(actor) if still else actor
     cfg = RolloutConfig(episodes=episodes, num_envs=num_envs, backend=backend)
-    kwargs = {"task": task, "variant": "id", "image_size": train.image_size, "max_steps": max_steps}
+    kwargs = {
+        "task": task,
+        "variant": "id",
+        "image_size": train.data.image_size,
+        "max_steps": max_steps,
+    }
     masking = None if masks in ("none", "lazy") else InputMasking(masks, task)
     kwargs["masks"] = masking is not None  # as mmil.eval: segmentation only for masked rollouts
     if masks == "lazy":

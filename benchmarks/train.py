@@ -86,7 +86,7 @@ def transforms_for(mode: str, cfg: TrainConfig, folder: Path, demos, masks, n):
     mask_keys = [keys.mask_key(c) for c in cfg.views]
     h, w = cfg.crop_size
     pixmix = FractalPixMix(
-        in_keys=image_keys, mask_keys=mask_keys, num_fractals=cfg.num_fractals,
+        in_keys=image_keys, mask_keys=mask_keys, num_fractals=cfg.augment.num_fractals,
         cache_dir=str(folder / "fractals"), seed=1,
     )  # fmt: skip
     if mode == "crop":
@@ -97,12 +97,12 @@ def transforms_for(mode: str, cfg: TrainConfig, folder: Path, demos, masks, n):
             [masks],
             [RandomCrop(h, w, in_keys=image_keys + mask_keys, seed=0), pixmix],
         )
-    copies_dir = folder / f"augmented-{cfg.aug_copies}"
+    copies_dir = folder / f"augmented-{cfg.augment.copies}"
     if not copies_dir.exists():
         steps = demos.buffer.storage.get(slice(0, n)).select(*image_keys)
         source = steps.clone(False).update(masks.select(*mask_keys))
         augment_dataset(
-            source, cfg.aug_copies, cameras=cfg.views, pixmix=pixmix, directory=copies_dir
+            source, cfg.augment.copies, cameras=cfg.views, pixmix=pixmix, directory=copies_dir
         )
     from mmil.transforms.augment.augmented_dataset import load_augmented
 
@@ -143,7 +143,7 @@ def measure(
         run.policy, Normalizer.fit(steps_td[keys.ACTION], steps_td[keys.PROPRIO])
     )
     optimizer = make_optimizer(policy, cfg)
-    ema = make_ema(policy, cfg.ema_power, cfg.ema_max_decay)
+    ema = make_ema(policy, cfg.optim.ema_power, cfg.optim.ema_max_decay)
     data_s = total_s = 0.0
     for i in range(steps + 2):  # two warm-up steps (allocations, fractal bank, kernel build)
         start = time.perf_counter()
@@ -163,7 +163,7 @@ def measure(
         "mode": mode,
         "precision": precision,
         "steps_per_s": steps / total_s,
-        "samples_per_s": steps * cfg.batch_size / total_s,
+        "samples_per_s": steps * cfg.optim.batch_size / total_s,
         "data_ms": 1000 * data_s / steps,
         "raw_data_ms": raw_ms,
         "step_ms": 1000 * total_s / steps,

@@ -150,10 +150,14 @@ def check_fields(cls: type, data: Iterable[str]) -> None:
         )
 
 
-def check_field_types(config: object) -> None:
+def check_field_types(
+    config: object, *, owner: str | None = None, names: dict[str, str] | None = None
+) -> None:
     """Raise :class:`ConfigError` naming the first field of dataclass ``config`` whose value does
     not have its annotated type (``int``, ``float``, ``str``, ``bool``, ``tuple[...]``, ``dict``,
     ``X | None``); floats must be finite, and an ``int`` given for a ``float`` field becomes one.
+    The message names the field ``OWNER.NAME``: ``owner`` defaults to the class's name, ``names``
+    maps fields to the names users give them (a config section's short names).
 
     Call it from ``__post_init__`` once sequences have become tuples: a config then refuses
     ``"steps": "ten"`` from a JSON file or ``--set`` as it is built, not in the middle of a run.
@@ -172,9 +176,9 @@ def check_field_types(config: object) -> None:
         value = getattr(config, f.name)
         expected = hints[f.name]
         if not _has_type(value, expected):
+            label = f"{owner or type(config).__name__}.{(names or {}).get(f.name, f.name)}"
             raise ConfigError(
-                f"{type(config).__name__}.{f.name} must be {_type_name(expected)}, got "
-                f"{value!r} ({type(value).__name__})"
+                f"{label} must be {_type_name(expected)}, got {value!r} ({type(value).__name__})"
             )
         if expected is float and isinstance(value, int):
             setattr(config, f.name, float(value))

@@ -34,8 +34,7 @@ from typing import Any
 
 import torch
 
-from mmil.config.train_config import TrainConfig
-from mmil.core.flags import add_dataclass_flags
+from mmil.config.train_config import add_train_flags
 from mmil.errors import ConfigError, run_cli
 from mmil.evaluation.config import add_eval_flags, eval_config_from_args
 from mmil.evaluation.external import (
@@ -49,12 +48,11 @@ from mmil.evaluation.trial_seeds import TRIAL_SETS
 
 
 def add_trial_flags(parser: argparse.ArgumentParser) -> None:
-    """``--seed`` (the trials' base seed, :attr:`TrainConfig.eval_seed`) and ``--device``
-    (:attr:`TrainConfig.device`, default cpu): the evaluation's and the attribution's."""
-    add_dataclass_flags(
+    """``--seed`` (the trials' base seed, ``TrainConfig.eval.seed``) and ``--device``
+    (``TrainConfig.runtime.device``, default cpu): the evaluation's and the attribution's."""
+    add_train_flags(
         parser,
-        TrainConfig,
-        only=("eval_seed", "device"),
+        ("eval_seed", "device"),
         renames={"eval_seed": "seed"},
         values={"eval_seed": 0, "device": "cpu"},
         title="trials and device",

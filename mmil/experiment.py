@@ -38,7 +38,7 @@ backgrounds masked at test time: the am+aug run with tracked masks in its rollou
 trained on masked backgrounds (``--aug mask``) with its tracked masks and with the simulator's.
 ``recipes`` (rows original, aug, am+aug, am+mask) compares the four recipes on any task,
 also in another simulator: ``--env FACTORY`` collects the demos with that env's scripted expert
-and scores every run in it (``TrainConfig.env``), e.g.::
+and scores every run in it (``TrainConfig.data.env``), e.g.::
 
     python -m mmil.experiment recipes --env mmil.envs.metaworld:make_env --task pick-place-v3 \
         --set detector=gt --variants id,light_2,table_texture_2 --out results/metaworld
@@ -54,9 +54,10 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from mmil.config.train_config import TrainConfig
-from mmil.core.flags import add_dataclass_flags, collect_overrides
-from mmil.errors import ConfigError, check_choice, run_cli
+from mmil.config.sections import SECTIONS, short_name
+from mmil.config.train_config import add_train_flags
+from mmil.core.flags import collect_overrides
+from mmil.errors import ConfigError, check_choice, check_fields, run_cli
 from mmil.evaluation.scoring import resolve_variants
 from mmil.evaluation.trial_seeds import TRIAL_SETS
 from mmil.experiments.jobs import LAUNCHERS, LaunchOptions
@@ -87,15 +88,18 @@ def _parse_seeds(text: str, flag: str = "--seeds") -> list[int]:
 
 
 def _parse_set(items: Sequence[str]) -> dict[str, Any]:
-    """``--set`` items as training overrides: ``FIELD=VALUE`` a TrainConfig field (or the
-    policy's method, views, crop_size), ``policy.FIELD=VALUE`` a field of its policy; a value is
-    JSON where it parses (``30``, ``[32, 64]``, ``true``), else the text. The configs check the
-    names and types when the runs are planned."""
+    """``--set`` items as training overrides: ``FIELD=VALUE`` a TrainConfig field by its short
+    name (or the policy's method, views, crop_size), ``SECTION.FIELD=VALUE`` a field of a
+    section (``optim.steps``: taken by its short name), ``policy.FIELD=VALUE`` a field of its
+    policy; a value is JSON where it parses (``30``, ``[32, 64]``, ``true``), else the text. The
+    configs check the names and types when the runs are planned."""
     out: dict[str, Any] = {}
     for item in items:
         key, sep, text = item.partition("=")
         if not sep:
-            raise ConfigError(f"--set expects FIELD=VALUE or policy.FIELD=VALUE, got {item!r}")
+            raise ConfigError(
+                f"--set expects FIELD=VALUE, SECTION.FIELD=VALUE or policy.FIELD=VALUE, got {item!r}"
+            )
         try:
             value = json.loads(text)
         except json.JSONDecodeError:
@@ -103,10 +107,16 @@ def _parse_set(items: Sequence[str]) -> dict[str, Any]:
         *path, name = key.replace("-", "_").split(".")
         if path == ["policy"]:
             out.setdefault("policy", {})[name] = value
+        elif len(path) == 1 and path[0] in SECTIONS:
+            check_fields(SECTIONS[path[0]], [name])
+            out[short_name(SECTIONS[path[0]], name)] = value
         elif not path:
             out[name] = value
         else:
-            raise ConfigError(f"--set {item!r}: a field is FIELD or policy.FIELD, got {key!r}")
+            raise ConfigError(
+                f"--set {item!r}: a field is FIELD or policy.FIELD or SECTION.FIELD (SECTION one "
+                f"of {', '.join(SECTIONS)}), got {key!r}"
+            )
     return out
 
 
@@ -132,7 +142,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="append",
         default=[],
         metavar="FIELD=VALUE",
-        help="any other TrainConfig field, e.g. --set n_demos=30, or policy field, e.g. --set "
+        help="any other TrainConfig field, e.g. --set n_demos=30 or --set data.n_demos=30, or policy field, e.g. --set "
         "policy.num_inference_steps=16 (a value is JSON where it parses)",
     )
     parser.add_argument(
@@ -219,18 +229,16 @@ def build_parser() -> argparse.ArgumentParser:
         "--timeout-min", type=int, default=24 * 60, help="submitit time limit per job (minutes)"
     )
     # The flags that name a training field take its type and docs.
-    add_dataclass_flags(
+    add_train_flags(
         parser,
-        TrainConfig,
-        only=("preset_name", "eval_seed"),
+        ("preset_name", "eval_seed"),
         renames={"preset_name": "preset"},
         values={"preset_name": "cpu", "eval_seed": 0},
         title="training preset and evaluation trials",
     )
-    add_dataclass_flags(
+    add_train_flags(
         parser,
-        TrainConfig,
-        only=_TRAINING_FLAGS,
+        _TRAINING_FLAGS,
         default_text="the preset's",
         title="training (overrides of the preset)",
     )

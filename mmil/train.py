@@ -35,6 +35,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from mmil.config.layout import read_config_file
+from mmil.config.sections import SECTIONS
 from mmil.config.train_config import (
     POLICY_ALIASES,
     POLICY_FIELDS_FROM_TRAINING,
@@ -86,8 +87,23 @@ def build_parser() -> tuple[argparse.ArgumentParser, dict[str, str], dict[str, s
     )
     cpu = TrainConfig.preset("cpu")
     train_dests = add_dataclass_flags(
-        parser, TrainConfig, renames={"preset_name": "preset"}, skip=("policy",), defaults=cpu
+        parser,
+        TrainConfig,
+        renames={"preset_name": "preset"},
+        skip=("policy", *SECTIONS),
+        defaults=cpu,
     )
+    # One group per section: each field as --SECTION.FIELD and by its short name (--steps).
+    for name, section in SECTIONS.items():
+        train_dests.update(
+            add_dataclass_flags(
+                parser,
+                section,
+                section=name,
+                defaults=getattr(cpu, name),
+                title=f"TrainConfig.{name} ({section.__name__})",
+            )
+        )
     # The policy fields users set by their own names (--method, --views, --crop-size): the
     # training config takes them by those names too (POLICY_ALIASES).
     aliases = add_dataclass_flags(

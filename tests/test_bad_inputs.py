@@ -241,7 +241,7 @@ def workspace(tmp_path_factory) -> dict[str, str]:
     (run / "checkpoints" / "step_000005.pt").write_bytes(b"damaged")
     bad = tmp_path / "bad_run"
     bad.mkdir()
-    run_config["steps"] = "ten"
+    run_config["optim"]["steps"] = "ten"
     (bad / "config.json").write_text(json.dumps(run_config))
     extra = {"task": "pick_bottle_from_shelf", "image_size": [28, 36]}
     policy = DiffusionPolicy(PolicyConfig.preset("smoke", proprio_dim=9, extra=extra))

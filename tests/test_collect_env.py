@@ -42,4 +42,4 @@ def test_train_with_an_env_collects_its_demos_and_evaluates_the_policy_in_it(tmp
     results = json.loads((tmp_path / "run" / "eval" / "results.json").read_text())
     assert [v["name"] for v in results["variants"]] == ["id", "ood_light"]
     config = json.loads((tmp_path / "run" / "config.json").read_text())
-    assert config["env"] == env and config["policy"]["extra"]["env"] == env
+    assert config["data"]["env"] == env and config["policy"]["extra"]["env"] == env

@@ -50,7 +50,7 @@ def _run_dir(tmp_path, seed: int = 0):
             p.add_(1.0)
     from mmil.config.train_config import TrainConfig
 
-    train = TrainConfig.preset("smoke", task=PICK, method="original", aug="none").to_dict()
+    train = TrainConfig.preset("smoke", task=PICK, method="original", aug="none").flat_dict()
     assert tuple(train["image_size"]) == IMAGE_SIZE
     run = tmp_path / "run"
     payload = {

@@ -16,7 +16,7 @@ import pytest
 import torch
 
 from mmil.config import layout
-from mmil.config.train_config import TrainConfig
+from mmil.config.train_config import TrainConfig, flat_layout
 from mmil.core.locks import DirectoryLock
 from mmil.policies import load_policy
 from mmil.train import main
@@ -219,7 +219,7 @@ def test_resume_and_eval_work_from_another_working_directory(tmp_path, demos, mo
     relative = os.path.relpath(demos, start)
     args = [*SMOKE, "--dataset-dir", relative, "--aug", "none", "--run-dir", "run", "--steps", "2"]
     assert main(args) == 0
-    saved = layout.read_config(start / "run")
+    saved = flat_layout(layout.read_config(start / "run"))  # the fields by their short names
     assert saved["dataset_dir"] == str(demos) and saved["run_dir"] == str(start / "run")
     monkeypatch.chdir(elsewhere)
     assert main(["--resume", str(start / "run"), "--steps", "4", "--dataset-dir", str(demos)]) == 0
@@ -241,7 +241,7 @@ def test_resume_of_a_run_with_a_relative_dataset_dir_elsewhere_is_a_clear_error(
     run = tmp_path / "run"
     assert main([*SMOKE, "--dataset-dir", str(demos), "--aug", "none", "--run-dir", str(run)]) == 0
     config = json.loads((run / "config.json").read_text())
-    config["dataset_dir"] = "data/demos"  # as runs before absolute paths stored it
+    config["data"]["dataset_dir"] = "data/demos"  # as runs before absolute paths stored it
     (run / "config.json").write_text(json.dumps(config))
     monkeypatch.chdir(tmp_path)
     assert main(["--resume", str(run), "--steps", "6"]) == 2
@@ -254,7 +254,7 @@ def test_resume_with_an_ill_typed_config_names_the_file_and_field(tmp_path, demo
     run = tmp_path / "run"
     assert main([*SMOKE, "--dataset-dir", str(demos), "--aug", "none", "--run-dir", str(run)]) == 0
     config = json.loads((run / "config.json").read_text())
-    config["steps"] = "ten"
+    config["optim"]["steps"] = "ten"
     (run / "config.json").write_text(json.dumps(config))
     assert main(["--resume", str(run)]) == 2
     err = capsys.readouterr().err

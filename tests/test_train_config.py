@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from mmil.config.resolved import RunConfig
-from mmil.config.train_config import TrainConfig
+from mmil.config.train_config import TrainConfig, flat_layout
 from mmil.errors import ConfigError
 from mmil.train import parse_args
 from mmil.trainers.flags import field_docs
@@ -136,10 +136,10 @@ def test_an_int_for_a_float_field_becomes_a_float():
 
 def test_ill_typed_run_config_is_refused_at_load_with_the_field_name():
     data = RunConfig.resolve(TrainConfig.preset("smoke"), 4).to_dict()
-    data["steps"] = "ten"
+    data["optim"]["steps"] = "ten"
     with pytest.raises(ConfigError, match="TrainConfig.steps must be an int, got 'ten'"):
         RunConfig.from_dict(data)
-    data["steps"] = 4
+    data["optim"]["steps"] = 4
     data["policy"]["horizon"] = 8.5
     with pytest.raises(ConfigError, match="PolicyConfig.horizon must be an int, got 8.5"):
         RunConfig.from_dict(data)
@@ -182,7 +182,7 @@ def test_config_file_reproduces_the_saved_run_in_a_new_run_directory(tmp_path):
         assert resume is None and cfg.run_dir == ""  # a new run, not the saved one's folder
         again = RunConfig.resolve(cfg, proprio_dim=9, policy_overrides=policy_overrides)
         assert again.policy == run.policy
-        assert again.train.to_dict() == {**run.train.to_dict(), "run_dir": ""}
+        assert again.train.flat_dict() == {**run.train.flat_dict(), "run_dir": ""}
 
 
 def test_flags_beside_a_config_file_override_its_values(tmp_path):
@@ -200,7 +200,7 @@ def test_config_file_of_an_older_run_loads(tmp_path):
     import json
 
     run_dir, _ = _saved_run(tmp_path, TrainConfig.preset("smoke"))
-    raw = json.loads((run_dir / "config.json").read_text())
+    raw = flat_layout(json.loads((run_dir / "config.json").read_text()))
     del raw["precision"], raw["aug_same_window"]
     raw["amp"] = False
     (run_dir / "config.json").write_text(json.dumps(raw))
@@ -339,8 +339,8 @@ def test_one_list_of_fields_that_do_not_change_a_run_serves_resume_and_identity(
     base = TrainConfig.preset("smoke")
     # What may change on resume but changes what is learned: same checkpoint, another run.
     longer = base.replace(steps=9)
-    assert identity_fields(longer.to_dict(), resume=True) == identity_fields(
-        base.to_dict(), resume=True
+    assert identity_fields(longer.flat_dict(), resume=True) == identity_fields(
+        base.flat_dict(), resume=True
     )
     assert experiment.run_identity(longer) != experiment.run_identity(base)
     # What changes neither.
@@ -348,7 +348,7 @@ def test_one_list_of_fields_that_do_not_change_a_run_serves_resume_and_identity(
     assert experiment.run_identity(elsewhere) == experiment.run_identity(base)
     # A field at its neutral value counts as absent in both: a checkpoint written before the
     # field existed still resumes.
-    run = RunConfig.resolve(base, 9).to_dict()
+    run = flat_layout(RunConfig.resolve(base, 9).to_dict())
     older = {k: v for k, v in run.items() if k not in NEUTRAL_VALUES}
     assert config_identity(older) == config_identity(run)
     assert config_identity({**run, "detector": "gt"}) != config_identity(run)
@@ -386,3 +386,56 @@ def test_the_presets_crop_follows_frames_of_another_size_unless_given():
     assert TrainConfig.preset("cpu", image_size=(64, 64)).crop_size == (59, 58)
     assert TrainConfig.preset("cpu", image_size=(120, 160)).crop_size == (110, 145)
     assert TrainConfig.preset("cpu", image_size=(64, 64), crop_size=(60, 60)).crop_size == (60, 60)
+
+
+def test_sections_validate_themselves_and_short_names_reach_the_same_field():
+    from mmil.config.sections import AugmentConfig, OptimConfig
+
+    with pytest.raises(ConfigError, match="aug_p must lie in"):
+        AugmentConfig(p=2.0)
+    with pytest.raises(ConfigError, match="TrainConfig.steps must be an int"):
+        OptimConfig(steps="ten")
+    by_short = TrainConfig.preset("smoke", aug_p=0.5, steps=7, eval_seed=1000)
+    by_section = TrainConfig.preset(
+        "smoke", augment={"p": 0.5}, optim={"steps": 7}, eval={"seed": 1000}
+    )
+    assert by_short == by_section
+    assert (by_short.augment.p, by_short.optim.steps, by_short.eval.seed) == (0.5, 7, 1000)
+    assert (by_short.aug_p, by_short.steps, by_short.eval_seed) == (0.5, 7, 1000)
+    by_short.steps = 9  # a short name writes its section's field
+    assert by_short.optim.steps == 9
+    with pytest.raises(ConfigError, match=r"unknown OptimConfig fields \['stepz'\]"):
+        TrainConfig.preset("smoke", optim={"stepz": 1})
+
+
+def test_dotted_and_short_flags_set_the_same_field(capsys):
+    dotted, *_ = parse_args(["--preset", "smoke", "--augment.p", "0.5", "--optim.steps", "7"])
+    short, *_ = parse_args(["--preset", "smoke", "--aug-p", "0.5", "--steps", "7"])
+    assert dotted == short and dotted.augment.p == 0.5 and dotted.optim.steps == 7
+    with pytest.raises(SystemExit):
+        parse_args(["--help"])
+    text = capsys.readouterr().out
+    assert "--augment.p" in text and "--aug-p" in text and "TrainConfig.optim" in text
+
+
+def test_every_config_layout_migrates_to_the_same_config():
+    from mmil.config.train_config import CONFIG_FORMAT, migrate
+
+    cfg = TrainConfig.preset("smoke", seed=3, aug_p=0.5, steps=7)
+    nested = cfg.to_dict()
+    assert nested["format"] == CONFIG_FORMAT and nested["optim"]["steps"] == 7
+    flat = flat_layout(nested)  # format 2: the flat fields beside the policy
+    assert "optim" not in flat and flat["aug_p"] == 0.5
+    train = {k: v for k, v in flat.items() if k != "policy"}
+    aliases = {"method": cfg.method, "views": list(cfg.views), "crop_size": list(cfg.crop_size)}
+    oldest = {"train": {**train, **aliases}, "policy": flat["policy"]}  # format 1
+    for layout in (nested, flat, oldest):
+        assert TrainConfig.from_dict(layout) == cfg
+    # A hand-written file may name a field by its short name beside the sections.
+    hand = {k: v for k, v in nested.items()}
+    hand["optim"] = {k: v for k, v in nested["optim"].items() if k != "steps"}
+    assert TrainConfig.from_dict({**hand, "steps": 7}) == cfg
+    with pytest.raises(ConfigError, match="gives steps twice"):
+        TrainConfig.from_dict({**nested, "steps": 8})
+    with pytest.raises(ConfigError, match="unknown config format 9"):
+        migrate({**nested, "format": 9})

@@ -9,7 +9,7 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
 from mmil import keys
 from mmil.config.resolved import RunConfig
-from mmil.config.train_config import TrainConfig
+from mmil.config.train_config import TrainConfig, flat_layout
 from mmil.errors import ConfigError, TrainingError
 from mmil.policies import DiffusionPolicy, Normalizer
 from mmil.trainers import training_state as ckpt
@@ -182,7 +182,7 @@ def test_bf16_training_follows_the_fp32_loss_closely(tmp_path):
 
 
 def test_a_config_written_with_amp_loads_with_the_matching_precision():
-    old = TrainConfig.preset("smoke").to_dict()
+    old = flat_layout(TrainConfig.preset("smoke").to_dict())
     del old["precision"]
     assert TrainConfig.from_dict({**old, "amp": False}).precision == "fp32"
     assert TrainConfig.from_dict({**old, "amp": True}).precision == "bf16"

@@ -72,21 +72,21 @@ def prepare_augmentation(
     seed = cfg.seed if seed is None else seed
     image_keys = [keys.rgb_key(cam) for cam in cfg.views]
     h, w = cfg.crop_size
-    if cfg.aug == "none":
+    if cfg.augment.kind == "none":
         return Augmentation([], [], [RandomCrop(h, w, in_keys=image_keys, seed=seed)])
     dataset_dir = Path(demos.directory)
     masks_dir = compute_masks(
         demos,
-        detector=make_detector(cfg.detector, demos.meta.task),
-        tracker=make_tracker(cfg.tracker),
+        detector=make_detector(cfg.augment.detector, demos.meta.task),
+        tracker=make_tracker(cfg.augment.tracker),
         cameras=cfg.views,
-        progress=cfg.progress and build,
+        progress=cfg.runtime.progress and build,
     )
     masks = load_masks(masks_dir)
     mask_keys = [keys.mask_key(cam) for cam in cfg.views]
     # The robot masks are recorded with the demos (gathered from them like the images).
-    robot_keys = [keys.robot_mask_key(cam) for cam in cfg.views] if cfg.aug_keep_robot else []
-    if cfg.aug == "mask":
+    robot_keys = [keys.robot_mask_key(cam) for cam in cfg.views] if cfg.augment.keep_robot else []
+    if cfg.augment.kind == "mask":
         from mmil.transforms.augment.masked_fill import MaskedFill
 
         # The policy must still see its own arm and gripper: their pixels are kept wherever the
@@ -101,23 +101,23 @@ def prepare_augmentation(
         crop = RandomCrop(h, w, in_keys=image_keys + mask_keys + robot_keys, seed=seed)
         fill = MaskedFill(in_keys=image_keys, mask_keys=mask_keys, keep_keys=robot_keys or None)
         return Augmentation([masks], mask_keys + robot_keys, [crop, fill])
-    if cfg.aug_mode == "online":
+    if cfg.augment.mode == "online":
         # Crop first (images and masks at one offset): PixMix then works on fewer pixels.
         crop = RandomCrop(h, w, in_keys=image_keys + mask_keys + robot_keys, seed=seed)
         # Batches are [B, To, ...]: one plan per window when the frames share it.
         pixmix = _pixmix(
             dataset_dir, cfg, seed + 1, in_keys=image_keys, mask_keys=mask_keys,
-            keep_keys=robot_keys or None, sample_dims=1 if cfg.aug_same_window else None,
+            keep_keys=robot_keys or None, sample_dims=1 if cfg.augment.same_window else None,
         )  # fmt: skip
         shift = []
-        if cfg.aug_colour_p > 0:
+        if cfg.augment.colour_p > 0:
             from mmil.transforms.augment.colour_shift import MaskedColourShift
 
             shift = [
                 MaskedColourShift(
                     in_keys=image_keys, mask_keys=mask_keys, keep_keys=robot_keys or None,
-                    p=cfg.aug_colour_p, seed=seed + 2,
-                    sample_dims=1 if cfg.aug_same_window else None,
+                    p=cfg.augment.colour_p, seed=seed + 2,
+                    sample_dims=1 if cfg.augment.same_window else None,
                 )
             ]  # fmt: skip
         return Augmentation([masks], mask_keys + robot_keys, [crop, pixmix, *shift])
@@ -129,8 +129,8 @@ def prepare_augmentation(
 
     steps = demos.buffer.storage.get(slice(0, len(masks)))
     name = (
-        f"{masks_dir.name}-k{cfg.aug_copies}-f{cfg.num_fractals}-s{cfg.seed}-{'+'.join(cfg.views)}"
-        f"-p{cfg.aug_p:g}{'-robot' if robot_keys else ''}"
+        f"{masks_dir.name}-k{cfg.augment.copies}-f{cfg.augment.num_fractals}-s{cfg.seed}-{'+'.join(cfg.views)}"
+        f"-p{cfg.augment.p:g}{'-robot' if robot_keys else ''}"
     )
     copies_dir = Path(dataset_dir) / AUGMENTED_DIR / name
     if build and not copies_dir.exists():
@@ -145,8 +145,8 @@ def prepare_augmentation(
             )
         source = source.exclude(*robot_keys)
         augment_dataset(
-            source, cfg.aug_copies, cameras=cfg.views, pixmix=_pixmix(dataset_dir, cfg, cfg.seed),
-            directory=copies_dir, progress=cfg.progress,
+            source, cfg.augment.copies, cameras=cfg.views, pixmix=_pixmix(dataset_dir, cfg, cfg.seed),
+            directory=copies_dir, progress=cfg.runtime.progress,
         )  # fmt: skip
     copies = load_augmented(copies_dir, len(masks)).storage.get(slice(0, len(masks)))
     copy_keys = [keys.rgb_aug_key(cam) for cam in cfg.views]
@@ -159,8 +159,8 @@ def _pixmix(dataset_dir: Path, cfg: TrainConfig, seed: int, **kwargs) -> Transfo
     from mmil.transforms.augment.pixmix import FractalPixMix
 
     return FractalPixMix(
-        p=cfg.aug_p,
-        num_fractals=cfg.num_fractals,
+        p=cfg.augment.p,
+        num_fractals=cfg.augment.num_fractals,
         cache_dir=str(Path(dataset_dir) / FRACTAL_CACHE),
         seed=seed,
         **kwargs,

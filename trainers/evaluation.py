@@ -40,10 +40,10 @@ def evaluate_run(
         The :class:`~mmil.evaluation.results.EvalResult` of :func:`mmil.evaluation.evaluate`.
     """
     config = EvalConfig(
-        episodes=episodes if episodes is not None else cfg.eval_episodes,
-        seed=cfg.eval_seed,
-        device=str(resolve_device(cfg.device)),
-        progress=cfg.progress,
+        episodes=episodes if episodes is not None else cfg.eval.episodes,
+        seed=cfg.eval.seed,
+        device=str(resolve_device(cfg.runtime.device)),
+        progress=cfg.runtime.progress,
     )
     result = evaluate(
         checkpoint, variants=list(variants) if variants else None, config=config, out=out
@@ -64,14 +64,14 @@ def in_memory_policy(trainer: Any) -> LoadedCheckpoint:
     return LoadedCheckpoint(
         policy=trainer.ema.module,
         task=cfg.task,
-        method=method_label(cfg.method, cfg.aug, trainer.ema.module.config.views),
-        image_size=(int(cfg.image_size[0]), int(cfg.image_size[1])),
+        method=method_label(cfg.method, cfg.augment.kind, trainer.ema.module.config.views),
+        image_size=(int(cfg.data.image_size[0]), int(cfg.data.image_size[1])),
         run_dir=Path(trainer.run_dir),
         step=trainer.step,
-        aug=cfg.aug,
-        detector=cfg.detector,
-        tracker=cfg.tracker,
-        env=cfg.env,
+        aug=cfg.augment.kind,
+        detector=cfg.augment.detector,
+        tracker=cfg.augment.tracker,
+        env=cfg.data.env,
     )
 
 
@@ -90,7 +90,7 @@ class PeriodicEvaluation:
         self.every = every
 
     def on_step(self, trainer: Any, metrics: dict[str, float]) -> None:
-        if trainer.step % self.every or trainer.step == trainer.cfg.steps:
+        if trainer.step % self.every or trainer.step == trainer.cfg.optim.steps:
             return
         loaded = in_memory_policy(trainer)
         was_training = loaded.policy.training
@@ -100,8 +100,8 @@ class PeriodicEvaluation:
                 loaded,
                 trainer.cfg,
                 # An env of the user's own: its default variant (``id`` may not be one of them).
-                variants=None if trainer.cfg.env else ("id",),
-                episodes=trainer.cfg.eval_episodes,
+                variants=None if trainer.cfg.data.env else ("id",),
+                episodes=trainer.cfg.eval.episodes,
                 out=layout.eval_dir(trainer.run_dir, trainer.step),
             )
         finally:

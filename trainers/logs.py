@@ -20,7 +20,7 @@ from typing import Any
 from torchrl.record.loggers import CSVLogger, Logger, TensorboardLogger
 
 from mmil.config.layout import LOG_DIR, LOSS_PLOT
-from mmil.config.train_config import LOGGERS
+from mmil.config.sections import LOGGERS
 from mmil.core.atomic import atomic_write, atomic_write_text
 from mmil.errors import ConfigError, check_choice
 

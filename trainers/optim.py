@@ -23,7 +23,7 @@ def make_optimizer(model: nn.Module, cfg: TrainConfig) -> torch.optim.AdamW:
     """AdamW over every trainable parameter with the config's lr, betas and weight decay."""
     params = [p for p in model.parameters() if p.requires_grad]
     return torch.optim.AdamW(
-        params, lr=cfg.lr, betas=tuple(cfg.betas), weight_decay=cfg.weight_decay
+        params, lr=cfg.optim.lr, betas=tuple(cfg.optim.betas), weight_decay=cfg.optim.weight_decay
     )
 
 
@@ -58,7 +58,7 @@ def kl_weight(step: int, warmup: int) -> float:
 
 def make_scheduler(optimizer: torch.optim.Optimizer, cfg: TrainConfig) -> LambdaLR:
     """Warm-up + cosine as a ``LambdaLR`` (its state_dict holds no code for a plain function)."""
-    return LambdaLR(optimizer, warmup_cosine(cfg.warmup_steps, cfg.steps))
+    return LambdaLR(optimizer, warmup_cosine(cfg.optim.warmup_steps, cfg.optim.steps))
 
 
 def ema_decay(num_updates: int, power: float, max_decay: float) -> float:

@@ -37,7 +37,7 @@ _log = logging.getLogger(__name__)
 
 def prepare_demos(cfg: TrainConfig, *, collect: bool = True) -> Path:
     """The dataset directory, collected first when it is the (missing) default one: in the
-    built-in simulator, or by the scripted expert of ``cfg.env`` when set.
+    built-in simulator, or by the scripted expert of ``cfg.data.env`` when set.
 
     Args:
         cfg: the training config.
@@ -49,19 +49,19 @@ def prepare_demos(cfg: TrainConfig, *, collect: bool = True) -> Path:
     """
     directory = cfg.resolved_dataset_dir()
     have = read_meta(directory).num_episodes if (directory / META_FILE).is_file() else 0
-    if collect and not cfg.dataset_dir and have < cfg.n_demos:
+    if collect and not cfg.data.dataset_dir and have < cfg.data.n_demos:
         from mmil.data.collection import collect as collect_demos
 
-        _log.info("collecting %d demonstrations into %s", cfg.n_demos - have, directory)
+        _log.info("collecting %d demonstrations into %s", cfg.data.n_demos - have, directory)
         collect_demos(
             cfg.task,
             "id",
-            episodes=cfg.n_demos,
+            episodes=cfg.data.n_demos,
             seed=cfg.seed,
             out=directory,
-            image_size=cfg.image_size,
-            progress=cfg.progress,
-            env=cfg.env or None,
+            image_size=cfg.data.image_size,
+            progress=cfg.runtime.progress,
+            env=cfg.data.env or None,
         )
         return directory
     if have == 0:
@@ -72,7 +72,7 @@ def prepare_demos(cfg: TrainConfig, *, collect: bool = True) -> Path:
             if not collect and not directory.is_absolute()
             else ""
         )
-        env = f" --env {cfg.env}" if cfg.env else ""
+        env = f" --env {cfg.data.env}" if cfg.data.env else ""
         raise DatasetError(
             f"dataset directory {where!r} is missing or holds no demonstrations{hint}; "
             f"collect some with: python -m mmil.collect{env} --task {cfg.task} --out {directory}"
@@ -141,20 +141,20 @@ def open_demos(directory: Path, cfg: TrainConfig) -> tuple[DemoDataset, int]:
             f"dataset {str(directory)!r} holds task {meta.task!r} but --task is {cfg.task!r} "
             f"(--data {str(directory)!r} takes the task from the dataset)"
         )
-    if tuple(meta.image_size) != tuple(cfg.image_size):
+    if tuple(meta.image_size) != tuple(cfg.data.image_size):
         raise DatasetError(
             f"dataset {str(directory)!r} has image size {tuple(meta.image_size)} but "
-            f"--image-size is {tuple(cfg.image_size)}; valid: {tuple(meta.image_size)}"
+            f"--image-size is {tuple(cfg.data.image_size)}; valid: {tuple(meta.image_size)}"
         )
-    used = min(cfg.n_demos, meta.num_episodes)
-    if used < cfg.n_demos:
-        _log.warning("dataset has %d episodes, fewer than --n-demos %d", used, cfg.n_demos)
+    used = min(cfg.data.n_demos, meta.num_episodes)
+    if used < cfg.data.n_demos:
+        _log.warning("dataset has %d episodes, fewer than --n-demos %d", used, cfg.data.n_demos)
     steps = sum(r.length for r in meta.episodes[:used])
-    if cfg.batch_size > steps:
+    if cfg.optim.batch_size > steps:
         _log.warning(
             "--batch-size %d exceeds the %d steps of the %d training episodes: every batch "
             "repeats the same windows many times over",
-            cfg.batch_size, steps, used,
+            cfg.optim.batch_size, steps, used,
         )  # fmt: skip
     return dataset, steps
 
@@ -235,10 +235,10 @@ def make_train_buffer(
     return TensorDictReplayBuffer(
         storage=storage,
         sampler=sampler,
-        batch_size=run.train.batch_size,
+        batch_size=run.train.optim.batch_size,
         transform=Compose(*(transforms or [])),
         collate_fn=_as_is,
-        prefetch=run.train.num_workers or None,
+        prefetch=run.train.runtime.num_workers or None,
     )
 
 

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import logging
 import random
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -112,7 +112,7 @@ def resolve_run(
             f"Only these fields may change on resume: {', '.join(RESUMABLE_FIELDS)}"
         )
     overrides = {k: v for k, v in overrides.items() if k in RESUMABLE_FIELDS}
-    train = replace(saved.train, **overrides, run_dir=str(Path(resume).resolve()))
+    train = saved.train.replace(**overrides, run_dir=str(Path(resume).resolve()))
     return RunConfig(train), train
 
 
@@ -160,10 +160,10 @@ def train(
     policy_overrides = dict(policy_overrides or {})
     resume = Path(resume) if resume is not None else None
     run, cfg = resolve_run(cfg, policy_overrides, resume, dict(resume_overrides or {}))
-    info = init_distributed(resolve_device(cfg.device))
-    device = resolve_device(cfg.device, info.local_rank)
-    if cfg.num_threads:
-        torch.set_num_threads(cfg.num_threads)
+    info = init_distributed(resolve_device(cfg.runtime.device))
+    device = resolve_device(cfg.runtime.device, info.local_rank)
+    if cfg.runtime.num_threads:
+        torch.set_num_threads(cfg.runtime.num_threads)
     try:
         run_dir, lock = claim_run_dir(cfg, resume, info)
         try:
@@ -192,8 +192,8 @@ def _train(
     check_dataset(run_dir, dataset, resuming, resume_on_changed_data, write=info.is_main)
     if run is None:
         # Absolute folders: --resume and mmil.eval then work from any working directory.
-        cfg = replace(
-            data.train, dataset_dir=str(cfg.resolved_dataset_dir().resolve()), run_dir=str(run_dir)
+        cfg = data.train.replace(
+            dataset_dir=str(cfg.resolved_dataset_dir().resolve()), run_dir=str(run_dir)
         )
         run = make_run_config(cfg, dataset, policy_overrides)
     in_simulator = _can_evaluate_in_simulator(run, info)
@@ -207,7 +207,7 @@ def _train(
         extra_obs_keys=augmentation.extra_obs_keys,
         sources=augmentation.sources,
     )
-    hooks = training_hooks(policy.config, cfg.eval_every if in_simulator else 0)
+    hooks = training_hooks(policy.config, cfg.eval.every if in_simulator else 0)
     trainer = Trainer(run, policy, buffer, run_dir, device, info, hooks)
     if resuming:
         state = ckpt.load_latest_checkpoint(run_dir, run.to_dict())
@@ -254,14 +254,14 @@ def check_dataset(
 def _can_evaluate_in_simulator(run: RunConfig, info: DistInfo) -> bool:
     """Whether the simulator (the built-in one, or the run's ``env``) can roll the policy out;
     if not, rank 0 logs why it is skipped."""
-    if run.train.env:
+    if run.train.data.env:
         return True  # its factory's env; evaluate() checks it fits the policy before a rollout
     reason = simulator_mismatch(run.train.task, run.policy.views, run.policy.action_dim)
     if reason is not None and info.is_main:
         _log.info(
             "collection and evaluation in the simulator are skipped: %s. Training uses the "
             "demonstrations in %s as they are and exports %s for your robot",
-            reason, run.train.dataset_dir, Path(run.train.run_dir) / layout.POLICY_FILE,
+            reason, run.train.data.dataset_dir, Path(run.train.runtime.run_dir) / layout.POLICY_FILE,
         )  # fmt: skip
     return reason is None
 
@@ -316,11 +316,11 @@ def claim_run_dir(
     if not info.is_main:
         return run_dir, None
     ensure_writable_dir(run_dir, "--resume" if resume is not None else "--run-dir")
-    if cfg.aug != "none":
+    if cfg.augment.kind != "none":
         from mmil.transforms.masks.selection import check_spec
 
-        check_spec("detector", cfg.detector)
-        check_spec("tracker", cfg.tracker)
+        check_spec("detector", cfg.augment.detector)
+        check_spec("tracker", cfg.augment.tracker)
     lock = DirectoryLock(
         run_dir,
         "run directory",
@@ -349,8 +349,8 @@ def finish(
         run_dir / layout.POLICY_FILE, trainer.ema.module, trainer.step
     )
     _log.info("saved the EMA policy to %s", outcome.policy_path)
-    if evaluate and trainer.cfg.final_eval:
+    if evaluate and trainer.cfg.eval.final:
         outcome.evaluation = evaluate_run(
-            run_dir, trainer.cfg, variants=trainer.cfg.eval_variants or None
+            run_dir, trainer.cfg, variants=trainer.cfg.eval.variants or None
         )
     return outcome

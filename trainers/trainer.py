@@ -30,6 +30,7 @@ from tqdm.auto import tqdm
 
 from mmil.config import layout
 from mmil.config.resolved import RunConfig
+from mmil.config.train_config import flat_layout
 from mmil.core.precision import autocast, resolve_precision
 from mmil.core.threads import AdaptiveThreads
 from mmil.errors import CheckpointConfigError, TrainingError, TrainingInterrupted
@@ -90,9 +91,9 @@ class Trainer:
         self.history: list[dict[str, float]] = []
         self.optimizer = make_optimizer(policy, self.cfg)
         self.scheduler = make_scheduler(self.optimizer, self.cfg)
-        self.ema = make_ema(policy, self.cfg.ema_power, self.cfg.ema_max_decay)
-        self.precision = resolve_precision(self.cfg.precision, device)
-        _log.info("training precision: %s (asked: %s)", self.precision, self.cfg.precision)
+        self.ema = make_ema(policy, self.cfg.optim.ema_power, self.cfg.optim.ema_max_decay)
+        self.precision = resolve_precision(self.cfg.optim.precision, device)
+        _log.info("training precision: %s (asked: %s)", self.precision, self.cfg.optim.precision)
         self.loss = DiffusionLoss(policy)
         self.model: nn.Module = self.loss
         if self.dist.enabled:
@@ -100,19 +101,26 @@ class Trainer:
             self.model = DistributedDataParallel(self.model, device_ids=ids)
         self.logger = (
             make_logger(
-                self.cfg.logger, self.run_dir, self.cfg.log_group, _flat(self.cfg.to_dict())
+                self.cfg.runtime.logger,
+                self.run_dir,
+                self.cfg.runtime.log_group,
+                # By the short names, as runs logged them before the sections: a tracker's
+                # dashboards compare old and new runs field by field.
+                _flat(flat_layout(self.cfg.to_dict())),
             )
             if self.dist.is_main
             else None
         )
         # Under DDP each rank owns its share of the cores; adapting there would fight the split.
-        adaptive = device.type == "cpu" and self.cfg.num_threads == 0 and not self.dist.enabled
+        adaptive = (
+            device.type == "cpu" and self.cfg.runtime.num_threads == 0 and not self.dist.enabled
+        )
         self.threads = AdaptiveThreads() if adaptive else None
         self._timing = {"data": 0.0, "total": 0.0, "steps": 0.0}
 
     # -- the loop -------------------------------------------------------------------------
     def train(self) -> list[dict[str, float]]:
-        """Run until ``cfg.steps`` gradient steps are done; returns the logged metrics.
+        """Run until ``cfg.optim.steps`` gradient steps are done; returns the logged metrics.
 
         Raises:
             TrainingInterrupted: SIGTERM or SIGINT arrived; the checkpoint of the step reached
@@ -120,14 +128,14 @@ class Trainer:
         """
         self.policy.train()
         bar = tqdm(
-            total=self.cfg.steps,
+            total=self.cfg.optim.steps,
             initial=self.step,
             desc="train",
-            disable=not (self.cfg.progress and self.dist.is_main),
+            disable=not (self.cfg.runtime.progress and self.dist.is_main),
             dynamic_ncols=True,
         )
         with bar, StopSignals() as stop:
-            while self.step < self.cfg.steps:
+            while self.step < self.cfg.optim.steps:
                 if any_rank(stop.received is not None, self.dist):
                     self._interrupt(stop.received or signal.SIGTERM)
                 if self.threads is not None:
@@ -153,7 +161,7 @@ class Trainer:
         return batch.to(self.device, non_blocking=True)
 
     def _optimise(self, batch: TensorDictBase) -> dict[str, torch.Tensor]:
-        self.loss.kl_weight = kl_weight(self.step, self.cfg.vib_warmup)
+        self.loss.kl_weight = kl_weight(self.step, self.cfg.optim.vib_warmup)
         # Autocast covers forward and loss only: backward follows the forward's dtypes, and the
         # optimiser and EMA then work on the float32 master weights.
         with autocast(self.device, self.precision):
@@ -164,7 +172,8 @@ class Trainer:
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         grad_norm = torch.nn.utils.clip_grad_norm_(
-            self.policy.parameters(), self.cfg.grad_clip if self.cfg.grad_clip > 0 else float("inf")
+            self.policy.parameters(),
+            self.cfg.optim.grad_clip if self.cfg.optim.grad_clip > 0 else float("inf"),
         )
         if not all_finite(grad_norm, self.dist):
             self._fail(f"the gradient norm became {grad_norm.item()} at step {self.step + 1}")
@@ -176,12 +185,16 @@ class Trainer:
             "loss_diffusion": out["loss_diffusion"].detach(),
             "loss_kl": out["loss_kl"].detach(),
             "grad_norm": grad_norm.detach(),
-            **({"kl_weight": torch.tensor(self.loss.kl_weight)} if self.cfg.vib_warmup else {}),
+            **(
+                {"kl_weight": torch.tensor(self.loss.kl_weight)}
+                if self.cfg.optim.vib_warmup
+                else {}
+            ),
         }
 
     def _after_step(self, losses: dict[str, torch.Tensor], bar: tqdm) -> None:
         cfg = self.cfg
-        log_now = self.step % cfg.log_every == 0 or self.step == cfg.steps
+        log_now = self.step % cfg.runtime.log_every == 0 or self.step == cfg.optim.steps
         if log_now:
             metrics = {k: mean_over_ranks(v, self.dist) for k, v in losses.items()}
             metrics["lr"] = self.optimizer.param_groups[0]["lr"]
@@ -193,7 +206,7 @@ class Trainer:
                 self._log_metrics(metrics)
                 bar.set_postfix(loss=f"{metrics['loss']:.4f}", lr=f"{metrics['lr']:.2e}")
         bar.update(1)
-        if self.dist.is_main and self.step % cfg.checkpoint_every == 0:
+        if self.dist.is_main and self.step % cfg.runtime.checkpoint_every == 0:
             self.save()
         if self.dist.is_main:
             latest = self.history[-1] if self.history else {}
@@ -210,7 +223,7 @@ class Trainer:
             self.save()
         name = signal.Signals(signum).name
         raise TrainingInterrupted(
-            f"training stopped by {name} at step {self.step} of {self.cfg.steps}; its checkpoint "
+            f"training stopped by {name} at step {self.step} of {self.cfg.optim.steps}; its checkpoint "
             f"is in {self.run_dir / layout.CHECKPOINT_DIR}. Continue with: python -m mmil.train "
             f"--resume {self.run_dir}",
             signum,
@@ -284,7 +297,7 @@ class Trainer:
         """
         flush_logger(self.logger)
         path = ckpt.save_checkpoint(
-            self.run_dir, self.step, self.state_dict(), keep=self.cfg.keep_checkpoints
+            self.run_dir, self.step, self.state_dict(), keep=self.cfg.runtime.keep_checkpoints
         )
         self.last_checkpoint, self._last_saved = path, self.step
         for hook in self.hooks:

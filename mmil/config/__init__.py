@@ -1,7 +1,9 @@
 """A training run's configuration and where it lives.
 
-Modules: ``train_config`` (:class:`~mmil.config.train_config.TrainConfig`, its policy config
-nested, presets and the upgrade of older config files), ``resolved`` (the config resolved
+Modules: ``sections`` (the sections of a training config: data, augment, optim, eval, runtime,
+each validating itself, and the field metadata that says what identifies a run),
+``train_config`` (:class:`~mmil.config.train_config.TrainConfig`, its sections and policy config
+nested, presets and the one ``migrate`` of older config files), ``resolved`` (the config resolved
 against its dataset), ``identity`` (what identifies a run: the fields that do not change it,
 the resume check, the experiments' run hashes), ``layout`` (the run directory: every name in
 it is spelled there and nowhere else).

@@ -18,31 +18,43 @@ import hashlib
 import json
 from typing import Any
 
-from mmil.config.resolved import upgrade_run_dict
+from mmil.config.sections import RESUME, SECTIONS, short_names
 from mmil.config.train_config import (
-    NEUTRAL,
     POLICY_FIELDS_FROM_TRAINING,
-    RESUME,
     TrainConfig,
+    flat_layout,
     task_policy_defaults,
 )
-from mmil.policies.config import PolicyConfig
+from mmil.policies.config import NEUTRAL, PolicyConfig
 
 #: Fields of older run configs that a newer field replaced (``amp`` -> ``precision``).
 LEGACY_FIELDS: tuple[str, ...] = ("amp",)
 
 
+def _flat_fields(cls: type) -> list[tuple[str, dataclasses.Field]]:
+    """``(name, field)`` of ``cls`` in the flat layout: a training config's section fields by
+    their short names (:mod:`mmil.config.sections`), in declaration order."""
+    if cls is not TrainConfig:
+        return [(f.name, f) for f in dataclasses.fields(cls)]
+    out = [(f.name, f) for f in dataclasses.fields(cls) if f.name not in SECTIONS]
+    for section in SECTIONS.values():
+        shorts = short_names(section)
+        out += [(shorts[f.name], f) for f in dataclasses.fields(section)]
+    return out
+
+
 def _fields(cls: type, key: str, *values: str) -> tuple[str, ...]:
-    """Fields of ``cls`` whose metadata gives ``key`` one of ``values``, in declaration order."""
-    return tuple(f.name for f in dataclasses.fields(cls) if f.metadata.get(key) in values)
+    """Flat names of the fields of ``cls`` whose metadata gives ``key`` one of ``values``."""
+    return tuple(name for name, f in _flat_fields(cls) if f.metadata.get(key) in values)
 
 
 def _neutral(cls: type) -> dict[str, Any]:
-    return {f.name: f.metadata[NEUTRAL] for f in dataclasses.fields(cls) if NEUTRAL in f.metadata}
+    return {name: f.metadata[NEUTRAL] for name, f in _flat_fields(cls) if NEUTRAL in f.metadata}
 
 
-# The field lists below are read from the fields' metadata (mmil.config.train_config.RESUME,
-# NEUTRAL), where each field is declared; they keep their names for the code that reads them.
+# The field lists below are read from the fields' metadata (mmil.config.sections.RESUME,
+# NEUTRAL), where each field is declared, by the fields' flat names; they keep their names for
+# the code that reads them.
 #: Fields that may change on ``--resume`` without making the checkpoint "from another config".
 RESUMABLE_FIELDS: tuple[str, ...] = _fields(TrainConfig, RESUME, "free", "learning")
 #: Resumable fields that still change what is learned, so they stay in a run's identity: the
@@ -103,10 +115,10 @@ def identity_fields(train: dict[str, Any], *, resume: bool) -> dict[str, Any]:
 
 
 def config_identity(run_dict: dict[str, Any]) -> dict[str, Any]:
-    """What a resumed checkpoint's run config must match: the nested run config dict (either
-    layout, :func:`upgrade_run_dict`) without what may change on resume
-    (:func:`identity_fields` with ``resume=True``)."""
-    data = upgrade_run_dict(run_dict)
+    """What a resumed checkpoint's run config must match: the run config dict (any layout, in
+    the flat one: :func:`~mmil.config.train_config.flat_layout`) without what may change on
+    resume (:func:`identity_fields` with ``resume=True``)."""
+    data = flat_layout(run_dict)
     policy = data.pop("policy", None)
     return {**identity_fields(data, resume=True), "policy": _without_neutral_policy(policy)}
 

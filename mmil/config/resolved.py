@@ -2,8 +2,8 @@
 
 A :class:`~mmil.config.train_config.TrainConfig` is resolved once into a :class:`RunConfig`: the policy's
 cameras, proprio and action sizes are the dataset's. It is written to ``RUN_DIR/config.json`` as
-the nested tree and checked again on ``--resume``; the ``{"train": ..., "policy": ...}`` files of
-runs written before the policy was nested still load (:func:`upgrade_run_dict`).
+the nested tree and checked again on ``--resume``; the config files of every earlier layout
+still load (:func:`mmil.config.train_config.migrate`).
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
-from mmil.config.train_config import POLICY_ALIASES, POLICY_FIELDS_FROM_TRAINING, TrainConfig
+from mmil.config.train_config import POLICY_FIELDS_FROM_TRAINING, TrainConfig
 from mmil.errors import ConfigError, check_fields
 from mmil.keys import ACTION_DIM
 from mmil.policies.config import PolicyConfig
@@ -92,9 +92,9 @@ class RunConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> RunConfig:
-        """Inverse of :meth:`to_dict`; also reads the ``{"train": ..., "policy": ...}`` layout
-        of runs written before the policy was nested (:func:`upgrade_run_dict`)."""
-        return cls(TrainConfig.from_dict(upgrade_run_dict(data)))
+        """Inverse of :meth:`to_dict`; also reads every earlier layout
+        (:func:`mmil.config.train_config.migrate`)."""
+        return cls(TrainConfig.from_dict(data))
 
 
 def _policy_notes(train: TrainConfig) -> dict[str, Any]:
@@ -102,42 +102,13 @@ def _policy_notes(train: TrainConfig) -> dict[str, Any]:
     masked at test time (``--aug mask``) also the detector and tracker its rollouts must use
     (only there, so the policy config of every other run stays what it was), and for a run of
     another simulator its env factory (``TrainConfig.env``), where it is evaluated."""
-    notes = {"task": train.task, "image_size": list(train.image_size), "aug": train.aug}
-    if train.aug == "mask":
-        notes.update(detector=train.detector, tracker=train.tracker)
-    if train.env:
-        notes["env"] = train.env
+    notes = {
+        "task": train.task,
+        "image_size": list(train.data.image_size),
+        "aug": train.augment.kind,
+    }
+    if train.augment.kind == "mask":
+        notes.update(detector=train.augment.detector, tracker=train.augment.tracker)
+    if train.data.env:
+        notes["env"] = train.data.env
     return notes
-
-
-def upgrade_run_dict(data: dict[str, Any]) -> dict[str, Any]:
-    """A run config dict in the nested layout of :meth:`RunConfig.to_dict`.
-
-    Runs written before the policy was nested store ``{"train": {...}, "policy": {...}}``, the
-    training dict holding the policy's ``method``, ``views`` and ``crop_size`` too; those merge
-    into the nested tree (they must agree with the policy's). A nested dict is returned as is.
-
-    Raises:
-        ConfigError: ``data`` is not a dict, or an old layout's training and policy disagree.
-    """
-    if not isinstance(data, dict):
-        raise ConfigError(f"a run config must be a JSON object, got {type(data).__name__}")
-    if set(data) != {"train", "policy"}:
-        return dict(data)
-    train, policy = data["train"], data["policy"]
-    if not isinstance(train, dict) or not isinstance(policy, dict):
-        raise ConfigError("a run config's train and policy must be JSON objects")
-    train = dict(train)
-    for alias, name in POLICY_ALIASES.items():
-        if alias in train:
-            value = train.pop(alias)
-            if name in policy and _as_list(value) != _as_list(policy[name]):
-                raise ConfigError(
-                    f"the run config's train.{alias} {value!r} differs from its "
-                    f"policy.{name} {policy[name]!r}"
-                )
-    return {**train, "policy": policy}
-
-
-def _as_list(value: Any) -> Any:
-    return list(value) if isinstance(value, (list, tuple)) else value

@@ -22,14 +22,24 @@ import types
 import typing
 from typing import Any
 
+#: Field metadata key: the short name a field of a config section is also known by (its flag
+#: ``--NAME`` and keyword beside the dotted ``--SECTION.FIELD``), e.g. ``aug_p`` for
+#: ``augment.p``. A field without one is known by its own name.
+ALIAS = "alias"
+#: Field metadata key of a config field holding a section (a dataclass) whose fields are also
+#: known by their short names (:data:`ALIAS`) at the top of the config.
+SECTION = "section"
+
 
 def field_docs(cls: type) -> dict[str, str]:
-    """Attribute docstrings of a dataclass, ``{field name: docstring}``.
+    """Attribute docstrings of a dataclass, ``{field name: docstring}``; the fields of a nested
+    section (:data:`SECTION`) also under ``section.field`` and their short name (:data:`ALIAS`).
 
     Examples:
         >>> from mmil.config.train_config import TrainConfig
-        >>> field_docs(TrainConfig)["steps"]
-        'Total gradient steps.'
+        >>> docs = field_docs(TrainConfig)
+        >>> docs["steps"] == docs["optim.steps"] == 'Total gradient steps.'
+        True
     """
     tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
     body = tree.body[0].body  # type: ignore[attr-defined]
@@ -43,6 +53,16 @@ def field_docs(cls: type) -> dict[str, str]:
             and isinstance(after.value.value, str)
         ):
             docs[node.target.id] = " ".join(after.value.value.split())
+    if dataclasses.is_dataclass(cls):
+        hints = typing.get_type_hints(cls)
+        for f in dataclasses.fields(cls):
+            if f.metadata.get(SECTION):
+                section = hints[f.name]
+                inner = field_docs(section)
+                for g in dataclasses.fields(section):
+                    if g.name in inner:
+                        docs[f"{f.name}.{g.name}"] = inner[g.name]
+                        docs.setdefault(g.metadata.get(ALIAS, g.name), inner[g.name])
     return docs
 
 
@@ -83,6 +103,8 @@ def add_dataclass_flags(
     choices: dict[str, tuple[Any, ...]] | None = None,
     values: dict[str, Any] | None = None,
     title: str | None = None,
+    section: str | None = None,
+    group: Any | None = None,
 ) -> dict[str, str]:
     """Add one flag per field of ``cls``; returns ``{argparse dest: field name}``.
 
@@ -101,6 +123,10 @@ def add_dataclass_flags(
         values: field name -> the value a flag takes when it is not given (shown as its
             default); the other flags stay "not given".
         title: the argument group's title (default: the class name).
+        section: the name of the config section ``cls`` is: each field's flag is its short name
+            (:data:`ALIAS`, e.g. ``--aug-p``) and also ``--SECTION.FIELD`` (``--augment.p``), its
+            dest the short name.
+        group: an argument group to add the flags to instead of a new one.
 
     Examples:
         >>> from mmil.policies.config import PolicyConfig
@@ -121,18 +147,20 @@ def add_dataclass_flags(
     values = values or {}
     hints = typing.get_type_hints(cls)
     docs = field_docs(cls)
-    group = parser.add_argument_group(title or cls.__name__)
+    group = group or parser.add_argument_group(title or cls.__name__)
     dests: dict[str, str] = {}
     for f in dataclasses.fields(cls):
         spec = _parser_for(hints[f.name])
         if f.name in skip or spec is None or (only is not None and f.name not in only):
             continue
         kwargs, metavar = spec
-        flag = "--" + prefix + renames.get(f.name, f.name).replace("_", "-")
-        flags = [flag]
+        short = renames.get(f.name, f.metadata.get(ALIAS, f.name) if section else f.name)
+        flags = ["--" + prefix + short.replace("_", "-")]
         if prefix.endswith("-"):
-            flags.append("--" + prefix[:-1] + "." + renames.get(f.name, f.name).replace("_", "-"))
-        dest = (prefix + renames.get(f.name, f.name)).replace("-", "_")
+            flags.append("--" + prefix[:-1] + "." + short.replace("_", "-"))
+        if section:
+            flags.append(f"--{section}.{f.name.replace('_', '-')}")
+        dest = (prefix + short).replace("-", "_")
         help_text = docs.get(f.name, "")
         if defaults is not None or f.name in values:
             shown = values[f.name] if f.name in values else getattr(defaults, f.name)
@@ -147,7 +175,7 @@ def add_dataclass_flags(
             kwargs = {**kwargs, "metavar": metavar}
         default = values.get(f.name, argparse.SUPPRESS)
         group.add_argument(*flags, dest=dest, default=default, help=help_text, **kwargs)
-        dests[dest] = f.name
+        dests[dest] = short if section else f.name
     return dests
 
 

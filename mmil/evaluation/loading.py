@@ -25,7 +25,7 @@ from typing import Any
 import torch
 
 from mmil.config import layout
-from mmil.config.resolved import upgrade_run_dict
+from mmil.config.train_config import flat_layout
 from mmil.errors import CheckpointError, ConfigError, MmilError
 from mmil.keys import CAMERAS
 from mmil.policies import DiffusionPolicy, PolicyConfig, read_policy
@@ -100,7 +100,7 @@ def method_label(method: str, aug: str, views: tuple[str, ...] | None = None) ->
 
 def _policy_from_training(data: dict[str, Any], path: Path) -> DiffusionPolicy:
     try:
-        config = PolicyConfig.from_dict(upgrade_run_dict(data["config"])["policy"])
+        config = PolicyConfig.from_dict(flat_layout(data["config"])["policy"])
     except (KeyError, TypeError, MmilError) as exc:
         raise CheckpointError(f"{path} holds no valid policy config: {exc}") from exc
     policy = DiffusionPolicy(config)
@@ -147,7 +147,7 @@ def load_for_evaluation(
         raise ConfigError(f"step={step} selects a checkpoint of a run directory, not of {path}")
     if path.is_dir():
         run_dir = path
-        train = layout.read_run_config(path).train.to_dict()  # unknown or ill-typed fields raise
+        train = layout.read_run_config(path).train.flat_dict()  # unknown or ill-typed fields raise
         weights = layout.weights_to_score(path, step)
         try:
             if weights.name == layout.POLICY_FILE:
@@ -174,7 +174,7 @@ def load_for_evaluation(
             # The nested training config (its task, image size and aug), either layout.
             policy, train, step = (
                 _policy_from_training(data, path),
-                upgrade_run_dict(data["config"]),
+                flat_layout(data["config"]),
                 int(data["step"]),
             )
             run_dir = (

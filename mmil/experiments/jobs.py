@@ -90,7 +90,7 @@ class Job:
 
     @property
     def run_dir(self) -> Path:
-        return Path(self.cfg.run_dir)
+        return Path(self.cfg.runtime.run_dir)
 
     @property
     def name(self) -> str:
@@ -108,7 +108,7 @@ def run_job(
     train_fn = train_fn or default_train
     eval_fn = eval_fn or evaluate
     run_dir = job.run_dir
-    if not is_finished(run_dir, job.cfg.steps):
+    if not is_finished(run_dir, job.cfg.optim.steps):
         run_dir = Path(train_fn(job.cfg))
     curves = training_curves(run_dir) or None
     records = []
@@ -154,7 +154,7 @@ def row_result(
             layout.eval_dir(run_dir), job.eval_seed, row.input_masks, row.input_tracker
         )
         own = own_evaluation(
-            out_dir, need, job.episodes, job.eval_seed, cfg.steps, job.max_steps, row, cfg
+            out_dir, need, job.episodes, job.eval_seed, cfg.optim.steps, job.max_steps, row, cfg
         )
         measured = list(own.variants) if own is not None else []
         todo = [n for n in need if n not in {v.name for v in measured}]
@@ -217,7 +217,7 @@ def own_evaluation(
         res = EvalResult.load_json(path)
     except CheckpointError:
         return None
-    masks = resolve_input_masks(row.input_masks, cfg.aug)
+    masks = resolve_input_masks(row.input_masks, cfg.augment.kind)
     if (res.seed, res.step, res.input_masks, res.input_tracker) != (
         eval_seed,
         steps,
@@ -359,7 +359,7 @@ def prepare_datasets(jobs: Sequence[Job]) -> None:
 
     seen: set[Path] = set()
     for job in jobs:
-        if is_finished(job.run_dir, job.cfg.steps) or layout.list_checkpoints(job.run_dir):
+        if is_finished(job.run_dir, job.cfg.optim.steps) or layout.list_checkpoints(job.run_dir):
             continue  # trained or resuming: its dataset is there already
         directory = job.cfg.resolved_dataset_dir().resolve()
         if directory not in seen:

@@ -130,7 +130,7 @@ def default_train(config: Any) -> Path:
     that already holds checkpoints (a run stopped by a signal or a crash) is resumed."""
     from mmil.trainers.run import train
 
-    run_dir = Path(config.run_dir)
+    run_dir = Path(config.runtime.run_dir)
     if layout.list_checkpoints(run_dir):
         overrides = {k: getattr(config, k) for k in RESUMABLE_FIELDS if k != "run_dir"}
         return Path(train(resume=run_dir, resume_overrides=overrides).run_dir)
@@ -193,7 +193,7 @@ def plan_runs(
             cfg = TrainConfig.preset(preset, **fields)
             identity = run_identity(cfg)
             name = f"{task}-{row.run_label.replace('+', '_')}-s{seed}-{identity}"
-            run_dir = _twin(runs_dir, task, seed, identity, cfg.steps) or runs_dir / name
+            run_dir = _twin(runs_dir, task, seed, identity, cfg.optim.steps) or runs_dir / name
             cfg = TrainConfig.preset(preset, **fields, run_dir=str(run_dir), final_eval=False)
             plan.append((row, seed, cfg))
     return plan

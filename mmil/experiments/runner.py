@@ -190,7 +190,7 @@ def _collect_jobs(
     """Add to ``jobs`` (run directory -> job) what ``part``'s rows lack; print a dry run."""
     others: list[ExperimentRecords] | None = None
     for row, seed, cfg in part.plan:
-        run_dir = Path(cfg.run_dir)
+        run_dir = Path(cfg.runtime.run_dir)
         key = (row.label, seed, run_identity(cfg), episodes, eval_seed, None)
         record = part.records.find(key)
         if record is None:
@@ -201,7 +201,7 @@ def _collect_jobs(
                 part.records = _save_record(part.path, part.records, record)
         have = {v.name for v in record.result.variants} if record is not None else set()
         missing = [n for n in part.names if n not in have]
-        done = is_finished(run_dir, cfg.steps)
+        done = is_finished(run_dir, cfg.optim.steps)
         state = "measured" if not missing else "finished" if done else "train"
         if rows and row.label not in rows:
             state = "skipped: not in --rows"
@@ -233,7 +233,9 @@ def _score_curve(
 ) -> None:
     """Score the step curve's checkpoints of ``part``'s finished runs (here, in the driver)."""
     for row, seed, cfg in part.plan:
-        if (rows and row.label not in rows) or not is_finished(Path(cfg.run_dir), cfg.steps):
+        if (rows and row.label not in rows) or not is_finished(
+            Path(cfg.runtime.run_dir), cfg.optim.steps
+        ):
             continue
         for step in curve_steps:
             scored = _score_step(part.records, row.label, seed, cfg, step, part.names, episodes,
@@ -262,7 +264,7 @@ def _twin_record(
     if row.input_masks != "auto":
         return None
     label, seed, identity, episodes, eval_seed, step = key
-    masks = resolve_input_masks("auto", cfg.aug)
+    masks = resolve_input_masks("auto", cfg.augment.kind)
     for records in others:
         for found in records.runs:
             if (
@@ -281,13 +283,13 @@ def _twin_record(
 def _keeping_curve(cfg: Any, curve_steps: Sequence[int]) -> Any:
     """``cfg`` keeping every checkpoint, after checking each curve step is one it writes."""
     for step in curve_steps:
-        if not 0 < step < cfg.steps or step % cfg.checkpoint_every:
+        if not 0 < step < cfg.optim.steps or step % cfg.runtime.checkpoint_every:
             raise ConfigError(
                 f"curve step {step} is not a checkpoint of the run: valid steps are multiples of "
-                f"checkpoint_every={cfg.checkpoint_every} below steps={cfg.steps}"
+                f"checkpoint_every={cfg.runtime.checkpoint_every} below steps={cfg.optim.steps}"
             )
-    keep = max(cfg.keep_checkpoints, cfg.steps // cfg.checkpoint_every + 1)
-    return replace(cfg, keep_checkpoints=keep)
+    keep = max(cfg.runtime.keep_checkpoints, cfg.optim.steps // cfg.runtime.checkpoint_every + 1)
+    return cfg.replace(keep_checkpoints=keep)
 
 
 def _score_step(
@@ -305,7 +307,7 @@ def _score_step(
 ) -> RunRecord | None:
     """The record of checkpoint ``step`` of one run with the variants it lacked scored, if that
     checkpoint is still on disk (None when there is nothing to add)."""
-    run_dir = Path(cfg.run_dir)
+    run_dir = Path(cfg.runtime.run_dir)
     key = (label, seed, run_identity(cfg), episodes, eval_seed, step)
     record = records.find(key)
     have = {v.name for v in record.result.variants} if record is not None else set()
