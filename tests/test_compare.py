@@ -6,9 +6,10 @@ import json
 
 import pytest
 
-from mmil.compare import compare, load_seeds, load_side, main, markdown
+from mmil.compare import main
 from mmil.errors import ConfigError
 from mmil.evaluation.results import EpisodeRecord, EvalResult, VariantResult
+from mmil.experiments.comparison import compare, load_seeds, load_side, markdown
 from mmil.experiments.records import ExperimentRecords, RunRecord
 
 PICK = "pick_bottle_from_shelf"

@@ -113,13 +113,13 @@ def test_cli_reports_unknown_variant(tmp_path, capsys):
     assert main(["--checkpoint", str(ckpt), "--variant", "ood_shelf"]) == 2
     assert "Valid choices: id, ood_floor" in capsys.readouterr().err
     with pytest.raises(UnknownVariantError):
-        from mmil.attribution import attribution_strip
+        from mmil.evaluation.attribution import attribution_strip
 
         attribution_strip(ckpt, "ood_shelf", 0)
 
 
 def test_cli_checks_out_and_values_before_the_rollout(tmp_path, capsys, monkeypatch):
-    import mmil.attribution as attribution
+    import mmil.evaluation.attribution as attribution
 
     monkeypatch.setattr(attribution, "worker_env", None)  # a rollout would fail the test
     extra = {"task": "place_banana_on_plate", "image_size": [28, 36]}

@@ -6,7 +6,7 @@ import cv2
 import pytest
 from _mask_scenes import blob_tensordict
 
-import mmil.preview as preview_module
+import mmil.transforms.preview as preview_module
 from mmil.preview import main
 
 CAMS = ("head", "in_hand")
