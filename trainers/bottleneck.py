@@ -5,7 +5,7 @@ mean-squared noise error) the VIB can find it cheaper to send nothing: the encod
 prior N(0, I) for every image, the KL falls to ~0, and the cameras behind the bottleneck no
 longer reach the policy, which still lowers its diffusion loss from the proprio alone. The pick
 VIB rows did: their KL curves and rates are in ``results/overall_pick_bottle_from_shelf.json``
-and docs/RESULTS.md ("The VIB baselines at the paper's beta = 1.0"). Nothing in the loss curve
+and docs/LAB_NOTES.md ("The VIB baselines at the paper's beta = 1.0"). Nothing in the loss curve
 shows it, so :class:`BottleneckWatch` says so in the log, once.
 """
 
@@ -63,7 +63,7 @@ class BottleneckWatch:
             "%d): those cameras no longer reach the policy. A smaller beta may let them through "
             "(now %g: --policy-vib-beta in mmil.train, --set policy.vib_beta=... in mmil.experiment; "
             "on the built-in pick task beta 1/128 collapsed too, and so did beta 1 with the KL "
-            "annealed in over 1,500 steps, --vib-warmup: docs/RESULTS.md)",
+            "annealed in over 1,500 steps, --vib-warmup: docs/LAB_NOTES.md)",
             ", ".join(self.cameras),
             kl,
             trainer.step,

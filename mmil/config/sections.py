@@ -212,7 +212,7 @@ class OptimConfig(Section):
     vib_warmup: int = added(0)
     """Beyond the paper: steps over which the weight of the VIBs' KL rises linearly from 0 to
     ``policy.vib_beta`` (KL annealing, Bowman et al. 2016, against the posterior collapse that the
-    paper's constant beta shows here; docs/RESULTS.md). 0: the paper's constant beta. Only the VIB methods
+    paper's constant beta shows here; docs/LAB_NOTES.md). 0: the paper's constant beta. Only the VIB methods
     have a KL to weigh."""
     ema_power: float = 0.75
     """EMA warm-up power: decay = 1 - (1 + step) ** -power, capped at ema_max_decay."""
