@@ -101,7 +101,7 @@ def test_place_report_adds_the_distance_table_and_pick_does_not():
     assert "By initial robot-plate distance" not in markdown_report(
         [EvalResult(PICK, "am", place.variants)]
     )
-    row = distance_table([place]).strip().splitlines()[-1]
+    row = distance_table([place], 0.7).strip().splitlines()[-1]
     assert "100.0" in row.split("|")[2] and "0.0" in row.split("|")[3]
 
 

@@ -12,7 +12,7 @@ from pathlib import Path
 
 from mmil.envs.task_spec import find_task
 
-from .results import DISTANCE_THRESHOLD, EvalResult, VariantResult
+from .results import EvalResult, VariantResult
 
 #: Display names of mmil's method labels (``EvalResult.method``, the experiments' row labels);
 #: others show as they are.
@@ -80,9 +80,9 @@ def results_table(results: Sequence[EvalResult]) -> str:
     return _markdown(header, rows)
 
 
-def distance_table(results: Sequence[EvalResult], threshold: float = DISTANCE_THRESHOLD) -> str:
+def distance_table(results: Sequence[EvalResult], threshold: float) -> str:
     """Success pooled over each result's variants, split at ``threshold`` metres of initial
-    distance (the paper's place-banana-on-plate stratification)."""
+    distance (a task spec's ``distance_strata``)."""
     header = ["method", f"< {threshold} m", f">= {threshold} m"]
     rows = []
     for res in results:

@@ -37,9 +37,6 @@ FAILURE_REASONS: tuple[str, ...] = (
     DIVERGED, IK, TIMEOUT, TERMINATED, WORKER_DIED, ENV_ERROR, NON_FINITE,
 )  # fmt: skip
 
-#: The paper stratifies place-banana-on-plate results at this robot-plate distance (m).
-DISTANCE_THRESHOLD = 0.7
-
 
 @dataclass(frozen=True)
 class EpisodeRecord:
@@ -101,10 +98,9 @@ class VariantResult:
     def mean_length(self) -> float:
         return sum(r.length for r in self.records) / self.episodes if self.records else math.nan
 
-    def stratified(
-        self, threshold: float = DISTANCE_THRESHOLD
-    ) -> tuple[VariantResult, VariantResult]:
-        """Split by initial distance: ``(< threshold, >= threshold)``; unknown distances drop."""
+    def stratified(self, threshold: float) -> tuple[VariantResult, VariantResult]:
+        """Split by initial distance (m): ``(< threshold, >= threshold)``; unknown distances
+        drop. A task's threshold is its spec's ``distance_strata`` (:mod:`mmil.envs.task_spec`)."""
         near = [
             r
             for r in self.records
