@@ -16,7 +16,8 @@ import pytest
 import torch
 
 from mmil.config import layout
-from mmil.config.train_config import TrainConfig, flat_layout
+from mmil.config.migrate import flat_layout
+from mmil.config.train_config import TrainConfig
 from mmil.core.locks import DirectoryLock
 from mmil.policies import load_policy
 from mmil.train import main

@@ -7,8 +7,9 @@ from pathlib import Path
 
 import pytest
 
+from mmil.config.migrate import flat_layout
 from mmil.config.resolved import RunConfig
-from mmil.config.train_config import TrainConfig, flat_layout
+from mmil.config.train_config import TrainConfig
 from mmil.errors import ConfigError
 from mmil.train import parse_args
 from mmil.trainers.flags import field_docs
@@ -419,7 +420,7 @@ def test_dotted_and_short_flags_set_the_same_field(capsys):
 
 
 def test_every_config_layout_migrates_to_the_same_config():
-    from mmil.config.train_config import CONFIG_FORMAT, migrate
+    from mmil.config.migrate import CONFIG_FORMAT, migrate
 
     cfg = TrainConfig.preset("smoke", seed=3, aug_p=0.5, steps=7)
     nested = cfg.to_dict()

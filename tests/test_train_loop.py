@@ -8,8 +8,9 @@ from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
 from mmil import keys
+from mmil.config.migrate import flat_layout
 from mmil.config.resolved import RunConfig
-from mmil.config.train_config import TrainConfig, flat_layout
+from mmil.config.train_config import TrainConfig
 from mmil.errors import ConfigError, TrainingError
 from mmil.policies import DiffusionPolicy, Normalizer
 from mmil.trainers import training_state as ckpt

@@ -29,8 +29,8 @@ from torchrl.data import ReplayBuffer
 from tqdm.auto import tqdm
 
 from mmil.config import layout
+from mmil.config.migrate import flat_layout
 from mmil.config.resolved import RunConfig
-from mmil.config.train_config import flat_layout
 from mmil.core.precision import autocast, resolve_precision
 from mmil.core.threads import AdaptiveThreads
 from mmil.errors import CheckpointConfigError, TrainingError, TrainingInterrupted

@@ -18,11 +18,11 @@ import hashlib
 import json
 from typing import Any
 
+from mmil.config.migrate import flat_layout
 from mmil.config.sections import RESUME, SECTIONS, short_names
 from mmil.config.train_config import (
     POLICY_FIELDS_FROM_TRAINING,
     TrainConfig,
-    flat_layout,
     task_policy_defaults,
 )
 from mmil.policies.config import NEUTRAL, PolicyConfig
@@ -116,7 +116,7 @@ def identity_fields(train: dict[str, Any], *, resume: bool) -> dict[str, Any]:
 
 def config_identity(run_dict: dict[str, Any]) -> dict[str, Any]:
     """What a resumed checkpoint's run config must match: the run config dict (any layout, in
-    the flat one: :func:`~mmil.config.train_config.flat_layout`) without what may change on
+    the flat one: :func:`~mmil.config.migrate.flat_layout`) without what may change on
     resume (:func:`identity_fields` with ``resume=True``)."""
     data = flat_layout(run_dict)
     policy = data.pop("policy", None)

@@ -3,7 +3,7 @@
 A :class:`~mmil.config.train_config.TrainConfig` is resolved once into a :class:`RunConfig`: the policy's
 cameras, proprio and action sizes are the dataset's. It is written to ``RUN_DIR/config.json`` as
 the nested tree and checked again on ``--resume``; the config files of every earlier layout
-still load (:func:`mmil.config.train_config.migrate`).
+still load (:func:`mmil.config.migrate.migrate`).
 """
 
 from __future__ import annotations
@@ -93,7 +93,7 @@ class RunConfig:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> RunConfig:
         """Inverse of :meth:`to_dict`; also reads every earlier layout
-        (:func:`mmil.config.train_config.migrate`)."""
+        (:func:`mmil.config.migrate.migrate`)."""
         return cls(TrainConfig.from_dict(data))
 
 

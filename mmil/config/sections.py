@@ -318,3 +318,8 @@ SHORT_NAMES: dict[str, tuple[str, str]] = {
     for section, cls in SECTIONS.items()
     for name, short in short_names(cls).items()
 }
+
+#: Keywords of :meth:`TrainConfig.preset`, :meth:`TrainConfig.replace` and the flat layout
+#: (:meth:`TrainConfig.flat_dict`) that name a field of the nested policy: the flags users know
+#: (``--method``, ``--views``, ``--crop-size``) -> :class:`PolicyConfig` field.
+POLICY_ALIASES: dict[str, str] = {"method": "method", "views": "views", "crop_size": "image_shape"}

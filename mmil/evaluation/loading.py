@@ -25,7 +25,7 @@ from typing import Any
 import torch
 
 from mmil.config import layout
-from mmil.config.train_config import flat_layout
+from mmil.config.migrate import flat_layout
 from mmil.errors import CheckpointError, ConfigError, MmilError
 from mmil.keys import CAMERAS
 from mmil.policies import DiffusionPolicy, PolicyConfig, read_policy
