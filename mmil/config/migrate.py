@@ -64,26 +64,19 @@ def migrate(data: Any) -> dict[str, Any]:
         if "amp" in data and "precision" not in data:
             data["precision"] = "bf16" if data.pop("amp") else "fp32"
         data.setdefault("aug_same_window", False)  # older runs drew one plan per frame
-        nested = {name: {} for name in SECTIONS}
-        for key, value in data.items():
-            if key in SHORT_NAMES:
-                section, name = SHORT_NAMES[key]
-                nested[section][name] = value
-            else:
-                nested[key] = value
-        return {k: v for k, v in nested.items() if v != {} or k not in SECTIONS}
     for key in [k for k in data if k in SHORT_NAMES]:
-        # A field by its short name beside the sections (a hand-written file): into its section.
+        # A field by its short name (every field of format 2, one of a hand-written file of
+        # format 3): into its section, never beside a value the section already has.
         section, name = SHORT_NAMES[key]
-        inner = data.get(section)
-        inner = dict(inner) if isinstance(inner, dict) else {}
+        inner = data.get(section, {})
+        if not isinstance(inner, dict):
+            raise ConfigError(f"TrainConfig.{section} must be a dict, got {inner!r}")
         if name in inner:
             raise ConfigError(
                 f"the config gives {key} twice, at the top ({data[key]!r}) and as "
                 f"{section}.{name} ({inner[name]!r}); give one"
             )
-        inner[name] = data.pop(key)
-        data[section] = inner
+        data[section] = {**inner, name: data.pop(key)}
     return data
 
 
