@@ -1,17 +1,20 @@
 """``python -m mmil.train``: demonstrations -> masks -> training -> checkpoint -> evaluation.
 
 With no arguments it runs the embedded default: task ``pick_bottle_from_shelf``, method ``am``
-with fractal augmentation, the ``cpu`` preset. It collects the demonstrations first if the
-default dataset directory is empty, computes task masks (cached beside the demos), trains, saves
-``RUN_DIR/policy.pt`` (the EMA weights) and evaluates on every variant of the task.
+with the background masked (``--aug mask``: in training and, from masks tracked online, in the
+rollouts; ``--aug fractal`` is the paper's PixMix), the ``cpu`` preset. It collects the
+demonstrations first if the default dataset directory is empty, computes task masks (cached
+beside the demos), trains, saves ``RUN_DIR/policy.pt`` (the EMA weights) and evaluates on every
+variant of the task.
 
 ``--data DIR`` trains on any mmil dataset (:class:`mmil.data.DemoWriter`), also one of another
 robot: the task and image size come from its ``meta.json``, the cameras (every one unless
 ``--views`` picks some), proprio and action sizes from its steps. Nothing is collected; when the
 task is not a built-in one, or the cameras or action size are not the simulated robot's, the
 simulator does not evaluate the policy either (the log says so). Task masks for ``--aug
-fractal`` come from ``--detector`` (``color:PROMPT``, ``gt`` or ``package.module:Class``: a
-task of your own has no built-in colour prompts); ``--aug none`` needs none.
+mask`` and ``--aug fractal`` come from ``--detector`` (``color:PROMPT``, ``gt`` or
+``package.module:Class``: a task of your own has no built-in colour prompts); ``--aug none``
+needs none.
 
 Every field of :class:`mmil.trainers.TrainConfig` is a flag (``--help`` lists them with their
 defaults), every field of :class:`mmil.policies.PolicyConfig` a ``--policy-*`` flag. Examples::
@@ -53,7 +56,7 @@ def build_parser() -> tuple[argparse.ArgumentParser, dict[str, str], dict[str, s
         prog="python -m mmil.train",
         description=(
             "Train a multi-view diffusion policy from demonstrations. With no arguments: "
-            "pick_bottle_from_shelf, method am, fractal augmentation, cpu preset (collects the "
+            "pick_bottle_from_shelf, method am, background masked (aug mask), cpu preset (collects the "
             "demos first if needed, then evaluates on every variant)."
         ),
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,

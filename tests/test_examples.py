@@ -42,7 +42,9 @@ def test_own_data_example_imports_trains_evaluates_in_its_env_and_exports(tmp_pa
     )
     assert result.returncode == 0, result.stderr[-2000:]
     assert "masks: {'observation/top/mask': (30, 1, 48, 64)" in result.stdout
-    assert "| AM + Aug | 100.0 [43.9, 100.0] (3/3) | 5.0 |" in result.stdout
+    # The default recipe (AM + Mask) with its masks tracked from the example's own detector in
+    # the toy env; the cameras in brackets are not the built-in robot's.
+    assert "| am+mask [top,wrist] | 100.0 [43.9, 100.0] (3/3) | 5.0 |" in result.stdout
     assert "exported LeRobot v3.0: 3 episodes, 30 frames" in result.stdout
     assert (tmp_path / "run" / "policy.pt").is_file()
 

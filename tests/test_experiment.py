@@ -373,10 +373,11 @@ def test_a_field_added_later_keeps_old_identities_at_its_neutral_value(monkeypat
 @pytest.mark.parametrize(
     ("preset", "fields", "identity"),
     [
-        ("cpu", {}, "a904c1a033"),
+        # Fractal PixMix by name: it was the default when these records were made.
+        ("cpu", {"aug": "fractal"}, "a904c1a033"),
         ("cpu", {"task": "place_banana_on_plate", "aug": "none"}, "b6baa990ff"),
-        ("smoke", {}, "24a957578d"),
-        ("paper", {"method": "original", "views": ("head",)}, "b8b62ef55f"),
+        ("smoke", {"aug": "fractal"}, "24a957578d"),
+        ("paper", {"method": "original", "views": ("head",), "aug": "fractal"}, "b8b62ef55f"),
     ],
 )
 def test_run_identity_keeps_the_hashes_the_committed_records_are_keyed_by(preset, fields, identity):

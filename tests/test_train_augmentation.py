@@ -36,7 +36,9 @@ def _frames(directory: Path):
 @pytest.mark.parametrize("keep_robot", [True, False])
 def test_online_pixmix_keeps_task_pixels_and_the_robot_only_when_asked(demos, keep_robot):
     # Crop = image size: the crop is the identity, so pixels can be compared in place.
-    cfg = TrainConfig.preset("smoke", crop_size=SIZE, aug_keep_robot=keep_robot, progress=False)
+    cfg = TrainConfig.preset(
+        "smoke", aug="fractal", crop_size=SIZE, aug_keep_robot=keep_robot, progress=False
+    )
     _, extra_keys, transforms = prepare_augmentation(load_demos(demos), cfg, build=True)
     robot_keys = [keys.robot_mask_key(cam) for cam in cfg.views]
     assert all((key in extra_keys) == keep_robot for key in robot_keys)
@@ -60,7 +62,12 @@ def test_online_pixmix_keeps_task_pixels_and_the_robot_only_when_asked(demos, ke
 
 def test_offline_copies_keep_the_robot_pixels(demos):
     cfg = TrainConfig.preset(
-        "smoke", crop_size=SIZE, aug_mode="offline", aug_keep_robot=True, progress=False
+        "smoke",
+        aug="fractal",
+        crop_size=SIZE,
+        aug_mode="offline",
+        aug_keep_robot=True,
+        progress=False,
     )
     sources, copy_keys, _ = prepare_augmentation(load_demos(demos), cfg, build=True)
     (copies,) = sources
@@ -82,7 +89,9 @@ def test_aug_p_out_of_range_is_rejected():
 
 @pytest.mark.parametrize("same_window", [True, False])
 def test_online_pixmix_gives_the_frames_of_a_window_one_plan_when_asked(demos, same_window):
-    cfg = TrainConfig.preset("smoke", crop_size=SIZE, aug_same_window=same_window, progress=False)
+    cfg = TrainConfig.preset(
+        "smoke", aug="fractal", crop_size=SIZE, aug_same_window=same_window, progress=False
+    )
     _, _, transforms = prepare_augmentation(load_demos(demos), cfg, build=True)
     frames = _frames(demos)[:6]
     windows = torch.stack([frames, frames], dim=1)  # [6, To=2]: both frames show the same step
@@ -95,7 +104,9 @@ def test_online_pixmix_gives_the_frames_of_a_window_one_plan_when_asked(demos, s
 def test_colour_shift_follows_pixmix_on_the_same_masks_when_asked(demos):
     from mmil.transforms import FractalPixMix, MaskedColourShift
 
-    cfg = TrainConfig.preset("smoke", crop_size=SIZE, aug_colour_p=1.0, progress=False)
+    cfg = TrainConfig.preset(
+        "smoke", aug="fractal", crop_size=SIZE, aug_colour_p=1.0, progress=False
+    )
     _, _, transforms = prepare_augmentation(load_demos(demos), cfg, build=True)
     assert [type(t) for t in transforms[1:]] == [FractalPixMix, MaskedColourShift]
     assert transforms[2].mask_keys == transforms[1].mask_keys and transforms[2].sample_dims == 1
@@ -105,7 +116,7 @@ def test_colour_shift_follows_pixmix_on_the_same_masks_when_asked(demos):
         image, orig = out.get(keys.rgb_key(cam)), frames.get(keys.rgb_key(cam))
         task = frames.get(keys.mask_key(cam)).expand_as(orig)
         assert torch.equal(image[task], orig[task])
-    off = TrainConfig.preset("smoke", crop_size=SIZE, progress=False)
+    off = TrainConfig.preset("smoke", aug="fractal", crop_size=SIZE, progress=False)
     _, _, plain = prepare_augmentation(load_demos(demos), off, build=True)
     assert not any(isinstance(t, MaskedColourShift) for t in plain)
 
@@ -115,7 +126,8 @@ def test_colour_shift_follows_pixmix_on_the_same_masks_when_asked(demos):
     [
         ({"aug_colour_p": -0.1}, r"aug_colour_p must lie in \[0, 1\], got -0.1"),
         ({"aug_colour_p": 0.5, "aug": "none"}, "aug_colour_p=0.5 needs aug fractal"),
-        ({"aug_colour_p": 0.5, "aug_mode": "offline"}, "aug mode 'offline'"),
+        ({"aug_colour_p": 0.5, "aug_mode": "offline", "aug": "fractal"}, "aug mode 'offline'"),
+        ({"aug_colour_p": 0.5}, "needs aug fractal in the online mode"),  # the default is mask
     ],
 )
 def test_colour_shift_settings_that_cannot_run_are_refused(fields, match):
@@ -128,9 +140,13 @@ def test_colour_shift_settings_that_cannot_run_are_refused(fields, match):
 def test_colour_shift_off_leaves_the_run_identity_unchanged():
     from mmil.config.identity import run_identity
 
-    base = TrainConfig.preset("cpu")
-    assert run_identity(TrainConfig.preset("cpu", aug_colour_p=0.0)) == run_identity(base)
-    assert run_identity(TrainConfig.preset("cpu", aug_colour_p=0.5)) != run_identity(base)
+    base = TrainConfig.preset("cpu", aug="fractal")
+    assert run_identity(TrainConfig.preset("cpu", aug="fractal", aug_colour_p=0.0)) == run_identity(
+        base
+    )
+    assert run_identity(TrainConfig.preset("cpu", aug="fractal", aug_colour_p=0.5)) != run_identity(
+        base
+    )
 
 
 def test_mask_training_blacks_out_the_background_and_keeps_task_and_robot_pixels(demos):

@@ -33,7 +33,7 @@ def test_no_arguments_give_the_embedded_default():
     assert (cfg.task, cfg.method, cfg.aug, cfg.preset_name) == (
         "pick_bottle_from_shelf",
         "am",
-        "fractal",
+        "mask",
         "cpu",
     )
     assert policy_overrides == {} and resume is None
@@ -440,3 +440,14 @@ def test_every_config_layout_migrates_to_the_same_config():
         TrainConfig.from_dict({**nested, "steps": 8})
     with pytest.raises(ConfigError, match="unknown config format 9"):
         migrate({**nested, "format": 9})
+
+
+def test_an_old_layout_without_aug_loads_as_the_fractal_run_it_was():
+    """Formats 1 and 2 were written while fractal PixMix was the default; a hand-written current
+    file without ``aug`` takes today's default (mask)."""
+    nested = TrainConfig.preset("smoke").to_dict()
+    flat = flat_layout(nested)
+    del flat["aug"]
+    assert TrainConfig.from_dict(flat).aug == "fractal"
+    del nested["augment"]["kind"]
+    assert TrainConfig.from_dict(nested).aug == "mask"

@@ -38,9 +38,10 @@ def migrate(data: Any) -> dict[str, Any]:
     1 -> 2: ``{"train": {...}, "policy": {...}}`` (runs before the policy was nested, the
     training dict holding the policy's ``method``, ``views`` and ``crop_size`` too: they must
     agree with the policy's) merges into one dict. 2 -> 3: ``amp`` becomes ``precision`` (bf16
-    on, fp32 off), a config without ``aug_same_window`` gets it off (as those runs were
-    trained), and each field moves into its section. The policy's aliases and unknown keys stay
-    at the top, for :meth:`TrainConfig.from_dict` to take or refuse.
+    on, fp32 off), a config without ``aug_same_window`` gets it off and one without ``aug``
+    gets ``fractal`` (as those runs were trained), and each field moves into its section. The
+    policy's aliases and unknown keys stay at the top, for :meth:`TrainConfig.from_dict` to take
+    or refuse.
 
     Raises:
         ConfigError: ``data`` is not a dict, its format is unknown, or an old layout's training
@@ -64,6 +65,7 @@ def migrate(data: Any) -> dict[str, Any]:
         if "amp" in data and "precision" not in data:
             data["precision"] = "bf16" if data.pop("amp") else "fp32"
         data.setdefault("aug_same_window", False)  # older runs drew one plan per frame
+        data.setdefault("aug", "fractal")  # the default when formats 1 and 2 were written
     for key in [k for k in data if k in SHORT_NAMES]:
         # A field by its short name (every field of format 2, one of a hand-written file of
         # format 3): into its section, never beside a value the section already has.

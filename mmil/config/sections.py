@@ -138,11 +138,12 @@ class DataConfig(Section):
 class AugmentConfig(Section):
     """Image augmentation of the non-task regions and the task masks it keeps apart."""
 
-    kind: str = setting("fractal", alias="aug")
-    """Image augmentation of non-task regions: none, fractal (masked fractal PixMix) or mask
-    (beyond the paper: every pixel outside the task masks and the robot's own pixels becomes
-    black, in training and, from masks tracked online, in the rollouts; mmil.eval
-    --input-masks)."""
+    kind: str = setting("mask", alias="aug")
+    """Image augmentation of non-task regions: none, fractal (the paper's masked fractal PixMix)
+    or mask (beyond the paper, the default: every pixel outside the task masks and the robot's
+    own pixels becomes black, in training and, from masks tracked online, in the rollouts;
+    mmil.eval --input-masks). mask is the default since 2026-12-24, chosen on the development
+    trials over fractal (docs/LAB_NOTES.md, "Masking becomes the default")."""
     mode: str = setting("online", alias="aug_mode")
     """Where fractal PixMix runs: online (fresh PixMix on every sampled batch, fused C kernel on
     CPU) or offline (K augmented copies written once beside the demos and one picked per sample;
