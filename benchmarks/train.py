@@ -10,6 +10,9 @@ a share of the step. Data paths compared in the same run:
 
 - ``crop``: random crop only (``--aug none``), the baseline;
 - ``online``: crop + FractalPixMix of the non-task pixels on every batch (``--aug fractal``);
+- ``mask``: crop + MaskedFill of the non-task pixels (``--aug mask``, the default recipe; the
+  synthetic demos record no robot mask, so only the task masks are kept, as the trainer does
+  for such data);
 - ``offline``: K augmented copies written once (``augment_dataset``), then
   ``SampleAugmentedCopy`` + crop at sample time.
 
@@ -97,6 +100,11 @@ def transforms_for(mode: str, cfg: TrainConfig, folder: Path, demos, masks, n):
             [masks],
             [RandomCrop(h, w, in_keys=image_keys + mask_keys, seed=0), pixmix],
         )
+    if mode == "mask":
+        from mmil.transforms.augment.masked_fill import MaskedFill
+
+        crop = RandomCrop(h, w, in_keys=image_keys + mask_keys, seed=0)
+        return mask_keys, [masks], [crop, MaskedFill(in_keys=image_keys, mask_keys=mask_keys)]
     copies_dir = folder / f"augmented-{cfg.augment.copies}"
     if not copies_dir.exists():
         steps = demos.buffer.storage.get(slice(0, n)).select(*image_keys)
@@ -332,7 +340,7 @@ def main(argv=None) -> None:
     )
     parser.add_argument("--presets", nargs="+", default=["smoke", "cpu"], help="presets to time")
     parser.add_argument(
-        "--modes", nargs="+", default=["crop", "online", "offline"], help="data paths"
+        "--modes", nargs="+", default=["crop", "online", "mask", "offline"], help="data paths"
     )
     parser.add_argument("--episodes", type=int, default=50, help="synthetic episodes of 60 steps")
     parser.add_argument("--steps", type=int, default=8, help="timed steps per measurement")
