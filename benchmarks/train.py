@@ -10,9 +10,9 @@ a share of the step. Data paths compared in the same run:
 
 - ``crop``: random crop only (``--aug none``), the baseline;
 - ``online``: crop + FractalPixMix of the non-task pixels on every batch (``--aug fractal``);
-- ``mask``: crop + MaskedFill of the non-task pixels (``--aug mask``, the default recipe; the
-  synthetic demos record no robot mask, so only the task masks are kept, as the trainer does
-  for such data);
+- ``mask``: crop + MaskedFill of the non-task pixels (``--aug mask``, the default recipe, built
+  by the trainer's own ``masked_fill_augmentation``; the synthetic demos record no robot mask,
+  so only the task masks are kept);
 - ``offline``: K augmented copies written once (``augment_dataset``), then
   ``SampleAugmentedCopy`` + crop at sample time.
 
@@ -101,10 +101,10 @@ def transforms_for(mode: str, cfg: TrainConfig, folder: Path, demos, masks, n):
             [RandomCrop(h, w, in_keys=image_keys + mask_keys, seed=0), pixmix],
         )
     if mode == "mask":
-        from mmil.transforms.augment.masked_fill import MaskedFill
+        from mmil.trainers.augmentation import masked_fill_augmentation
 
-        crop = RandomCrop(h, w, in_keys=image_keys + mask_keys, seed=0)
-        return mask_keys, [masks], [crop, MaskedFill(in_keys=image_keys, mask_keys=mask_keys)]
+        aug = masked_fill_augmentation(demos, cfg, masks, seed=0)
+        return aug.extra_obs_keys, aug.sources, aug.transforms
     copies_dir = folder / f"augmented-{cfg.augment.copies}"
     if not copies_dir.exists():
         steps = demos.buffer.storage.get(slice(0, n)).select(*image_keys)

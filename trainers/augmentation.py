@@ -83,24 +83,11 @@ def prepare_augmentation(
         progress=cfg.runtime.progress and build,
     )
     masks = load_masks(masks_dir)
+    if cfg.augment.kind == "mask":
+        return masked_fill_augmentation(demos, cfg, masks, seed)
     mask_keys = [keys.mask_key(cam) for cam in cfg.views]
     # The robot masks are recorded with the demos (gathered from them like the images).
     robot_keys = [keys.robot_mask_key(cam) for cam in cfg.views] if cfg.augment.keep_robot else []
-    if cfg.augment.kind == "mask":
-        from mmil.transforms.augment.masked_fill import MaskedFill
-
-        # The policy must still see its own arm and gripper: their pixels are kept wherever the
-        # dataset records them (a recording of another robot may not; its masks then keep the
-        # task objects only, as its rollouts' will).
-        stored = set(demos.buffer.storage.get(0).keys(True, True))
-        robot_keys = [k for k in map(keys.robot_mask_key, cfg.views) if k in stored]
-        if len(robot_keys) < len(cfg.views):
-            _log.warning("--aug mask: the dataset records no robot mask for some camera; only "
-                         "the task masks are kept there")  # fmt: skip
-            robot_keys = []
-        crop = RandomCrop(h, w, in_keys=image_keys + mask_keys + robot_keys, seed=seed)
-        fill = MaskedFill(in_keys=image_keys, mask_keys=mask_keys, keep_keys=robot_keys or None)
-        return Augmentation([masks], mask_keys + robot_keys, [crop, fill])
     if cfg.augment.mode == "online":
         # Crop first (images and masks at one offset): PixMix then works on fewer pixels.
         crop = RandomCrop(h, w, in_keys=image_keys + mask_keys + robot_keys, seed=seed)
@@ -153,6 +140,32 @@ def prepare_augmentation(
     picker = SampleAugmentedCopy(cameras=cfg.views, seed=seed + 1)
     crop = RandomCrop(h, w, in_keys=image_keys, seed=seed)
     return Augmentation([copies.select(*copy_keys)], copy_keys, [picker, crop])
+
+
+def masked_fill_augmentation(
+    demos: DemoDataset, cfg: TrainConfig, masks: TensorDictBase, seed: int
+) -> Augmentation:
+    """``--aug mask``'s sample-time path: the crop, then every pixel outside the task ``masks``
+    (and the robot's own pixels, where ``demos`` record them) set to one colour; only
+    ``demos.buffer.storage`` is read."""
+    from mmil.transforms.augment.masked_fill import MaskedFill
+    from mmil.transforms.crop import RandomCrop
+
+    image_keys = [keys.rgb_key(cam) for cam in cfg.views]
+    mask_keys = [keys.mask_key(cam) for cam in cfg.views]
+    h, w = cfg.crop_size
+    # The policy must still see its own arm and gripper: their pixels are kept wherever the
+    # dataset records them (a recording of another robot may not; its masks then keep the
+    # task objects only, as its rollouts' will).
+    stored = set(demos.buffer.storage.get(0).keys(True, True))
+    robot_keys = [k for k in map(keys.robot_mask_key, cfg.views) if k in stored]
+    if len(robot_keys) < len(cfg.views):
+        _log.warning("--aug mask: the dataset records no robot mask for some camera; only "
+                     "the task masks are kept there")  # fmt: skip
+        robot_keys = []
+    crop = RandomCrop(h, w, in_keys=image_keys + mask_keys + robot_keys, seed=seed)
+    fill = MaskedFill(in_keys=image_keys, mask_keys=mask_keys, keep_keys=robot_keys or None)
+    return Augmentation([masks], mask_keys + robot_keys, [crop, fill])
 
 
 def _pixmix(dataset_dir: Path, cfg: TrainConfig, seed: int, **kwargs) -> Transform:
