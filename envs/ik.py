@@ -41,7 +41,20 @@ class DisplacementCollisionLimit(mink.CollisionAvoidanceLimit):
     The QP solves for a displacement ``dq = v * dt`` with ``G dq <= h``; mink's ``h`` is
     ``gain * (d - d_min) / dt``, which lets the hand close ``1/dt`` times the gap per step.
     Evaluating it at ``dt = 1`` gives the intended ``G dq <= gain * (d - d_min)``.
+
+    Each geom pair is also put in MuJoCo's own order (lower geom type first) before
+    ``mj_geomDistance`` sees it: MuJoCo 3.3.0 (the version the ``metaworld`` extra pins) returns
+    the closest points of a reversed pair unswapped, so mink's contact normal pointed the wrong way
+    and the arm went 4 mm into the base (newer MuJoCo swaps them back; the order changes nothing
+    there, since the normal and the Jacobian difference both flip).
     """
+
+    def _construct_geom_id_pairs(self, geom_pairs):
+        types = self.model.geom_type
+        return [
+            (a, b) if types[a] <= types[b] else (b, a)
+            for a, b in super()._construct_geom_id_pairs(geom_pairs)
+        ]
 
     def compute_qp_inequalities(self, configuration: mink.Configuration, dt: float):
         return super().compute_qp_inequalities(configuration, 1.0)

@@ -57,6 +57,14 @@ def test_collision_fix_keeps_arm_one_centimetre_from_base(variant):
     assert _push_down(WholeBodyIK(variant)) > 0.0095
 
 
+def test_collision_pairs_are_in_mujocos_geom_type_order(variant):
+    # MuJoCo 3.3.0 (the metaworld extra's) returns a reversed pair's closest points unswapped.
+    limit = WholeBodyIK(variant).limits[-1]
+    types = limit.model.geom_type
+    assert isinstance(limit, DisplacementCollisionLimit) and limit.geom_id_pairs
+    assert all(types[a] <= types[b] for a, b in limit.geom_id_pairs)
+
+
 def test_stock_collision_limit_lets_the_arm_sink_below_the_minimum(variant, monkeypatch):
     # Documents why DisplacementCollisionLimit exists: mink's velocity bound is 1/dt too loose.
     monkeypatch.setattr(
