@@ -713,3 +713,14 @@ def test_a_record_keeps_its_runs_training_curves(tmp_path):
     records = ExperimentRecords.load(tmp_path / "o" / f"regions_{PICK}.json")
     curve = records.runs[0].training["loss_kl"]
     assert len(curve) <= 40 and curve[0] == [1, 1.0] and curve[-1] == [100, 0.01]
+
+
+def test_the_object_surface_applies_to_the_masking_row_only(tmp_path):
+    plain = {r.label: c for r, _, c in plan_runs("recipes", PICK, "smoke", [0], tmp_path, {})}
+    surface = plan_runs("recipes", PICK, "smoke", [0], tmp_path, {"aug_object_p": 0.5})
+    by_label = {r.label: c for r, _, c in surface}
+    assert by_label["am+mask"].aug_object_p == 0.5
+    assert by_label["am+mask"].run_dir != plain["am+mask"].run_dir
+    for label in ("original", "aug", "am+aug"):  # they never read it: the same runs
+        assert by_label[label].aug_object_p == 0.0
+        assert by_label[label].run_dir == plain[label].run_dir

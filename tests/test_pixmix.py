@@ -60,6 +60,29 @@ def test_task_pixels_bit_exact_and_others_changed(batch, backend):
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
+def test_task_region_rewrites_the_task_pixels_and_keeps_the_rest_and_the_keep_mask(backend):
+    td = make_batch((4,))
+    for cam in CAMERAS:  # a keep mask overlapping the task mask's left columns
+        keep = torch.zeros(4, 1, H, W, dtype=torch.bool)
+        keep[..., :, 2:6] = True
+        td[(*rgb_key(cam)[:-1], "robot_mask")] = keep
+    before = td.clone()
+    keep_keys = [(*rgb_key(cam)[:-1], "robot_mask") for cam in CAMERAS]
+    out = make_transform(backend=backend, region="task", keep_keys=keep_keys)(td)
+    for cam in CAMERAS:
+        image, orig = out[rgb_key(cam)], before[rgb_key(cam)]
+        task = td[mask_key(cam)].expand_as(image)
+        keep = td[(*rgb_key(cam)[:-1], "robot_mask")].expand_as(image)
+        assert torch.equal(image[~task | keep], orig[~task | keep])
+        assert (image[task & ~keep] != orig[task & ~keep]).float().mean() > 0.3
+
+
+def test_an_unknown_region_is_refused_with_the_choices():
+    with pytest.raises(ConfigError, match=r"'object'.*background, task|background.*task"):
+        make_transform(region="object")
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
 def test_same_seed_gives_same_images_and_different_seed_differs(backend):
     a = make_transform(seed=3, backend=backend)(make_batch((5,)))
     b = make_transform(seed=3, backend=backend)(make_batch((5,)))

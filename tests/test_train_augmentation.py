@@ -162,3 +162,56 @@ def test_mask_training_blacks_out_the_background_and_keeps_task_and_robot_pixels
         )
         assert torch.equal(image[kept], orig[kept])
         assert (~kept).any() and int(image[~kept].max()) == 0
+
+
+def test_object_surface_pixmix_rewrites_task_pixels_only_before_the_background_fill(demos):
+    from mmil.transforms import FractalPixMix, MaskedFill
+
+    cfg = TrainConfig.preset("smoke", crop_size=SIZE, aug="mask", aug_object_p=1.0, progress=False)
+    _, _, transforms = prepare_augmentation(load_demos(demos), cfg, build=True)
+    assert [type(t) for t in transforms[1:]] == [FractalPixMix, MaskedFill]
+    assert transforms[1].region == "task" and transforms[1].p == 1.0
+    frames = _frames(demos)
+    out = Compose(*transforms)(frames.clone())
+    changed = 0
+    for cam in cfg.views:
+        image, orig = out.get(keys.rgb_key(cam)), frames.get(keys.rgb_key(cam))
+        task = frames.get(keys.mask_key(cam)).expand_as(orig)
+        robot = frames.get(keys.robot_mask_key(cam)).expand_as(orig)
+        assert torch.equal(image[robot], orig[robot])  # the robot as recorded
+        assert int(image[~(task | robot)].max()) == 0  # the background still black
+        changed += int((image[task & ~robot] != orig[task & ~robot]).sum())
+    assert changed > 0
+
+
+def test_object_surface_pixmix_gives_the_frames_of_a_window_one_plan(demos):
+    cfg = TrainConfig.preset("smoke", crop_size=SIZE, aug="mask", aug_object_p=1.0, progress=False)
+    _, _, transforms = prepare_augmentation(load_demos(demos), cfg, build=True)
+    frames = _frames(demos)[:6]
+    out = Compose(*transforms)(torch.stack([frames, frames], dim=1))
+    for cam in cfg.views:
+        image = out.get(keys.rgb_key(cam))
+        assert torch.equal(image[:, 0], image[:, 1])
+
+
+@pytest.mark.parametrize(
+    ("fields", "match"),
+    [
+        ({"aug_object_p": 1.5}, r"aug_object_p must lie in \[0, 1\], got 1.5"),
+        ({"aug_object_p": 0.5, "aug": "fractal"}, "aug_object_p=0.5 needs aug mask"),
+        ({"aug_object_p": 0.5, "aug": "none"}, "got aug 'none'"),
+    ],
+)
+def test_object_surface_settings_that_cannot_run_are_refused(fields, match):
+    from mmil.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=match):
+        TrainConfig.preset("smoke", **fields)
+
+
+def test_object_surface_off_leaves_the_run_identity_unchanged():
+    from mmil.config.identity import run_identity
+
+    base = TrainConfig.preset("cpu")
+    assert run_identity(TrainConfig.preset("cpu", aug_object_p=0.0)) == run_identity(base)
+    assert run_identity(TrainConfig.preset("cpu", aug_object_p=0.5)) != run_identity(base)

@@ -310,7 +310,7 @@ def test_the_flat_layout_is_the_one_before_the_nesting():
     flat = run.train.flat_dict()
     # Fields added since load at their neutral value (how that run was trained).
     added = {k for k in flat.keys() - legacy.keys() if flat[k] == NEUTRAL_VALUES.get(k, object())}
-    assert added == {"aug_colour_p", "vib_warmup", "env", "log_group"}
+    assert added == {"aug_colour_p", "aug_object_p", "vib_warmup", "env", "log_group"}
     assert {k: v for k, v in flat.items() if k not in added} == legacy
 
 
@@ -374,8 +374,8 @@ def test_the_field_metadata_gives_the_lists_every_committed_run_identity_was_has
     }  # fmt: skip
     assert set(RESUMABLE_FIELDS) == set(OPERATIONAL_FIELDS) | set(RESUMABLE_LEARNING_FIELDS)
     assert NEUTRAL_VALUES == {
-        "detector": "color", "tracker": "flow", "aug_colour_p": 0.0, "vib_warmup": 0,
-        "env": "", "log_group": "",
+        "detector": "color", "tracker": "flow", "aug_colour_p": 0.0, "aug_object_p": 0.0,
+        "vib_warmup": 0, "env": "", "log_group": "",
     }  # fmt: skip
     assert POLICY_NEUTRAL_VALUES == {"head": "diffusion"}
 

@@ -15,7 +15,9 @@ PixMix, either
 For ``--aug mask`` (beyond the paper) every pixel outside the task masks and the robot's own
 pixels is set to one fixed colour (:class:`mmil.transforms.MaskedFill`) after the crop; the
 rollouts of such a run are masked the same way, from masks tracked online
-(:mod:`mmil.evaluation.input_masks`), so the policy never sees a background.
+(:mod:`mmil.evaluation.input_masks`), so the policy never sees a background. With
+``aug_object_p > 0`` the task pixels themselves are fractal-PixMixed first
+(:class:`mmil.transforms.FractalPixMix` with ``region="task"``).
 
 With ``aug_colour_p > 0`` (online only, beyond the paper) a
 :class:`mmil.transforms.MaskedColourShift` follows PixMix on the same masks.
@@ -165,14 +167,25 @@ def masked_fill_augmentation(
         robot_keys = []
     crop = RandomCrop(h, w, in_keys=image_keys + mask_keys + robot_keys, seed=seed)
     fill = MaskedFill(in_keys=image_keys, mask_keys=mask_keys, keep_keys=robot_keys or None)
-    return Augmentation([masks], mask_keys + robot_keys, [crop, fill])
+    surface = []
+    if cfg.augment.object_p > 0:
+        # The task objects under a new surface, one plan per window (a camera sees one surface).
+        surface = [
+            _pixmix(
+                Path(demos.directory), cfg, seed + 3, p=cfg.augment.object_p, in_keys=image_keys,
+                mask_keys=mask_keys, keep_keys=robot_keys or None, region="task", sample_dims=1,
+            )
+        ]  # fmt: skip
+    return Augmentation([masks], mask_keys + robot_keys, [crop, *surface, fill])
 
 
-def _pixmix(dataset_dir: Path, cfg: TrainConfig, seed: int, **kwargs) -> Transform:
+def _pixmix(
+    dataset_dir: Path, cfg: TrainConfig, seed: int, p: float | None = None, **kwargs
+) -> Transform:
     from mmil.transforms.augment.pixmix import FractalPixMix
 
     return FractalPixMix(
-        p=cfg.augment.p,
+        p=cfg.augment.p if p is None else p,
         num_fractals=cfg.augment.num_fractals,
         cache_dir=str(Path(dataset_dir) / FRACTAL_CACHE),
         seed=seed,

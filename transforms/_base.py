@@ -15,10 +15,12 @@ from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.envs.transforms import Transform
 
-from mmil.errors import ConfigError, TransformInputError
+from mmil.errors import ConfigError, TransformInputError, check_choice
 from mmil.keys import CAMERAS, mask_key, rgb_key
 
 _MASK_LEAF = mask_key("cam")[-1]
+#: ``region`` choices of :class:`MaskedImageTransform`: the pixels it rewrites.
+REGIONS: tuple[str, ...] = ("background", "task")
 
 
 def make_generator(seed: int | None, generator: torch.Generator | None = None) -> torch.Generator:
@@ -150,6 +152,9 @@ class MaskedImageTransform(ImageTransform):
         seed: Seed of the generator (ignored if ``generator`` is given).
         generator: CPU generator of the random draws.
         sample_dims: Leading dims that index independent samples; None: every image is one.
+        region: Which pixels are rewritten (:data:`REGIONS`): ``background`` (default), those
+            outside the task mask; ``task``, those inside it (everything else, and the keep
+            mask's pixels, kept): an appearance change of the task objects themselves.
     """
 
     def __init__(
@@ -162,8 +167,10 @@ class MaskedImageTransform(ImageTransform):
         seed: int | None,
         generator: torch.Generator | None,
         sample_dims: int | None,
+        region: str = "background",
     ) -> None:
         owner = type(self).__name__
+        check_choice(f"{owner} region", region, REGIONS)
         in_keys = list(in_keys) if in_keys is not None else default_image_keys(CAMERAS)
         out_keys = list(out_keys) if out_keys is not None else list(in_keys)
         mask_keys = (
@@ -183,7 +190,7 @@ class MaskedImageTransform(ImageTransform):
             raise ConfigError(f"{owner}: generator must be on cpu, got {generator.device}")
         super().__init__(in_keys=in_keys, out_keys=out_keys)
         self.mask_keys, self.keep_keys = mask_keys, keep_keys
-        self.sample_dims = sample_dims
+        self.sample_dims, self.region = sample_dims, region
         self.generator = make_generator(seed, generator)
 
     def masked_images(self, td: TensorDictBase):
@@ -193,7 +200,12 @@ class MaskedImageTransform(ImageTransform):
         for in_key, out_key, m_key, keep_key in zip(
             self.in_keys, self.out_keys, self.mask_keys, keep_keys
         ):
-            mask = kept_mask(td, in_key, m_key, keep_key, owner)
+            if self.region == "task":
+                mask = ~kept_mask(td, in_key, m_key, None, owner)
+                if keep_key is not None:
+                    mask = mask | kept_mask(td, in_key, keep_key, None, owner)
+            else:
+                mask = kept_mask(td, in_key, m_key, keep_key, owner)
             image = td.get(in_key)
             if image.shape[-3] != 3:
                 raise TransformInputError(

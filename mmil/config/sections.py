@@ -164,6 +164,13 @@ class AugmentConfig(Section):
     x0.7-1.3; one map per window shared by its cameras, :class:`mmil.transforms.MaskedColourShift`),
     for scenes of strong unseen colours, which PixMix alone does not produce. 0 (default): off,
     the paper's recipe. Needs ``aug fractal`` in the online mode."""
+    object_p: float = added(0.0, alias="aug_object_p")
+    """Beyond the paper, ``aug mask`` only: probability that a window's task pixels are
+    fractal-PixMixed (one plan per window, shared by its frames) before the background is
+    filled, so the policy sees the task objects under surfaces it never recorded and must
+    rely on their outline and place rather than their texture; for task objects that may look
+    different at test time (Meta-World's object_texture factor, docs/METAWORLD.md). The
+    robot's own pixels stay as recorded. 0 (default): off."""
     keep_robot: bool = setting(False, alias="aug_keep_robot")
     """Also keep the robot's own pixels (the demos' robot masks) out of PixMix, so the policy
     still sees its gripper; off by default as in the paper (object-only masks), since the
@@ -186,6 +193,14 @@ class AugmentConfig(Section):
             raise ConfigError(f"aug_p must lie in [0, 1], got {self.p}")
         if not 0.0 <= self.colour_p <= 1.0:
             raise ConfigError(f"aug_colour_p must lie in [0, 1], got {self.colour_p}")
+        if not 0.0 <= self.object_p <= 1.0:
+            raise ConfigError(f"aug_object_p must lie in [0, 1], got {self.object_p}")
+        if self.object_p > 0 and self.kind != "mask":
+            raise ConfigError(
+                f"aug_object_p={self.object_p:g} needs aug mask (the task pixels are PixMixed "
+                f"and the background filled), got aug {self.kind!r}; valid: aug mask, or "
+                f"aug_object_p 0"
+            )
         if self.colour_p > 0 and (self.kind, self.mode) != ("fractal", "online"):
             raise ConfigError(
                 f"aug_colour_p={self.colour_p:g} needs aug fractal in the online mode (the "

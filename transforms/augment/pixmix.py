@@ -290,6 +290,10 @@ class FractalPixMix(MaskedImageTransform):
             the frames of a window get the same texture, as a camera would see them (and as
             :class:`~mmil.transforms.RandomCrop` shares its offset). None: every image draws its
             own plan.
+        region: ``background`` (default, the paper's): PixMix the non-task pixels; ``task``
+            (beyond the paper): PixMix the task mask's pixels instead and keep the rest (and the
+            keep mask's pixels) bit-exact, a new surface for the task objects
+            (``TrainConfig``'s ``aug_object_p``).
 
     Examples:
         >>> from tensordict import TensorDict
@@ -325,6 +329,7 @@ class FractalPixMix(MaskedImageTransform):
         generator: torch.Generator | None = None,
         backend: str = "auto",
         sample_dims: int | None = None,
+        region: str = "background",
     ) -> None:
         check_choice("backend", backend, BACKENDS)
         for name, value, lo, hi in (
@@ -339,7 +344,7 @@ class FractalPixMix(MaskedImageTransform):
                 raise ConfigError(f"FractalPixMix: {name}={value!r} is out of range [{lo}, {hi}]")
         super().__init__(
             in_keys, out_keys, mask_keys, keep_keys,
-            seed=seed, generator=generator, sample_dims=sample_dims,
+            seed=seed, generator=generator, sample_dims=sample_dims, region=region,
         )  # fmt: skip
         self.k, self.beta, self.severity, self.p = k, beta, severity, p
         self.start_augment_p, self.mix_augment_p = start_augment_p, mix_augment_p
