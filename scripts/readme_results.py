@@ -18,7 +18,7 @@ its training seeds, or of one seed, %), ``diff:EXPERIMENT:TASK:ROW_A:ROW_B:VARIA
 difference between two training seeds of one row on one variant) and ``kl:EXPERIMENT:TASK:ROW:SEED``
 (the run's KL over the last quarter of training, from its record's curve); an EXPERIMENT
 ``FOLDER/NAME`` reads the records of ``results/FOLDER``: ``dev/masking`` the development trials',
-``dev/vib_beta_0.0001/overall`` a sweep's.
+``dev/vib_beta_0.0001/overall`` a sweep's, ``metaworld/recipes`` with a TASK of another simulator (``drawer-open-v3``) the Meta-World grid's.
 ``--check`` only reports whether the README is up to date (exit 1 when it is not, also when a
 fact names a row, variant or seed the records lack).
 
@@ -121,9 +121,10 @@ def load_records(results: Path, prefix: str = "") -> Records:
     once."""
     out = {}
     for experiment in EXPERIMENTS:
-        for task in TASKS:
-            path = ExperimentRecords.path(results, experiment, task)
-            if path.is_file():
+        # The built-in tasks and any other simulator's (``recipes_drawer-open-v3.json``).
+        for path in sorted(results.glob(f"{experiment}_*.json")):
+            task = path.stem[len(experiment) + 1 :]
+            if path == ExperimentRecords.path(results, experiment, task):
                 out[prefix + experiment, task] = ExperimentRecords.load(path)
     return out
 
@@ -232,10 +233,12 @@ def _pooled(records: Records, experiment: str, task: str, row: str) -> dict[int,
 
 
 def seed_spread(records: Records) -> tuple[float, str]:
-    """The largest difference in points between two training seeds of one row on one variant,
-    and where: ``(33.3, "viewpoints pick_bottle_from_shelf in_hand on ood_shelf")``."""
+    """The largest difference in points between two training seeds of one row on one variant
+    of a built-in task, and where: ``(33.3, "viewpoints pick_bottle_from_shelf in_hand on ood_shelf")``."""
     best, where = 0.0, "-"
     for (experiment, task), rec in records.items():
+        if task not in TASKS:  # the built-in benchmark's, not another simulator's
+            continue
         for row, by_seed in rec.planned().items():
             for name in rec.variants:
                 rates = [v.rate for res in by_seed.values() for v in res.variants if v.name == name]

@@ -197,3 +197,37 @@ def test_a_sweep_folder_is_an_experiment_and_its_kl_fact_reads_the_last_quarter(
     assert readme_results.fact(f"rate:dev/sweep/overall:{PICK}:vib_hf+aug:id", records) == "100.0"
     with pytest.raises(SystemExit, match="no KL curve of 'vib_hf\\+aug' seed 1"):
         readme_results.fact(f"kl:dev/sweep/overall:{PICK}:vib_hf+aug:1", records)
+
+
+def test_records_of_another_simulators_task_are_facts_too_but_not_the_benchmarks_spread(tmp_path):
+    from mmil.evaluation.results import EpisodeRecord, EvalResult, VariantResult
+    from mmil.experiments.records import ExperimentRecords, RunRecord
+
+    results = tmp_path / "results"
+    (results / "metaworld").mkdir(parents=True)
+    task = "drawer-open-v3"
+    runs = [
+        RunRecord(
+            "am+mask",
+            seed,
+            "abc",
+            f"r{seed}",
+            2,
+            0,
+            EvalResult(
+                task,
+                "am+mask",
+                [VariantResult("id", [EpisodeRecord(i, i, i < wins, 5) for i in range(2)])],
+            ),
+        )  # fmt: skip
+        for seed, wins in ((0, 2), (1, 0))
+    ]
+    plan = [("am+mask", 0, "abc"), ("am+mask", 1, "abc")]
+    rec = ExperimentRecords("recipes", task, ["id"], plan=plan, runs=runs)
+    rec.save(results / "metaworld" / f"recipes_{task}.json")
+    records = readme_results.load_all_records(results)
+    assert ("metaworld/recipes", task) in records
+    assert readme_results.fact(f"rate:metaworld/recipes:{task}:am+mask:id:0", records) == "100.0"
+    assert readme_results.fact(f"rate:metaworld/recipes:{task}:am+mask:id", records) == "50.0"
+    # Its seeds differ by 100 points, but the spread fact speaks of the built-in tasks only.
+    assert readme_results.seed_spread(records) == (0.0, "-")
