@@ -45,7 +45,7 @@ class DisplacementCollisionLimit(mink.CollisionAvoidanceLimit):
     Each geom pair is also put in MuJoCo's own order (lower geom type first) before
     ``mj_geomDistance`` sees it: MuJoCo 3.3.0 (the version the ``metaworld`` extra pins) returns
     the closest points of a reversed pair unswapped, so mink's contact normal pointed the wrong way
-    and the arm went 4 mm into the base (newer MuJoCo swaps them back; the order changes nothing
+    and the arm sank 4.3 cm into the base (newer MuJoCo swaps them back; the order changes nothing
     there, since the normal and the Jacobian difference both flip).
     """
 

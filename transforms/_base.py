@@ -108,12 +108,15 @@ def kept_mask(
     mask_key: NestedKey,
     keep_key: NestedKey | None = None,
     owner: str = "FractalPixMix",
+    region: str = "background",
 ) -> torch.Tensor:
     """The pixels a masked transform leaves as recorded in image ``image_key`` of ``td``: its
     task mask, united with the bool mask at ``keep_key`` when given (the robot's own pixels,
     ``mmil.keys.robot_mask_key``, for ``--aug-keep-robot``). Online
     (:class:`MaskedImageTransform` with ``keep_keys``) and offline (the augmented copies of
-    :mod:`mmil.trainers.augmentation`) both take their mask from here.
+    :mod:`mmil.trainers.augmentation`) both take their mask from here. With ``region="task"``
+    (:data:`REGIONS`) the task pixels are the ones rewritten: what is kept is everything
+    outside the task mask, united with the keep mask.
 
     Raises:
         TransformInputError: a key is missing, or a mask does not fit the image.
@@ -129,6 +132,8 @@ def kept_mask(
     image = get_checked(td, image_key, "image", owner)
     mask = get_checked(td, mask_key, "mask", owner)
     check_image_and_mask(image, mask, image_key, mask_key, owner)
+    if region == "task":  # the task pixels are the ones rewritten
+        mask = ~mask
     if keep_key is None:
         return mask
     keep = get_checked(td, keep_key, "mask", owner)
@@ -200,12 +205,7 @@ class MaskedImageTransform(ImageTransform):
         for in_key, out_key, m_key, keep_key in zip(
             self.in_keys, self.out_keys, self.mask_keys, keep_keys
         ):
-            if self.region == "task":
-                mask = ~kept_mask(td, in_key, m_key, None, owner)
-                if keep_key is not None:
-                    mask = mask | kept_mask(td, in_key, keep_key, None, owner)
-            else:
-                mask = kept_mask(td, in_key, m_key, keep_key, owner)
+            mask = kept_mask(td, in_key, m_key, keep_key, owner, self.region)
             image = td.get(in_key)
             if image.shape[-3] != 3:
                 raise TransformInputError(

@@ -53,15 +53,15 @@ from mmil.policies.config import PolicyConfig, vib_cameras
 #: (``mmil.experiment`` leaves them out of its rows without augmentation).
 AUG_FIELDS: tuple[str, ...] = tuple(short_names(AugmentConfig).values())[1:]
 
-#: Of :data:`AUG_FIELDS`, those only the background's fractal PixMix reads: a run trained with
-#: ``aug mask`` reads the masks' ``detector`` and ``tracker``, and the task pixels' PixMix
-#: (``aug_object_p``, from a bank of ``num_fractals``).
-PIXMIX_FIELDS: tuple[str, ...] = tuple(
-    f for f in AUG_FIELDS if f not in ("detector", "tracker", "aug_object_p", "num_fractals")
-)
-
 #: Of :data:`AUG_FIELDS`, those only ``aug mask`` reads (refused with ``aug fractal``).
 MASK_ONLY_FIELDS: tuple[str, ...] = ("aug_object_p",)
+
+#: Of :data:`AUG_FIELDS`, those only the background's fractal PixMix reads: a run trained with
+#: ``aug mask`` reads the masks' ``detector`` and ``tracker``, and the task pixels' PixMix
+#: (:data:`MASK_ONLY_FIELDS`, from a bank of ``num_fractals``).
+PIXMIX_FIELDS: tuple[str, ...] = tuple(
+    f for f in AUG_FIELDS if f not in ("detector", "tracker", "num_fractals", *MASK_ONLY_FIELDS)
+)
 
 #: Fields only a run with a VIB reads (the KL's annealing): ``mmil.experiment`` leaves them out
 #: of its rows whose method has none.
