@@ -33,10 +33,12 @@ be completed over several sittings; ``--render`` redraws the ``.md`` and ``.png`
 records under ``results/dev``): settings and recipes are chosen there, and the reported tables
 (``--trials test``, the default seed 0) are left untouched by the choices.
 
-Beyond the paper, ``masking`` (rows am+aug, am+aug-masked, am+mask, am+mask-gt) scores
-backgrounds masked at test time: the am+aug run with tracked masks in its rollouts, a run
-trained on masked backgrounds (``--aug mask``) with its tracked masks and with the simulator's.
-``recipes`` (rows original, aug, am+aug, am+mask) compares the four recipes on any task,
+Beyond the paper, ``masking`` (rows am+aug, am+aug-masked, am+mask, am+mask-gt, am+mask-rigid)
+scores backgrounds masked at test time: the am+aug run with tracked masks in its rollouts, a run
+trained on masked backgrounds (``--aug mask``) with its tracked masks, with the simulator's and
+with the rigid-part tracker's. ``recipes`` (rows original, aug, am+aug, am+mask, and
+am+mask+objmix: AM + Mask whose task pixels are PixMixed in training too) compares the recipes
+on any task,
 also in another simulator: ``--env FACTORY`` collects the demos with that env's scripted expert
 and scores every run in it (``TrainConfig.data.env``), e.g.::
 

@@ -629,11 +629,11 @@ def test_recipes_on_another_env_train_its_task_there_and_score_its_variants(tmp_
         "recipes", "reach",
         **_kwargs(tmp_path, trainer, evaluator, overrides={"env": env}, variants=["easy"]),
     )  # fmt: skip
-    assert [c.env for c in trainer.configs] == [env] * 4
+    assert [c.env for c in trainer.configs] == [env] * 5
     assert {c.task for c in trainer.configs} == {"reach"}
     assert all(c.views == () for c in trainer.configs)  # the dataset's cameras, whatever they are
-    assert [kw["variants"] for _, kw in evaluator.calls] == [["easy"]] * 4
-    assert set(results) == {"original", "aug", "am+aug", "am+mask"}
+    assert [kw["variants"] for _, kw in evaluator.calls] == [["easy"]] * 5
+    assert set(results) == {"original", "aug", "am+aug", "am+mask", "am+mask+objmix"}
     assert (tmp_path / "results" / "recipes_reach.md").is_file()
     # The env names the runs: the built-in task's runs of the same rows are other runs.
     builtin = plan_runs("recipes", PICK, "smoke", [0], tmp_path / "runs", {})
@@ -653,9 +653,9 @@ def test_recipes_on_a_builtin_task_reuse_the_runs_the_paper_experiments_measured
     run_experiment("regions", PICK, **_kwargs(tmp_path, trainer, evaluator, variants=["id"]))
     trained = len(trainer.configs)
     run_experiment("recipes", PICK, **_kwargs(tmp_path, trainer, evaluator, variants=["id"]))
-    # aug and am+aug are regions' runs: only original and am+mask are new.
-    assert [c.method + "/" + c.aug for c in trainer.configs[trained:]] == [
-        "original/none", "am/mask",
+    # aug and am+aug are regions' runs: only original and the two masking recipes are new.
+    assert [f"{c.method}/{c.aug}/{c.aug_object_p}" for c in trainer.configs[trained:]] == [
+        "original/none/0.0", "am/mask/0.0", "am/mask/0.5",
     ]  # fmt: skip
 
 
@@ -717,10 +717,27 @@ def test_a_record_keeps_its_runs_training_curves(tmp_path):
 
 def test_the_object_surface_applies_to_the_masking_row_only(tmp_path):
     plain = {r.label: c for r, _, c in plan_runs("recipes", PICK, "smoke", [0], tmp_path, {})}
-    surface = plan_runs("recipes", PICK, "smoke", [0], tmp_path, {"aug_object_p": 0.5})
+    surface = plan_runs("recipes", PICK, "smoke", [0], tmp_path, {"aug_object_p": 0.3})
     by_label = {r.label: c for r, _, c in surface}
-    assert by_label["am+mask"].aug_object_p == 0.5
+    assert by_label["am+mask"].aug_object_p == 0.3
     assert by_label["am+mask"].run_dir != plain["am+mask"].run_dir
     for label in ("original", "aug", "am+aug"):  # they never read it: the same runs
         assert by_label[label].aug_object_p == 0.0
         assert by_label[label].run_dir == plain[label].run_dir
+    # The objmix row's own p wins over --set: its run is the same either way.
+    assert by_label["am+mask+objmix"].aug_object_p == 0.5
+    assert by_label["am+mask+objmix"].run_dir == plain["am+mask+objmix"].run_dir
+
+
+def test_a_row_with_its_own_fields_shares_the_run_of_the_same_config_under_another_row(tmp_path):
+    trainer = FakeTrainer()
+    (_, _, via_set), *_ = [
+        p for p in plan_runs("recipes", PICK, "smoke", [0], tmp_path, {"aug_object_p": 0.5})
+        if p[0].label == "am+mask"
+    ]
+    trainer(via_set)  # trained as plain AM + Mask with --set aug_object_p=0.5
+    row = {r.label: c for r, _, c in plan_runs("recipes", PICK, "smoke", [0], tmp_path, {})}
+    objmix = row["am+mask+objmix"]
+    assert run_identity(objmix) == run_identity(via_set)
+    assert objmix.run_dir == via_set.run_dir  # found as the twin: not trained again
+    assert Path(row["am+mask"].run_dir).name.split("-")[-1] != run_identity(objmix)

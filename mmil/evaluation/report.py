@@ -31,6 +31,7 @@ METHOD_TITLES: dict[str, str] = {
     "am+mask": "AM + Mask (masked in training and test, tracked masks)",
     "am+mask-gt": "AM + Mask, simulator masks at test",
     "am+mask-rigid": "AM + Mask, rigid-part tracker at test (flow:rigid)",
+    "am+mask+objmix": "AM + Mask + ObjMix (task pixels PixMixed in training too)",
 }
 
 

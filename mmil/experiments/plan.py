@@ -27,7 +27,7 @@ from mmil.keys import CAMERAS, HEAD, IN_HAND
 log = logging.getLogger(__name__)
 
 #: The paper's experiments, by name, and (beyond the paper) ``masking``: backgrounds masked at
-#: test time (:mod:`mmil.evaluation.input_masks`), and ``recipes``: the four recipes a user
+#: test time (:mod:`mmil.evaluation.input_masks`), and ``recipes``: the recipes a user
 #: compares on any task, also of another simulator (``--env``).
 EXPERIMENTS: tuple[str, ...] = ("overall", "viewpoints", "regions", "masking", "recipes")
 
@@ -40,7 +40,8 @@ class Row:
 
     A row with ``run`` set is the run of row ``run`` evaluated with other test-time masks (or
     ``input_tracker``, another tracker of them): the same training (one run serves both rows),
-    other rollouts.
+    other rollouts. ``fields``: training fields the row sets itself (``(name, value)`` pairs), a
+    recipe that is more than a method and an augmentation; they win over ``--set``.
     """
 
     label: str
@@ -50,6 +51,7 @@ class Row:
     input_masks: str = "auto"
     run: str | None = None
     input_tracker: str | None = None
+    fields: tuple[tuple[str, Any], ...] = ()
 
     @property
     def run_label(self) -> str:
@@ -96,6 +98,10 @@ ROWS: dict[str, tuple[Row, ...]] = {
         Row("aug", "original", "fractal"),
         Row("am+aug", "am", "fractal"),
         Row("am+mask", "am", "mask"),
+        # AM + Mask whose task pixels are PixMixed too in training (docs/MASKS.md), so that a
+        # re-textured task object is not a scene it has never seen; p = 0.5 chosen on Meta-World
+        # drawer-open's development trials (results/metaworld/dev, the only value tried).
+        Row("am+mask+objmix", "am", "mask", fields=(("aug_object_p", 0.5),)),
     ),
 }
 
@@ -184,8 +190,12 @@ def plan_runs(
         own = {k: v for k, v in overrides.items() if k not in ignored}
         if own != overrides:
             log.info("%s: %s do not apply to it", row.label, sorted(overrides.keys() - own.keys()))
+        mine = dict(row.fields)
+        if mine.keys() & own.keys():
+            log.info("%s: its own %s win over --set", row.label, sorted(mine.keys() & own.keys()))
         for seed in seeds:
-            fields = {**own, "task": task, "method": row.method, "aug": row.aug, "seed": seed}
+            fields = {**own, **mine, "task": task, "method": row.method, "aug": row.aug}
+            fields["seed"] = seed
             # The runs of one grid share the tracker's group (W&B group, MLflow experiment).
             fields.setdefault("log_group", f"{experiment}-{task}")
             if row.views is not None:
