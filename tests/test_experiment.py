@@ -731,10 +731,8 @@ def test_the_object_surface_applies_to_the_masking_row_only(tmp_path):
 
 def test_a_row_with_its_own_fields_shares_the_run_of_the_same_config_under_another_row(tmp_path):
     trainer = FakeTrainer()
-    (_, _, via_set), *_ = [
-        p for p in plan_runs("recipes", PICK, "smoke", [0], tmp_path, {"aug_object_p": 0.5})
-        if p[0].label == "am+mask"
-    ]
+    planned = plan_runs("recipes", PICK, "smoke", [0], tmp_path, {"aug_object_p": 0.5})
+    via_set = next(cfg for row, _, cfg in planned if row.label == "am+mask")
     trainer(via_set)  # trained as plain AM + Mask with --set aug_object_p=0.5
     row = {r.label: c for r, _, c in plan_runs("recipes", PICK, "smoke", [0], tmp_path, {})}
     objmix = row["am+mask+objmix"]
