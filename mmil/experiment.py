@@ -38,9 +38,8 @@ scores backgrounds masked at test time: the am+aug run with tracked masks in its
 trained on masked backgrounds (``--aug mask``) with its tracked masks, with the simulator's and
 with the rigid-part tracker's. ``recipes`` (rows original, aug, am+aug, am+mask, and
 am+mask+objmix: AM + Mask whose task pixels are PixMixed in training too) compares the recipes
-on any task,
-also in another simulator: ``--env FACTORY`` collects the demos with that env's scripted expert
-and scores every run in it (``TrainConfig.data.env``), e.g.::
+on any task, also in another simulator: ``--env FACTORY`` collects the demos with that env's
+scripted expert and scores every run in it (``TrainConfig.data.env``), e.g.::
 
     python -m mmil.experiment recipes --env mmil.envs.metaworld:make_env --task pick-place-v3 \
         --set detector=gt --variants id,light_2,table_texture_2 --out results/metaworld
