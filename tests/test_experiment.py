@@ -552,8 +552,11 @@ def test_masking_rows_evaluate_one_run_with_other_test_time_masks_apart(tmp_path
         (mask_run, "gt", "masks-gt"),
         (mask_run, "tracked", "tracker-flow_rigid"),  # the same masks, another tracker
     }
-    tracker = {kw.get("input_tracker") for _, kw in evaluator.calls}
-    assert tracker == {None, "flow:rigid"}
+    # Tracked rows without a tracker of their own track with the training tracker ("train"),
+    # as their committed records did, not with the runs' default test-time tracker.
+    tracker = {Path(kw["out"]).name: kw.get("input_tracker") for _, kw in evaluator.calls}
+    assert tracker == {"masks-tracked": "train", "eval": "train", "masks-gt": None,
+                       "tracker-flow_rigid": "flow:rigid"}  # fmt: skip
     assert set(results) == {"am+aug", "am+aug-masked", "am+mask", "am+mask-gt", "am+mask-rigid"}
     assert results["am+aug"][0].variant("id").successes == 4  # the trainer's own, reused
     assert len(trainer.configs) == 2  # one run per training, not per row

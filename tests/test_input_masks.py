@@ -88,10 +88,12 @@ def test_another_tracker_for_the_test_time_masks_is_checked_and_recorded():
 
     from mmil.evaluation.input_masks import run_masking
 
-    masked = SimpleNamespace(aug="mask", task=PICK, detector="color", tracker="flow")
-    assert run_masking("auto", masked, "flow:rigid") == InputMasking("tracked", PICK, "color",
-                                                                     "flow:rigid")  # fmt: skip
-    assert run_masking("auto", masked).tracker == "flow"
+    masked = SimpleNamespace(aug="mask", task=PICK, detector="color", tracker="flow",
+                             rollout_tracker="flow:rigid")  # fmt: skip
+    assert run_masking("auto", masked, "flow:grabcut") == InputMasking("tracked", PICK, "color",
+                                                                       "flow:grabcut")  # fmt: skip
+    assert run_masking("auto", masked).tracker == "flow:rigid"  # the run's test-time tracker
+    assert run_masking("auto", masked, "train").tracker == "flow"  # its training tracker
     with pytest.raises(ConfigError, match="input masks 'gt'; valid with --input-masks tracked"):
         run_masking("gt", masked, "flow:rigid")
     with pytest.raises(ConfigError, match="tracker 'flow:fast'"):
@@ -100,3 +102,51 @@ def test_another_tracker_for_the_test_time_masks_is_checked_and_recorded():
                      input_tracker="flow:rigid")  # fmt: skip
     assert EvalResult.from_dict(res.to_dict()).input_tracker == "flow:rigid"
     assert "input_tracker" not in EvalResult(PICK, "am", [VariantResult("id")]).to_dict()
+
+
+def test_the_test_time_tracker_is_rigid_for_flow_runs_and_the_training_one_otherwise():
+    from mmil.evaluation.input_masks import check_tracker_choice, recorded_tracker, rollout_tracker
+
+    assert rollout_tracker("flow") == rollout_tracker("flow", "auto") == "flow:rigid"
+    assert rollout_tracker("flow", "train") == "flow"
+    # Another training tracker is kept: auto adds rigid parts to the default one only.
+    assert rollout_tracker("flow:grabcut") == "flow:grabcut"
+    assert rollout_tracker("sam2:tiny.pt", "auto") == "sam2:tiny.pt"
+    assert rollout_tracker("flow", "flow:memory") == "flow:memory"
+    with pytest.raises(ConfigError, match=r"'flow:fast' is neither auto, train nor a tracker spec"):
+        rollout_tracker("flow", "flow:fast")
+    with pytest.raises(ConfigError, match="valid: auto, train, flow"):
+        check_tracker_choice("rigid")
+    # The record names a tracker only where it is not the training one.
+    rigid = InputMasking("tracked", PICK, tracker="flow:rigid")
+    assert recorded_tracker(rigid, "flow") == "flow:rigid"
+    assert recorded_tracker(rigid, "flow:rigid") == ""
+    assert recorded_tracker(InputMasking("gt", PICK, tracker="flow:rigid"), "flow") == ""
+
+
+def test_a_mask_run_notes_its_test_time_tracker_and_an_older_policy_file_keeps_its_training_one(
+    tmp_path,
+):
+    from mmil.config.resolved import RunConfig
+    from mmil.config.train_config import TrainConfig
+    from mmil.evaluation.loading import load_for_evaluation
+    from mmil.policies import DiffusionPolicy, save_policy
+
+    def saved(name, **fields):
+        cfg = TrainConfig.preset("smoke", task=PICK, aug="mask", **fields)
+        policy = DiffusionPolicy(RunConfig.resolve(cfg, proprio_dim=9).policy)
+        path = tmp_path / name / "policy.pt"
+        path.parent.mkdir()
+        save_policy(path, policy)
+        return path, policy
+
+    path, policy = saved("default")
+    assert policy.config.extra["rollout_tracker"] == "flow:rigid"
+    assert load_for_evaluation(path).rollout_tracker == "flow:rigid"
+    path, policy = saved("train", eval_tracker="train")
+    assert load_for_evaluation(path).rollout_tracker == "flow"
+    # A policy file written before eval.tracker existed notes no test-time tracker.
+    del policy.config.extra["rollout_tracker"]
+    save_policy(path, policy)
+    loaded = load_for_evaluation(path)
+    assert (loaded.tracker, loaded.rollout_tracker) == ("flow", "flow")

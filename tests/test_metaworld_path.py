@@ -51,6 +51,7 @@ def test_a_run_trained_with_the_env_collects_there_and_evaluates_there(tmp_path,
     assert load_demos(tmp_path / "data" / "pick-place-v3-id-28x36").meta.num_episodes == 2
     final = json.loads((tmp_path / "run" / "eval" / "results.json").read_text())
     assert final["task"] == "pick-place-v3" and final["input_masks"] == "tracked"
+    assert final["input_tracker"] == "flow:rigid"  # the run's default test-time tracker
     # No --env: the run's own env, on its own task, with its test-time masks.
     assert eval.main([
         "--checkpoint", "run", "--variants", "light_2", "--episodes", "1", "--max-steps", "3",
@@ -58,3 +59,4 @@ def test_a_run_trained_with_the_env_collects_there_and_evaluates_there(tmp_path,
     ]) == 0  # fmt: skip
     again = json.loads((tmp_path / "again" / "results.json").read_text())
     assert [v["name"] for v in again["variants"]] == ["light_2"]
+    assert again["input_tracker"] == "flow:rigid"

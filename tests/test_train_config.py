@@ -310,7 +310,8 @@ def test_the_flat_layout_is_the_one_before_the_nesting():
     flat = run.train.flat_dict()
     # Fields added since load at their neutral value (how that run was trained).
     added = {k for k in flat.keys() - legacy.keys() if flat[k] == NEUTRAL_VALUES.get(k, object())}
-    assert added == {"aug_colour_p", "aug_object_p", "vib_warmup", "env", "log_group"}
+    assert added == {"aug_colour_p", "aug_object_p", "vib_warmup", "env", "log_group",
+                     "eval_tracker"}  # fmt: skip
     assert {k: v for k, v in flat.items() if k not in added} == legacy
 
 
@@ -371,11 +372,12 @@ def test_the_field_metadata_gives_the_lists_every_committed_run_identity_was_has
         "checkpoint_every", "keep_checkpoints", "log_every", "eval_every", "eval_episodes",
         "eval_variants", "eval_seed", "final_eval", "device", "num_threads", "num_workers",
         "run_dir", "logger", "log_group", "progress",
+        "eval_tracker",  # added later; outside every identity, so it renamed nothing
     }  # fmt: skip
     assert set(RESUMABLE_FIELDS) == set(OPERATIONAL_FIELDS) | set(RESUMABLE_LEARNING_FIELDS)
     assert NEUTRAL_VALUES == {
         "detector": "color", "tracker": "flow", "aug_colour_p": 0.0, "aug_object_p": 0.0,
-        "vib_warmup": 0, "env": "", "log_group": "",
+        "vib_warmup": 0, "env": "", "log_group": "", "eval_tracker": "train",
     }  # fmt: skip
     assert POLICY_NEUTRAL_VALUES == {"head": "diffusion"}
 
@@ -417,6 +419,26 @@ def test_dotted_and_short_flags_set_the_same_field(capsys):
         parse_args(["--help"])
     text = capsys.readouterr().out
     assert "--augment.p" in text and "--aug-p" in text and "TrainConfig.optim" in text
+
+
+def test_a_config_written_before_the_test_time_tracker_keeps_its_training_tracker():
+    from mmil.config.identity import config_identity
+
+    cfg = TrainConfig.preset("smoke", aug="mask")
+    assert cfg.eval.tracker == "auto"  # new runs: flow:rigid at test (mmil.evaluation.input_masks)
+    nested = cfg.to_dict()
+    assert nested["format"] == 4 and nested["eval"]["tracker"] == "auto"
+    old = {
+        **nested,
+        "format": 3,
+        "eval": {k: v for k, v in nested["eval"].items() if k != "tracker"},
+    }
+    assert TrainConfig.from_dict(old).eval.tracker == "train"  # as those runs were evaluated
+    flat = {k: v for k, v in flat_layout(nested).items() if k != "eval_tracker"}
+    assert TrainConfig.from_dict({**flat, "format": 2}).eval.tracker == "train"
+    # Given, it is kept; and it names no run (an operational field).
+    assert TrainConfig.from_dict({**old, "eval": {"tracker": "flow"}}).eval.tracker == "flow"
+    assert config_identity(TrainConfig.from_dict(old).to_dict()) == config_identity(nested)
 
 
 def test_every_config_layout_migrates_to_the_same_config():

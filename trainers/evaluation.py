@@ -18,6 +18,7 @@ from mmil.config import layout
 from mmil.config.train_config import TrainConfig
 from mmil.core.devices import resolve_device
 from mmil.evaluation.config import EvalConfig
+from mmil.evaluation.input_masks import rollout_tracker
 from mmil.evaluation.loading import LoadedCheckpoint, method_label
 from mmil.evaluation.report import markdown_report
 from mmil.evaluation.results import EvalResult
@@ -71,6 +72,9 @@ def in_memory_policy(trainer: Any) -> LoadedCheckpoint:
         aug=cfg.augment.kind,
         detector=cfg.augment.detector,
         tracker=cfg.augment.tracker,
+        rollout_tracker=rollout_tracker(cfg.augment.tracker, cfg.eval.tracker)
+        if cfg.augment.kind == "mask"
+        else "",
         env=cfg.data.env,
     )
 

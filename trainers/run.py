@@ -321,6 +321,9 @@ def claim_run_dir(
 
         check_spec("detector", cfg.augment.detector)
         check_spec("tracker", cfg.augment.tracker)
+    from mmil.evaluation.input_masks import check_tracker_choice
+
+    check_tracker_choice(cfg.eval.tracker)  # read by --aug mask runs only, checked for all
     lock = DirectoryLock(
         run_dir,
         "run directory",

@@ -1,8 +1,9 @@
 """The layouts of a training config file, and the one versioned :func:`migrate` between them.
 
-``RUN_DIR/config.json`` (and the config stored in every checkpoint) has had three layouts
+``RUN_DIR/config.json`` (and the config stored in every checkpoint) has had four layouts
 (:data:`CONFIG_FORMAT`): 1 ``{"train": {...}, "policy": {...}}`` before the policy was nested,
-2 the flat training fields beside ``"policy"`` before the sections, 3 the sections
+2 the flat training fields beside ``"policy"`` before the sections, 3 the sections, 4 the
+sections with the test-time tracker ``eval.tracker``
 (:meth:`mmil.config.train_config.TrainConfig.to_dict`). :func:`migrate` brings any of them to the
 current one, step by step; :func:`flat_layout` gives any of them in the flat one, which run
 identities hash (:mod:`mmil.config.identity`) and the checkpoint loader reads.
@@ -17,8 +18,9 @@ from mmil.errors import ConfigError
 
 #: The layout :meth:`TrainConfig.to_dict` writes (``"format"`` of a config file): 1 the
 #: ``{"train": ..., "policy": ...}`` files of runs before the policy was nested, 2 the flat
-#: training fields beside ``"policy"``, 3 the sections. :func:`migrate` reads each.
-CONFIG_FORMAT = 3
+#: training fields beside ``"policy"``, 3 the sections, 4 the same with ``eval.tracker`` (the
+#: test-time tracker, ``auto`` by default). :func:`migrate` reads each.
+CONFIG_FORMAT = 4
 
 
 def flatten_sections(data: dict[str, Any]) -> dict[str, Any]:
@@ -39,7 +41,9 @@ def migrate(data: Any) -> dict[str, Any]:
     training dict holding the policy's ``method``, ``views`` and ``crop_size`` too: they must
     agree with the policy's) merges into one dict. 2 -> 3: ``amp`` becomes ``precision`` (bf16
     on, fp32 off), a config without ``aug_same_window`` gets it off and one without ``aug``
-    gets ``fractal`` (as those runs were trained), and each field moves into its section. The
+    gets ``fractal`` (as those runs were trained), and each field moves into its section.
+    3 -> 4: a config without ``eval.tracker`` gets ``train``, the test-time tracker those runs
+    were evaluated with (their training tracker), so a resumed or re-exported run keeps it. The
     policy's aliases and unknown keys stay at the top, for :meth:`TrainConfig.from_dict` to take
     or refuse.
 
@@ -66,6 +70,11 @@ def migrate(data: Any) -> dict[str, Any]:
             data["precision"] = "bf16" if data.pop("amp") else "fp32"
         data.setdefault("aug_same_window", False)  # older runs drew one plan per frame
         data.setdefault("aug", "fractal")  # the default when formats 1 and 2 were written
+    if fmt <= 3 and "eval_tracker" not in data:
+        # Into the section, where the loop below would refuse a second value.
+        inner = data.get("eval", {})
+        if isinstance(inner, dict) and "tracker" not in inner:
+            data["eval"] = {**inner, "tracker": "train"}
     for key in [k for k in data if k in SHORT_NAMES]:
         # A field by its short name (every field of format 2, one of a hand-written file of
         # format 3): into its section, never beside a value the section already has.
@@ -84,12 +93,14 @@ def migrate(data: Any) -> dict[str, Any]:
 
 def flat_layout(data: dict[str, Any]) -> dict[str, Any]:
     """A run config dict of any layout (:func:`migrate`) in the flat layout beside its
-    ``policy`` (what run identities and the checkpoint loader read): no field is added or
-    checked.
+    ``policy`` (what run identities and the checkpoint loader read): no field is checked, and
+    none added but those :func:`migrate` gives an older layout.
 
     Examples:
-        >>> flat_layout({"format": 3, "optim": {"steps": 5}, "policy": {"horizon": 8}})
+        >>> flat_layout({"format": 4, "optim": {"steps": 5}, "policy": {"horizon": 8}})
         {'policy': {'horizon': 8}, 'steps': 5}
+        >>> flat_layout({"format": 3, "policy": {}})  # before eval.tracker: the training one
+        {'policy': {}, 'eval_tracker': 'train'}
     """
     return flatten_sections(migrate(data))
 

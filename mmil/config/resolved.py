@@ -99,16 +99,24 @@ class RunConfig:
 
 def _policy_notes(train: TrainConfig) -> dict[str, Any]:
     """What a policy file records of its training: task, frame size and augmentation; for a run
-    masked at test time (``--aug mask``) also the detector and tracker its rollouts must use
-    (only there, so the policy config of every other run stays what it was), and for a run of
-    another simulator its env factory (``TrainConfig.env``), where it is evaluated."""
+    masked at test time (``--aug mask``) also the detector and the trackers of its training
+    masks and of its rollouts (``eval.tracker`` resolved; only there, so the policy config of
+    every other run stays what it was), and for a run of another simulator its env factory
+    (``TrainConfig.env``), where it is evaluated."""
     notes = {
         "task": train.task,
         "image_size": list(train.data.image_size),
         "aug": train.augment.kind,
     }
     if train.augment.kind == "mask":
-        notes.update(detector=train.augment.detector, tracker=train.augment.tracker)
+        from mmil.evaluation.input_masks import rollout_tracker
+
+        tracker = train.augment.tracker
+        notes.update(
+            detector=train.augment.detector,
+            tracker=tracker,
+            rollout_tracker=rollout_tracker(tracker, train.eval.tracker),
+        )
     if train.data.env:
         notes["env"] = train.data.env
     return notes

@@ -277,9 +277,17 @@ class TrainEvalConfig(Section):
     apart from ``seed``, so that every training seed and method meets the same trials)."""
     final: bool = operational(True, alias="final_eval")
     """Evaluate on every variant after training."""
+    # Neutral at "train": the test-time tracker of every run written before the field.
+    tracker: str = setting("auto", alias="eval_tracker", resume="free", **{NEUTRAL: "train"})
+    """Tracker of the test-time masks of a run trained with --aug mask (its evaluations and
+    mmil.serve): auto (flow:rigid, the rigid-part tracker, where the training masks came from
+    the default flow; the training tracker otherwise), train (the training tracker) or a
+    tracker spec (as --tracker). Noted in policy.pt; mmil.eval/serve --input-tracker overrides
+    it."""
 
     def check(self) -> None:
         self._at_least(0, "every", "episodes", "seed")
+        # The tracker is checked when a run starts (trainers/run.py), as --tracker is.
 
 
 @dataclass

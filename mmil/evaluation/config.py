@@ -75,8 +75,10 @@ class EvalConfig:
     none), none, tracked (the run's t=0 detector and tracker online, as on a robot) or gt (the
     simulator's masks, to measure what tracking errors cost)"""
     input_tracker: str | None = None
-    """tracker of tracked test-time masks instead of the run's own (flow, flow:rigid, ...; see
-    mmil.train --tracker); recorded in results.json"""
+    """tracker of tracked test-time masks instead of the run's test-time one (its eval.tracker,
+    by default flow:rigid for a run trained with the flow tracker): train (its training
+    tracker), auto, or a spec (flow, flow:rigid, ...; see mmil.train --tracker); results.json
+    records the tracker where it is not the training one"""
     max_steps: int | None = None
     """episode step limit (default: the task's)"""
     step: int | None = None

@@ -14,6 +14,13 @@ rollout come from one of two places:
 Both keep the robot's own pixels where the env renders them (``robot_mask``), as in training.
 ``auto`` is ``tracked`` for a run trained with ``--aug mask`` and ``none`` otherwise.
 
+Tracked masks follow the run's *test-time* tracker (:func:`rollout_tracker`, the training field
+``eval.tracker``): by default (``auto``) the rigid-part tracker ``flow:rigid`` for a run whose
+training masks came from the default ``flow``, since on pick's unseen shelf it kept the masks
+where the plain tracker lost them (chosen on the development trials, docs/LAB_NOTES.md), and
+the training tracker for any other; ``train`` keeps the training tracker. A policy file written
+before the field existed says no test-time tracker and keeps its training one.
+
 The transforms are built inside each worker (:func:`masking_transforms`, called by
 :func:`mmil.evaluation.rollout.worker_env`) from the picklable :class:`InputMasking`, so the
 parallel backend's spawned workers build their own trackers.
@@ -34,6 +41,53 @@ from mmil.keys import gt_mask_key, mask_key, rgb_key, robot_mask_key
 INPUT_MASKS: tuple[str, ...] = ("auto", "none", "tracked", "gt")
 #: The augmentation whose runs are masked at test time by default (``auto``).
 MASK_AUG = "mask"
+#: ``eval.tracker`` / ``--input-tracker`` words besides a tracker spec (:func:`rollout_tracker`).
+TEST_TRACKERS: tuple[str, ...] = ("auto", "train")
+#: The test-time tracker ``auto`` gives a run whose training masks were tracked by ``flow``.
+RIGID_TRACKER = "flow:rigid"
+
+
+def rollout_tracker(train_tracker: str, choice: str = "auto") -> str:
+    """The tracker spec of a run's tracked test-time masks: ``choice`` (``eval.tracker``) given
+    the tracker of its training masks. ``auto``: :data:`RIGID_TRACKER` for the default training
+    tracker ``flow``, the training tracker for any other (a SAM 2 or a user's tracker is kept);
+    ``train``: the training tracker; anything else is a tracker spec of its own.
+
+    Raises:
+        ConfigError: ``choice`` is neither a word of :data:`TEST_TRACKERS` nor a tracker spec.
+
+    Examples:
+        >>> rollout_tracker("flow"), rollout_tracker("flow", "train"), rollout_tracker("sam2:t.pt")
+        ('flow:rigid', 'flow', 'sam2:t.pt')
+        >>> rollout_tracker("flow", "flow:grabcut")
+        'flow:grabcut'
+    """
+    if choice == "train":
+        return train_tracker
+    if choice == "auto":
+        return RIGID_TRACKER if train_tracker == "flow" else train_tracker
+    check_tracker_choice(choice)
+    return choice
+
+
+def check_tracker_choice(choice: str) -> None:
+    """Refuse a test-time tracker that is neither ``auto``, ``train`` nor a valid tracker spec.
+
+    Raises:
+        ConfigError: naming the value and the valid choices.
+    """
+    if choice in TEST_TRACKERS:
+        return
+    from mmil.transforms.masks.selection import TRACKER_FORMS, check_spec
+
+    try:
+        check_spec("tracker", choice)
+    except ConfigError as exc:
+        detail = f" ({exc})" if choice.startswith("flow:") else ""  # which option is wrong
+        raise ConfigError(
+            f"test-time tracker {choice!r} is neither auto, train nor a tracker spec{detail}; "
+            f"valid: auto, train, {TRACKER_FORMS}"
+        ) from None
 
 
 def resolve_input_masks(mode: str, aug: str) -> str:
@@ -74,25 +128,41 @@ class InputMasking:
 def run_masking(mode: str, loaded: Any, tracker: str | None = None) -> InputMasking | None:
     """The test-time masking of a loaded checkpoint's rollouts (``mode`` as in
     :func:`resolve_input_masks`, against the run's training augmentation), None for none.
-    ``tracker``: another tracker spec than the run's for tracked masks (checked here).
+    ``tracker``: the tracker of tracked masks instead of the run's test-time one
+    (``loaded.rollout_tracker``): ``train`` (its training tracker), ``auto`` (:func:`rollout_tracker`
+    of its training tracker) or a spec (checked here).
 
     Raises:
-        ConfigError: ``tracker`` is given for rollouts that track nothing, or is no valid spec.
+        ConfigError: ``tracker`` is given for rollouts that track nothing, or is no valid choice.
     """
     resolved = resolve_input_masks(mode, loaded.aug)
     if tracker is not None:
-        from mmil.transforms.masks.selection import check_spec
-
         if resolved != "tracked":
             raise ConfigError(
                 f"--input-tracker {tracker!r} tracks test-time masks, and these rollouts use "
                 f"input masks {resolved!r}; valid with --input-masks tracked (or auto for a run "
                 "trained with --aug mask)"
             )
-        check_spec("tracker", tracker)
+        tracker = rollout_tracker(loaded.tracker, tracker)
     if resolved == "none":
         return None
-    return InputMasking(resolved, loaded.task, loaded.detector, tracker or loaded.tracker)
+    return InputMasking(resolved, loaded.task, loaded.detector, tracker or loaded.rollout_tracker)
+
+
+def recorded_tracker(masking: InputMasking | None, train_tracker: str) -> str:
+    """What an evaluation records as its ``input_tracker``: the tracker of its tracked masks
+    where it is not the run's training tracker, else empty (as every record of rollouts with the
+    training tracker has it).
+
+    Examples:
+        >>> recorded_tracker(InputMasking("tracked", "t", tracker="flow:rigid"), "flow")
+        'flow:rigid'
+        >>> recorded_tracker(InputMasking("tracked", "t"), "flow"), recorded_tracker(None, "flow")
+        ('', '')
+    """
+    if masking is None or masking.mode != "tracked" or masking.tracker == train_tracker:
+        return ""
+    return masking.tracker
 
 
 def masking_transforms(

@@ -27,6 +27,7 @@ import torch
 from mmil.config import layout
 from mmil.config.migrate import flat_layout
 from mmil.errors import CheckpointError, ConfigError, MmilError
+from mmil.evaluation.input_masks import rollout_tracker
 from mmil.keys import CAMERAS
 from mmil.policies import DiffusionPolicy, PolicyConfig, read_policy
 
@@ -50,6 +51,9 @@ class LoadedCheckpoint:
         aug: the augmentation it was trained with (``mask``: its rollouts are masked too).
         detector: the t=0 detector spec of its training masks (for test-time masks).
         tracker: the tracker spec of its training masks.
+        rollout_tracker: the tracker spec of its tracked test-time masks
+            (:func:`mmil.evaluation.input_masks.rollout_tracker` of ``eval.tracker``; empty: the
+            training tracker, as for every file written before the field existed).
         env: the environment factory it was trained with (``TrainConfig.env``; empty: the
             built-in simulator): evaluation rolls it out there by default.
     """
@@ -64,7 +68,11 @@ class LoadedCheckpoint:
     aug: str = "none"
     detector: str = "color"
     tracker: str = "flow"
+    rollout_tracker: str = ""
     env: str = ""
+
+    def __post_init__(self) -> None:
+        self.rollout_tracker = self.rollout_tracker or self.tracker
 
     @property
     def crop(self) -> tuple[int, int]:
@@ -177,6 +185,12 @@ def load_for_evaluation(
                 flat_layout(data["config"]),
                 int(data["step"]),
             )
+            if train.get("aug") == "mask":
+                # Its test-time tracker, as its policy file would note it (a config of before
+                # ``eval.tracker`` reads as the training tracker: mmil.config.migrate).
+                train["rollout_tracker"] = rollout_tracker(
+                    train.get("tracker", "flow"), train.get("eval_tracker", "train")
+                )
             run_dir = (
                 path.parent.parent if path.parent.name == layout.CHECKPOINT_DIR else path.parent
             )
@@ -190,6 +204,7 @@ def load_for_evaluation(
                 "image_size": policy.config.extra.get("image_size"),
                 "detector": policy.config.extra.get("detector", "color"),
                 "tracker": policy.config.extra.get("tracker", "flow"),
+                "rollout_tracker": policy.config.extra.get("rollout_tracker", ""),
                 "env": policy.config.extra.get("env", ""),
             }
             run_dir = path.parent
@@ -217,6 +232,7 @@ def load_for_evaluation(
         aug=train.get("aug", "none"),
         detector=train.get("detector", "color"),
         tracker=train.get("tracker", "flow"),
+        rollout_tracker=train.get("rollout_tracker", ""),
         env=train.get("env", ""),
     )
 

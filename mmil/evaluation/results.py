@@ -166,8 +166,9 @@ class EvalResult:
     """The rollouts' test-time background masks (:mod:`mmil.evaluation.input_masks`): none,
     tracked or gt. Written only when not none, so earlier records read as they were."""
     input_tracker: str = ""
-    """The tracker of tracked test-time masks when it is not the run's own (``--input-tracker``);
-    empty: the run's. Written only when set."""
+    """The tracker of tracked test-time masks when it is not the run's training tracker (the
+    run's ``eval.tracker`` or ``--input-tracker``); empty: the training tracker. Written only
+    when set."""
 
     def variant(self, name: str) -> VariantResult:
         """The result of variant ``name`` (KeyError-compatible ``CheckpointError`` if absent)."""

@@ -31,7 +31,7 @@ from mmil.errors import ConfigError, UnknownTaskError, UnknownVariantError, chec
 from mmil.evaluation.config import EvalConfig
 from mmil.evaluation.episodes import EpisodeTrace
 from mmil.evaluation.external import ExternalEnv, check_external_env
-from mmil.evaluation.input_masks import run_masking
+from mmil.evaluation.input_masks import recorded_tracker, run_masking
 from mmil.evaluation.loading import LoadedCheckpoint, load_for_evaluation
 from mmil.evaluation.report import write_report
 from mmil.evaluation.results import EpisodeRecord, EvalResult, VariantResult
@@ -197,7 +197,7 @@ def evaluate(
     if max_steps is not None and (type(max_steps) is not int or max_steps < 1):
         raise ConfigError(f"max_steps must be an integer >= 1, got {max_steps!r}")
     device = str(resolve_device(config.device))
-    seed, videos, input_tracker = config.seed, config.videos, config.input_tracker
+    seed, videos = config.seed, config.videos
     cfg = RolloutConfig(
         episodes=config.episodes,
         num_envs=config.num_envs,
@@ -212,7 +212,7 @@ def evaluate(
         if isinstance(checkpoint, LoadedCheckpoint)
         else load_for_evaluation(checkpoint, device, step=config.step)
     )
-    masking = run_masking(config.input_masks, loaded, input_tracker)
+    masking = run_masking(config.input_masks, loaded, config.input_tracker)
     if env_fn is None and loaded.env:
         # A run trained in another simulator is scored there, on its own task.
         env_fn = ExternalEnv(loaded.env, task=loaded.task)
@@ -263,7 +263,7 @@ def evaluate(
             step=loaded.step if loaded.step >= 0 else None,
             noise=config.noise,
             input_masks="none" if masking is None else masking.mode,
-            input_tracker=input_tracker or "",
+            input_tracker=recorded_tracker(masking, loaded.tracker),
         )
         # The simulator renders both of its cameras (videos show both); your env, the policy's views.
         cameras = tuple(loaded.views) if isinstance(env_fn, ExternalEnv) else CAMERAS

@@ -115,6 +115,7 @@ PLANNED_FIELDS: dict[str, str] = {
     "seed": "is each run's training seed (--seeds)",
     "run_dir": "is named after the run's config under --runs-dir",
     "final_eval": "is the experiment's own evaluation (--episodes, --variants)",
+    "eval_tracker": "is each row's (the training tracker, or the row's input_tracker)",
     "preset_name": "is --preset",
 }
 

@@ -143,7 +143,8 @@ class PolicyServer:
         token: shared secret every request must carry (required beyond loopback).
         seed: noise seed (``ChunkedActor``'s), with each episode's seed.
         input_masks: ``auto``, ``none``, ``tracked`` or ``gt`` (as ``mmil.eval --input-masks``).
-        input_tracker: the tracker of tracked masks instead of the run's (``--input-tracker``).
+        input_tracker: the tracker of tracked masks instead of the run's test-time one
+            (``--input-tracker``: ``train``, ``auto`` or a spec).
         n_action_steps: Ta announced in the contract (default the policy's).
         num_inference_steps: denoising steps (default the policy's).
         sampler: ``ddim`` or ``dpm`` (default the policy's).
