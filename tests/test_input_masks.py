@@ -105,7 +105,8 @@ def test_another_tracker_for_the_test_time_masks_is_checked_and_recorded():
 
 
 def test_the_test_time_tracker_is_rigid_for_flow_runs_and_the_training_one_otherwise():
-    from mmil.evaluation.input_masks import check_tracker_choice, recorded_tracker, rollout_tracker
+    from mmil.config.sections import rollout_tracker
+    from mmil.evaluation.input_masks import check_tracker_choice, recorded_tracker
 
     assert rollout_tracker("flow") == rollout_tracker("flow", "auto") == "flow:rigid"
     assert rollout_tracker("flow", "train") == "flow"
@@ -114,7 +115,7 @@ def test_the_test_time_tracker_is_rigid_for_flow_runs_and_the_training_one_other
     assert rollout_tracker("sam2:tiny.pt", "auto") == "sam2:tiny.pt"
     assert rollout_tracker("flow", "flow:memory") == "flow:memory"
     with pytest.raises(ConfigError, match=r"'flow:fast' is neither auto, train nor a tracker spec"):
-        rollout_tracker("flow", "flow:fast")
+        check_tracker_choice("flow:fast")
     with pytest.raises(ConfigError, match="valid: auto, train, flow"):
         check_tracker_choice("rigid")
     # The record names a tracker only where it is not the training one.

@@ -15,10 +15,10 @@ from pathlib import Path
 from typing import Any
 
 from mmil.config import layout
+from mmil.config.sections import rollout_tracker
 from mmil.config.train_config import TrainConfig
 from mmil.core.devices import resolve_device
 from mmil.evaluation.config import EvalConfig
-from mmil.evaluation.input_masks import rollout_tracker
 from mmil.evaluation.loading import LoadedCheckpoint, method_label
 from mmil.evaluation.report import markdown_report
 from mmil.evaluation.results import EvalResult

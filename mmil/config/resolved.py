@@ -12,6 +12,7 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
+from mmil.config.sections import rollout_tracker
 from mmil.config.train_config import POLICY_FIELDS_FROM_TRAINING, TrainConfig
 from mmil.errors import ConfigError, check_fields
 from mmil.keys import ACTION_DIM
@@ -109,8 +110,6 @@ def _policy_notes(train: TrainConfig) -> dict[str, Any]:
         "aug": train.augment.kind,
     }
     if train.augment.kind == "mask":
-        from mmil.evaluation.input_masks import rollout_tracker
-
         tracker = train.augment.tracker
         notes.update(
             detector=train.augment.detector,

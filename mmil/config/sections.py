@@ -70,6 +70,33 @@ def operational_added(default: Any, *, alias: str | None = None) -> Any:
     return setting(default, alias=alias, resume="free", **{NEUTRAL: default})
 
 
+#: ``eval.tracker`` / ``--input-tracker`` words besides a tracker spec (:func:`rollout_tracker`).
+TEST_TRACKERS: tuple[str, ...] = ("auto", "train")
+#: The test-time tracker ``auto`` gives a run whose training masks were tracked by ``flow``.
+RIGID_TRACKER = "flow:rigid"
+
+
+def rollout_tracker(train_tracker: str, choice: str = "auto") -> str:
+    """The tracker spec of a run's tracked test-time masks: ``choice`` (``eval.tracker``) given
+    the tracker of its training masks. ``auto``: :data:`RIGID_TRACKER` for the default training
+    tracker ``flow``, the training tracker for any other (a SAM 2 or a user's tracker is kept);
+    ``train``: the training tracker; anything else is a tracker spec of its own (checked where
+    a run starts or an evaluation is asked for:
+    :func:`mmil.evaluation.input_masks.check_tracker_choice`).
+
+    Examples:
+        >>> rollout_tracker("flow"), rollout_tracker("flow", "train"), rollout_tracker("sam2:t.pt")
+        ('flow:rigid', 'flow', 'sam2:t.pt')
+        >>> rollout_tracker("flow", "flow:grabcut")
+        'flow:grabcut'
+    """
+    if choice == "train":
+        return train_tracker
+    if choice == "auto":
+        return RIGID_TRACKER if train_tracker == "flow" else train_tracker
+    return choice
+
+
 AUGMENTATIONS: tuple[str, ...] = ("none", "fractal", "mask")
 AUG_MODES: tuple[str, ...] = ("offline", "online")
 LOGGERS: tuple[str, ...] = ("csv", "tensorboard", "wandb", "mlflow")

@@ -14,7 +14,7 @@ rollout come from one of two places:
 Both keep the robot's own pixels where the env renders them (``robot_mask``), as in training.
 ``auto`` is ``tracked`` for a run trained with ``--aug mask`` and ``none`` otherwise.
 
-Tracked masks follow the run's *test-time* tracker (:func:`rollout_tracker`, the training field
+Tracked masks follow the run's *test-time* tracker (:func:`mmil.config.sections.rollout_tracker`, the training field
 ``eval.tracker``): by default (``auto``) the rigid-part tracker ``flow:rigid`` for a run whose
 training masks came from the default ``flow``, since on pick's unseen shelf it kept the masks
 where the plain tracker lost them (chosen on the development trials, docs/LAB_NOTES.md), and
@@ -34,6 +34,7 @@ from typing import Any
 
 from torchrl.envs import EnvBase, Transform
 
+from mmil.config.sections import TEST_TRACKERS, rollout_tracker
 from mmil.errors import ConfigError, check_choice
 from mmil.keys import gt_mask_key, mask_key, rgb_key, robot_mask_key
 
@@ -41,33 +42,6 @@ from mmil.keys import gt_mask_key, mask_key, rgb_key, robot_mask_key
 INPUT_MASKS: tuple[str, ...] = ("auto", "none", "tracked", "gt")
 #: The augmentation whose runs are masked at test time by default (``auto``).
 MASK_AUG = "mask"
-#: ``eval.tracker`` / ``--input-tracker`` words besides a tracker spec (:func:`rollout_tracker`).
-TEST_TRACKERS: tuple[str, ...] = ("auto", "train")
-#: The test-time tracker ``auto`` gives a run whose training masks were tracked by ``flow``.
-RIGID_TRACKER = "flow:rigid"
-
-
-def rollout_tracker(train_tracker: str, choice: str = "auto") -> str:
-    """The tracker spec of a run's tracked test-time masks: ``choice`` (``eval.tracker``) given
-    the tracker of its training masks. ``auto``: :data:`RIGID_TRACKER` for the default training
-    tracker ``flow``, the training tracker for any other (a SAM 2 or a user's tracker is kept);
-    ``train``: the training tracker; anything else is a tracker spec of its own.
-
-    Raises:
-        ConfigError: ``choice`` is neither a word of :data:`TEST_TRACKERS` nor a tracker spec.
-
-    Examples:
-        >>> rollout_tracker("flow"), rollout_tracker("flow", "train"), rollout_tracker("sam2:t.pt")
-        ('flow:rigid', 'flow', 'sam2:t.pt')
-        >>> rollout_tracker("flow", "flow:grabcut")
-        'flow:grabcut'
-    """
-    if choice == "train":
-        return train_tracker
-    if choice == "auto":
-        return RIGID_TRACKER if train_tracker == "flow" else train_tracker
-    check_tracker_choice(choice)
-    return choice
 
 
 def check_tracker_choice(choice: str) -> None:
@@ -129,7 +103,7 @@ def run_masking(mode: str, loaded: Any, tracker: str | None = None) -> InputMask
     """The test-time masking of a loaded checkpoint's rollouts (``mode`` as in
     :func:`resolve_input_masks`, against the run's training augmentation), None for none.
     ``tracker``: the tracker of tracked masks instead of the run's test-time one
-    (``loaded.rollout_tracker``): ``train`` (its training tracker), ``auto`` (:func:`rollout_tracker`
+    (``loaded.rollout_tracker``): ``train`` (its training tracker), ``auto`` (:func:`~mmil.config.sections.rollout_tracker`
     of its training tracker) or a spec (checked here).
 
     Raises:
@@ -143,6 +117,7 @@ def run_masking(mode: str, loaded: Any, tracker: str | None = None) -> InputMask
                 f"input masks {resolved!r}; valid with --input-masks tracked (or auto for a run "
                 "trained with --aug mask)"
             )
+        check_tracker_choice(tracker)
         tracker = rollout_tracker(loaded.tracker, tracker)
     if resolved == "none":
         return None

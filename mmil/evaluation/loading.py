@@ -26,8 +26,8 @@ import torch
 
 from mmil.config import layout
 from mmil.config.migrate import flat_layout
+from mmil.config.sections import rollout_tracker
 from mmil.errors import CheckpointError, ConfigError, MmilError
-from mmil.evaluation.input_masks import rollout_tracker
 from mmil.keys import CAMERAS
 from mmil.policies import DiffusionPolicy, PolicyConfig, read_policy
 
@@ -52,7 +52,7 @@ class LoadedCheckpoint:
         detector: the t=0 detector spec of its training masks (for test-time masks).
         tracker: the tracker spec of its training masks.
         rollout_tracker: the tracker spec of its tracked test-time masks
-            (:func:`mmil.evaluation.input_masks.rollout_tracker` of ``eval.tracker``; empty: the
+            (:func:`mmil.config.sections.rollout_tracker` of ``eval.tracker``; empty: the
             training tracker, as for every file written before the field existed).
         env: the environment factory it was trained with (``TrainConfig.env``; empty: the
             built-in simulator): evaluation rolls it out there by default.
