@@ -128,6 +128,7 @@ def test_the_test_time_tracker_is_rigid_for_flow_runs_and_the_training_one_other
 def test_a_mask_run_notes_its_test_time_tracker_and_an_older_policy_file_keeps_its_training_one(
     tmp_path,
 ):
+    from mmil.config import layout
     from mmil.config.resolved import RunConfig
     from mmil.config.train_config import TrainConfig
     from mmil.evaluation.loading import load_for_evaluation
@@ -144,6 +145,14 @@ def test_a_mask_run_notes_its_test_time_tracker_and_an_older_policy_file_keeps_i
     path, policy = saved("default")
     assert policy.config.extra["rollout_tracker"] == "flow:rigid"
     assert load_for_evaluation(path).rollout_tracker == "flow:rigid"
+    # A run directory reads its config.json, which says the same; one of before eval.tracker
+    # (format 3) keeps the training tracker.
+    config = TrainConfig.preset("smoke", task=PICK, aug="mask").to_dict()
+    layout.write_config(path.parent, config)
+    assert load_for_evaluation(path.parent).rollout_tracker == "flow:rigid"
+    del config["eval"]["tracker"]
+    layout.write_config(path.parent, {**config, "format": 3})
+    assert load_for_evaluation(path.parent).rollout_tracker == "flow"
     path, policy = saved("train", eval_tracker="train")
     assert load_for_evaluation(path).rollout_tracker == "flow"
     # A policy file written before eval.tracker existed notes no test-time tracker.

@@ -185,12 +185,6 @@ def load_for_evaluation(
                 flat_layout(data["config"]),
                 int(data["step"]),
             )
-            if train.get("aug") == "mask":
-                # Its test-time tracker, as its policy file would note it (a config of before
-                # ``eval.tracker`` reads as the training tracker: mmil.config.migrate).
-                train["rollout_tracker"] = rollout_tracker(
-                    train.get("tracker", "flow"), train.get("eval_tracker", "train")
-                )
             run_dir = (
                 path.parent.parent if path.parent.name == layout.CHECKPOINT_DIR else path.parent
             )
@@ -208,6 +202,13 @@ def load_for_evaluation(
                 "env": policy.config.extra.get("env", ""),
             }
             run_dir = path.parent
+    if "rollout_tracker" not in train and train.get("aug") == "mask":
+        # A run config (a run directory's, a training checkpoint's): its test-time tracker as
+        # its policy file notes it (a config of before ``eval.tracker`` reads as the training
+        # tracker: mmil.config.migrate).
+        train["rollout_tracker"] = rollout_tracker(
+            train.get("tracker", "flow"), train.get("eval_tracker", "train")
+        )
     task = task or train.get("task")
     if task is None:
         raise ConfigError(f"checkpoint {str(path)!r} does not say its task: pass task=...")
