@@ -13,7 +13,8 @@ What a field says about the run it belongs to is its metadata, declared with it:
 :func:`operational` (free on resume, outside every run identity: the whole runtime and eval
 sections), :func:`resumable` (free on resume, still names the run), :func:`added` (added after
 runs were written; at its neutral value it counts as absent). :mod:`mmil.config.identity`
-reads the lists from there.
+reads the lists from there. :func:`rollout_tracker` says what a value of ``eval.tracker`` (the
+test-time tracker) means for a run, where the policy file's notes and the evaluation read it.
 """
 
 from __future__ import annotations
