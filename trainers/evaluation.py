@@ -15,7 +15,6 @@ from pathlib import Path
 from typing import Any
 
 from mmil.config import layout
-from mmil.config.sections import rollout_tracker
 from mmil.config.train_config import TrainConfig
 from mmil.core.devices import resolve_device
 from mmil.evaluation.config import EvalConfig
@@ -72,9 +71,8 @@ def in_memory_policy(trainer: Any) -> LoadedCheckpoint:
         aug=cfg.augment.kind,
         detector=cfg.augment.detector,
         tracker=cfg.augment.tracker,
-        rollout_tracker=rollout_tracker(cfg.augment.tracker, cfg.eval.tracker)
-        if cfg.augment.kind == "mask"
-        else "",
+        # As the policy file will note it (mmil.config.resolved), not worked out a second time.
+        rollout_tracker=trainer.ema.module.config.extra.get("rollout_tracker", ""),
         env=cfg.data.env,
     )
 

@@ -161,13 +161,10 @@ def row_result(
         res = own  # every variant measured by the trainer: keep its weights and step
         if todo:
             masks = {} if row.input_masks == "auto" else {"input_masks": row.input_masks}
-            tracker = row.input_tracker
-            if tracker is None and resolve_input_masks(row.input_masks, cfg.augment.kind) == (
-                "tracked"
-            ):
-                # A row without a tracker of its own tracks with the training tracker, as
-                # every record of it did before runs had a test-time tracker (eval.tracker).
-                tracker = "train"
+            # A tracked row without a tracker of its own tracks with the training tracker, as
+            # every record of it did before runs had a test-time tracker (eval.tracker).
+            tracked = resolve_input_masks(row.input_masks, cfg.augment.kind) == "tracked"
+            tracker = row.input_tracker or ("train" if tracked else None)
             if tracker is not None:
                 masks["input_tracker"] = tracker
             res = eval_fn(
