@@ -24,7 +24,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "experiment": ("mmil.experiment", "the paper's experiments and beyond, as grids"),
     "preview": ("mmil.preview", "image, tracked mask and PixMix side by side"),
     "attribution": ("mmil.attribution", "GradCAM strips per camera"),
-    "data": ("mmil.data.__main__", "import, export and verify datasets"),
+    "data": ("mmil.data.__main__", "verify, describe, import and export datasets"),
     "serve": ("mmil.serve", "serve the policy to robot clients (ZeroMQ)"),
     "export": ("mmil.export", "export the policy as ONNX graphs"),
     "summary": ("mmil.policies.summary", "parameter counts of a preset's policy"),

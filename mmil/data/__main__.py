@@ -1,11 +1,12 @@
-"""``python -m mmil.data``: check, import and export demonstration datasets.
+"""``python -m mmil.data``: check, describe, import and export demonstration datasets.
 
-    python -m mmil.data verify DIR [--repair]
-    python -m mmil.data import lerobot ROOT --out DIR [--camera NAME=KEY ...] [--image-size H W]
-                                                      [--action KEY] [--proprio KEY]
-    python -m mmil.data import robomimic FILE.hdf5 --out DIR [--camera NAME=KEY ...]
-                                                             [--image-size H W] [--proprio K,K]
-    python -m mmil.data export lerobot DIR --out ROOT
+python -m mmil.data verify DIR [--repair]
+python -m mmil.data describe DIR [--json FILE]
+python -m mmil.data import lerobot ROOT --out DIR [--camera NAME=KEY ...] [--image-size H W]
+                                                  [--action KEY] [--proprio KEY]
+python -m mmil.data import robomimic FILE.hdf5 --out DIR [--camera NAME=KEY ...]
+                                                         [--image-size H W] [--proprio K,K]
+python -m mmil.data export lerobot DIR --out ROOT
 """
 
 from __future__ import annotations
@@ -25,8 +26,8 @@ from mmil.errors import ConfigError, run_cli
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m mmil.data",
-        description="Check demonstration datasets, import them from LeRobot or robomimic, "
-        "export them to LeRobot.",
+        description="Check and describe demonstration datasets, import them from LeRobot or "
+        "robomimic, export them to LeRobot.",
     )
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     verify = commands.add_parser(
@@ -40,6 +41,17 @@ def _parser() -> argparse.ArgumentParser:
         action="store_true",
         help="drop the damaged episodes (and print how to get them back: the mmil.collect "
         "command that collects them again, or, for an imported dataset, its source)",
+    )
+    describe = commands.add_parser(
+        "describe",
+        help="episodes, action ranges and what each camera sees of the task",
+        description="Summarise a dataset: episodes and lengths, action and proprio ranges, and per "
+        "camera how often the task is in view (from the simulator's masks stored with the demos "
+        "and from each cache of tracked masks, with its IoU against them).",
+    )
+    describe.add_argument("directory", type=Path, metavar="DIR", help="the dataset folder")
+    describe.add_argument(
+        "--json", type=Path, metavar="FILE", help="also write the summary as JSON to FILE"
     )
     _add_import(commands)
     export = commands.add_parser(
@@ -131,6 +143,20 @@ def _export(args: argparse.Namespace) -> int:
     return 0
 
 
+def _describe(args: argparse.Namespace) -> int:
+    from mmil.core.atomic import atomic_write_json, ensure_writable_file
+    from mmil.data.describe import describe_demos, format_summary
+
+    if args.json is not None:
+        ensure_writable_file(args.json, "--json")
+    summary = describe_demos(args.directory)
+    print(format_summary(summary))
+    if args.json is not None:
+        atomic_write_json(args.json, summary.to_json())
+        print(f"wrote {args.json}")
+    return 0
+
+
 def refill_advice(directory: Path, before: DemoMeta, after: DemoMeta) -> str:
     """How to get the episodes a repair dropped back: collect them again (the same seeds) for a
     dataset mmil collected, import the source again for an imported one.
@@ -173,6 +199,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return run_cli(lambda: _import(args), "nothing was written to --out")
     if args.command == "export":
         return run_cli(lambda: _export(args), "nothing was written to --out")
+    if args.command == "describe":
+        return run_cli(lambda: _describe(args), "the dataset is only read")
 
     def body() -> int:
         before = read_meta(args.directory)

@@ -9,8 +9,8 @@ from tensordict import TensorDictBase
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer, TensorStorage
 
 from mmil import keys
-from mmil.data.meta import META_FILE, DemoMeta, read_meta
-from mmil.data.storage import STORAGE_DIR, load_steps, valid_storage_dir
+from mmil.data.meta import DemoMeta
+from mmil.data.storage import open_steps
 from mmil.errors import DatasetError
 
 
@@ -115,15 +115,9 @@ def load_demos(
             (the message names the damaged files and the episodes affected).
     """
     directory = Path(directory)
-    meta = read_meta(directory)
-    if meta.num_episodes == 0:
-        raise DatasetError(f"the dataset in '{directory}' holds no episodes yet")
-    storage_dir = valid_storage_dir(directory)
-    if storage_dir is None:
-        raise DatasetError(f"'{directory}' has {META_FILE} but no {STORAGE_DIR}/ folder")
-    steps = load_steps(directory, storage_dir, meta)
+    meta, steps = open_steps(directory)
     if keys.EPISODE not in steps or keys.ACTION not in steps:
-        raise DatasetError(f"storage in '{storage_dir}' lacks the 'episode' or 'action' entries")
+        raise DatasetError(f"storage in '{directory}' lacks the 'episode' or 'action' entries")
     if in_memory:
         storage = LazyTensorStorage(meta.num_steps)
         storage.set(range(meta.num_steps), steps)

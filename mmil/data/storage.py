@@ -20,11 +20,17 @@ from torchrl.data import LazyMemmapStorage
 
 from mmil.core.atomic import fsync_dir
 from mmil.data.integrity import StorageReport, check_storage
-from mmil.data.meta import META_FILE, DemoMeta
+from mmil.data.meta import META_FILE, DemoMeta, read_meta
 from mmil.errors import DatasetError
 from mmil.core.locks import DirectoryLock
 
 STORAGE_DIR = "storage"
+#: Caches of tracked task masks beside the demos: ``DIR/masks/<key>/params.json`` and
+#: ``DIR/masks/<key>/steps/`` (written by :func:`mmil.transforms.compute_masks`, read by it and by
+#: :mod:`mmil.data.describe`; the layout is the dataset folder's, so it is named here).
+MASKS_DIR = "masks"
+MASK_PARAMS_FILE = "params.json"
+MASK_STEPS_DIR = "steps"
 # Temporary folders of a storage rebuild (see rebuild_storage for the swap order).
 _NEW_DIR = "storage.new"
 _OLD_DIR = "storage.old"
@@ -102,6 +108,21 @@ def load_steps(directory: Path, storage_dir: Path, meta: DemoMeta) -> TensorDict
     except Exception as err:  # tensordict raises several types on damaged folders
         raise DatasetError(f"corrupt storage in '{storage_dir}': {err!r}") from err
     return steps[: meta.num_steps]
+
+
+def open_steps(directory: Path) -> tuple[DemoMeta, TensorDictBase]:
+    """The dataset's ``meta.json`` and a memory-mapped view of its steps, checked before mapping.
+
+    Raises:
+        DatasetError: no dataset, no episodes yet, no storage folder, or a damaged storage.
+    """
+    meta = read_meta(directory)
+    if meta.num_episodes == 0:
+        raise DatasetError(f"the dataset in '{directory}' holds no episodes yet")
+    storage_dir = valid_storage_dir(directory)
+    if storage_dir is None:
+        raise DatasetError(f"'{directory}' has {META_FILE} but no {STORAGE_DIR}/ folder")
+    return meta, load_steps(directory, storage_dir, meta)
 
 
 def rebuild_storage(directory: Path, steps: TensorDictBase, capacity: int) -> LazyMemmapStorage:

@@ -25,6 +25,9 @@ from tensordict import TensorDict, TensorDictBase
 from tqdm.auto import tqdm
 
 from mmil.core.atomic import atomic_directory, atomic_write_text
+from mmil.data.storage import MASK_PARAMS_FILE as PARAMS_FILE  # the dataset folder's layout
+from mmil.data.storage import MASK_STEPS_DIR as STEPS_DIR
+from mmil.data.storage import MASKS_DIR
 from mmil.errors import DatasetError
 from mmil.keys import EPISODE, STEP, mask_key
 
@@ -35,9 +38,6 @@ from .trackers import Tracker
 if TYPE_CHECKING:
     from mmil.data import DemoDataset
 
-MASKS_DIR = "masks"
-PARAMS_FILE = "params.json"
-STEPS_DIR = "steps"
 #: Bumped when the output for the same parameters changes (invalidates caches), a changed
 #: default of a detector's or tracker's setting included (the key leaves defaults out). 2: the
 #: key leaves out settings at their defaults; 3: ``parts="rigid"`` also shows the confident part
