@@ -14,7 +14,9 @@ Two subsystems, one folder each (``masks/``, ``augment/``; the shared base class
   :func:`make_center_crop`, and (beyond the paper) :class:`MaskedColourShift`, a random hue,
   saturation and brightness map of the non-task pixels after PixMix, and
   :class:`MaskedFill`, which blacks out every pixel outside the task and robot masks (background
-  masking in training and at test time, ``--aug mask``).
+  masking in training and at test time, ``--aug mask``);
+- test-time interventions: :class:`OccludeCameras`, whole camera images of one colour (a failed
+  or covered camera, ``python -m mmil.eval --occlude``).
 
 Examples:
     >>> from mmil.keys import rgb_key
@@ -46,3 +48,4 @@ from .augment.fractals import FractalBank, generate_fractals  # noqa: F401
 from .augment.masked_fill import MaskedFill  # noqa: F401
 from .augment.pixmix import FractalPixMix, fractal_pixmix  # noqa: F401
 from .crop import RandomCrop, make_center_crop  # noqa: F401
+from .occlusion import OccludeCameras  # noqa: F401

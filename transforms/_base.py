@@ -81,6 +81,27 @@ def check_image_and_mask(
         )
 
 
+def check_fill(owner: str, fill: Sequence[int]) -> tuple[int, int, int]:
+    """``fill`` as an RGB tuple, or a :class:`~mmil.errors.ConfigError` naming ``owner``.
+
+    Examples:
+        >>> check_fill("MaskedFill", [0, 0, 0])
+        (0, 0, 0)
+        >>> check_fill("MaskedFill", (0, 0, 256))
+        Traceback (most recent call last):
+        ...
+        mmil.errors.ConfigError: MaskedFill: fill=(0, 0, 256) must be three integers in [0, 255] (an RGB colour)
+    """
+    fill = tuple(fill)
+    if len(fill) != 3 or not all(
+        isinstance(v, int) and not isinstance(v, bool) and 0 <= v <= 255 for v in fill
+    ):
+        raise ConfigError(
+            f"{owner}: fill={fill!r} must be three integers in [0, 255] (an RGB colour)"
+        )
+    return fill  # type: ignore[return-value]
+
+
 class ImageTransform(Transform):
     """Base of transforms that treat env outputs and sampled batches alike.
 

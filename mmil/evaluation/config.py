@@ -28,6 +28,7 @@ from mmil.core.precision import PRECISIONS
 from mmil.errors import ConfigError, check_choice, check_fields
 from mmil.evaluation.input_masks import INPUT_MASKS
 from mmil.evaluation.rollout import BACKENDS
+from mmil.keys import check_camera_name
 from mmil.policies.actor import NOISE_MODES
 from mmil.policies.config import (
     ROLLOUT_FLAGS,
@@ -35,6 +36,32 @@ from mmil.policies.config import (
     add_rollout_flags,
     rollout_overrides,
 )
+
+
+def occluded_cameras(spec: str | None) -> tuple[str, ...]:
+    """The cameras of an ``occlude`` spec (comma-separated names; None or empty: none).
+
+    Raises:
+        ConfigError: a name that cannot name a camera, or one named twice.
+
+    Examples:
+        >>> occluded_cameras("in_hand"), occluded_cameras(None)
+        (('in_hand',), ())
+        >>> occluded_cameras("head,head")
+        Traceback (most recent call last):
+        ...
+        mmil.errors.ConfigError: occlude names camera 'head' twice
+    """
+    if spec is None:
+        return ()
+    if not isinstance(spec, str):
+        raise ConfigError(f"occlude must be comma-separated camera names, got {spec!r}")
+    cameras = tuple(c.strip() for c in spec.split(",") if c.strip())
+    for cam in cameras:
+        check_camera_name("camera to occlude", cam)
+        if cameras.count(cam) > 1:
+            raise ConfigError(f"occlude names camera {cam!r} twice")
+    return cameras
 
 
 @dataclass(frozen=True)
@@ -79,6 +106,10 @@ class EvalConfig:
     by default flow:rigid for a run trained with the flow tracker): train (its training
     tracker), auto, or a spec (flow, flow:rigid, ...; see mmil.train --tracker); results.json
     records the tracker where it is not the training one"""
+    occlude: str | None = None
+    """cameras whose images become black before the policy reads them (a covered or failed
+    camera; after the test-time masks), comma-separated, e.g. in_hand; default none. results.json
+    records them"""
     max_steps: int | None = None
     """episode step limit (default: the task's)"""
     step: int | None = None
@@ -96,6 +127,7 @@ class EvalConfig:
         check_choice("input masks", self.input_masks, INPUT_MASKS)
         if self.sampler is not None:
             check_choice("sampler", self.sampler, ROLLOUT_SAMPLERS)
+        occluded_cameras(self.occlude)  # names and repeats; the policy's views at evaluation
         # n_action_steps and num_inference_steps are checked against the policy's ranges when
         # it is loaded (ChunkedActor), which knows them.
         for name in ("episodes", "num_envs"):

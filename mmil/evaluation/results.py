@@ -170,6 +170,10 @@ class EvalResult:
     run's ``eval.tracker`` or ``--input-tracker``); empty: the training tracker. Written only
     when set."""
 
+    occluded: list[str] = field(default_factory=list)
+    """Cameras whose images were one colour before the policy read them (``--occlude``);
+    written only when some were."""
+
     def variant(self, name: str) -> VariantResult:
         """The result of variant ``name`` (KeyError-compatible ``CheckpointError`` if absent)."""
         for v in self.variants:
@@ -191,6 +195,7 @@ class EvalResult:
             "noise": self.noise,
             **({"input_masks": self.input_masks} if self.input_masks != "none" else {}),
             **({"input_tracker": self.input_tracker} if self.input_tracker else {}),
+            **({"occluded": list(self.occluded)} if self.occluded else {}),
             "variants": [v.to_dict() for v in self.variants],
         }
 
@@ -207,6 +212,7 @@ class EvalResult:
             noise=data.get("noise", "shared"),
             input_masks=data.get("input_masks", "none"),
             input_tracker=data.get("input_tracker", ""),
+            occluded=list(data.get("occluded", [])),
         )
 
     def save_json(self, path: Path) -> Path:

@@ -1,7 +1,7 @@
 """Collector-driven evaluation rollouts of one variant, robust to diverging or dying workers.
 
 Each worker env is ``TransformedEnv(base_env, Compose(TrialSeeds(its trials), [test-time
-masks,] CenterCrop))`` (the masks: :mod:`mmil.evaluation.input_masks`);
+masks,] [occluded cameras,] CenterCrop))`` (the masks: :mod:`mmil.evaluation.input_masks`);
 ``K`` of them run in a ``SerialEnv`` or a ``ParallelEnv`` (spawn start method, metadata from the
 workers, so the parent never creates an EGL context that a child could inherit), and an
 ``InitTracker`` on top gives the policy its ``is_init`` flag. A ``torchrl.collectors.Collector``
@@ -49,6 +49,7 @@ from mmil.errors import (
     check_choice,
 )
 from mmil.keys import rgb_key
+from mmil.transforms import OccludeCameras
 
 from .episodes import EpisodeTrace, EpisodeTracker
 from .input_masks import InputMasking, masking_transforms
@@ -113,9 +114,11 @@ def worker_env(
     crop: tuple[int, int] | None,
     cameras: Sequence[str],
     masking: InputMasking | None = None,
+    occluded: Sequence[str] = (),
 ) -> EnvBase:
     """One worker's env: ``base_fn(**base_kwargs)`` + trial seeds + (``masking``: the test-time
-    masks of ``cameras``, on the full frames) + centre crop to ``(h, w)``.
+    masks of ``cameras``, on the full frames) + (``occluded``: those cameras' images black,
+    :class:`~mmil.transforms.OccludeCameras`) + centre crop to ``(h, w)``.
 
     A module-level function so that ``ParallelEnv`` can pickle it under the spawn start method.
     """
@@ -123,6 +126,8 @@ def worker_env(
     transforms = [TrialSeeds(seeds, spare_tag)]
     if masking is not None:
         transforms += masking_transforms(masking, base, cameras)
+    if occluded:
+        transforms.append(OccludeCameras(occluded))
     if crop is not None:
         transforms.append(centre_crop(crop, cameras))
     return TransformedEnv(base, Compose(*transforms))
@@ -234,6 +239,7 @@ def run_variant(
     cameras: Sequence[str] = (),
     on_record: Callable[[EpisodeRecord, EpisodeTrace | None], None] | None = None,
     masking: InputMasking | None = None,
+    occluded: Sequence[str] = (),
 ) -> tuple[list[EpisodeRecord], dict[int, EpisodeTrace]]:
     """Run ``cfg.episodes`` trials of ``variant`` and return their records (by trial) and traces.
 
@@ -247,6 +253,7 @@ def run_variant(
         cameras: cameras to crop and to record for videos.
         on_record: progress callback, called once per finished trial.
         masking: test-time masks of ``cameras`` (None: the images as rendered).
+        occluded: cameras whose images the policy gets black (after the masks).
 
     Returns:
         ``(records sorted by trial, {trial: EpisodeTrace} for the recorded trials)``.
@@ -277,6 +284,7 @@ def run_variant(
                 "crop": crop,
                 "cameras": tuple(cameras),
                 "masking": masking,
+                "occluded": tuple(occluded),
             }
             for w, q in enumerate(queues)
         ]

@@ -28,7 +28,7 @@ from mmil.core.atomic import ensure_writable_dir
 from mmil.core.devices import resolve_device
 from mmil.core.locks import DirectoryLock
 from mmil.errors import ConfigError, UnknownTaskError, UnknownVariantError, check_choice
-from mmil.evaluation.config import EvalConfig
+from mmil.evaluation.config import EvalConfig, occluded_cameras
 from mmil.evaluation.episodes import EpisodeTrace
 from mmil.evaluation.external import ExternalEnv, check_external_env
 from mmil.evaluation.input_masks import recorded_tracker, run_masking
@@ -213,6 +213,13 @@ def evaluate(
         else load_for_evaluation(checkpoint, device, step=config.step)
     )
     masking = run_masking(config.input_masks, loaded, config.input_tracker)
+    occluded = occluded_cameras(config.occlude)
+    unknown = [cam for cam in occluded if cam not in loaded.views]
+    if unknown:
+        raise ConfigError(
+            f"camera {unknown[0]!r} to occlude is not one the policy reads. Valid choices: "
+            f"{', '.join(loaded.views)}"
+        )
     if env_fn is None and loaded.env:
         # A run trained in another simulator is scored there, on its own task.
         env_fn = ExternalEnv(loaded.env, task=loaded.task)
@@ -264,6 +271,7 @@ def evaluate(
             noise=config.noise,
             input_masks="none" if masking is None else masking.mode,
             input_tracker=recorded_tracker(masking, loaded.tracker),
+            occluded=list(occluded),
         )
         # The simulator renders both of its cameras (videos show both); your env, the policy's views.
         cameras = tuple(loaded.views) if isinstance(env_fn, ExternalEnv) else CAMERAS
@@ -300,6 +308,7 @@ def evaluate(
                     cameras=cameras,
                     on_record=on_record,
                     masking=masking,
+                    occluded=occluded,
                 )
                 result.variants.append(VariantResult(name, records))
                 for trial, trace in sorted(traces.items()):

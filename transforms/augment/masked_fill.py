@@ -29,9 +29,7 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 
-from mmil.errors import ConfigError
-
-from .._base import MaskedImageTransform
+from .._base import MaskedImageTransform, check_fill
 
 #: The fill of the masked-out pixels: black, the colour no scene of the benchmark is made of.
 DEFAULT_FILL: tuple[int, int, int] = (0, 0, 0)
@@ -78,13 +76,7 @@ class MaskedFill(MaskedImageTransform):
         keep_keys: Sequence[NestedKey] | None = None,
         fill: Sequence[int] = DEFAULT_FILL,
     ) -> None:
-        fill = tuple(fill)
-        if len(fill) != 3 or not all(
-            isinstance(v, int) and not isinstance(v, bool) and 0 <= v <= 255 for v in fill
-        ):
-            raise ConfigError(
-                f"MaskedFill: fill={fill!r} must be three integers in [0, 255] (an RGB colour)"
-            )
+        fill = check_fill("MaskedFill", fill)
         super().__init__(
             in_keys, out_keys, mask_keys, keep_keys, seed=0, generator=None, sample_dims=None
         )
