@@ -14,6 +14,7 @@ import pytest
 import torch
 from _external_envs import KEY_MAP, MAX_STEPS
 from tensordict import TensorDict
+from test_eval_external import _policy_file
 
 from mmil.envs import make_env
 from mmil.errors import ConfigError, TransformInputError
@@ -24,7 +25,6 @@ from mmil.evaluation.results import EvalResult
 from mmil.evaluation.rollout import worker_env
 from mmil.keys import CAMERAS, gt_mask_key, rgb_key, robot_mask_key
 from mmil.transforms import OccludeCameras
-from test_eval_external import _policy_file
 
 PICK = "pick_bottle_from_shelf"
 SIZE = (48, 64)
@@ -86,6 +86,7 @@ def test_an_evaluation_records_its_occluded_cameras_and_refuses_one_the_policy_l
     data = json.loads((tmp_path / "o" / "results.json").read_text())
     assert data["occluded"] == ["in_hand"]
     assert EvalResult.from_dict(data).occluded == ["in_hand"]
+    assert "Occluded cameras: in_hand" in (tmp_path / "o" / "results.md").read_text()
     plain = evaluate(policy, ["default"], out=tmp_path / "p", **common)
     assert "occluded" not in json.loads((tmp_path / "p" / "results.json").read_text())
     assert EvalResult.from_dict(plain.to_dict()).occluded == []

@@ -98,6 +98,12 @@ def markdown_report(results: Sequence[EvalResult]) -> str:
     names ``distance_strata``."""
     task = results[0].task if results else ""
     text = f"# Evaluation: {task}\n\nSuccess rate % [Wilson 95 % interval] (successes/episodes)\n\n"
+    occluded = sorted({cam for res in results for cam in res.occluded})
+    if occluded:
+        text += (
+            f"Occluded cameras: {', '.join(occluded)} (their images black before the policy "
+            "read them, `--occlude`)\n\n"
+        )
     text += results_table(results)
     spec = find_task(task)
     strata = spec.distance_strata if spec is not None else None
