@@ -1,12 +1,12 @@
 """``python -m mmil.data``: check, describe, import and export demonstration datasets.
 
-python -m mmil.data verify DIR [--repair]
-python -m mmil.data describe DIR [--json FILE]
-python -m mmil.data import lerobot ROOT --out DIR [--camera NAME=KEY ...] [--image-size H W]
-                                                  [--action KEY] [--proprio KEY]
-python -m mmil.data import robomimic FILE.hdf5 --out DIR [--camera NAME=KEY ...]
-                                                         [--image-size H W] [--proprio K,K]
-python -m mmil.data export lerobot DIR --out ROOT
+    python -m mmil.data verify DIR [--repair]
+    python -m mmil.data describe DIR [--json FILE]
+    python -m mmil.data import lerobot ROOT --out DIR [--camera NAME=KEY ...] [--image-size H W]
+                                                      [--action KEY] [--proprio KEY]
+    python -m mmil.data import robomimic FILE.hdf5 --out DIR [--camera NAME=KEY ...]
+                                                             [--image-size H W] [--proprio K,K]
+    python -m mmil.data export lerobot DIR --out ROOT
 """
 
 from __future__ import annotations
