@@ -22,6 +22,7 @@ from mmil.core.locks import DirectoryLock
 from mmil.policies import load_policy
 from mmil.train import main
 from mmil.trainers import training_state as ckpt
+from mmil.trainers.timing import read_sessions
 from mmil.trainers.trainer import Trainer
 
 REPO = Path(__file__).resolve().parents[1]
@@ -80,6 +81,9 @@ def test_smoke_run_collects_masks_trains_checkpoints_and_loads(tmp_path):
     assert policy.config.method == "am"
     assert (run / "loss.png").stat().st_size > 0
     assert (run / "logs" / "scalars" / "loss.csv").read_text().count("\n") == 4
+    (session,) = read_sessions(run)
+    assert (session["status"], session["steps"]) == ("finished", [0, 4])
+    assert session["total_s"] >= sum(session["phases_s"].values()) > 0
 
 
 @pytest.mark.slow
@@ -210,6 +214,13 @@ def test_sigterm_checkpoints_the_step_reached_and_resume_logs_every_step_once(
     steps = [int(line.split(",")[0]) for line in loss.read_text().splitlines()]
     assert steps == [1, 2, 3, 4, 5]
     assert "9.0" not in loss.read_text()
+    # Each session's wall time is recorded, the interrupted one too.
+    sessions = read_sessions(run)
+    assert [(s["status"], s["resumed"], s["steps"]) for s in sessions] == [
+        ("interrupted", False, [0, 3]),
+        ("finished", True, [3, 5]),
+    ]
+    assert set(sessions[1]["phases_s"]) == {"data", "training"}  # --no-final-eval
 
 
 def test_resume_and_eval_work_from_another_working_directory(tmp_path, demos, monkeypatch):

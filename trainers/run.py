@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import logging
 import random
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -31,7 +32,7 @@ from mmil.core.atomic import ensure_writable_dir
 from mmil.core.devices import resolve_device
 from mmil.core.locks import DirectoryLock
 from mmil.data.meta import dataset_identity
-from mmil.errors import CheckpointConfigError
+from mmil.errors import CheckpointConfigError, TrainingInterrupted
 from mmil.evaluation import simulator_mismatch
 from mmil.policies import DiffusionPolicy, save_policy
 from mmil.policies.config import PolicyConfig, vib_cameras
@@ -48,6 +49,7 @@ from mmil.trainers.pipeline import (
     open_training_data,
     prepare_demos,
 )
+from mmil.trainers.timing import PhaseClock, describe_session, record_session
 from mmil.trainers.trainer import Trainer
 
 _log = logging.getLogger(__name__)
@@ -187,7 +189,9 @@ def _train(
     resume_on_changed_data: bool = False,
 ) -> TrainOutcome:
     seed_everything(cfg.seed + info.rank)
-    data = prepare_data(cfg, info, collect=not resuming)
+    clock = PhaseClock()
+    with clock.phase("data"):
+        data = prepare_data(cfg, info, collect=not resuming)
     dataset, num_steps, augmentation = data.demos, data.num_steps, data.augmentation
     check_dataset(run_dir, dataset, resuming, resume_on_changed_data, write=info.is_main)
     if run is None:
@@ -219,8 +223,26 @@ def _train(
             truncate_logs(run_dir, trainer.step)
     if info.is_main:
         layout.write_config(run_dir, run.to_dict())
-    trainer.train()
-    return finish(trainer, run_dir, info, evaluate=in_simulator)
+    first_step, status = trainer.step, "failed"
+    try:
+        with clock.phase("training"):
+            trainer.train()
+        outcome = finish(trainer, run_dir, info, evaluate=in_simulator, clock=clock)
+        status = "finished"
+        return outcome
+    except TrainingInterrupted:
+        status = "interrupted"
+        raise
+    finally:
+        if info.is_main:
+            session = clock.session(
+                steps=(first_step, trainer.step), resumed=resuming, status=status
+            )
+            try:
+                path = record_session(run_dir, session)
+                _log.info("wall time: %s (%s)", describe_session(session), path)
+            except Exception as exc:  # an auxiliary record must not fail or mask the run's end
+                _log.warning("could not record the wall time in %s: %s", run_dir, exc)
 
 
 def check_dataset(
@@ -340,10 +362,15 @@ def claim_run_dir(
 
 
 def finish(
-    trainer: Trainer, run_dir: Path, info: DistInfo, *, evaluate: bool = True
+    trainer: Trainer,
+    run_dir: Path,
+    info: DistInfo,
+    *,
+    evaluate: bool = True,
+    clock: PhaseClock | None = None,
 ) -> TrainOutcome:
     """Export the EMA policy, evaluate it on every variant (rank 0; ``evaluate`` and the config's
-    ``final_eval``) and print the table."""
+    ``final_eval``; timed as ``clock``'s evaluation phase) and print the table."""
     outcome = TrainOutcome(run_dir, None, trainer.step, trainer.history)
     barrier(info)
     if not info.is_main:
@@ -353,7 +380,8 @@ def finish(
     )
     _log.info("saved the EMA policy to %s", outcome.policy_path)
     if evaluate and trainer.cfg.eval.final:
-        outcome.evaluation = evaluate_run(
-            run_dir, trainer.cfg, variants=trainer.cfg.eval.variants or None
-        )
+        with clock.phase("evaluation") if clock is not None else nullcontext():
+            outcome.evaluation = evaluate_run(
+                run_dir, trainer.cfg, variants=trainer.cfg.eval.variants or None
+            )
     return outcome

@@ -14,6 +14,8 @@ One run of ``python -m mmil.train`` owns one folder::
     RUN_DIR/eval/                       results.json/.md/.png and videos/ of the final weights;
                                         eval/step_000250/ of a periodic evaluation,
                                         eval-step250/ of an experiment's step curve
+    RUN_DIR/timing.json                 wall seconds per phase of every training session
+                                        (mmil.trainers.timing)
     RUN_DIR/.lock                       held by the one training that writes the run
                                         (mmil.core.locks.LOCK_FILE, as in every locked folder)
 
@@ -43,6 +45,8 @@ POLICY_FILE = "policy.pt"
 EVAL_DIR = "eval"
 LOG_DIR = "logs"
 LOSS_PLOT = "loss.png"
+#: Wall time per phase of each training session (:mod:`mmil.trainers.timing`).
+TIMING_FILE = "timing.json"
 #: The identity of the demonstrations the run trains on (:func:`mmil.data.meta.dataset_identity`).
 DATASET_FILE = "dataset.json"
 
