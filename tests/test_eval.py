@@ -350,6 +350,27 @@ def test_results_record_the_weights_file_and_step(tmp_path, capsys):
     assert data["step"] == 5
 
 
+def test_results_record_inference_settings_given_at_evaluation_and_only_those(tmp_path, capsys):
+    from mmil.evaluation.results import EvalResult
+
+    run, _ = _run_dir(tmp_path)
+    args = ["--checkpoint", str(run), "--variants", "id", "--episodes", "1", "--max-steps", "2"]
+    assert main([*args, "--out", str(tmp_path / "plain")]) == 0
+    assert "inference" not in json.loads((tmp_path / "plain" / "results.json").read_text())
+    assert main([*args, "--inference-steps", "2", "--out", str(tmp_path / "k2")]) == 0
+    data = json.loads((tmp_path / "k2" / "results.json").read_text())
+    policy = load_for_evaluation(run).policy.config
+    assert data["inference"] == {
+        "sampler": policy.sampler,
+        "num_inference_steps": 2,
+        "n_action_steps": policy.n_action_steps,
+    }
+    assert EvalResult.from_dict(data).inference == data["inference"]
+    report = (tmp_path / "k2" / "results.md").read_text()
+    assert "Inference settings given at evaluation: sampler " in report
+    assert "num_inference_steps 2" in report
+
+
 def test_unwritable_out_fails_before_the_first_rollout(tmp_path, monkeypatch, capsys):
     import mmil.evaluation.scoring as eval_module
 

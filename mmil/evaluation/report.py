@@ -104,6 +104,10 @@ def markdown_report(results: Sequence[EvalResult]) -> str:
             f"Occluded cameras: {', '.join(occluded)} (their images black before the policy "
             "read them, `--occlude`)\n\n"
         )
+    overridden = [res.inference for res in results if res.inference]
+    if overridden:
+        settings = sorted({", ".join(f"{k} {v}" for k, v in o.items()) for o in overridden})
+        text += f"Inference settings given at evaluation: {'; '.join(settings)}\n\n"
     text += results_table(results)
     spec = find_task(task)
     strata = spec.distance_strata if spec is not None else None

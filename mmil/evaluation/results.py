@@ -173,6 +173,10 @@ class EvalResult:
     occluded: list[str] = field(default_factory=list)
     """Cameras whose images were one colour before the policy read them (``--occlude``);
     written only when some were."""
+    inference: dict[str, Any] = field(default_factory=dict)
+    """The actor's ``sampler``, ``num_inference_steps`` and ``n_action_steps`` when the
+    evaluation overrode any of the policy's (``--sampler``, ``--inference-steps``,
+    ``--action-steps``); empty and not written when it used the policy's own."""
 
     def variant(self, name: str) -> VariantResult:
         """The result of variant ``name`` (KeyError-compatible ``CheckpointError`` if absent)."""
@@ -196,6 +200,7 @@ class EvalResult:
             **({"input_masks": self.input_masks} if self.input_masks != "none" else {}),
             **({"input_tracker": self.input_tracker} if self.input_tracker else {}),
             **({"occluded": list(self.occluded)} if self.occluded else {}),
+            **({"inference": dict(self.inference)} if self.inference else {}),
             "variants": [v.to_dict() for v in self.variants],
         }
 
@@ -213,6 +218,7 @@ class EvalResult:
             input_masks=data.get("input_masks", "none"),
             input_tracker=data.get("input_tracker", ""),
             occluded=list(data.get("occluded", [])),
+            inference=dict(data.get("inference", {})),
         )
 
     def save_json(self, path: Path) -> Path:

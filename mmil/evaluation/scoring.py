@@ -18,7 +18,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from torchrl.envs import EnvBase
 from tqdm import tqdm
@@ -39,7 +39,23 @@ from mmil.evaluation.rollout import RolloutConfig, run_variant, time_limit
 from mmil.evaluation.video import write_episode_video
 from mmil.keys import ACTION_DIM, CAMERAS
 
+if TYPE_CHECKING:
+    from mmil.policies import ChunkedActor
+
 log = logging.getLogger(__name__)
+
+
+def inference_overrides(config: EvalConfig, actor: ChunkedActor) -> dict[str, Any]:
+    """The actor's effective inference settings when ``config`` overrode any of the policy's,
+    else {} (what :attr:`EvalResult.inference` records)."""
+    asked = (config.sampler, config.num_inference_steps, config.n_action_steps)
+    if all(value is None for value in asked):
+        return {}
+    return {
+        "sampler": actor.sampler,
+        "num_inference_steps": actor.num_inference_steps,
+        "n_action_steps": actor.n_action_steps,
+    }
 
 
 def resolve_variants(task: str, variants: Sequence[str] | None, env: str = "") -> list[str]:
@@ -272,6 +288,7 @@ def evaluate(
             input_masks="none" if masking is None else masking.mode,
             input_tracker=recorded_tracker(masking, loaded.tracker),
             occluded=list(occluded),
+            inference=inference_overrides(config, actor),
         )
         # The simulator renders both of its cameras (videos show both); your env, the policy's views.
         cameras = tuple(loaded.views) if isinstance(env_fn, ExternalEnv) else CAMERAS
