@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import logging
 import random
-from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -366,8 +365,8 @@ def finish(
     run_dir: Path,
     info: DistInfo,
     *,
+    clock: PhaseClock,
     evaluate: bool = True,
-    clock: PhaseClock | None = None,
 ) -> TrainOutcome:
     """Export the EMA policy, evaluate it on every variant (rank 0; ``evaluate`` and the config's
     ``final_eval``; timed as ``clock``'s evaluation phase) and print the table."""
@@ -380,7 +379,7 @@ def finish(
     )
     _log.info("saved the EMA policy to %s", outcome.policy_path)
     if evaluate and trainer.cfg.eval.final:
-        with clock.phase("evaluation") if clock is not None else nullcontext():
+        with clock.phase("evaluation"):
             outcome.evaluation = evaluate_run(
                 run_dir, trainer.cfg, variants=trainer.cfg.eval.variants or None
             )
